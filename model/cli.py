@@ -1,0 +1,39 @@
+"""The `aden` command line. Each subcommand lives in its own module with `configure(parser)` and `run(args)`.
+
+Subcommands are imported only when chosen, so `aden --help` stays fast and one broken optional
+dependency cannot take the others down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help). Later issues add serve, train, evaluate, bench, loadtest here.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("model.demo", "run the model on real photos and print ranked pose hypotheses"),
+    "info": ("model.info", "print a preset's or checkpoint's configuration and parameter counts"),
+}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aden", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    for name, (module_name, help_text) in COMMANDS.items():
+        command_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            importlib.import_module(module_name).configure(command_parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(argv).parse_args(argv)
+    module = importlib.import_module(COMMANDS[args.command][0])
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

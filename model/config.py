@@ -1,0 +1,177 @@
+"""Typed configuration of the ADen network and its training losses, with the named presets.
+
+`ModelConfig` fixes the architecture (it is stored in every checkpoint); `LossConfig` fixes how the
+network is trained (the paper's ablations vary only this). Presets are functions, not copies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+BackboneName = Literal["resnet50_aa", "mobilenet_v2", "tiny_cnn"]
+BACKBONE_FEATURE_DIMS: dict[str, int] = {"resnet50_aa": 2048, "mobilenet_v2": 1280, "tiny_cnn": 128}
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of ADen: backbone -> fusion transformer -> pose generator + discriminator."""
+
+    name: str = "custom"  # preset name, reported by the service and stored in checkpoints
+    backbone: BackboneName = "mobilenet_v2"
+    # Local backbone weights (a torchvision-style state dict, .pth or .safetensors). None: random init,
+    # except mobilenet_v2 with `pretrained_backbone`, which loads the weights shipped in a PyPI wheel.
+    backbone_weights: str | None = None
+    pretrained_backbone: bool = True  # ImageNet init as the paper; tests switch it off for speed
+    image_size: int = 224  # square crop side fed to the backbone
+    crop_frequencies: int = 8  # sin/cos frequencies 2^0..2^(k-1) of the 3 crop parameters (RelPose++)
+    # Fusion transformer over the N images of a set.
+    d_model: int = 256  # width of the fused features G_i
+    depth: int = 6  # the paper's "six layers of multi-head attention"
+    heads: int = 8
+    ffn_dim: int = 1024
+    dropout: float = 0.0  # RelPose++ and ADen report none
+    # Heads.
+    num_hypotheses: int = 500  # M, the paper's default
+    query_dim: int = 256  # the paper's e_m in R^256
+    head_hidden: int = 256  # width of the generator and discriminator MLPs (RelPose++'s scorer uses 256)
+    # Harmonic embedding of a hypothesis before the discriminator's MLP: an MLP on the raw 12 numbers
+    # is too smooth to tell 5 degrees from 15 (spectral bias); RelPose scores a positional encoding too.
+    pose_frequencies: int = 4
+    # Extra generator output per hypothesis: a log kernel scale, used only by the mixture-model variant.
+    predict_mixture_scale: bool = False
+
+    def __post_init__(self) -> None:
+        if self.backbone not in BACKBONE_FEATURE_DIMS:
+            raise ValueError(f"backbone {self.backbone!r} unknown; choose one of {sorted(BACKBONE_FEATURE_DIMS)}")
+        if self.d_model % self.heads:
+            raise ValueError(f"d_model={self.d_model} must be divisible by heads={self.heads}")
+        if self.num_hypotheses < 1:
+            raise ValueError(f"num_hypotheses must be >= 1, got {self.num_hypotheses}")
+        if self.image_size < 32:
+            raise ValueError(f"image_size={self.image_size} is too small for the backbone; use >= 32")
+
+    @property
+    def feature_dim(self) -> int:
+        return BACKBONE_FEATURE_DIMS[self.backbone]
+
+    @property
+    def crop_encoding_dim(self) -> int:
+        return 3 * 2 * self.crop_frequencies
+
+    def replace(self, **changes) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields {sorted(unknown)}: checkpoint from a newer version?")
+        return cls(**values)
+
+
+Objective = Literal["aden", "kde", "mm"]
+Negatives = Literal["noisy", "clean", "random"]
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Training objective. Defaults are the paper's; the other values are its ablations."""
+
+    # "aden": generator regression on the nearest hypotheses + contrastive discriminator NLL.
+    # "kde" / "mm": the supplement's maximum likelihood of a kernel density / mixture (no discriminator loss).
+    objective: Objective = "aden"
+    # Hypotheses per image pulled towards the ground truth: 1 (paper), 10, 50, or None for all of them.
+    generator_topk: int | None = 1
+    # Nearest by geodesic rotation distance (the paper's definition), or rotation + translation error.
+    match_on: Literal["rotation", "pose"] = "rotation"
+    translation_weight: float = 1.0  # the paper sums the two terms unweighted
+    # Discriminator negatives: generated from queries + N(0, sigma) (paper), generated without noise,
+    # or uniformly random rotations (with generated translations), `num_random_negatives` of them.
+    negatives: Negatives = "noisy"
+    query_noise_std: float = 3.0  # the paper's sigma
+    num_random_negatives: int = 500
+    kde_bandwidth: float = 0.13  # radians; the supplement's 2-sigma of 15 degrees
+    # Image 1 is the canonical frame by definition; training on it teaches the reference encoding.
+    include_reference_image: bool = True
+
+    def __post_init__(self) -> None:
+        if self.generator_topk is not None and self.generator_topk < 1:
+            raise ValueError("generator_topk must be >= 1, or None for 'all'")
+        if self.query_noise_std < 0:
+            raise ValueError("query_noise_std must be >= 0")
+        if self.kde_bandwidth <= 0:
+            raise ValueError("kde_bandwidth must be > 0")
+
+    def replace(self, **changes) -> LossConfig:
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Preset:
+    model: ModelConfig
+    loss: LossConfig = field(default_factory=LossConfig)
+
+
+def paper() -> Preset:
+    """The paper's network: anti-aliased ResNet-50 (GroupNorm), 6-layer transformer, M = 500, sigma = 3."""
+    model = ModelConfig(
+        name="paper",
+        backbone="resnet50_aa",
+        pretrained_backbone=False,  # no ResNet-50 weights ship here: pass `backbone_weights` to load a file
+        image_size=224,
+        d_model=768,  # RelPose++'s 12 heads x 64
+        depth=6,
+        heads=12,
+        ffn_dim=1536,
+        num_hypotheses=500,
+    )
+    return Preset(model=model)
+
+
+def cpu() -> Preset:
+    """The shipped model: ImageNet MobileNetV2, a smaller transformer, sized for 2 CPU cores."""
+    model = ModelConfig(
+        name="cpu",
+        backbone="mobilenet_v2",
+        pretrained_backbone=True,
+        image_size=160,  # MobileNetV2 costs ~2x less than at 224; training must fit hours on 2 cores
+        d_model=256,
+        depth=4,
+        heads=8,
+        ffn_dim=1024,
+        num_hypotheses=500,
+    )
+    return Preset(model=model)
+
+
+def tiny() -> Preset:
+    """A few-thousand-parameter network for tests and toy tasks: seconds on a CPU."""
+    model = ModelConfig(
+        name="tiny",
+        backbone="tiny_cnn",
+        pretrained_backbone=False,
+        image_size=32,
+        d_model=64,
+        depth=2,
+        heads=4,
+        ffn_dim=128,
+        num_hypotheses=64,
+        query_dim=64,
+        head_hidden=128,
+    )
+    return Preset(model=model)
+
+
+PRESETS = {"paper": paper, "cpu": cpu, "tiny": tiny}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]()

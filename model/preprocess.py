@@ -1,0 +1,86 @@
+"""Image preprocessing shared by training, evaluation and the service: square crops and their encoding.
+
+RelPose++'s recipe (shared/reference/protocol.md): a square box centred on the object's bounding box,
+side = its longer extent times a scale (1.15 at evaluation); the crop is resized to the model's input
+size and normalised with ImageNet statistics. The crop's place in the photo is passed to the model as
+three numbers, so a crop still tells the network where in the original image it came from:
+
+    cc = 2 * centre / min(W, H) - 1,    crop_parameters = [-cc_x, -cc_y, 2 * side / min(W, H)]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from PIL import Image
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+EVAL_CROP_SCALE = 1.15
+
+BoxXYXY = Sequence[float]
+
+
+def square_box(
+    box: BoxXYXY,
+    scale: float = EVAL_CROP_SCALE,
+    shift: tuple[float, float] = (0.0, 0.0),
+) -> tuple[float, float, float, float]:
+    """The square (x0, y0, x1, y1) centred on `box`, side = scale * longest side.
+
+    `shift` moves the centre by that fraction of the side (training jitter); zero at evaluation.
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"box {tuple(box)} is empty: need x1 > x0 and y1 > y0")
+    side = max(x1 - x0, y1 - y0) * scale
+    cx = (x0 + x1) / 2 + shift[0] * side
+    cy = (y0 + y1) / 2 + shift[1] * side
+    return cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2
+
+
+def centre_square_box(width: int, height: int) -> tuple[float, float, float, float]:
+    """The largest centred square of a W x H image: the crop used when a caller gives no box."""
+    side = min(width, height)
+    x0, y0 = (width - side) / 2, (height - side) / 2
+    return x0, y0, x0 + side, y0 + side
+
+
+def crop_parameters(square: BoxXYXY, width: int, height: int) -> torch.Tensor:
+    """RelPose++'s 3-number encoding of a square crop's place in a W x H photo (float32, shape (3,))."""
+    x0, y0, x1, y1 = (float(v) for v in square)
+    short = float(min(width, height))
+    cc_x = 2 * ((x0 + x1) / 2) / short - 1
+    cc_y = 2 * ((y0 + y1) / 2) / short - 1
+    side = max(x1 - x0, y1 - y0)
+    return torch.tensor([-cc_x, -cc_y, 2 * side / short], dtype=torch.float32)
+
+
+def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:
+    """Crops `square` (may extend past the photo: padded with black) and resizes to size x size.
+
+    Returns a float tensor (3, size, size) normalised with ImageNet mean and std.
+    """
+    rgb = image.convert("RGB")
+    x0, y0, x1, y1 = (float(v) for v in square)
+    # Image.transform samples exactly the (sub-pixel) box, padding outside the photo with black.
+    resized = rgb.transform(
+        (size, size), Image.Transform.EXTENT, (x0, y0, x1, y1), resample=Image.Resampling.BILINEAR
+    )
+    if (x1 - x0) > 2 * size:
+        # EXTENT does not low-pass large reductions; resize the crop with a box filter instead.
+        resized = rgb.crop((round(x0), round(y0), round(x1), round(y1))).resize(
+            (size, size), Image.Resampling.BILINEAR, reducing_gap=2.0
+        )
+    return normalize(resized)
+
+
+def normalize(image: Image.Image) -> torch.Tensor:
+    """PIL RGB -> (3, H, W) float tensor with ImageNet normalisation."""
+    array = np.asarray(image, dtype=np.float32) / 255.0
+    tensor = torch.from_numpy(array).permute(2, 0, 1)
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return (tensor - mean) / std

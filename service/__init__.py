@@ -1,0 +1,1 @@
+"""The REST/gRPC pose service (built on `model`); the server itself arrives with issue 5."""
