@@ -29,7 +29,7 @@ CAMERA_CONVENTION = (
     f"unit distance from the first camera to the object); quaternions {QUATERNION_ORDER}."
 )
 
-# Clamping just below 1 keeps the asin-based geodesic distance differentiable near pi.
+# Clamping the asin's argument just below 1 keeps the gradient finite near pi.
 _GEODESIC_CLAMP = 1.0 - 1e-7
 
 
@@ -53,11 +53,17 @@ def matrix_to_quaternion(rotation: torch.Tensor) -> torch.Tensor:
 
 
 def geodesic_distance(r1: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
-    """Angle in radians, in [0, pi], of r1^T r2 for (..., 3, 3) rotations (broadcasting).
+    """Angle in radians, in [0, pi], of r1^T r2 for (..., 3, 3) rotations (broadcasting). For metrics.
 
-    Uses |R2 - R1|_F = 2 sqrt(2) sin(angle / 2), which is accurate near zero (unlike arccos of the
-    trace) and has finite gradients everywhere thanks to the clamp.
+    Uses |R2 - R1|_F = 2 sqrt(2) sin(angle / 2), which is accurate near zero, unlike arccos of the trace.
+    Computed in float64: in float32 the formula loses up to 0.04 deg near pi. Its gradient is infinite
+    at pi: train with `geodesic_loss`.
     """
+    return roma.rotmat_geodesic_distance(r1.double(), r2.double(), clamping=1.0).to(r1.dtype)
+
+
+def geodesic_loss(r1: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
+    """`geodesic_distance` with finite gradients everywhere, for training (at most 0.05 deg low near pi)."""
     return roma.rotmat_geodesic_distance(r1, r2, clamping=_GEODESIC_CLAMP)
 
 
@@ -68,7 +74,7 @@ def relative_rotation(r_i: torch.Tensor, r_j: torch.Tensor) -> torch.Tensor:
 
 def pairwise_relative_rotations(rotations: torch.Tensor) -> torch.Tensor:
     """(..., N, 3, 3) -> (..., N, N, 3, 3) with entry [i, j] = R_ij = R_j R_i^T."""
-    return rotations.unsqueeze(-3) @ rotations.unsqueeze(-4).transpose(-1, -2)
+    return rotations.unsqueeze(-4) @ rotations.unsqueeze(-3).transpose(-1, -2)
 
 
 def random_rotations(
@@ -135,3 +141,13 @@ def pytorch3d_from_opencv(r_cv: torch.Tensor, t_cv: torch.Tensor) -> tuple[torch
     """Inverse of `opencv_from_pytorch3d`."""
     flip = _P3D_TO_OPENCV_AXES.to(r_cv)
     return (flip @ r_cv).transpose(-1, -2), t_cv @ flip
+
+
+def pairwise_quaternion_distance(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
+    """Geodesic angles (..., A, B) between unit quaternions (..., A, 4) and (..., B, 4).
+
+    2 acos |<qa, qb>| as one matrix product: far cheaper than comparing A x B rotation matrices.
+    Not for gradients (acos is steep near 0); use `geodesic_distance` there.
+    """
+    dots = (qa @ qb.transpose(-1, -2)).abs().clamp(max=1.0)
+    return 2.0 * torch.acos(dots)

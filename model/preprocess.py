@@ -66,9 +66,7 @@ def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Ten
     rgb = image.convert("RGB")
     x0, y0, x1, y1 = (float(v) for v in square)
     # Image.transform samples exactly the (sub-pixel) box, padding outside the photo with black.
-    resized = rgb.transform(
-        (size, size), Image.Transform.EXTENT, (x0, y0, x1, y1), resample=Image.Resampling.BILINEAR
-    )
+    resized = rgb.transform((size, size), Image.Transform.EXTENT, (x0, y0, x1, y1), resample=Image.Resampling.BILINEAR)
     if (x1 - x0) > 2 * size:
         # EXTENT does not low-pass large reductions; resize the crop with a box filter instead.
         resized = rgb.crop((round(x0), round(y0), round(x1), round(y1))).resize(

@@ -1,0 +1,95 @@
+"""Image backbones: (B, 3, H, W) -> (B, feature_dim), built from a `ModelConfig`."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from model.backbones.mobilenet_v2 import MobileNetV2, shipped_weights_path
+from model.backbones.resnet_aa import AntiAliasedResNet50
+from model.backbones.tiny_cnn import TinyCNN
+from model.config import ModelConfig
+
+log = logging.getLogger(__name__)
+
+# Keys of an ImageNet classifier checkpoint that a pooled-feature backbone has no place for.
+_CLASSIFIER_PREFIXES = ("fc.", "classifier.")
+_NORM_STATISTICS = ("running_mean", "running_var", "num_batches_tracked")
+
+
+def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
+    """Loads a state dict from .safetensors or a torch .pth/.pt file (tensors only, no pickled code)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"backbone weights {path} not found")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    return {k.removeprefix("module."): v for k, v in state.items()}
+
+
+class MobileNetV2Backbone(nn.Module):
+    """ImageNet MobileNetV2 features with its BatchNorm frozen.
+
+    Sets of 2-10 images make tiny, correlated batches: batch statistics would be noisy and would let
+    one image's features depend on the others of its batch (and on padding). So the norms keep their
+    ImageNet statistics (eval mode) while their affine parameters still train, as DETR does.
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.net = MobileNetV2()
+        weights = config.backbone_weights or (shipped_weights_path() if config.pretrained_backbone else None)
+        if weights is not None:
+            self.net.load_state_dict(read_state_dict(weights), strict=True)
+        self.net.classifier = nn.Identity()
+
+    def train(self, mode: bool = True) -> MobileNetV2Backbone:
+        super().train(mode)
+        for module in self.modules():
+            if isinstance(module, nn.BatchNorm2d):
+                module.eval()
+        return self
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net.pooled_features(images)
+
+
+def load_matching_weights(module: nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:
+    """Loads an ImageNet checkpoint into a GroupNorm network by name; returns (missing, unexpected) keys.
+
+    BatchNorm statistics and the classifier have no counterpart and are dropped; everything else must
+    match, so a checkpoint of the wrong architecture fails loudly instead of half-loading.
+    """
+    state = {
+        k: v for k, v in state.items() if not k.startswith(_CLASSIFIER_PREFIXES) and not k.endswith(_NORM_STATISTICS)
+    }
+    result = module.load_state_dict(state, strict=False)
+    missing = [k for k in result.missing_keys if not k.endswith("filt")]
+    if missing or result.unexpected_keys:
+        raise ValueError(
+            f"backbone weights do not fit: {len(missing)} missing (e.g. {missing[:3]}), "
+            f"{len(result.unexpected_keys)} unexpected (e.g. {result.unexpected_keys[:3]})"
+        )
+    return missing, list(result.unexpected_keys)
+
+
+def build_backbone(config: ModelConfig) -> nn.Module:
+    if config.backbone == "mobilenet_v2":
+        return MobileNetV2Backbone(config)
+    if config.backbone == "resnet50_aa":
+        net = AntiAliasedResNet50()
+        if config.backbone_weights:
+            load_matching_weights(net, read_state_dict(config.backbone_weights))
+            log.info("loaded ResNet-50 weights from %s", config.backbone_weights)
+        return net
+    if config.backbone == "tiny_cnn":
+        return TinyCNN()
+    raise ValueError(f"unknown backbone {config.backbone!r}")

@@ -1,0 +1,97 @@
+"""From network outputs to what a user reads: per image, hypotheses ranked by probability.
+
+Image 1 is the canonical frame by definition: its answer is the identity rotation and translation
+[0, 0, 1] with probability 1, whatever the network said about it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+
+from model.density import kde_log_density, mixture_log_density
+from model.geometry import canonical_pose, matrix_to_quaternion, pairwise_quaternion_distance
+
+Ranking = Literal["discriminator", "kde", "mm"]
+
+
+@dataclass
+class ImagePoses:
+    """The ranked hypotheses of one image, best first (K = top_k, or 1 for the reference image)."""
+
+    rotations: torch.Tensor  # (K, 3, 3)
+    quaternions: torch.Tensor  # (K, 4) xyzw
+    translations: torch.Tensor  # (K, 3)
+    probabilities: torch.Tensor  # (K,) in [0, 1], descending
+
+    @property
+    def best_rotation(self) -> torch.Tensor:
+        return self.rotations[0]
+
+    @property
+    def best_translation(self) -> torch.Tensor:
+        return self.translations[0]
+
+
+def reference_poses(dtype: torch.dtype = torch.float32) -> ImagePoses:
+    rotation, translation = canonical_pose(dtype)
+    return ImagePoses(
+        rotation[None], matrix_to_quaternion(rotation)[None], translation[None], torch.ones(1, dtype=dtype)
+    )
+
+
+@torch.no_grad()
+def hypothesis_log_scores(outputs: dict, ranking: Ranking = "discriminator", bandwidth: float = 0.13) -> torch.Tensor:
+    """Unnormalised log-probabilities (B, N, M) of each hypothesis under the chosen ranking.
+
+    discriminator: its logits (the paper). kde / mm: the density of the generated set evaluated at
+    each of its own samples (the supplement's inference ablation); MM weights are the discriminator's.
+    """
+    logits = outputs["pred_logits"]
+    if ranking == "discriminator":
+        return logits
+    quaternions = outputs["pred_quaternions"]
+    distances = pairwise_quaternion_distance(quaternions, quaternions)  # (B, N, M, M)
+    if ranking == "kde":
+        return kde_log_density(distances, bandwidth)
+    if ranking == "mm":
+        scales = outputs.get("pred_log_scales")
+        log_scales = scales if scales is not None else math.log(bandwidth)
+        return mixture_log_density(distances, torch.log_softmax(logits, dim=-1), log_scales)
+    raise ValueError(f"unknown ranking {ranking!r}; use discriminator, kde or mm")
+
+
+@torch.no_grad()
+def rank_hypotheses(
+    outputs: dict,
+    mask: torch.Tensor | None = None,
+    top_k: int = 5,
+    ranking: Ranking = "discriminator",
+    bandwidth: float = 0.13,
+) -> list[list[ImagePoses]]:
+    """Per set, per real image: the top_k hypotheses by probability (softmax over all M)."""
+    if top_k < 1:
+        raise ValueError(f"top_k must be >= 1, got {top_k}")
+    probabilities = torch.softmax(hypothesis_log_scores(outputs, ranking, bandwidth).float(), dim=-1)
+    k = min(top_k, probabilities.shape[-1])
+    top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
+    rotations = outputs["pred_rotations"].float()
+    translations = outputs["pred_translations"].float()
+    quaternions = outputs["pred_quaternions"].float()
+    if mask is None:
+        mask = torch.ones(probabilities.shape[:2], dtype=torch.bool)
+    results = []
+    for b in range(probabilities.shape[0]):
+        images = [reference_poses()]
+        for i in range(1, int(mask[b].sum())):
+            sel = index[b, i]
+            images.append(
+                ImagePoses(
+                    rotations[b, i, sel], quaternions[b, i, sel], translations[b, i, sel], top_probabilities[b, i]
+                )
+            )
+        results.append(images)
+    return results
