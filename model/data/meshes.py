@@ -48,7 +48,7 @@ UNSEEN: dict[str, list[tuple[str, str, str]]] = {
     "carton": [(_LIBERO, f"stable_hope_objects/{n}", "y") for n in
                ("milk", "yellow_milk", "orange_juice", "red_orange_juice")],
     "book": [(_LIBERO, f"turbosquid_objects/{n}", "z") for n in ("black_book", "yellow_book", "red_yellow_book")],
-    "moka_pot": [(_LIBERO, f"turbosquid_objects/{n}", "y") for n in ("moka_pot", "yellow_moka_pot")],
+    "moka_pot": [(_LIBERO, f"turbosquid_objects/{n}", "z") for n in ("moka_pot", "yellow_moka_pot")],
     "ball": [(_PYBULLET, "soccerball.obj", "z"), (_PYBULLET, "textured_sphere_smooth.obj", "z")],
 }  # fmt: skip
 
@@ -135,14 +135,20 @@ def _to_z_up(points: np.ndarray, up: str) -> np.ndarray:
     raise ValueError(f"up axis must be 'y' or 'z', got {up!r}")
 
 
-def _texture_of(geometry, rng_colour: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(texture (h, w, 3) uint8, uvs (V, 2) or None) of a trimesh geometry; a plain colour if it has no image."""
+def _texture_of(geometry, rng_colour: np.ndarray, sibling: Path | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(texture (h, w, 3) uint8, uvs (V, 2) or None) of a trimesh geometry; a plain colour if it has no image.
+
+    `sibling`: a PNG beside the .obj, used when the .mtl is missing (LIBERO's mugs name one that is not shipped).
+    """
     from PIL import Image
 
     visual = geometry.visual
     material = getattr(visual, "material", None)
     image = getattr(material, "image", None) if material is not None else None
     uv = getattr(visual, "uv", None)
+    # trimesh turns a plain material colour into a 2 x 2 image; a real texture beside the .obj wins over it.
+    if (image is None or max(image.size) <= 4) and sibling is not None and sibling.is_file():
+        image = Image.open(sibling)
     if image is not None and uv is not None and len(uv) == len(geometry.vertices):
         image = image.convert("RGB")
         if max(image.size) > MAX_TEXTURE_SIDE:
@@ -171,7 +177,7 @@ def load_mesh(entry: CatalogueEntry) -> Mesh:
         for geometry in scene.dump():
             if len(geometry.faces) == 0:
                 continue
-            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3))
+            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3), path.with_suffix(".png"))
             vertices = _to_z_up(np.asarray(geometry.vertices, dtype=np.float64), entry.up)
             normals = _to_z_up(np.asarray(geometry.vertex_normals, dtype=np.float64), entry.up)
             if uv is None:

@@ -41,7 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--objects", nargs="+", default=None, help="render only these objects (catalogue names)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel render processes")
     parser.add_argument("--seed", type=int, default=0, help="everything rendered is a function of this seed")
-    parser.add_argument("--msaa", type=int, default=4, choices=(0, 2, 4, 8), help="multisamples per pixel")
+    parser.add_argument(
+        "--msaa", type=int, default=0, choices=(0, 2, 4, 8), help="multisamples per pixel (4: soft edges, ~2x slower)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="allow writing into a non-empty OUT")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 

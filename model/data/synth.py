@@ -32,7 +32,7 @@ class RenderSettings:
     seed: int = 0
     frames: int = 30  # per sequence; sets of up to 10 are sampled from them, test orders take the first N <= 8
     long_side: int = 256  # pixels; sequences are landscape or portrait 4:3, as phone videos
-    msaa: int = 4  # multisamples: soft mask edges and no jaggies, which a photo never has
+    msaa: int = 0  # multisamples: 4 gives soft mask edges and no jaggies, at about twice the render time
     jpeg_quality: int = 92
     noise: float = 0.01  # sensor noise std (of [0, 1] intensities)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
