@@ -49,3 +49,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> ADe
 
     model.load_state_dict(load_file(str(path), device=str(device)), strict=True)
     return model.to(device).eval()
+
+
+# Where the shipped model lives once trained (issue 4); the server and the demo load it by default.
+SHIPPED_CHECKPOINT = Path(__file__).parent / "weights" / "aden_cpu.safetensors"

@@ -59,20 +59,23 @@ def crop_parameters(square: BoxXYXY, width: int, height: int) -> torch.Tensor:
 
 
 def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:
-    """Crops `square` (may extend past the photo: padded with black) and resizes to size x size.
+    """Crops `square` (it may extend past the photo: padded with black) and resizes it to size x size.
 
-    Returns a float tensor (3, size, size) normalised with ImageNet mean and std.
+    Only the part inside the photo is resampled (Pillow's antialiased resize of a sub-pixel box), then
+    pasted onto black: no padded copy of a large photo is ever made. Returns a float tensor
+    (3, size, size) normalised with ImageNet mean and std.
     """
     rgb = image.convert("RGB")
     x0, y0, x1, y1 = (float(v) for v in square)
-    # Image.transform samples exactly the (sub-pixel) box, padding outside the photo with black.
-    resized = rgb.transform((size, size), Image.Transform.EXTENT, (x0, y0, x1, y1), resample=Image.Resampling.BILINEAR)
-    if (x1 - x0) > 2 * size:
-        # EXTENT does not low-pass large reductions; resize the crop with a box filter instead.
-        resized = rgb.crop((round(x0), round(y0), round(x1), round(y1))).resize(
-            (size, size), Image.Resampling.BILINEAR, reducing_gap=2.0
-        )
-    return normalize(resized)
+    scale_x, scale_y = size / (x1 - x0), size / (y1 - y0)
+    inside = (max(x0, 0.0), max(y0, 0.0), min(x1, float(rgb.width)), min(y1, float(rgb.height)))
+    canvas = Image.new("RGB", (size, size))
+    left, top = round((inside[0] - x0) * scale_x), round((inside[1] - y0) * scale_y)
+    right, bottom = round((inside[2] - x0) * scale_x), round((inside[3] - y0) * scale_y)
+    if right > left and bottom > top:
+        region = rgb.resize((right - left, bottom - top), Image.Resampling.BILINEAR, box=inside)
+        canvas.paste(region, (left, top))
+    return normalize(canvas)
 
 
 def normalize(image: Image.Image) -> torch.Tensor:

@@ -8,6 +8,10 @@ settings.load_profile("default")
 
 
 @pytest.fixture(autouse=True)
-def _seed_and_threads():
+def _seed():
     torch.manual_seed(0)
-    yield
+
+
+# One intra-op thread: the tests' tensors are small, and a second thread only spins when the
+# machine's other core is busy (measured 2x slower per training step then).
+torch.set_num_threads(1)

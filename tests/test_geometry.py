@@ -43,7 +43,8 @@ def test_geodesic_distance_symmetric_bounded_and_zero_on_diagonal(seed):
     a, b = rotations(seed), rotations(seed + 1)
     d_ab, d_ba = g.geodesic_distance(a, b), g.geodesic_distance(b, a)
     assert torch.allclose(d_ab, d_ba, atol=1e-9)
-    assert (d_ab >= 0).all() and (d_ab <= math.pi + 1e-9).all()
+    assert (d_ab >= 0).all()
+    assert (d_ab <= math.pi + 1e-9).all()
     assert torch.allclose(g.geodesic_distance(a, a), torch.zeros(len(a), dtype=a.dtype), atol=1e-6)
 
 
@@ -127,7 +128,9 @@ def test_opencv_axes_x_right_y_down_z_forward():
     point = torch.tensor([0.5, 0.25, 0.0])
     cam = r @ point + t
     u, v, w = k @ cam
-    assert cam[2] > 0 and u / w > 50 and v / w > 40
+    assert cam[2] > 0
+    assert u / w > 50
+    assert v / w > 40
 
 
 @given(seeds)
@@ -136,7 +139,8 @@ def test_pytorch3d_conversion_round_trip_and_projection_agree(seed):
     r_cv, t_cv = rotations(seed, 3), torch.randn(3, 3, generator=gen, dtype=torch.float64)
     r_p3d, t_p3d = g.pytorch3d_from_opencv(r_cv, t_cv)
     back_r, back_t = g.opencv_from_pytorch3d(r_p3d, t_p3d)
-    assert torch.allclose(back_r, r_cv, atol=1e-10) and torch.allclose(back_t, t_cv, atol=1e-10)
+    assert torch.allclose(back_r, r_cv, atol=1e-10)
+    assert torch.allclose(back_t, t_cv, atol=1e-10)
     # Same camera: PyTorch3D's row-vector camera coordinates are OpenCV's with x and y negated.
     x = torch.randn(3, generator=gen, dtype=torch.float64)
     p3d_cam = x @ r_p3d[0] + t_p3d[0]

@@ -1,0 +1,87 @@
+"""Backbones: the shipped ImageNet weights are live, and the paper's ResNet-50 is what it says."""
+
+import pytest
+import torch
+from PIL import Image
+from skimage import data as skdata
+
+from model.backbones import MobileNetV2Backbone, build_backbone, load_matching_weights, read_state_dict
+from model.backbones.mobilenet_v2 import MobileNetV2, shipped_weights_path
+from model.backbones.resnet_aa import AntiAliasedResNet50, BlurPool
+from model.config import cpu, paper
+from model.preprocess import centre_square_box, crop_and_resize
+
+IMAGENET_CATS = range(281, 286)  # tabby, tiger cat, Persian, Siamese, Egyptian cat
+
+
+def test_shipped_mobilenet_weights_load_with_no_missing_or_unexpected_keys():
+    net = MobileNetV2()
+    result = net.load_state_dict(read_state_dict(shipped_weights_path()), strict=False)
+    assert result.missing_keys == []
+    assert result.unexpected_keys == []
+
+
+def test_shipped_mobilenet_weights_classify_the_chelsea_photo_as_a_cat():
+    net = MobileNetV2()
+    net.load_state_dict(read_state_dict(shipped_weights_path()))
+    net.eval()
+    photo = Image.fromarray(skdata.chelsea())
+    image = crop_and_resize(photo, centre_square_box(*photo.size), 224)
+    with torch.no_grad():
+        probabilities = net(image[None]).softmax(-1)[0]
+    top = probabilities.argmax().item()
+    assert top in IMAGENET_CATS, top
+    assert probabilities[list(IMAGENET_CATS)].sum() > 0.5
+
+
+def test_cpu_preset_backbone_is_the_pretrained_one_with_frozen_norm_statistics():
+    backbone = MobileNetV2Backbone(cpu().model)
+    reference = read_state_dict(shipped_weights_path())
+    assert torch.equal(backbone.net.features[0][0].weight, reference["features.0.0.weight"])
+    before = backbone.net.features[1].conv[0][1].running_mean.clone()
+    backbone.train()
+    backbone(torch.randn(4, 3, 64, 64))
+    assert torch.equal(backbone.net.features[1].conv[0][1].running_mean, before)
+    assert backbone.net.features[1].conv[0][1].weight.requires_grad
+
+
+def test_paper_backbone_is_antialiased_resnet50_with_groupnorm():
+    net = build_backbone(paper().model)
+    assert isinstance(net, AntiAliasedResNet50)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    assert sum(isinstance(m, torch.nn.GroupNorm) for m in net.modules()) == 53
+    # One BlurPool for the stem and two (main path and shortcut) for each of the 3 strided stages.
+    assert sum(isinstance(m, BlurPool) for m in net.modules()) == 7
+    assert 23.4e6 < sum(p.numel() for p in net.parameters()) < 23.6e6  # ResNet-50 without its classifier
+    with torch.no_grad():
+        assert net(torch.randn(1, 3, 224, 224)).shape == (1, 2048)
+
+
+def test_blurpool_is_a_normalised_low_pass_filter():
+    blur = BlurPool(2)
+    constant = torch.full((1, 2, 8, 8), 3.0)
+    assert torch.allclose(blur(constant), torch.full((1, 2, 4, 4), 3.0))
+    checkerboard = (torch.arange(8)[:, None] + torch.arange(8)[None, :]) % 2
+    assert blur(checkerboard.float().expand(1, 2, 8, 8)).std() < 0.05
+
+
+def test_paper_backbone_loads_weights_from_a_local_file(tmp_path):
+    source = AntiAliasedResNet50()
+    state = dict(source.state_dict())
+    state["fc.weight"] = torch.zeros(1000, 2048)  # an ImageNet checkpoint also carries its classifier
+    path = tmp_path / "resnet50.pth"
+    torch.save(state, path)
+    net = build_backbone(paper().model.replace(backbone_weights=str(path)))
+    assert torch.equal(net.layer3[2].conv2.weight, source.layer3[2].conv2.weight)
+
+
+def test_paper_backbone_refuses_weights_of_another_architecture(tmp_path):
+    path = tmp_path / "mobilenet.pth"
+    torch.save(MobileNetV2().state_dict(), path)
+    with pytest.raises(ValueError, match="do not fit"):
+        load_matching_weights(AntiAliasedResNet50(), read_state_dict(path))
+
+
+def test_missing_weights_file_says_which_path():
+    with pytest.raises(FileNotFoundError, match="nowhere.pth"):
+        read_state_dict("/nowhere.pth")

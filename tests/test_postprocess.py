@@ -1,0 +1,73 @@
+"""Ranking: sorted probabilities, top-k, the canonical first image, and the KDE / MM alternatives."""
+
+import math
+
+import pytest
+import torch
+
+from model.geometry import matrix_to_quaternion, quaternion_to_matrix, random_rotations
+from model.postprocess import hypothesis_log_scores, rank_hypotheses
+
+
+def fake_outputs(batch=2, views=3, m=20, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    rotations = random_rotations((batch, views, m), generator=gen)
+    return {
+        "pred_rotations": rotations,
+        "pred_quaternions": matrix_to_quaternion(rotations),
+        "pred_translations": torch.randn(batch, views, m, 3, generator=gen),
+        "pred_logits": torch.randn(batch, views, m, generator=gen),
+    }
+
+
+def test_hypotheses_come_sorted_by_probability_and_match_their_poses():
+    outputs = fake_outputs()
+    ranked = rank_hypotheses(outputs, top_k=5)
+    probabilities = outputs["pred_logits"].softmax(-1)
+    for b, images in enumerate(ranked):
+        for i, image in enumerate(images[1:], start=1):
+            assert len(image.probabilities) == 5
+            assert (image.probabilities[:-1] >= image.probabilities[1:]).all()
+            best = probabilities[b, i].argmax()
+            assert image.probabilities[0].item() == pytest.approx(probabilities[b, i].max().item())
+            assert torch.equal(image.best_rotation, outputs["pred_rotations"][b, i, best])
+            assert torch.equal(image.best_translation, outputs["pred_translations"][b, i, best])
+            assert torch.allclose(quaternion_to_matrix(image.quaternions), image.rotations, atol=1e-5)
+
+
+def test_first_image_is_the_canonical_frame_and_padding_is_dropped():
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    ranked = rank_hypotheses(fake_outputs(), mask, top_k=3)
+    assert [len(images) for images in ranked] == [3, 2]
+    for images in ranked:
+        reference = images[0]
+        assert torch.equal(reference.rotations, torch.eye(3)[None])
+        assert torch.equal(reference.translations, torch.tensor([[0.0, 0.0, 1.0]]))
+        assert reference.probabilities.tolist() == [1.0]
+
+
+def test_top_k_larger_than_m_returns_all_and_zero_is_refused():
+    ranked = rank_hypotheses(fake_outputs(m=4), top_k=10)
+    assert len(ranked[0][1].probabilities) == 4
+    assert ranked[0][1].probabilities.sum().item() == pytest.approx(1.0, abs=1e-6)
+    with pytest.raises(ValueError, match="top_k"):
+        rank_hypotheses(fake_outputs(), top_k=0)
+
+
+def test_kde_ranking_prefers_the_densest_cluster_over_isolated_samples():
+    # 5 hypotheses within a few degrees of one rotation, 15 scattered: KDE must rank the cluster first,
+    # even though the discriminator's logits (all equal) say nothing.
+    outputs = fake_outputs(batch=1, views=2, m=20)
+    centre = random_rotations(1, generator=torch.Generator().manual_seed(9))[0]
+    small = quaternion_to_matrix(torch.tensor([[0.0, 0.0, math.sin(0.02), math.cos(0.02)]]) * torch.ones(5, 1))
+    outputs["pred_rotations"][0, 1, :5] = small @ centre
+    outputs["pred_quaternions"] = matrix_to_quaternion(outputs["pred_rotations"])
+    outputs["pred_logits"].zero_()
+    for ranking in ("kde", "mm"):
+        scores = hypothesis_log_scores(outputs, ranking)[0, 1]
+        assert set(scores.topk(5).indices.tolist()) == set(range(5)), ranking
+
+
+def test_unknown_ranking_is_refused():
+    with pytest.raises(ValueError, match="unknown ranking"):
+        hypothesis_log_scores(fake_outputs(), "vote")

@@ -1,0 +1,70 @@
+"""Square crops and their encoding, against values worked out by hand."""
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from model.preprocess import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    centre_square_box,
+    crop_and_resize,
+    crop_parameters,
+    square_box,
+)
+
+
+def test_square_box_and_crop_parameters_of_an_off_centre_box():
+    # 640 x 480 photo, box 200 x 400 at (100, 50): side 400 * 1.15 = 460 around the centre (200, 250).
+    square = square_box((100, 50, 300, 450))
+    assert square == pytest.approx((-30.0, 20.0, 430.0, 480.0))
+    # cc = 2 * centre / 480 - 1 = (-1/6, 1/24); parameters = (-cc_x, -cc_y, 2 * 460 / 480).
+    params = crop_parameters(square, 640, 480)
+    assert params.tolist() == pytest.approx([1 / 6, -1 / 24, 23 / 12], abs=1e-6)
+
+
+def test_centre_square_of_a_landscape_photo():
+    square = centre_square_box(640, 480)
+    assert square == (80.0, 0.0, 560.0, 480.0)
+    assert crop_parameters(square, 640, 480).tolist() == pytest.approx([-1 / 3, 0.0, 2.0], abs=1e-6)
+
+
+def test_training_jitter_shifts_by_a_fraction_of_the_side():
+    square = square_box((0, 0, 100, 100), scale=1.2, shift=(0.05, -0.05))
+    assert square == pytest.approx((0.0 - 10 + 6, -10 - 6, 110 + 6, 110 - 6))
+
+
+def test_empty_box_is_refused():
+    with pytest.raises(ValueError, match="empty"):
+        square_box((10, 10, 10, 50))
+
+
+def denormalise(tensor):
+    mean, std = torch.tensor(IMAGENET_MEAN).view(3, 1, 1), torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return tensor * std + mean
+
+
+def test_crop_past_the_border_is_padded_black():
+    white = Image.new("RGB", (100, 100), (255, 255, 255))
+    crop = denormalise(crop_and_resize(white, (-50, 0, 50, 100), 32))
+    assert crop.shape == (3, 32, 32)
+    assert torch.allclose(crop[:, :, :16], torch.zeros(3, 32, 16), atol=1e-6)
+    assert torch.allclose(crop[:, :, 16:], torch.ones(3, 32, 16), atol=1e-6)
+
+
+def test_crop_samples_the_right_place_of_the_photo():
+    # A horizontal ramp: the crop of columns 100-200 of a 400 px ramp spans those intensities.
+    ramp = np.tile(np.linspace(0, 255, 400, dtype=np.float32), (50, 1)).astype(np.uint8)
+    photo = Image.fromarray(np.stack([ramp] * 3, -1))
+    crop = denormalise(crop_and_resize(photo, (100, 0, 150, 50), 10))[0]
+    expected = (np.arange(10) * 5 + 2.5 + 100) / 399  # centres of the 10 output columns
+    assert np.allclose(crop.mean(0).numpy(), expected, atol=0.01)
+
+
+def test_large_photo_is_downsampled_with_antialiasing():
+    # A fine checkerboard averaged down must come out mid-grey, not aliased black-and-white.
+    board = ((np.indices((1200, 1200)).sum(0) % 2) * 255).astype(np.uint8)
+    crop = denormalise(crop_and_resize(Image.fromarray(board).convert("RGB"), (0, 0, 1200, 1200), 32))
+    assert abs(crop.mean().item() - 0.5) < 0.02
+    assert crop.std().item() < 0.02
