@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("model.demo", "run the model on real photos and print ranked pose hypotheses"),
     "info": ("model.info", "print a preset's or checkpoint's configuration and parameter counts"),
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
+    "serve": ("service.cli", "start the REST + gRPC pose service"),
 }
 
 

@@ -1,0 +1,203 @@
+"""The dynamic batcher: requests of 2-10 images gathered into one model call, counted in images.
+
+A short deadline loop (Triton's and LitServe's rule): the first waiting request opens a window of
+`max_queue_delay_s`; the batch is dispatched when the window closes or when the waiting images
+reach `max_batch_images`, whichever comes first. A request is never split. Requests whose deadline
+passed, or whose caller went away, are dropped before compute. The model call runs in one worker
+thread; its outputs are checked against its inputs, and an error reaches every request of its
+batch and nothing else.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+log = logging.getLogger("aden.batcher")
+
+Item = TypeVar("Item")
+Output = TypeVar("Output")
+
+
+class DeadlinePassed(Exception):
+    """The request's deadline passed while it waited: it was never computed."""
+
+
+class BatchFailed(Exception):
+    """The model call of the request's batch raised; the cause is chained."""
+
+
+@dataclass
+class BatchStats:
+    """What one model call was: what the request's timing and the metrics report."""
+
+    requests: int
+    images: int
+    inference_s: float
+
+
+@dataclass
+class _Waiting(Generic[Item, Output]):
+    item: Item
+    images: int
+    deadline: float | None  # time.monotonic() seconds
+    future: asyncio.Future[tuple[Output, BatchStats]]
+    enqueued: float = field(default_factory=time.monotonic)
+
+
+class DynamicBatcher(Generic[Item, Output]):
+    """`run_batch(items) -> outputs` (same length, same order) behind an async `submit(item)`.
+
+    Hooks (`on_batch`, `on_depth`) are for metrics: they are called guarded, so they cannot fail a
+    request.
+    """
+
+    def __init__(
+        self,
+        run_batch: Callable[[Sequence[Item]], Sequence[Output]],
+        max_batch_images: int,
+        max_queue_delay_s: float,
+        on_batch: Callable[[BatchStats], None] | None = None,
+        on_depth: Callable[[int], None] | None = None,
+    ) -> None:
+        if max_batch_images < 1:
+            raise ValueError(f"max_batch_images must be >= 1, got {max_batch_images}")
+        if max_queue_delay_s < 0:
+            raise ValueError(f"max_queue_delay_s must be >= 0, got {max_queue_delay_s}")
+        self._run_batch = run_batch
+        self.max_batch_images = max_batch_images
+        self.max_queue_delay_s = max_queue_delay_s
+        self._on_batch = on_batch
+        self._on_depth = on_depth
+        self._queue: collections.deque[_Waiting[Item, Output]] = collections.deque()
+        self._arrived = asyncio.Event()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aden-model")
+        self._worker: asyncio.Task[None] | None = None
+        self.busy = False  # a model call is running
+
+    @property
+    def depth(self) -> int:
+        return len(self._queue)
+
+    def start(self) -> None:
+        if self._worker is None:
+            self._worker = asyncio.get_running_loop().create_task(self._loop(), name="aden-batcher")
+
+    async def close(self) -> None:
+        """Stops the worker; whatever still waits is failed with BatchFailed (call after draining)."""
+        if self._worker is not None:
+            self._worker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._worker
+            self._worker = None
+        while self._queue:
+            waiting = self._queue.popleft()
+            if not waiting.future.done():
+                waiting.future.set_exception(BatchFailed("the server shut down before this request was computed"))
+        self._executor.shutdown(wait=True)
+
+    async def submit(self, item: Item, images: int, deadline: float | None = None) -> tuple[Output, BatchStats]:
+        """Waits for `item`'s output. Cancelling the caller drops the item if it is not computed yet."""
+        if images > self.max_batch_images:
+            raise ValueError(f"a request of {images} images exceeds max_batch_images={self.max_batch_images}")
+        if deadline is not None and time.monotonic() >= deadline:
+            raise DeadlinePassed("the deadline passed before the request was queued")
+        future: asyncio.Future[tuple[Output, BatchStats]] = asyncio.get_running_loop().create_future()
+        self._queue.append(_Waiting(item, images, deadline, future))
+        self._depth_changed()
+        self._arrived.set()
+        timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+        try:
+            # A timeout or a cancel of the caller cancels the future: the loop then skips the item.
+            return await asyncio.wait_for(future, timeout)
+        except asyncio.TimeoutError as error:
+            raise DeadlinePassed("the deadline passed while the request waited for a batch") from error
+
+    def _depth_changed(self) -> None:
+        if self._on_depth is not None:
+            try:
+                self._on_depth(len(self._queue))
+            except Exception:  # a metrics hook never fails a request
+                log.exception("queue depth hook failed")
+
+    def _prune(self) -> None:
+        """Drops cancelled requests and fails expired ones, from anywhere in the queue."""
+        now = time.monotonic()
+        kept: collections.deque[_Waiting[Item, Output]] = collections.deque()
+        for waiting in self._queue:
+            if waiting.future.done():
+                continue
+            if waiting.deadline is not None and now >= waiting.deadline:
+                waiting.future.set_exception(DeadlinePassed("the deadline passed while the request waited"))
+                continue
+            kept.append(waiting)
+        if len(kept) != len(self._queue):
+            self._queue = kept
+            self._depth_changed()
+
+    def _take_batch(self) -> list[_Waiting[Item, Output]]:
+        batch, images = [], 0
+        while self._queue and images + self._queue[0].images <= self.max_batch_images:
+            waiting = self._queue.popleft()
+            if waiting.future.done():  # cancelled since the last prune
+                continue
+            batch.append(waiting)
+            images += waiting.images
+        self._depth_changed()
+        return batch
+
+    async def _gather(self) -> None:
+        """Returns when the queue holds a batch to dispatch: full, or its window closed."""
+        while True:
+            self._prune()
+            if not self._queue:
+                self._arrived.clear()
+                await self._arrived.wait()
+                continue
+            waiting_images = sum(w.images for w in self._queue)
+            remaining = self._queue[0].enqueued + self.max_queue_delay_s - time.monotonic()
+            if waiting_images >= self.max_batch_images or remaining <= 0:
+                return
+            self._arrived.clear()
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._arrived.wait(), remaining)
+
+    async def _loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            await self._gather()
+            batch = self._take_batch()
+            if not batch:
+                continue
+            self.busy = True
+            started = time.monotonic()
+            try:
+                outputs = await loop.run_in_executor(self._executor, self._run_batch, [w.item for w in batch])
+                if len(outputs) != len(batch):
+                    raise RuntimeError(f"the model returned {len(outputs)} outputs for {len(batch)} requests")
+            except Exception as error:
+                log.exception("model call failed for a batch of %d requests", len(batch))
+                for waiting in batch:
+                    if not waiting.future.done():
+                        failure = BatchFailed(f"the model failed on this request's batch: {error}")
+                        failure.__cause__ = error
+                        waiting.future.set_exception(failure)
+                continue
+            finally:
+                self.busy = False
+            stats = BatchStats(len(batch), sum(w.images for w in batch), time.monotonic() - started)
+            if self._on_batch is not None:
+                try:
+                    self._on_batch(stats)
+                except Exception:
+                    log.exception("batch hook failed")
+            for waiting, output in zip(batch, outputs, strict=True):
+                if not waiting.future.done():
+                    waiting.future.set_result((output, stats))

@@ -1,0 +1,54 @@
+"""`aden serve`: flags mirror ServiceSettings; each flag overrides its ADEN_* environment variable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+
+_FLAGS: list[tuple[str, type, str]] = [
+    ("host", str, "address to bind (ADEN_HOST; default 0.0.0.0)"),
+    ("http_port", int, "REST port (ADEN_HTTP_PORT; default 8000; 0: any free port)"),
+    ("grpc_port", int, "gRPC port (ADEN_GRPC_PORT; default 50051)"),
+    ("checkpoint", Path, "safetensors checkpoint (ADEN_CHECKPOINT; default: the shipped model)"),
+    ("device", str, "auto, cpu, cuda, cuda:N (ADEN_DEVICE; default auto)"),
+    ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
+    ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
+    ("max_batch_images", int, "images per model call (ADEN_MAX_BATCH_IMAGES; default 32)"),
+    ("max_queue_delay_ms", float, "batching window after the first waiting request (default 5)"),
+    ("max_queue_requests", int, "requests in progress before 429 (ADEN_MAX_QUEUE_REQUESTS; default 64)"),
+    ("request_timeout_s", float, "deadline of a request that sets none (default 30)"),
+    ("max_image_bytes", int, "bytes of one image (default 10 MiB)"),
+    ("max_request_bytes", int, "bytes of one request (default 64 MiB)"),
+    ("max_image_pixels", int, "pixels of one decoded image (default 40 M)"),
+    ("grace_period_s", float, "time in-flight requests get on SIGTERM (default 30)"),
+    ("shutdown_delay_s", float, "on SIGTERM, report not-ready this long before closing (default 0)"),
+    ("log_level", str, "debug, info, warning, error"),
+]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    for name, kind, help_text in _FLAGS:
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None, help=help_text)
+    parser.add_argument(
+        "--no-warmup", dest="warmup", action="store_const", const=False, default=None, help="skip the warm-up batch"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.logs import configure_logging
+    from service.settings import ServiceSettings
+
+    overrides = {k: v for k, v in vars(args).items() if k != "command" and v is not None}
+    try:
+        settings = ServiceSettings(**overrides)
+    except ValidationError as error:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in error.errors())
+        print(f"aden serve: invalid settings: {problems}", file=sys.stderr)
+        return 2
+    configure_logging(settings.log_level)
+    from service.server import run as run_server
+
+    return run_server(settings)

@@ -1,0 +1,276 @@
+"""The one pose interface behind REST and gRPC: checks, admission, preprocessing, batching, timing.
+
+Transports build a `PoseQuery` from what they decoded and encode the `PoseAnswer` (or the
+`ServiceError`) they get back; neither sees the model, the queue or the thread pools.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
+from model.postprocess import ImagePoses
+from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
+from service.decoding import prepare_image
+from service.errors import ErrorKind, ServiceError, invalid, too_large
+from service.metrics import Metrics
+from service.settings import ServiceSettings
+
+log = logging.getLogger("aden.engine")
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What GET /v1/model reports and every answer names."""
+
+    name: str
+    version: str
+    preset: str
+    num_hypotheses: int
+    image_size: int
+    device: str
+    camera_convention: str
+    quaternion_order: str
+    min_images: int = MIN_IMAGES
+    max_images: int = MAX_IMAGES
+
+
+@dataclass
+class PoseQuery:
+    images: Sequence[bytes]
+    boxes: Sequence[Sequence[float] | None] | None = None
+    top_k: int | None = None
+    request_id: str = ""
+    timeout_s: float | None = None  # None: the server's default
+    received: float = field(default_factory=time.monotonic)
+
+
+@dataclass
+class Timing:
+    queue_s: float = 0.0
+    preprocess_s: float = 0.0
+    inference_s: float = 0.0
+    total_s: float = 0.0
+
+
+@dataclass
+class PoseAnswer:
+    request_id: str
+    images: list[ImagePoses]
+    timing: Timing
+    batch_requests: int
+    batch_images: int
+
+
+class State(enum.Enum):
+    STARTING = "starting"
+    READY = "ready"
+    DRAINING = "draining"
+
+
+@dataclass
+class _Prepared:
+    crops: torch.Tensor  # (N, 3, S, S)
+    params: torch.Tensor  # (N, 3)
+    top_k: int
+
+
+class PoseEngine:
+    def __init__(self, predictor: PosePredictor, settings: ServiceSettings, metrics: Metrics, info: ModelInfo) -> None:
+        self.predictor = predictor
+        self.settings = settings
+        self.metrics = metrics
+        self.info = info
+        self.state = State.STARTING
+        self._admitted = 0  # requests admitted and not yet answered
+        self._idle = asyncio.Event()
+        self._idle.set()
+        self._pool = ThreadPoolExecutor(settings.resolved_preprocess_workers(), thread_name_prefix="aden-preprocess")
+        self.batcher: DynamicBatcher[_Prepared, list[ImagePoses]] = DynamicBatcher(
+            self._run_batch,
+            settings.max_batch_images,
+            settings.max_queue_delay_ms / 1000,
+            on_batch=lambda s: metrics.observe_batch(s.requests, s.images, s.inference_s),
+            on_depth=metrics.set_queue_depth,
+        )
+
+    # Lifecycle.
+    @property
+    def ready(self) -> bool:
+        return self.state is State.READY
+
+    @property
+    def in_flight(self) -> int:
+        return self._admitted
+
+    async def start(self) -> None:
+        """Starts the batcher and warms the model up; ready afterwards."""
+        self.batcher.start()
+        if self.settings.warmup:
+            started = time.monotonic()
+            await asyncio.get_running_loop().run_in_executor(self._pool, self._warm_up)
+            log.info("warm-up done", extra={"fields": {"seconds": round(time.monotonic() - started, 3)}})
+        self.state = State.READY
+
+    def _warm_up(self) -> None:
+        size = self.info.image_size
+        crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
+        self.predictor.predict_prepared([(crops, params)], top_k=1)
+
+    def begin_drain(self) -> None:
+        self.state = State.DRAINING
+
+    async def wait_idle(self, timeout_s: float) -> bool:
+        """True when every admitted request was answered within `timeout_s`."""
+        try:
+            await asyncio.wait_for(self._idle.wait(), timeout_s)
+        except asyncio.TimeoutError:
+            return False
+        return True
+
+    async def close(self) -> None:
+        await self.batcher.close()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # The model call, in the batcher's worker thread.
+    def _run_batch(self, items: Sequence[_Prepared]) -> list[list[ImagePoses]]:
+        top_k = max(item.top_k for item in items)
+        results = self.predictor.predict_prepared([(item.crops, item.params) for item in items], top_k)
+        return [[_first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
+
+    # One request.
+    def check(self, query: PoseQuery) -> int:
+        """Validates what can be checked without decoding; returns the effective top_k."""
+        count = len(query.images)
+        if not MIN_IMAGES <= count <= MAX_IMAGES:
+            raise invalid(f"send {MIN_IMAGES}-{MAX_IMAGES} images of one object in view order, got {count}")
+        if query.boxes is not None and len(query.boxes) != count:
+            raise invalid(f"got {len(query.boxes)} boxes for {count} images: give one box (or null) per image")
+        top_k = self.settings.default_top_k if query.top_k is None else query.top_k
+        m = self.info.num_hypotheses
+        if not 1 <= top_k <= m:
+            raise invalid(f"top_k must be between 1 and M = {m} (the model's hypotheses per image), got {top_k}")
+        limit = self.settings.max_image_bytes
+        for index, data in enumerate(query.images):
+            if len(data) > limit:
+                raise too_large(f"image {index} has {len(data)} bytes, over the limit of {limit}: send a smaller file")
+            if not data:
+                raise invalid(f"image {index} is empty")
+        return min(top_k, m)
+
+    def check_available(self) -> None:
+        """UNAVAILABLE (503) while warming up or draining."""
+        if self.state is State.STARTING:
+            raise ServiceError(ErrorKind.UNAVAILABLE, "the model is warming up: retry in a few seconds")
+        if self.state is State.DRAINING:
+            raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down: retry on another replica")
+
+    def _admit(self) -> None:
+        self.check_available()
+        if self._admitted >= self.settings.max_queue_requests:
+            raise ServiceError(
+                ErrorKind.OVERLOADED,
+                f"the server is at capacity ({self._admitted} requests in progress): retry after "
+                f"{self.settings.retry_after_s} s",
+                retry_after_s=self.settings.retry_after_s,
+            )
+
+    async def estimate(self, query: PoseQuery) -> PoseAnswer:
+        """Poses for one request, or a ServiceError. Cancelling the caller drops work not yet computed."""
+        timeout_s = self.settings.request_timeout_s if query.timeout_s is None else query.timeout_s
+        deadline = query.received + timeout_s
+        self._admit()
+        top_k = self.check(query)
+        if time.monotonic() >= deadline:
+            raise _deadline_error(query, "before it was queued")
+        self._admitted += 1
+        self._idle.clear()
+        try:
+            return await self._estimate(query, top_k, deadline)
+        finally:
+            self._admitted -= 1
+            if self._admitted == 0:
+                self._idle.set()
+
+    async def _estimate(self, query: PoseQuery, top_k: int, deadline: float) -> PoseAnswer:
+        loop = asyncio.get_running_loop()
+        boxes = query.boxes or [None] * len(query.images)
+        size, max_pixels = self.info.image_size, self.settings.max_image_pixels
+        started = time.monotonic()
+        jobs = [
+            loop.run_in_executor(self._pool, prepare_image, data, box, size, max_pixels, index)
+            for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
+        ]
+        try:
+            prepared = await asyncio.wait_for(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
+        except asyncio.TimeoutError as error:
+            raise _deadline_error(query, "while its images were decoded") from error
+        preprocess_s = time.monotonic() - started
+        self.metrics.observe_preprocess(preprocess_s)
+        item = _Prepared(torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared]), top_k)
+        queued = time.monotonic()
+        try:
+            images, stats = await self.batcher.submit(item, len(query.images), deadline)
+        except DeadlinePassed as error:
+            self.metrics.observe_queue_wait(time.monotonic() - queued)
+            raise _deadline_error(query, "while it waited for a batch") from error
+        except BatchFailed as error:
+            raise ServiceError(ErrorKind.INTERNAL, f"{error}; the server keeps serving, retry the request") from error
+        waited = time.monotonic() - queued
+        queue_s = max(0.0, waited - stats.inference_s)
+        self.metrics.observe_queue_wait(queue_s)
+        timing = Timing(queue_s, preprocess_s, stats.inference_s, time.monotonic() - query.received)
+        return PoseAnswer(query.request_id, images, timing, stats.requests, stats.images)
+
+    def describe(self) -> dict[str, Any]:
+        """GET /v1/model: the model, its conventions and the limits a client must respect."""
+        s = self.settings
+        return {
+            "name": self.info.name,
+            "version": self.info.version,
+            "preset": self.info.preset,
+            "num_hypotheses": self.info.num_hypotheses,
+            "input_size": self.info.image_size,
+            "device": self.info.device,
+            "camera_convention": self.info.camera_convention,
+            "quaternion_order": self.info.quaternion_order,
+            "rotation_layout": "3x3 world-to-camera, row-major",
+            "limits": {
+                "min_images": self.info.min_images,
+                "max_images": self.info.max_images,
+                "formats": ["jpeg", "png", "webp"],
+                "max_image_bytes": s.max_image_bytes,
+                "max_request_bytes": s.max_request_bytes,
+                "max_image_pixels": s.max_image_pixels,
+                "default_top_k": s.default_top_k,
+                "max_top_k": self.info.num_hypotheses,
+                "default_timeout_s": s.request_timeout_s,
+            },
+            "batching": {
+                "max_batch_images": s.max_batch_images,
+                "max_queue_delay_ms": s.max_queue_delay_ms,
+                "max_queue_requests": s.max_queue_requests,
+            },
+        }
+
+
+def _first_k(image: ImagePoses, k: int) -> ImagePoses:
+    return ImagePoses(image.rotations[:k], image.quaternions[:k], image.translations[:k], image.probabilities[:k])
+
+
+def _deadline_error(query: PoseQuery, when: str) -> ServiceError:
+    waited = time.monotonic() - query.received
+    return ServiceError(
+        ErrorKind.DEADLINE_EXCEEDED,
+        f"the request's deadline passed {when} ({waited:.3f} s after arrival); it was not computed: "
+        "allow more time (X-Request-Timeout-Ms over REST, the call's deadline over gRPC) or retry later",
+    )

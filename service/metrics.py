@@ -1,0 +1,105 @@
+"""Prometheus metrics of the service, in one registry per server (so tests can run several).
+
+Latencies and sizes are histograms in base units (seconds, images), so replicas aggregate into
+fleet percentiles. Every observation goes through `guarded`: a metrics bug never fails a request.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.exposition import CONTENT_TYPE_LATEST, generate_latest
+
+log = logging.getLogger("aden.metrics")
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+# Seconds: from a sub-millisecond tiny model up to a slow CPU batch under load.
+LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
+FAMILIES = (
+    "aden_requests_total",
+    "aden_request_duration_seconds",
+    "aden_queue_wait_seconds",
+    "aden_preprocess_duration_seconds",
+    "aden_inference_duration_seconds",
+    "aden_batch_images",
+    "aden_batch_requests",
+    "aden_queue_depth",
+    "aden_images_total",
+)
+
+
+def guarded(method: F) -> F:
+    @functools.wraps(method)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(*args, **kwargs)
+        except Exception:
+            log.exception("metrics hook %s failed", method.__name__)
+            return None
+
+    return wrapper  # type: ignore[return-value]
+
+
+class Metrics:
+    def __init__(self, max_batch_images: int = 32) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.requests = Counter(
+            "aden_requests", "Requests answered, by transport and status code", ["transport", "code"], registry=r
+        )
+        self.request_duration = Histogram(
+            "aden_request_duration_seconds", "Arrival to answer", ["transport"], buckets=LATENCY_BUCKETS, registry=r
+        )
+        self.queue_wait = Histogram(
+            "aden_queue_wait_seconds", "Waiting for a batch", buckets=LATENCY_BUCKETS, registry=r
+        )
+        self.preprocess = Histogram(
+            "aden_preprocess_duration_seconds", "Decode, crop, resize of a request", buckets=LATENCY_BUCKETS, registry=r
+        )
+        self.inference = Histogram(
+            "aden_inference_duration_seconds", "One model call (per batch)", buckets=LATENCY_BUCKETS, registry=r
+        )
+        size_buckets = sorted({1, 2, 4, 8, 10, 16, 20, 32, 48, 64, 96, 128, max_batch_images})
+        self.batch_images = Histogram("aden_batch_images", "Images per model call", buckets=size_buckets, registry=r)
+        self.batch_requests = Histogram(
+            "aden_batch_requests", "Requests per model call", buckets=size_buckets, registry=r
+        )
+        self.queue_depth = Gauge("aden_queue_depth", "Requests waiting for a batch", registry=r)
+        self.images = Counter("aden_images", "Images computed by the model", registry=r)
+
+    @guarded
+    def observe_request(self, transport: str, code: str, seconds: float) -> None:
+        self.requests.labels(transport=transport, code=code).inc()
+        self.request_duration.labels(transport=transport).observe(seconds)
+
+    @guarded
+    def observe_stages(self, queue_s: float, preprocess_s: float) -> None:
+        self.queue_wait.observe(queue_s)
+        self.preprocess.observe(preprocess_s)
+
+    @guarded
+    def observe_preprocess(self, seconds: float) -> None:
+        self.preprocess.observe(seconds)
+
+    @guarded
+    def observe_queue_wait(self, seconds: float) -> None:
+        self.queue_wait.observe(seconds)
+
+    @guarded
+    def observe_batch(self, requests: int, images: int, seconds: float) -> None:
+        self.inference.observe(seconds)
+        self.batch_images.observe(images)
+        self.batch_requests.observe(requests)
+        self.images.inc(images)
+
+    @guarded
+    def set_queue_depth(self, depth: int) -> None:
+        self.queue_depth.set(depth)
+
+    def exposition(self) -> tuple[bytes, str]:
+        return generate_latest(self.registry), CONTENT_TYPE_LATEST

@@ -1,0 +1,1 @@
+"""The REST transport: a FastAPI app of one router per resource."""

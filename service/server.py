@@ -1,0 +1,207 @@
+"""`aden serve`: one process, one asyncio loop, uvicorn (REST) and grpc.aio side by side, one model worker.
+
+Start: load the checkpoint (refuse to start, non-zero exit, when it is missing or corrupt), bind both
+ports (refuse when taken), warm the model up, then report ready. SIGTERM / SIGINT: not ready (503,
+NOT_SERVING), optionally wait `shutdown_delay_s` so load balancers notice, stop accepting, let
+in-flight requests finish within `grace_period_s`, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import signal
+import socket
+import threading
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+import uvicorn
+from PIL import Image
+
+from model.checkpoint import read_metadata
+from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
+from model.inference import PosePredictor
+from service.engine import ModelInfo, PoseEngine
+from service.grpc_service import Health, build_grpc_server
+from service.metrics import Metrics
+from service.rest.app import create_app
+from service.settings import ServiceSettings
+
+log = logging.getLogger("aden.server")
+
+
+class StartupError(Exception):
+    """The server cannot start; the message says why and what to change."""
+
+
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]
+
+
+def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
+    """The predictor and what it reports about itself; StartupError for a missing or corrupt checkpoint."""
+    path = Path(settings.checkpoint)
+    device = settings.resolved_device()
+    try:
+        metadata = read_metadata(path)
+        predictor = PosePredictor.from_checkpoint(path, device)
+    except FileNotFoundError as error:
+        raise StartupError(
+            f"{error}: pass --checkpoint PATH (or ADEN_CHECKPOINT) naming a checkpoint written by save_checkpoint"
+        ) from error
+    except Exception as error:  # corrupt header, wrong format, weights that do not fit the stored config
+        raise StartupError(f"checkpoint {path} cannot be loaded: {error}") from error
+    config = predictor.config
+    info = ModelInfo(
+        name=metadata.get("name", "aden"),
+        version=metadata.get("version") or f"sha256:{_file_digest(path)}",
+        preset=config.name,
+        num_hypotheses=config.num_hypotheses,
+        image_size=config.image_size,
+        device=str(predictor.device),
+        camera_convention=CAMERA_CONVENTION,
+        quaternion_order=QUATERNION_ORDER,
+    )
+    return predictor, info
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as error:
+        sock.close()
+        message = f"cannot bind the REST port {host}:{port} ({error.strerror}): choose another --http-port"
+        raise StartupError(message) from error
+    sock.listen(2048)
+    sock.setblocking(False)
+    return sock
+
+
+class _Uvicorn(uvicorn.Server):
+    """uvicorn without its own signal handling: the pose server drains both transports itself."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+class PoseServer:
+    """Both transports and the engine, in the running loop. `start()`, then `wait()`; `stop()` drains."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        self.settings = settings
+        self.http_port = 0
+        self.grpc_port = 0
+        self._stop_requested = asyncio.Event()
+        self._stopped = asyncio.Event()
+
+    async def start(self) -> None:
+        s = self.settings
+        torch.set_num_threads(s.resolved_threads())
+        predictor, info = await asyncio.to_thread(load_model, s)
+        self.metrics = Metrics(s.max_batch_images)
+        self.engine = PoseEngine(predictor, s, self.metrics, info)
+        self.health = Health()
+        await self.health.set_serving(False)
+        self.grpc = build_grpc_server(self.engine, s, self.health)
+        taken = f"cannot bind the gRPC port {s.host}:{s.grpc_port} (in use?): choose another --grpc-port"
+        try:
+            self.grpc_port = self.grpc.add_insecure_port(f"{s.host}:{s.grpc_port}")
+        except RuntimeError as error:
+            raise StartupError(taken) from error
+        if not self.grpc_port:
+            raise StartupError(taken)
+        sock = _bind(s.host, s.http_port)
+        self.http_port = sock.getsockname()[1]
+        config = uvicorn.Config(
+            create_app(self.engine),
+            log_config=None,
+            access_log=False,
+            lifespan="off",
+            timeout_graceful_shutdown=max(1, int(s.grace_period_s + 0.999)),
+            log_level=s.log_level,
+        )
+        self.uvicorn = _Uvicorn(config)
+        await self.grpc.start()
+        self._http_task = asyncio.create_task(self.uvicorn.serve(sockets=[sock]), name="aden-uvicorn")
+        while not self.uvicorn.started:
+            if self._http_task.done():
+                self._http_task.result()
+                raise StartupError("the REST server stopped during startup")
+            await asyncio.sleep(0.01)
+        log.info(
+            "listening",
+            extra={"fields": {"http_port": self.http_port, "grpc_port": self.grpc_port, "model": info.__dict__}},
+        )
+        await self.engine.start()  # warm-up; ready afterwards
+        await self.health.set_serving(True)
+        log.info("ready", extra={"fields": {"http_port": self.http_port, "grpc_port": self.grpc_port}})
+
+    def request_stop(self) -> None:
+        self._stop_requested.set()
+
+    async def wait(self) -> None:
+        """Returns once a stop was requested and the drain finished."""
+        await self._stop_requested.wait()
+        await self.stop()
+
+    async def stop(self) -> None:
+        if self._stopped.is_set():
+            return
+        self._stopped.set()
+        s = self.settings
+        log.info("draining", extra={"fields": {"in_flight": self.engine.in_flight, "grace_s": s.grace_period_s}})
+        self.engine.begin_drain()
+        await self.health.set_serving(False)
+        if s.shutdown_delay_s:
+            await asyncio.sleep(s.shutdown_delay_s)
+        self.uvicorn.should_exit = True  # closes the listener; open requests finish
+        grpc_stopped = asyncio.create_task(self.grpc.stop(s.grace_period_s))
+        finished = await self.engine.wait_idle(s.grace_period_s)
+        if not finished:
+            log.warning("grace period over", extra={"fields": {"abandoned": self.engine.in_flight}})
+            self.uvicorn.force_exit = True
+        await grpc_stopped
+        with contextlib.suppress(Exception):
+            await self._http_task
+        await self.engine.close()
+        log.info("stopped")
+
+
+async def serve(settings: ServiceSettings) -> int:
+    server = PoseServer(settings)
+    try:
+        await server.start()
+    except StartupError:
+        with contextlib.suppress(Exception):
+            await server.stop() if hasattr(server, "uvicorn") else None
+        raise
+    loop = asyncio.get_running_loop()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, server.request_stop)
+    await server.wait()
+    return 0
+
+
+def run(settings: ServiceSettings) -> int:
+    # Our own pixel limit (settings.max_image_pixels) refuses large images; Pillow's warning is noise.
+    warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+    try:
+        return asyncio.run(serve(settings))
+    except StartupError as error:
+        log.error("cannot start", extra={"fields": {"reason": str(error)}})
+        print(f"aden serve: error: {error}", flush=True, file=__import__("sys").stderr)
+        return 2
