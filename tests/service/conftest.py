@@ -1,0 +1,178 @@
+"""Real servers on loopback (in a background thread, port 0), a tiny checkpoint, real photos."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+from prometheus_client.parser import text_string_to_metric_families
+from skimage import data as skdata
+
+from model.aden import ADen
+from model.checkpoint import save_checkpoint
+from model.config import tiny
+from service.grpc_stubs import pose_service_pb2 as pb
+from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
+from service.server import PoseServer
+from service.settings import ServiceSettings
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory) -> Path:
+    import torch
+
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path_factory.mktemp("weights") / "tiny.safetensors", ADen(tiny().model))
+
+
+def encode(array: np.ndarray, fmt: str, **options) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(array).save(buffer, format=fmt, **options)
+    return buffer.getvalue()
+
+
+@pytest.fixture(scope="session")
+def photos() -> dict[str, bytes]:
+    """Real photos in the three accepted formats."""
+    left, right, _ = skdata.stereo_motorcycle()
+    return {
+        "chelsea.jpg": encode(skdata.chelsea(), "JPEG", quality=90),
+        "coffee.jpg": encode(skdata.coffee(), "JPEG", quality=90),
+        "astronaut.jpg": encode(skdata.astronaut(), "JPEG", quality=90),
+        "left.png": encode(left, "PNG"),
+        "right.webp": encode(right, "WEBP", quality=80),
+    }
+
+
+class ServerThread:
+    """A PoseServer in its own event loop on a background thread, as `aden serve` runs it."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        self.settings = settings
+        self.loop = asyncio.new_event_loop()
+        self.server = PoseServer(settings)
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+
+    def start(self) -> ServerThread:
+        self._thread.start()
+        asyncio.run_coroutine_threadsafe(self.server.start(), self.loop).result(timeout=60)
+        return self
+
+    def stop(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.server.stop(), self.loop).result(timeout=60)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(timeout=10)
+        self.loop.close()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.server.http_port}"
+
+    @property
+    def grpc_target(self) -> str:
+        return f"127.0.0.1:{self.server.grpc_port}"
+
+    @property
+    def engine(self):
+        return self.server.engine
+
+    def metrics(self) -> dict[str, dict[tuple, float]]:
+        """family name -> {(sample name, sorted labels): value}, parsed by prometheus_client's parser."""
+        text = httpx.get(self.url + "/metrics", timeout=10).text
+        families = {}
+        for family in text_string_to_metric_families(text):
+            families[family.name] = {
+                (s.name, tuple(sorted(s.labels.items()))): s.value for s in family.samples
+            }
+        return families
+
+    def sample(self, family: str, name: str, **labels: str) -> float:
+        return self.metrics().get(family, {}).get((name, tuple(sorted(labels.items()))), 0.0)
+
+
+def settings_for(checkpoint: Path, **overrides) -> ServiceSettings:
+    base = {
+        "host": "127.0.0.1",
+        "http_port": 0,
+        "grpc_port": 0,
+        "checkpoint": checkpoint,
+        "device": "cpu",
+        "threads": 1,
+        "preprocess_workers": 2,
+        "grace_period_s": 5.0,
+    }
+    return ServiceSettings(**{**base, **overrides})
+
+
+@pytest.fixture(scope="module")
+def server(tiny_checkpoint) -> Iterator[ServerThread]:
+    """The default server: a short batching window, the production limits but smaller byte limits."""
+    running = ServerThread(
+        settings_for(
+            tiny_checkpoint,
+            max_queue_delay_ms=40,
+            max_image_bytes=1_000_000,
+            max_request_bytes=3_000_000,
+            max_image_pixels=4_000_000,
+        )
+    ).start()
+    yield running
+    running.stop()
+
+
+def post_poses(url: str, images: list[tuple[str, bytes]], timeout: float = 30, headers=None, **fields) -> httpx.Response:
+    files = [("images", (name, data, "application/octet-stream")) for name, data in images]
+    data = {k: str(v) for k, v in fields.items()}
+    return httpx.post(url + "/v1/poses", files=files, data=data, headers=headers, timeout=timeout)
+
+
+def grpc_request(images: list[bytes], boxes=None, top_k: int = 0) -> pb.EstimatePosesRequest:
+    boxes = boxes or [None] * len(images)
+    items = [
+        pb.InputImage(data=d) if b is None else pb.InputImage(data=d, box=pb.Box(x0=b[0], y0=b[1], x1=b[2], y1=b[3]))
+        for d, b in zip(images, boxes, strict=True)
+    ]
+    return pb.EstimatePosesRequest(images=items, top_k=top_k)
+
+
+def grpc_stub(target: str) -> tuple[grpc.Channel, pb_grpc.PoseServiceStub]:
+    channel = grpc.insecure_channel(target, options=[("grpc.max_send_message_length", 64 * 1024 * 1024)])
+    return channel, pb_grpc.PoseServiceStub(channel)
+
+
+def rest_poses(answer: dict) -> list[np.ndarray]:
+    """Per image: (K, 17) = rotation (9, row-major), quaternion (4), translation (3), probability."""
+    out = []
+    for image in answer["images"]:
+        rows = [
+            [*np.ravel(h["rotation"]), *h["quaternion_xyzw"], *h["translation"], h["probability"]]
+            for h in image["hypotheses"]
+        ]
+        out.append(np.array(rows, dtype=np.float64))
+    return out
+
+
+def grpc_poses(answer: pb.EstimatePosesResponse) -> list[np.ndarray]:
+    out = []
+    for image in answer.images:
+        rows = [[*h.rotation, *h.quaternion_xyzw, *h.translation, h.probability] for h in image.hypotheses]
+        out.append(np.array(rows, dtype=np.float64))
+    return out
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.05) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return predicate()

@@ -1,0 +1,173 @@
+"""REST and gRPC against one real server: same poses, batching across requests and transports, ids, health."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+import grpc
+import httpx
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+
+from model.geometry import CAMERA_CONVENTION
+from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
+from service.metrics import FAMILIES
+from tests.service.conftest import grpc_poses, grpc_request, grpc_stub, post_poses, rest_poses
+
+
+def test_rest_answer_has_the_contracts_fields(server, photos):
+    images = [("a.jpg", photos["chelsea.jpg"]), ("b.png", photos["left.png"]), ("c.webp", photos["right.webp"])]
+    response = post_poses(server.url, images, top_k=3, boxes="[null, [100, 50, 500, 400], null]")
+    assert response.status_code == 200, response.text
+    answer = response.json()
+    assert answer["request_id"] == response.headers["x-request-id"]
+    assert answer["model"]["preset"] == "tiny"
+    assert answer["model"]["version"].startswith("sha256:")
+    assert answer["camera_convention"] == CAMERA_CONVENTION
+    assert set(answer["timing"]) == {"queue_seconds", "preprocess_seconds", "inference_seconds", "total_seconds"}
+    assert answer["timing"]["total_seconds"] >= answer["timing"]["inference_seconds"] > 0
+    assert [image["index"] for image in answer["images"]] == [0, 1, 2]
+    reference = answer["images"][0]["hypotheses"]
+    assert reference == [
+        {
+            "rotation": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0],
+            "translation": [0.0, 0.0, 1.0],
+            "probability": 1.0,
+        }
+    ]
+    for image in answer["images"][1:]:
+        probabilities = [h["probability"] for h in image["hypotheses"]]
+        assert len(probabilities) == 3
+        assert probabilities == sorted(probabilities, reverse=True)
+        assert all(0 <= p <= 1 for p in probabilities)
+        rotation = np.array(image["hypotheses"][0]["rotation"])
+        assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4)
+
+
+def test_rest_and_grpc_give_the_same_poses(server, photos):
+    names = ["chelsea.jpg", "coffee.jpg", "astronaut.jpg", "right.webp"]
+    boxes = [None, [50, 40, 550, 380], None, [100, 100, 600, 450]]
+    rest = post_poses(server.url, [(n, photos[n]) for n in names], top_k=4, boxes=str(boxes).replace("None", "null"))
+    assert rest.status_code == 200, rest.text
+    channel, stub = grpc_stub(server.grpc_target)
+    with channel:
+        answer, call = stub.EstimatePoses.with_call(
+            grpc_request([photos[n] for n in names], boxes, top_k=4), metadata=[("x-request-id", "parity-1")], timeout=30
+        )
+    assert answer.request_id == "parity-1"
+    assert ("x-request-id", "parity-1") in tuple((m.key, m.value) for m in call.trailing_metadata())
+    assert answer.model.preset == "tiny"
+    assert answer.model.camera_convention == CAMERA_CONVENTION
+    for from_rest, from_grpc in zip(rest_poses(rest.json()), grpc_poses(answer), strict=True):
+        assert from_rest.shape == from_grpc.shape
+        assert np.allclose(from_rest, from_grpc, atol=1e-5)
+
+
+async def _burst(server, photos, count: int):
+    """`count` concurrent requests, alternating REST and gRPC, each with its own images and top_k."""
+    names = list(photos)
+    sets = [[names[i % 5], names[(i + 1) % 5], names[(i + 3) % 5]][: 2 + i % 2] for i in range(count)]
+    async with httpx.AsyncClient(base_url=server.url, timeout=60) as client, grpc.aio.insecure_channel(
+        server.grpc_target
+    ) as channel:
+        stub = pb_grpc.PoseServiceStub(channel)
+
+        async def one(i: int):
+            images = [photos[n] for n in sets[i]]
+            if i % 2:
+                answer = await stub.EstimatePoses(grpc_request(images, top_k=1 + i % 4), timeout=60)
+                return grpc_poses(answer)
+            files = [("images", (n, photos[n])) for n in sets[i]]
+            response = await client.post("/v1/poses", files=files, data={"top_k": str(1 + i % 4)})
+            assert response.status_code == 200, response.text
+            return rest_poses(response.json())
+
+        together = await asyncio.gather(*(one(i) for i in range(count)))
+        alone = [await one(i) for i in range(count)]
+    return together, alone
+
+
+def test_concurrent_requests_are_batched_and_each_equals_its_answer_alone(server, photos):
+    before = server.metrics()
+    together, alone = asyncio.run(_burst(server, photos, 16))
+    for batched, single in zip(together, alone, strict=True):
+        for a, b in zip(batched, single, strict=True):
+            assert a.shape == b.shape
+            assert np.allclose(a, b, atol=1e-5)
+    after = server.metrics()
+    batches = after["aden_batch_requests"][("aden_batch_requests_count", ())] - before["aden_batch_requests"].get(
+        ("aden_batch_requests_count", ()), 0
+    )
+    requests = after["aden_batch_requests"][("aden_batch_requests_sum", ())] - before["aden_batch_requests"].get(
+        ("aden_batch_requests_sum", ()), 0
+    )
+    assert requests == 32
+    # The 16 sent alone took 16 batches; the 16 sent together took fewer than 16.
+    assert batches < 32, f"{requests} requests took {batches} batches: nothing was batched"
+
+
+def test_metrics_parse_and_hold_every_family(server, photos):
+    assert post_poses(server.url, [("a", photos["chelsea.jpg"]), ("b", photos["coffee.jpg"])]).status_code == 200
+    families = server.metrics()
+    for name in FAMILIES:
+        parsed = name.removesuffix("_total")  # the parser names counters without their suffix
+        assert parsed in families, f"{name} missing from /metrics"
+    assert families["aden_requests"][("aden_requests_total", (("code", "200"), ("transport", "rest")))] >= 1
+    assert ("aden_request_duration_seconds_bucket", (("le", "+Inf"), ("transport", "rest"))) in families[
+        "aden_request_duration_seconds"
+    ]
+    assert families["aden_images"][("aden_images_total", ())] >= 2
+
+
+def test_each_request_logs_one_json_line_with_its_id_and_timing(server, photos, caplog):
+    caplog.set_level(logging.INFO, logger="aden.access")
+    headers = {"X-Request-ID": "log-check-42"}
+    response = post_poses(server.url, [("a", photos["chelsea.jpg"]), ("b", photos["coffee.jpg"])], headers=headers)
+    assert response.headers["x-request-id"] == "log-check-42"
+    post_poses(server.url, [("a", photos["chelsea.jpg"])], headers={"X-Request-ID": "log-check-43"})
+    lines = {r.fields["request_id"]: r.fields for r in caplog.records if r.name == "aden.access"}
+    ok, bad = lines["log-check-42"], lines["log-check-43"]
+    assert ok["code"] == "200"
+    assert ok["transport"] == "rest"
+    assert {"queue_s", "preprocess_s", "inference_s", "total_s", "batch_requests"} <= set(ok)
+    assert bad["code"] == "422"
+    assert "2-10 images" in bad["error"]
+    from service.logs import JsonFormatter
+
+    record = next(r for r in caplog.records if getattr(r, "fields", {}).get("request_id") == "log-check-42")
+    import json
+
+    assert json.loads(JsonFormatter().format(record))["request_id"] == "log-check-42"
+
+
+def test_operations_endpoints(server):
+    assert httpx.get(server.url + "/healthz").json() == {"status": "alive"}
+    assert httpx.get(server.url + "/readyz").status_code == 200
+    model = httpx.get(server.url + "/v1/model").json()
+    assert model["preset"] == "tiny"
+    assert model["num_hypotheses"] == 64
+    assert model["input_size"] == 32
+    assert model["limits"]["min_images"] == 2
+    assert model["limits"]["max_images"] == 10
+    assert model["camera_convention"] == CAMERA_CONVENTION
+    assert model["quaternion_order"] == "xyzw"
+    docs = httpx.get(server.url + "/docs")
+    assert docs.status_code == 200
+    assert "swagger" in docs.text.lower()
+    schema = httpx.get(server.url + "/openapi.json").json()
+    assert "multipart/form-data" in schema["paths"]["/v1/poses"]["post"]["requestBody"]["content"]
+
+
+def test_grpc_health_and_reflection(server):
+    with grpc.insecure_channel(server.grpc_target) as channel:
+        health = health_pb2_grpc.HealthStub(channel)
+        for service in ("", "pose.v1.PoseService"):
+            status = health.Check(health_pb2.HealthCheckRequest(service=service), timeout=10).status
+            assert status == health_pb2.HealthCheckResponse.SERVING
+        stub = reflection_pb2_grpc.ServerReflectionStub(channel)
+        replies = stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]))
+        names = {s.name for reply in replies for s in reply.list_services_response.service}
+    assert {"pose.v1.PoseService", "grpc.health.v1.Health"} <= names
