@@ -134,6 +134,7 @@ class PoseServer:
             log_level=s.log_level,
         )
         self.uvicorn = _Uvicorn(config)
+        logging.getLogger("uvicorn.access").disabled = True  # one line per request is ours, with its timing
         await self.grpc.start()
         self._http_task = asyncio.create_task(self.uvicorn.serve(sockets=[sock]), name="aden-uvicorn")
         while not self.uvicorn.started:

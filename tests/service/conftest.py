@@ -90,9 +90,7 @@ class ServerThread:
         text = httpx.get(self.url + "/metrics", timeout=10).text
         families = {}
         for family in text_string_to_metric_families(text):
-            families[family.name] = {
-                (s.name, tuple(sorted(s.labels.items()))): s.value for s in family.samples
-            }
+            families[family.name] = {(s.name, tuple(sorted(s.labels.items()))): s.value for s in family.samples}
         return families
 
     def sample(self, family: str, name: str, **labels: str) -> float:
@@ -129,9 +127,13 @@ def server(tiny_checkpoint) -> Iterator[ServerThread]:
     running.stop()
 
 
-def post_poses(url: str, images: list[tuple[str, bytes]], timeout: float = 30, headers=None, **fields) -> httpx.Response:
+def post_poses(
+    url: str, images: list[tuple[str, bytes]], timeout: float = 30, headers=None, **fields
+) -> httpx.Response:
     files = [("images", (name, data, "application/octet-stream")) for name, data in images]
     data = {k: str(v) for k, v in fields.items()}
+    if not files:  # still multipart/form-data, with the fields as its only parts
+        files, data = [(k, (None, v)) for k, v in data.items()], {}
     return httpx.post(url + "/v1/poses", files=files, data=data, headers=headers, timeout=timeout)
 
 

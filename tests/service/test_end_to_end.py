@@ -55,7 +55,9 @@ def test_rest_and_grpc_give_the_same_poses(server, photos):
     channel, stub = grpc_stub(server.grpc_target)
     with channel:
         answer, call = stub.EstimatePoses.with_call(
-            grpc_request([photos[n] for n in names], boxes, top_k=4), metadata=[("x-request-id", "parity-1")], timeout=30
+            grpc_request([photos[n] for n in names], boxes, top_k=4),
+            metadata=[("x-request-id", "parity-1")],
+            timeout=30,
         )
     assert answer.request_id == "parity-1"
     assert ("x-request-id", "parity-1") in tuple((m.key, m.value) for m in call.trailing_metadata())
@@ -70,9 +72,10 @@ async def _burst(server, photos, count: int):
     """`count` concurrent requests, alternating REST and gRPC, each with its own images and top_k."""
     names = list(photos)
     sets = [[names[i % 5], names[(i + 1) % 5], names[(i + 3) % 5]][: 2 + i % 2] for i in range(count)]
-    async with httpx.AsyncClient(base_url=server.url, timeout=60) as client, grpc.aio.insecure_channel(
-        server.grpc_target
-    ) as channel:
+    async with (
+        httpx.AsyncClient(base_url=server.url, timeout=60) as client,
+        grpc.aio.insecure_channel(server.grpc_target) as channel,
+    ):
         stub = pb_grpc.PoseServiceStub(channel)
 
         async def one(i: int):
