@@ -1,0 +1,131 @@
+"""Backpressure, deadlines, cancellation and model errors, against a server with a long batching window."""
+
+from __future__ import annotations
+
+import asyncio
+
+import grpc
+import httpx
+import pytest
+
+from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
+from tests.service.conftest import ServerThread, grpc_request, post_poses, settings_for, wait_for
+
+WINDOW_MS = 300
+
+
+@pytest.fixture(scope="module")
+def slow(tiny_checkpoint):
+    """A 300 ms batching window (requests wait in the queue) and room for only 3 requests in progress."""
+    running = ServerThread(
+        settings_for(tiny_checkpoint, max_queue_delay_ms=WINDOW_MS, max_queue_requests=3, retry_after_s=2)
+    ).start()
+    yield running
+    running.stop()
+
+
+def pair(photos):
+    return [("a.jpg", photos["chelsea.jpg"]), ("b.jpg", photos["coffee.jpg"])]
+
+
+async def _flood(server, photos, count: int):
+    async with (
+        httpx.AsyncClient(base_url=server.url, timeout=60) as client,
+        grpc.aio.insecure_channel(server.grpc_target) as channel,
+    ):
+        stub = pb_grpc.PoseServiceStub(channel)
+
+        async def rest():
+            response = await client.post("/v1/poses", files=[("images", (n, d)) for n, d in pair(photos)])
+            return "rest", response.status_code, response.headers.get("retry-after")
+
+        async def over_grpc():
+            try:
+                await stub.EstimatePoses(grpc_request([d for _, d in pair(photos)]), timeout=60)
+            except grpc.aio.AioRpcError as error:
+                return "grpc", error.code().name, error.details()
+            return "grpc", "OK", None
+
+        return await asyncio.gather(*(rest() if i % 2 else over_grpc() for i in range(count)))
+
+
+def test_overload_answers_429_and_resource_exhausted_and_every_request_once(slow, photos):
+    before = slow.metrics().get("aden_requests", {})
+    results = asyncio.run(_flood(slow, photos, 12))
+    assert len(results) == 12
+    rest = [r for r in results if r[0] == "rest"]
+    over_grpc = [r for r in results if r[0] == "grpc"]
+    statuses = {code for _, code, _ in results}
+    assert statuses <= {200, 429, "OK", "RESOURCE_EXHAUSTED"}, results
+    assert any(code == 429 for _, code, _ in rest) or any(code == "RESOURCE_EXHAUSTED" for _, code, _ in over_grpc)
+    assert any(code in (200, "OK") for _, code, _ in results)
+    assert all(retry == "2" for _, code, retry in rest if code == 429)
+    assert all("retry after 2 s" in details for _, code, details in over_grpc if code == "RESOURCE_EXHAUSTED")
+    # Exactly one answer each: the server counted 12 more requests, over both transports.
+    after = slow.metrics()["aden_requests"]
+    counted = sum(after.values()) - sum(before.values())
+    assert counted == 12
+
+
+def test_expired_deadline_is_answered_and_never_computed(slow, photos):
+    images_before = slow.sample("aden_images", "aden_images_total")
+    # Already expired on arrival.
+    response = post_poses(slow.url, pair(photos), headers={"X-Request-Timeout-Ms": "0"})
+    assert response.status_code == 504
+    assert response.json()["error"]["code"] == "deadline_exceeded"
+    assert "not computed" in response.json()["error"]["message"]
+    # Expires in the queue, before the 300 ms batching window closes.
+    response = post_poses(slow.url, pair(photos), headers={"X-Request-Timeout-Ms": "60"})
+    assert response.status_code == 504
+    assert "waited for a batch" in response.json()["error"]["message"]
+    with grpc.insecure_channel(slow.grpc_target) as channel, pytest.raises(grpc.RpcError) as raised:
+        pb_grpc.PoseServiceStub(channel).EstimatePoses(grpc_request([d for _, d in pair(photos)]), timeout=0.06)
+    assert raised.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    assert wait_for(
+        lambda: slow.sample("aden_requests", "aden_requests_total", transport="grpc", code="DEADLINE_EXCEEDED") >= 1
+    )
+    assert wait_for(lambda: slow.engine.batcher.depth == 0 and not slow.engine.batcher.busy)
+    assert slow.sample("aden_images", "aden_images_total") == images_before, "the model ran an expired request"
+    # And the server computes the next request.
+    assert post_poses(slow.url, pair(photos)).status_code == 200
+
+
+def test_client_that_disconnects_has_its_work_dropped(slow, photos):
+    images_before = slow.sample("aden_images", "aden_images_total")
+    with pytest.raises(httpx.ReadTimeout):
+        post_poses(slow.url, pair(photos), timeout=0.1)  # gives up before the window closes
+    with grpc.insecure_channel(slow.grpc_target) as channel:
+        future = pb_grpc.PoseServiceStub(channel).EstimatePoses.future(grpc_request([d for _, d in pair(photos)]))
+        assert wait_for(lambda: slow.engine.in_flight >= 1, timeout=5, interval=0.01)
+        future.cancel()
+    assert wait_for(
+        lambda: (
+            slow.sample("aden_requests", "aden_requests_total", transport="rest", code="499") >= 1
+            and slow.sample("aden_requests", "aden_requests_total", transport="grpc", code="CANCELLED") >= 1
+        )
+    )
+    assert wait_for(lambda: slow.engine.in_flight == 0 and not slow.engine.batcher.busy)
+    assert slow.sample("aden_images", "aden_images_total") == images_before, "the model ran a cancelled request"
+
+
+def test_a_model_error_fails_only_its_batch(slow, photos):
+    predictor = slow.engine.predictor
+    real = predictor.predict_prepared
+    calls = []
+
+    def fail_once(sets, top_k=5):
+        calls.append(len(sets))
+        if len(calls) == 1:
+            raise RuntimeError("simulated CUDA out of memory")
+        return real(sets, top_k)
+
+    predictor.predict_prepared = fail_once
+    try:
+        failed = post_poses(slow.url, pair(photos))
+        assert failed.status_code == 500
+        assert failed.json()["error"]["code"] == "internal"
+        assert "simulated CUDA out of memory" in failed.json()["error"]["message"]
+        assert post_poses(slow.url, pair(photos)).status_code == 200
+    finally:
+        predictor.predict_prepared = real
+    assert httpx.get(slow.url + "/readyz").status_code == 200
