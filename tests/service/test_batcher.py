@@ -1,0 +1,127 @@
+"""The dynamic batcher alone: gathering counted in images, never splitting, deadlines, cancels, errors."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
+
+
+class Recorder:
+    def __init__(self, fail_on: str | None = None, delay_s: float = 0.0) -> None:
+        self.batches: list[list[str]] = []
+        self.fail_on = fail_on
+        self.delay_s = delay_s
+
+    def __call__(self, items):
+        self.batches.append(list(items))
+        time.sleep(self.delay_s)
+        if self.fail_on in items:
+            raise RuntimeError(f"cannot compute {self.fail_on}")
+        return [item.upper() for item in items]
+
+
+async def run(batcher, coroutine):
+    batcher.start()
+    try:
+        return await coroutine
+    finally:
+        await batcher.close()
+
+
+def test_gathers_up_to_max_images_and_never_splits_a_request():
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=10, max_queue_delay_s=0.2)
+
+    async def scenario():
+        sizes = {"a": 4, "b": 2, "c": 4, "d": 3}
+        return await asyncio.gather(*(batcher.submit(name, n) for name, n in sizes.items()))
+
+    results = asyncio.run(run(batcher, scenario()))
+    assert [output for output, _ in results] == ["A", "B", "C", "D"]
+    # 4 + 2 + 4 = 10 images fill the first batch at once (Triton's 4+2+4); d waits for the next.
+    assert model.batches == [["a", "b", "c"], ["d"]]
+    assert results[0][1].images == 10
+    assert results[0][1].requests == 3
+
+
+def test_a_lone_request_waits_at_most_the_window():
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=0.05)
+
+    async def scenario():
+        started = time.monotonic()
+        await batcher.submit("x", 2)
+        return time.monotonic() - started
+
+    waited = asyncio.run(run(batcher, scenario()))
+    assert 0.04 <= waited < 5  # the window, plus whatever a busy machine adds
+
+
+def test_expired_and_cancelled_requests_are_never_computed():
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=0.2)
+
+    async def scenario():
+        expired = asyncio.ensure_future(batcher.submit("expired", 2, deadline=time.monotonic() + 0.02))
+        cancelled = asyncio.ensure_future(batcher.submit("cancelled", 2))
+        kept = asyncio.ensure_future(batcher.submit("kept", 2))
+        await asyncio.sleep(0.05)
+        cancelled.cancel()
+        with pytest.raises(DeadlinePassed):
+            await expired
+        with pytest.raises(asyncio.CancelledError):
+            await cancelled
+        with pytest.raises(DeadlinePassed):
+            await batcher.submit("late", 2, deadline=time.monotonic() - 1)
+        return await kept
+
+    output, stats = asyncio.run(run(batcher, scenario()))
+    assert output == "KEPT"
+    assert model.batches == [["kept"]]
+    assert stats.requests == 1
+
+
+def test_a_model_error_reaches_its_batch_only():
+    model = Recorder(fail_on="poison")
+    batcher = DynamicBatcher(model, max_batch_images=4, max_queue_delay_s=0.05)
+
+    async def scenario():
+        first = [asyncio.ensure_future(batcher.submit(name, 2)) for name in ("poison", "neighbour")]
+        second = asyncio.ensure_future(batcher.submit("later", 2))
+        outcomes = await asyncio.gather(*first, second, return_exceptions=True)
+        after = await batcher.submit("after", 2)
+        return outcomes, after
+
+    (poisoned, neighbour, later), after = asyncio.run(run(batcher, scenario()))
+    assert isinstance(poisoned, BatchFailed)
+    assert isinstance(neighbour, BatchFailed)
+    assert "cannot compute poison" in str(neighbour)
+    assert later[0] == "LATER"
+    assert after[0] == "AFTER"
+
+
+def test_outputs_must_match_inputs():
+    batcher = DynamicBatcher(lambda items: items[:-1], max_batch_images=8, max_queue_delay_s=0.01)
+
+    async def scenario():
+        return await asyncio.gather(batcher.submit("a", 2), batcher.submit("b", 2), return_exceptions=True)
+
+    outcomes = asyncio.run(run(batcher, scenario()))
+    assert all(isinstance(o, BatchFailed) and "1 outputs for 2 requests" in str(o) for o in outcomes)
+
+
+def test_refuses_bad_limits_and_oversized_requests():
+    with pytest.raises(ValueError, match="max_batch_images"):
+        DynamicBatcher(Recorder(), max_batch_images=0, max_queue_delay_s=0)
+
+    async def scenario():
+        batcher = DynamicBatcher(Recorder(), max_batch_images=4, max_queue_delay_s=0)
+        with pytest.raises(ValueError, match="exceeds max_batch_images=4"):
+            await batcher.submit("big", 5)
+        await batcher.close()
+
+    asyncio.run(scenario())

@@ -1,0 +1,99 @@
+"""Decoding real photos: sniffing, JPEG draft mode, EXIF orientation, colour modes, boxes."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from skimage import data as skdata
+
+from model.preprocess import centre_square_box, crop_and_resize
+from service.decoding import prepare_image, sniff_format, to_rgb
+from service.errors import ErrorKind, ServiceError
+
+SIZE = 64
+
+
+def save(image: Image.Image, fmt: str, **options) -> bytes:
+    buffer = io.BytesIO()
+    image.save(buffer, format=fmt, **options)
+    return buffer.getvalue()
+
+
+@pytest.fixture(scope="module")
+def astronaut() -> Image.Image:
+    return Image.fromarray(skdata.astronaut())
+
+
+def test_sniffs_formats_from_bytes(astronaut):
+    assert sniff_format(save(astronaut, "JPEG")) == "JPEG"
+    assert sniff_format(save(astronaut, "PNG")) == "PNG"
+    assert sniff_format(save(astronaut, "WEBP")) == "WEBP"
+    assert sniff_format(save(astronaut, "GIF")) is None
+    assert sniff_format(save(astronaut, "BMP")) is None
+    assert sniff_format(b"") is None
+
+
+def test_jpeg_draft_decoding_matches_a_full_decode(astronaut):
+    """The drafted (1/8-scale DCT) crop is close to cropping the fully decoded photo."""
+    big = astronaut.resize((2048, 2048))
+    data = save(big, "JPEG", quality=95)
+    crop, params = prepare_image(data, None, SIZE, 10**8, 0)
+    full = Image.open(io.BytesIO(data))
+    reference = crop_and_resize(full, centre_square_box(*full.size), SIZE)
+    assert crop.shape == (3, SIZE, SIZE)
+    assert torch.allclose(params, torch.tensor([0.0, 0.0, 2.0]), atol=1e-6)
+    assert (crop - reference).abs().mean() < 0.05  # normalised units; a wrong crop differs by ~1
+
+
+def test_exif_orientation_is_applied_and_boxes_are_in_displayed_pixels(astronaut):
+    wide = astronaut.resize((400, 200))
+    exif = Image.Exif()
+    exif[0x0112] = 6  # stored sideways: displayed rotated 90 degrees, 200 x 400
+    data = save(wide, "JPEG", quality=95, exif=exif.tobytes())
+    upright = wide.transpose(Image.Transpose.ROTATE_270)
+    assert upright.size == (200, 400)
+    box = (20, 100, 180, 300)  # inside 200 x 400, outside x of nothing
+    crop, _ = prepare_image(data, box, SIZE, 10**8, 1)
+    from model.preprocess import square_box
+
+    reference = crop_and_resize(upright, square_box(box), SIZE)
+    assert (crop - reference).abs().mean() < 0.08
+    with pytest.raises(ServiceError, match=r"outside the image \(200 x 400"):
+        prepare_image(data, (0, 0, 300, 100), SIZE, 10**8, 1)
+
+
+@pytest.mark.parametrize("mode", ["L", "CMYK", "RGBA", "LA", "P", "I;16"])
+def test_colour_modes_become_rgb(astronaut, mode):
+    if mode == "I;16":
+        grey = np.asarray(astronaut.convert("L"), dtype=np.uint16) * 257
+        image = Image.fromarray(grey)
+        assert image.mode == "I;16"
+    else:
+        image = astronaut.convert(mode)
+    fmt = "JPEG" if mode in ("L", "CMYK") else "PNG"
+    decoded = Image.open(io.BytesIO(save(image, fmt)))
+    rgb = to_rgb(decoded)
+    assert rgb.mode == "RGB"
+    if mode == "I;16":  # rescaled, not clipped to white
+        assert abs(np.asarray(rgb).mean() - np.asarray(astronaut.convert("L")).mean()) < 1.0
+    crop, _ = prepare_image(save(image, fmt), None, SIZE, 10**8, 0)
+    assert torch.isfinite(crop).all()
+
+
+def test_decoding_errors_name_the_image_and_the_fix(astronaut):
+    data = save(astronaut, "PNG")
+    with pytest.raises(ServiceError) as raised:
+        prepare_image(data[:200], None, SIZE, 10**8, 3)
+    assert raised.value.kind is ErrorKind.INVALID_ARGUMENT
+    assert "image 3" in raised.value.message
+    with pytest.raises(ServiceError) as raised:
+        prepare_image(data, None, SIZE, 1000, 2)
+    assert raised.value.kind is ErrorKind.TOO_LARGE
+    assert "512 x 512" in raised.value.message
+    with pytest.raises(ServiceError) as raised:
+        prepare_image(b"BM" + data, None, SIZE, 10**8, 0)
+    assert raised.value.kind is ErrorKind.UNSUPPORTED_MEDIA
