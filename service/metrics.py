@@ -78,11 +78,6 @@ class Metrics:
         self.request_duration.labels(transport=transport).observe(seconds)
 
     @guarded
-    def observe_stages(self, queue_s: float, preprocess_s: float) -> None:
-        self.queue_wait.observe(queue_s)
-        self.preprocess.observe(preprocess_s)
-
-    @guarded
     def observe_preprocess(self, seconds: float) -> None:
         self.preprocess.observe(seconds)
 

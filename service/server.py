@@ -14,6 +14,7 @@ import hashlib
 import logging
 import signal
 import socket
+import sys
 import threading
 import warnings
 from collections.abc import Iterator
@@ -150,6 +151,19 @@ class PoseServer:
         await self.health.set_serving(True)
         log.info("ready", extra={"fields": {"http_port": self.http_port, "grpc_port": self.grpc_port}})
 
+    async def abort(self) -> None:
+        """Closes whatever a failed start opened, so no half-up server is left listening."""
+        if hasattr(self, "uvicorn"):
+            self.uvicorn.should_exit = True
+            with contextlib.suppress(Exception):
+                await self._http_task
+        if hasattr(self, "grpc"):
+            with contextlib.suppress(Exception):
+                await self.grpc.stop(0)
+        if hasattr(self, "engine"):
+            with contextlib.suppress(Exception):
+                await self.engine.close()
+
     def request_stop(self) -> None:
         self._stop_requested.set()
 
@@ -185,9 +199,8 @@ async def serve(settings: ServiceSettings) -> int:
     server = PoseServer(settings)
     try:
         await server.start()
-    except StartupError:
-        with contextlib.suppress(Exception):
-            await server.stop() if hasattr(server, "uvicorn") else None
+    except BaseException:
+        await server.abort()
         raise
     loop = asyncio.get_running_loop()
     if threading.current_thread() is threading.main_thread():
@@ -204,5 +217,9 @@ def run(settings: ServiceSettings) -> int:
         return asyncio.run(serve(settings))
     except StartupError as error:
         log.error("cannot start", extra={"fields": {"reason": str(error)}})
-        print(f"aden serve: error: {error}", flush=True, file=__import__("sys").stderr)
+        print(f"aden serve: error: {error}", flush=True, file=sys.stderr)
         return 2
+    except Exception as error:  # e.g. the warm-up batch failed: not a server to keep up
+        log.exception("server failed")
+        print(f"aden serve: error: {type(error).__name__}: {error}", flush=True, file=sys.stderr)
+        return 1
