@@ -129,3 +129,26 @@ def test_a_model_error_fails_only_its_batch(slow, photos):
     finally:
         predictor.predict_prepared = real
     assert httpx.get(slow.url + "/readyz").status_code == 200
+
+
+def test_not_ready_answers_503_and_unavailable(slow, photos):
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    from service.engine import State
+
+    slow.engine.state = State.STARTING  # as during warm-up
+    try:
+        assert httpx.get(slow.url + "/readyz").status_code == 503
+        assert httpx.get(slow.url + "/healthz").status_code == 200
+        response = post_poses(slow.url, pair(photos))
+        assert response.status_code == 503
+        assert "warming up" in response.json()["error"]["message"]
+        with grpc.insecure_channel(slow.grpc_target) as channel, pytest.raises(grpc.RpcError) as raised:
+            pb_grpc.PoseServiceStub(channel).EstimatePoses(grpc_request([d for _, d in pair(photos)]), timeout=10)
+        assert raised.value.code() == grpc.StatusCode.UNAVAILABLE
+    finally:
+        slow.engine.state = State.READY
+    with grpc.insecure_channel(slow.grpc_target) as channel:
+        status = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(), timeout=10).status
+    assert status == health_pb2.HealthCheckResponse.SERVING
+    assert post_poses(slow.url, pair(photos)).status_code == 200
