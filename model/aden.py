@@ -35,11 +35,18 @@ class ADen(nn.Module):
         self.generator = PoseGenerator(config)
         self.discriminator = PoseDiscriminator(config)
 
-    def encode(self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Fused per-image features G (B, N, D)."""
+    def encode(
+        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor, start_block: int = 0
+    ) -> torch.Tensor:
+        """Fused per-image features G (B, N, D).
+
+        With start_block = k > 0, `images` are cached backbone stem maps (B, N, C, h, w), the output of
+        `backbone.stem(crops, k)`, and only the rest of the backbone runs (frozen-stem training).
+        """
         batch, views = images.shape[:2]
         # Only real images go through the backbone: padding costs nothing and cannot leak.
-        features = self.backbone(images[mask])  # (V, F) for the V real images
+        real = images[mask]
+        features = self.backbone(real, start_block) if start_block else self.backbone(real)  # (V, F)
         tokens = features.new_zeros(batch, views, features.shape[-1])
         tokens[mask] = features
         tokens = torch.cat([tokens, self.crop_encoding(crop_params.to(tokens.dtype))], dim=-1)
@@ -50,11 +57,11 @@ class ADen(nn.Module):
         return self.discriminator(features, hypotheses.rotations, hypotheses.translations)
 
     def forward(
-        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None
+        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None, start_block: int = 0
     ) -> dict[str, torch.Tensor | None]:
         if mask is None:
             mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        features = self.encode(images, crop_params, mask)
+        features = self.encode(images, crop_params, mask, start_block)
         hypotheses = self.generator(features)
         # The discriminator ranks the generator's samples but never moves them: the two are not adversaries.
         logits = self.score(features, hypotheses.detach())

@@ -14,6 +14,8 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("model.demo", "run the model on real photos and print ranked pose hypotheses"),
     "info": ("model.info", "print a preset's or checkpoint's configuration and parameter counts"),
+    "train": ("model.training.cli", "train a preset on a CO3D v2 root (real or rendered)"),
+    "evaluate": ("model.evaluation.cli", "the paper's metrics for a checkpoint on a CO3D v2 root"),
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),
 }

@@ -26,4 +26,4 @@ class PoseDiscriminator(nn.Module):
 
     def forward(self, features: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor) -> torch.Tensor:
         poses = self.pose_mlp(self.pose_encoding(pose_to_vector(rotations, translations)))  # (B, N, K, D)
-        return self.score_mlp(features.unsqueeze(2) + poses).squeeze(-1)
+        return self.score_mlp(features.unsqueeze(2) + poses).squeeze(-1).float()

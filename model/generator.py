@@ -60,7 +60,9 @@ class PoseGenerator(nn.Module):
             embedded = self.query_mlp(queries + query_noise_std * noise)  # (B, N, M, D)
         else:
             embedded = self.query_mlp(queries).expand(batch, views, -1, -1)  # (B, N, M, D)
-        raw = self.pose_mlp(features.unsqueeze(2) + embedded)  # (B, N, M, 7 or 8)
+        # float32 from here on, also under bf16 autocast: bf16's 8 bits of mantissa would round rotations
+        # to about half a degree, the size of the errors the paper's Acc@5 measures.
+        raw = self.pose_mlp(features.unsqueeze(2) + embedded).float()  # (B, N, M, 7 or 8)
         quaternions = normalize_quaternion(raw[..., :4])
         log_scales = raw[..., 7] if raw.shape[-1] == 8 else None
         return Hypotheses(quaternions, quaternion_to_matrix(quaternions), raw[..., 4:7], log_scales)

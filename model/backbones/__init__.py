@@ -58,8 +58,15 @@ class MobileNetV2Backbone(nn.Module):
                 module.eval()
         return self
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.net.pooled_features(images)
+    def forward(self, images: torch.Tensor, start_block: int = 0) -> torch.Tensor:
+        """(B, 3, H, W) -> (B, 1280); with start_block = k, the input is instead the output of `stem(x, k)`."""
+        x = self.net.features[start_block:](images)
+        return x.mean(dim=(2, 3))
+
+    def stem(self, images: torch.Tensor, blocks: int) -> torch.Tensor:
+        """The feature map after the first `blocks` blocks. With those blocks frozen it can be computed once
+        and cached, and training runs only the rest (the CPU training recipe, model/training/)."""
+        return self.net.features[:blocks](images)
 
 
 def load_matching_weights(module: nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:

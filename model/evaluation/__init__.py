@@ -1,0 +1,1 @@
+"""The paper's evaluation: pairwise rotation accuracy and camera-centre accuracy (protocol.md)."""

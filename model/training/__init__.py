@@ -1,0 +1,1 @@
+"""Training: `aden train`, its data sources (images, or cached backbone stems) and the loop."""

@@ -1,0 +1,111 @@
+"""`aden train`: trains a preset on a CO3D v2 root (real CO3D or `aden render` output)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+from model.aden import ADen
+from model.config import PRESETS, get_preset
+from model.criterion import ADenCriterion
+from model.data.co3d import CO3DDataset
+from model.training.feature_cache import StemCache, build_stem_cache
+from model.training.loop import TrainConfig, bf16_supported, is_main_process, train
+from model.training.sources import CachedStemSource, ImageSetSource
+
+log = logging.getLogger("aden.train")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, required=True, help="CO3D v2 root (e.g. made by `aden render`)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder: checkpoint, state, TensorBoard logs")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument("--categories", nargs="*", default=None, help="default: every category in --data")
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--batch-size", type=int, default=8, help="sets per batch")
+    parser.add_argument("--n-range", type=int, nargs=2, default=(2, 10), metavar=("MIN", "MAX"))
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant")
+    parser.add_argument("--warmup-steps", type=int, default=0)
+    parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto", help="auto: when the CPU has AMX")
+    parser.add_argument("--stem-blocks", type=int, default=0, help="freeze and cache this many backbone blocks")
+    parser.add_argument("--variants", type=int, default=4, help="cached crops per frame (0: eval crop, rest jittered)")
+    parser.add_argument("--cache", type=Path, default=None, help="stem cache file (built when missing)")
+    parser.add_argument("--workers", type=int, default=1, help="data-loading processes")
+    parser.add_argument("--checkpoint-every", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--resume", action="store_true", help="continue from --out/state.pt")
+    parser.add_argument(
+        "--loss", type=json.loads, default={}, help="LossConfig overrides as JSON, e.g. '{\"generator_topk\": 10}'"
+    )
+
+
+def setup_distributed() -> int:
+    """Joins a torchrun group when launched by one (gloo on CPU, nccl on GPU); returns this rank."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+        return torch.distributed.get_rank()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    rank = setup_distributed()
+    torch.manual_seed(args.seed)  # identical initial weights on every rank
+    preset = get_preset(args.preset)
+    try:
+        loss_config = preset.loss.replace(**args.loss)
+    except TypeError as error:
+        raise SystemExit(f"error: --loss: {error}") from error
+    model = ADen(preset.model)
+    dataset = CO3DDataset(
+        args.data, args.categories, "train", preset.model.image_size, tuple(args.n_range), jitter=True
+    )
+    bf16 = {"on": True, "off": False, "auto": bf16_supported()}[args.bf16]
+    if args.stem_blocks:
+        cache_path = args.cache or args.out / f"stem_cache_{args.stem_blocks}x{args.variants}.safetensors"
+        if cache_path.is_file():
+            cache = StemCache.load(cache_path)
+        else:
+            cache = build_stem_cache(dataset, model, args.stem_blocks, args.variants, args.seed, args.workers)
+            if is_main_process():
+                cache_path.parent.mkdir(parents=True, exist_ok=True)
+                cache.save(cache_path)
+        for parameter in model.backbone.net.features[: args.stem_blocks].parameters():
+            parameter.requires_grad_(False)
+        source = CachedStemSource(cache, args.batch_size, tuple(args.n_range), args.seed, rank)
+    else:
+        source = ImageSetSource(dataset, args.batch_size, tuple(args.n_range), args.seed, args.workers, rank)
+    config = TrainConfig(
+        steps=args.steps,
+        lr=args.lr,
+        lr_schedule=args.lr_schedule,
+        warmup_steps=args.warmup_steps,
+        bf16=bf16,
+        checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+    )
+    recipe = {
+        "command": "aden " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "aden train",
+        "data": str(args.data),
+    }
+    final = train(
+        model,
+        ADenCriterion(loss_config),
+        source,
+        config,
+        args.out,
+        source.start_block,
+        args.resume,
+        {"recipe": json.dumps(recipe), "loss_config": json.dumps(loss_config.__dict__)},
+    )
+    if is_main_process():
+        print(json.dumps({"final_running": final, "out": str(args.out)}, indent=2))
+    return 0

@@ -1,0 +1,139 @@
+"""Cached backbone stems: the CPU training recipe of the shipped model.
+
+With the backbone's BatchNorm frozen (it always is, model/backbones) and its first k blocks frozen too,
+their output for a given crop never changes during training. So each training frame is cropped
+`num_variants` times (variant 0 the evaluation crop, the others RelPose++'s training jitter), the k
+frozen blocks run once per crop, and training reads those maps: per step only the last blocks, the
+transformer and the heads run, forward and backward. The model trained this way is an ordinary ADen
+whose first k backbone blocks are the ImageNet ones; inference runs it end to end on photos.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from model.aden import ADen
+from model.data.co3d import CO3DDataset
+
+FORMAT = "aden-stem-cache/1"
+
+
+@dataclass
+class StemCache:
+    maps: torch.Tensor  # (V, F, C, h, w) float16: stem output of variant v of frame f
+    crop_params: torch.Tensor  # (V, F, 3)
+    rotations: torch.Tensor  # (F, 3, 3) float64, one consistent world per sequence (normalised later per set)
+    translations: torch.Tensor  # (F, 3)
+    sequence_ranges: list[tuple[int, int]]  # frames [lo, hi) of each sequence
+    sequence_names: list[str]
+    categories: list[str]  # per sequence
+    stem_blocks: int
+    image_size: int
+
+    @property
+    def num_variants(self) -> int:
+        return self.maps.shape[0]
+
+    def save(self, path: str | Path) -> None:
+        meta = {
+            "format": FORMAT,
+            "sequence_ranges": json.dumps(self.sequence_ranges),
+            "sequence_names": json.dumps(self.sequence_names),
+            "categories": json.dumps(self.categories),
+            "stem_blocks": str(self.stem_blocks),
+            "image_size": str(self.image_size),
+        }
+        tensors = {
+            "maps": self.maps,
+            "crop_params": self.crop_params,
+            "rotations": self.rotations,
+            "translations": self.translations,
+        }
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(path), metadata=meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> StemCache:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as handle:
+            meta = handle.metadata()
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a stem cache ({FORMAT})")
+        t = load_file(str(path))
+        return cls(
+            t["maps"],
+            t["crop_params"],
+            t["rotations"],
+            t["translations"],
+            [tuple(r) for r in json.loads(meta["sequence_ranges"])],
+            json.loads(meta["sequence_names"]),
+            json.loads(meta["categories"]),
+            int(meta["stem_blocks"]),
+            int(meta["image_size"]),
+        )
+
+
+class _SequenceVariants(Dataset):
+    """Item (s, v): every frame of sequence s, cropped as variant v (0: evaluation crop, else jittered)."""
+
+    def __init__(self, dataset: CO3DDataset, num_variants: int, seed: int) -> None:
+        self.dataset, self.num_variants, self.seed = dataset, num_variants, seed
+
+    def __len__(self) -> int:
+        return len(self.dataset.sequences) * self.num_variants
+
+    def __getitem__(self, index: int) -> tuple[int, int, dict]:
+        s, v = divmod(index, self.num_variants)
+        self.dataset.jitter = v > 0
+        frames = range(len(self.dataset.sequences[s].frames))
+        return s, v, self.dataset.get_set(s, list(frames), rng=np.random.default_rng([self.seed, s, v]))
+
+
+@torch.inference_mode()
+def build_stem_cache(
+    dataset: CO3DDataset, model: ADen, stem_blocks: int, num_variants: int, seed: int = 0, workers: int = 1
+) -> StemCache:
+    """Runs the first `stem_blocks` backbone blocks of `model` on `num_variants` crops of every frame."""
+    if not hasattr(model.backbone, "stem"):
+        raise ValueError(f"backbone {model.config.backbone!r} has no cacheable stem; train end to end instead")
+    model.eval()
+    # channels_last: measured 1.9x faster than NCHW for this stem on 2 cores, with identical results.
+    model.backbone.to(memory_format=torch.channels_last)
+    ranges, names, categories, rotations, translations = [], [], [], [], []
+    maps: list[list[torch.Tensor]] = [[] for _ in range(num_variants)]
+    crops: list[list[torch.Tensor]] = [[] for _ in range(num_variants)]
+    start = 0
+    loader = DataLoader(
+        _SequenceVariants(dataset, num_variants, seed), batch_size=None, num_workers=workers, shuffle=False
+    )
+    for _, v, item in tqdm(loader, desc="stem cache", unit="crop-set", dynamic_ncols=True):
+        crops_cl = item["images"].contiguous(memory_format=torch.channels_last)
+        maps[v].append(model.backbone.stem(crops_cl, stem_blocks).half().contiguous())
+        crops[v].append(item["crop_params"])
+        if v == 0:
+            n = len(item["images"])
+            ranges.append((start, start + n))
+            start += n
+            names.append(item["sequence"])
+            categories.append(item["category"])
+            rotations.append(item["rotations"].double())
+            translations.append(item["translations"].double())
+    return StemCache(
+        torch.stack([torch.cat(m) for m in maps]),
+        torch.stack([torch.cat(c) for c in crops]),
+        torch.cat(rotations),
+        torch.cat(translations),
+        ranges,
+        names,
+        categories,
+        stem_blocks,
+        dataset.image_size,
+    )
