@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from datetime import datetime, timezone
@@ -16,6 +15,7 @@ from model.checkpoint import SHIPPED_CHECKPOINT
 from model.data.co3d_format import list_categories
 from model.evaluation.evaluate import evaluate
 from model.evaluation.report import markdown_table
+from model.hardware import describe_hardware
 from model.inference import PosePredictor
 
 
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         "model": predictor.config.name,
         "ranking": args.ranking,
         "data": str(args.data),
-        "hardware": f"{platform.machine()}, {torch.get_num_threads()} threads, {platform.processor() or 'cpu'}",
+        "hardware": describe_hardware(),
         "torch": torch.__version__,
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),

@@ -23,3 +23,45 @@ def markdown_table(results: dict) -> str:
     if meta:
         lines.append(f"Command: `{meta['command']}`; {meta['hardware']}; torch {meta['torch']}; {meta['date']}.")
     return "\n".join(lines) + "\n"
+
+
+def benchmark_markdown(results: dict, checkpoint_meta: dict[str, str], dataset_card: str | None) -> str:
+    """docs/benchmark.md: the evaluation tables with the training recipe and data they came from."""
+    meta = results.get("meta", {})
+    recipe = checkpoint_meta.get("recipe", "{}")
+    lines = [
+        "# Benchmark",
+        "",
+        "Written by `aden report` from the JSON of `aden evaluate`; do not edit by hand.",
+        "",
+        f"- Model: `{meta.get('checkpoint', '?')}` ({meta.get('model', '?')} preset), ranking: {meta.get('ranking')}, "
+        f"trained {checkpoint_meta.get('train_steps', '?')} steps.",
+        f"- Training recipe: `{recipe}`",
+        f"- Evaluation: `{meta.get('command', '?')}` on {meta.get('hardware', '?')}, torch {meta.get('torch', '?')}, "
+        f"{meta.get('date', '?')} ({meta.get('seconds', '?')} s).",
+        "- Protocol: every ordered pair of a set, 5 fixed orders per sequence, pooled per category, then averaged "
+        "over categories; camera centres after a similarity alignment, as fractions of the scene scale.",
+        "",
+        "These are results on CO3D-like sets rendered from packaged meshes (below), not on CO3D: compare the "
+        "shape of the results with the paper's tables, not the numbers.",
+        "",
+        markdown_table({k: v for k, v in results.items() if k != "meta"}),
+    ]
+    per_category = results.get("per_category", {})
+    if per_category:
+        n_ref = sorted({int(n) for rows in per_category.values() for n in rows})
+        n_show = str(n_ref[len(n_ref) // 2]) if n_ref else None
+        lines += [
+            f"### Per category, N = {n_show}",
+            "",
+            "| category | sets | Acc@5 | Acc@15 | CC@0.2 |",
+            "|---|---|---|---|---|",
+        ]
+        for category, rows in sorted(per_category.items()):
+            row = rows.get(n_show) or rows.get(int(n_show))
+            values = " | ".join(f"{row[k]:.1f}" for k in ("rot_acc@5", "rot_acc@15", "cc_acc@0.2"))
+            lines.append(f"| {category} | {row['sets']} | {values} |")
+        lines.append("")
+    if dataset_card:
+        lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,27 @@
+"""`aden report`: writes docs/benchmark.md from an `aden evaluate` JSON, its checkpoint and its data's card."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from model.checkpoint import read_metadata
+from model.evaluation.report import benchmark_markdown
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("results", type=Path, help="JSON written by `aden evaluate`")
+    parser.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
+
+
+def run(args: argparse.Namespace) -> int:
+    results = json.loads(args.results.read_text())
+    meta = results.get("meta", {})
+    checkpoint_meta = read_metadata(meta["checkpoint"]) if Path(meta.get("checkpoint", "")).is_file() else {}
+    card_path = Path(meta.get("data", "")) / "dataset_card.md"
+    card = card_path.read_text() if card_path.is_file() else None
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(benchmark_markdown(results, checkpoint_meta, card))
+    print(f"wrote {args.out}")
+    return 0
