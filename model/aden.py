@@ -49,19 +49,23 @@ class ADen(nn.Module):
         features = self.backbone(real, start_block) if start_block else self.backbone(real)  # (V, F)
         tokens = features.new_zeros(batch, views, features.shape[-1])
         tokens[mask] = features
-        tokens = torch.cat([tokens, self.crop_encoding(crop_params.to(tokens.dtype))], dim=-1)
+        return self.fuse(tokens, crop_params, mask)
+
+    def fuse(self, image_features: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Backbone features (B, N, F) of each image, with its crop, -> fused features G (B, N, D).
+
+        Each image's backbone feature depends on that image alone, so an evaluation that meets a frame in
+        many sets computes it once and starts here.
+        """
+        tokens = torch.cat([image_features, self.crop_encoding(crop_params.to(image_features.dtype))], dim=-1)
         return self.fusion(tokens, mask)
 
     def score(self, features: torch.Tensor, hypotheses: Hypotheses) -> torch.Tensor:
         """Discriminator logits (B, N, K) for any K poses per image."""
         return self.discriminator(features, hypotheses.rotations, hypotheses.translations)
 
-    def forward(
-        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None, start_block: int = 0
-    ) -> dict[str, torch.Tensor | None]:
-        if mask is None:
-            mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        features = self.encode(images, crop_params, mask, start_block)
+    def heads(self, features: torch.Tensor) -> dict[str, torch.Tensor | None]:
+        """Fused features G (B, N, D) -> the prediction dict of `forward`."""
         hypotheses = self.generator(features)
         # The discriminator ranks the generator's samples but never moves them: the two are not adversaries.
         logits = self.score(features, hypotheses.detach())
@@ -73,6 +77,13 @@ class ADen(nn.Module):
             "pred_logits": logits,
             "features": features,
         }
+
+    def forward(
+        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None, start_block: int = 0
+    ) -> dict[str, torch.Tensor | None]:
+        if mask is None:
+            mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
+        return self.heads(self.encode(images, crop_params, mask, start_block))
 
 
 def build_model(config: ModelConfig) -> ADen:

@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from model.data.cameras import normalize_cameras
 from model.data.co3d import CO3DDataset
 from model.evaluation.metrics import (
     CENTRE_THRESHOLDS,
@@ -22,6 +23,7 @@ from model.evaluation.metrics import (
     pairwise_rotation_errors,
 )
 from model.inference import PosePredictor
+from model.postprocess import rank_hypotheses
 
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
@@ -41,34 +43,56 @@ def category_splits(root: str | Path, categories: Sequence[str]) -> dict[str, li
     }
 
 
+@torch.inference_mode()
 def evaluate_category(
     predictor: PosePredictor,
     root: Path,
     category: str,
     n_values: Sequence[int],
     num_orders: int = 5,
-    batch_sets: int = 8,
+    batch_sets: int = 16,
 ) -> dict[int, dict[str, torch.Tensor]]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category.
 
     The index is built once (at the largest N); a set of size N is the first N frames of each fixed order.
+    A frame's backbone feature depends on that frame alone, so it is computed once per sequence and
+    reused by every set that holds the frame (35 sets per sequence for N = 2..8): the same numbers as
+    running each set end to end, several times faster.
     """
+    model = predictor.model
     dataset = CO3DDataset(root, [category], "test", predictor.config.image_size, max(n_values), num_orders=num_orders)
-    results = {}
-    for n in n_values:
-        rotation_errors, centre_errors = [], []
-        sets = [(s, order[:n]) for s, orders in enumerate(dataset.orders) for order in orders]
+    errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": []} for n in n_values}
+    for s, orders in enumerate(dataset.orders):
+        frames = sorted({i for order in orders for i in order[: max(n_values)]})
+        whole = dataset.get_set(s, frames)
+        slot = {frame: k for k, frame in enumerate(frames)}
+        features = model.backbone(whole["images"].to(predictor.device)).float()  # (F, D_backbone)
+        sets = [(n, [slot[i] for i in order[:n]]) for n in n_values for order in orders]
         for start in range(0, len(sets), batch_sets):
-            items = [dataset.get_set(s, ids) for s, ids in sets[start : start + batch_sets]]
-            answers = predictor.predict_prepared([(i["images"], i["crop_params"]) for i in items], top_k=1)
-            for item, poses in zip(items, answers, strict=True):
+            chunk = sets[start : start + batch_sets]
+            n_max = max(n for n, _ in chunk)
+            mask = torch.zeros(len(chunk), n_max, dtype=torch.bool)
+            tokens = features.new_zeros(len(chunk), n_max, features.shape[-1])
+            crops = torch.zeros(len(chunk), n_max, 3)
+            for b, (n, ids) in enumerate(chunk):
+                mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
+            outputs = model.heads(model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
+            outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
+            answers = rank_hypotheses(outputs, mask, 1, predictor.ranking)
+            for (n, ids), poses in zip(chunk, answers, strict=True):
+                gt_r, gt_t, _, _ = normalize_cameras(
+                    whole["rotations"][ids].double(), whole["translations"][ids].double()
+                )
                 r = torch.stack([p.best_rotation for p in poses])
                 t = torch.stack([p.best_translation for p in poses])
-                rotation_errors.append(pairwise_rotation_errors(r, item["rotations"]))
-                centre_errors.append(camera_centre_errors(r, t, item["rotations"], item["translations"]))
-        if sets:
-            results[n] = {"rotation": torch.cat(rotation_errors), "centre": torch.cat(centre_errors), "sets": len(sets)}
-    return results
+                errors[n]["rotation"].append(pairwise_rotation_errors(r, gt_r.float()))
+                errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
+    sets_per_n = len(dataset.orders) * num_orders
+    return {
+        n: {"rotation": torch.cat(e["rotation"]), "centre": torch.cat(e["centre"]), "sets": sets_per_n}
+        for n, e in errors.items()
+        if e["rotation"]
+    }
 
 
 def summarise(errors: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -1,0 +1,66 @@
+"""`aden evaluate`'s protocol: the memoised evaluation equals running every set end to end."""
+
+import json
+
+import pytest
+import torch
+
+from model.aden import ADen
+from model.config import cpu
+from model.data.co3d import CO3DDataset
+from model.evaluation.evaluate import category_splits, evaluate, evaluate_category
+from model.evaluation.metrics import camera_centre_errors, pairwise_rotation_errors
+from model.evaluation.report import markdown_table
+from model.inference import PosePredictor
+from tests.data.co3d_fixture import CATEGORY, write_fixture
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return write_fixture(tmp_path_factory.mktemp("co3d"))
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    torch.manual_seed(0)
+    return PosePredictor(ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=50)))
+
+
+def test_memoised_evaluation_equals_sets_run_end_to_end(root, predictor):
+    memoised = evaluate_category(predictor, root, CATEGORY, (2, 3, 5), num_orders=5)
+    dataset = CO3DDataset(root, [CATEGORY], "test", 64, 5, num_orders=5)
+    for n in (2, 3, 5):
+        rotation, centre = [], []
+        for s, orders in enumerate(dataset.orders):
+            for order in orders:
+                item = dataset.get_set(s, order[:n])
+                poses = predictor.predict_prepared([(item["images"], item["crop_params"])], top_k=1)[0]
+                r = torch.stack([p.best_rotation for p in poses])
+                t = torch.stack([p.best_translation for p in poses])
+                rotation.append(pairwise_rotation_errors(r, item["rotations"]))
+                centre.append(camera_centre_errors(r, t, item["rotations"], item["translations"]))
+        assert memoised[n]["sets"] == 5
+        # The memoised path normalises ground truth in float64, the loader in float32: near 180 degrees the
+        # angle is ill-conditioned and the two differ by up to ~0.03 degrees.
+        assert torch.allclose(memoised[n]["rotation"], torch.cat(rotation), atol=0.05)
+        assert torch.allclose(memoised[n]["centre"], torch.cat(centre), atol=1e-4)
+        assert len(memoised[n]["rotation"]) == 5 * n * (n - 1)
+
+
+def test_results_average_categories_and_render_as_a_table(root, predictor):
+    results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
+    assert set(results) == {"per_category", "seen"}  # no dataset card: CO3D's split, toycat is seen
+    row = results["seen"][3]
+    assert row["categories"] == 1
+    assert row["rot_acc@15"] == results["per_category"][CATEGORY][3]["rot_acc@15"]
+    assert row["cc_acc@0.2"] <= 100.0
+    table = markdown_table(json.loads(json.dumps(results)))
+    assert "| rot_acc@15 |" in table
+    assert "N=3" in table
+
+
+def test_splits_come_from_the_dataset_card_when_there_is_one(tmp_path):
+    card = {"categories": {"seen": ["mug"], "unseen (test split only)": ["ball"]}}
+    (tmp_path / "dataset_card.json").write_text(json.dumps(card))
+    assert category_splits(tmp_path, ["mug", "ball"]) == {"seen": ["mug"], "unseen": ["ball"]}
+    assert category_splits(tmp_path / "elsewhere", ["book", "mug"]) == {"seen": ["mug"], "unseen": ["book"]}
