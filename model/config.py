@@ -75,7 +75,7 @@ class ModelConfig:
         return cls(**values)
 
 
-Objective = Literal["aden", "kde", "mm"]
+Objective = Literal["aden", "kde", "mm", "regression"]
 Negatives = Literal["noisy", "clean", "random"]
 
 
@@ -85,6 +85,7 @@ class LossConfig:
 
     # "aden": generator regression on the nearest hypotheses + contrastive discriminator NLL.
     # "kde" / "mm": the supplement's maximum likelihood of a kernel density / mixture (no discriminator loss).
+    # "regression": the pose-regression baseline, every hypothesis regressed (use with num_hypotheses = 1).
     objective: Objective = "aden"
     # Hypotheses per image pulled towards the ground truth: 1 (paper), 10, 50, or None for all of them.
     generator_topk: int | None = 1

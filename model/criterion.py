@@ -150,6 +150,13 @@ class ADenCriterion(nn.Module):
             losses = {"loss_kde": self.loss_kde(outputs, gt_r, weights)}
         elif objective == "mm":
             losses = {"loss_mm": self.loss_mm(outputs, gt_r, weights)}
+        elif objective == "regression":
+            regress_all = ADenCriterion(self.config.replace(generator_topk=None))
+            return {
+                "loss_generator": (loss := regress_all.loss_generator(outputs, gt_r, gt_t, weights)),
+                "loss": loss,
+                **rotation_errors(outputs, gt_r, weights),
+            }
         else:
             raise ValueError(f"unknown objective {objective!r}")
         if objective != "aden":

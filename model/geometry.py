@@ -151,3 +151,17 @@ def pairwise_quaternion_distance(qa: torch.Tensor, qb: torch.Tensor) -> torch.Te
     """
     dots = (qa @ qb.transpose(-1, -2)).abs().clamp(max=1.0)
     return 2.0 * torch.acos(dots)
+
+
+# Super-Fibonacci spirals (Alexa, CVPR 2022): n well-spread rotations for any n, no dependencies.
+_SF_PHI = 2.0**0.5
+_SF_PSI = 1.533751168755204288118041
+
+
+def super_fibonacci_rotations(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """n rotations (n, 3, 3) spread nearly uniformly over SO(3): the uniform grid of RelPose-style baselines."""
+    s = torch.arange(n, dtype=torch.float64) + 0.5
+    r, big_r = torch.sqrt(s / n), torch.sqrt(1.0 - s / n)
+    alpha, beta = 2.0 * torch.pi * s / _SF_PHI, 2.0 * torch.pi * s / _SF_PSI
+    q = torch.stack([r * torch.sin(alpha), r * torch.cos(alpha), big_r * torch.sin(beta), big_r * torch.cos(beta)], -1)
+    return quaternion_to_matrix(q).to(dtype)

@@ -171,3 +171,15 @@ def test_kde_loss_is_lower_when_samples_sit_on_the_ground_truth():
 def test_reference_image_can_be_left_out_of_the_losses():
     mask = torch.tensor([[True, True, False]])
     assert ADenCriterion(LossConfig(include_reference_image=False)).image_weights(mask).tolist() == [[0.0, 1.0, 0.0]]
+
+
+def test_regression_baseline_regresses_every_hypothesis_and_has_no_discriminator_loss():
+    model, batch = tiny_model_and_batch()
+    outputs = model(batch["images"], batch["crop_params"], batch["mask"])
+    outputs["pred_quaternions"].retain_grad()
+    losses = ADenCriterion(LossConfig(objective="regression"))(model, outputs, batch)
+    assert "loss_discriminator" not in losses
+    losses["loss"].backward()
+    touched = outputs["pred_quaternions"].grad.abs().sum(-1) > 0
+    assert touched[batch["mask"]].all()
+    assert all(p.grad is None for p in model.discriminator.parameters())

@@ -165,3 +165,19 @@ def test_geodesic_loss_has_finite_gradients_at_zero_and_pi():
         g.geodesic_loss(r, target).backward()
         assert torch.isfinite(r.grad).all()
     assert abs(g.geodesic_distance(torch.eye(3), flip).item() - math.pi) < 1e-6
+
+
+def test_super_fibonacci_grid_covers_so3_more_evenly_than_random_samples():
+    n = 2000
+    grid = g.super_fibonacci_rotations(n, dtype=torch.float64)
+    assert torch.allclose(torch.linalg.det(grid), torch.ones(n, dtype=grid.dtype), atol=1e-9)
+    probes = g.random_rotations(500, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    q_probe = g.matrix_to_quaternion(probes)
+
+    def coverage(rotations):
+        return g.pairwise_quaternion_distance(q_probe, g.matrix_to_quaternion(rotations)).min(-1).values
+
+    random = g.random_rotations(n, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    # Worst-case gap to the nearest grid rotation: a spread grid's is far below random sampling's.
+    assert coverage(grid).max() < 0.8 * coverage(random).max()
+    assert abs(coverage(grid).mean() - coverage(random).mean()) < 0.3 * coverage(random).mean()

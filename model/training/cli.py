@@ -62,11 +62,12 @@ def run(args: argparse.Namespace) -> int:
     preset = get_preset(args.preset)
     try:
         loss_config = preset.loss.replace(**args.loss)
-    except TypeError as error:
-        raise SystemExit(f"error: --loss: {error}") from error
-    model = ADen(preset.model)
+        model_config = preset.model.replace(**args.model)
+    except (TypeError, ValueError) as error:
+        raise SystemExit(f"error: --loss / --model: {error}") from error
+    model = ADen(model_config)
     dataset = CO3DDataset(
-        args.data, args.categories, "train", preset.model.image_size, tuple(args.n_range), jitter=True
+        args.data, args.categories, "train", model_config.image_size, tuple(args.n_range), jitter=True
     )
     bf16 = {"on": True, "off": False, "auto": bf16_supported()}[args.bf16]
     if args.stem_blocks:
