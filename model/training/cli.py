@@ -44,6 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--loss", type=json.loads, default={}, help="LossConfig overrides as JSON, e.g. '{\"generator_topk\": 10}'"
     )
+    parser.add_argument(
+        "--model", type=json.loads, default={}, help="ModelConfig overrides as JSON, e.g. '{\"num_hypotheses\": 1}'"
+    )
 
 
 def setup_distributed() -> int:
