@@ -96,10 +96,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         seed=args.seed,
     )
-    recipe = {
-        "command": "aden " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "aden train",
-        "data": str(args.data),
-    }
+    recipe = {"command": "aden train " + " ".join(sys.argv[2:]), "data": str(args.data), "seed": args.seed}
     final = train(
         model,
         ADenCriterion(loss_config),

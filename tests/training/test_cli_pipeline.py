@@ -1,0 +1,45 @@
+"""`aden train` -> `aden evaluate` -> `aden report` as a user chains them, on the CO3D fixture."""
+
+import json
+import subprocess
+import sys
+
+from tests.data.co3d_fixture import write_fixture
+
+
+def aden(*args):
+    result = subprocess.run(
+        [sys.executable, "-m", "model.cli", *map(str, args)], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result
+
+
+def test_train_evaluate_report(tmp_path):
+    root = write_fixture(tmp_path / "co3d")
+    run = tmp_path / "run"
+    aden("train", "--data", root, "--out", run, "--preset", "tiny", "--steps", 3, "--batch-size", 1,
+         "--n-range", 2, 4, "--workers", 0, "--bf16", "off")  # fmt: skip
+    checkpoint = run / "checkpoint.safetensors"
+    assert checkpoint.is_file()
+    results_path = tmp_path / "eval" / "results.json"
+    aden("evaluate", "--data", root, "--checkpoint", checkpoint, "--n", 2, 3, "--out", results_path)
+    results = json.loads(results_path.read_text())
+    assert set(results["seen"]) == {"2", "3"}
+    assert results["meta"]["checkpoint"] == str(checkpoint)
+    assert results_path.with_suffix(".md").read_text().count("| rot_acc@") == 4
+    report = tmp_path / "benchmark.md"
+    aden("report", results_path, "--out", report)
+    text = report.read_text()
+    assert "aden train --data" in text  # the training recipe, read from the checkpoint
+    assert "| cc_acc@0.2 |" in text
+
+
+def test_bad_loss_override_is_refused_with_a_message(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "model.cli", "train", "--data", str(write_fixture(tmp_path / "co3d")),
+         "--out", str(tmp_path / "run"), "--preset", "tiny", "--loss", '{"generator_topk": 0}'],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert result.returncode != 0
+    assert "generator_topk" in result.stderr
