@@ -64,3 +64,19 @@ def test_splits_come_from_the_dataset_card_when_there_is_one(tmp_path):
     (tmp_path / "dataset_card.json").write_text(json.dumps(card))
     assert category_splits(tmp_path, ["mug", "ball"]) == {"seen": ["mug"], "unseen": ["ball"]}
     assert category_splits(tmp_path / "elsewhere", ["book", "mug"]) == {"seen": ["mug"], "unseen": ["book"]}
+
+
+def test_best_of_top_k_takes_the_nearest_of_the_ranked_hypotheses():
+    from model.evaluation.evaluate import best_of_top_k_errors
+    from model.geometry import quaternion_to_matrix
+    from model.postprocess import ImagePoses, reference_poses
+
+    def rot_z(deg):
+        half = torch.deg2rad(torch.tensor(deg / 2))
+        return quaternion_to_matrix(torch.stack([torch.tensor(0.0), torch.tensor(0.0), half.sin(), half.cos()]))
+
+    # Image 2's truth is 90 degrees about z; its ranked hypotheses are off by 60, 3 and 170 degrees.
+    hypotheses = torch.stack([rot_z(30), rot_z(93), rot_z(-80)])
+    image = ImagePoses(hypotheses, torch.zeros(3, 4), torch.zeros(3, 3), torch.tensor([0.5, 0.3, 0.2]))
+    errors = best_of_top_k_errors([reference_poses(), image], torch.stack([torch.eye(3), rot_z(90)]))
+    assert errors.tolist() == pytest.approx([3.0], abs=1e-3)

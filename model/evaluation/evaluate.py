@@ -22,9 +22,11 @@ from model.evaluation.metrics import (
     camera_centre_errors,
     pairwise_rotation_errors,
 )
+from model.geometry import geodesic_distance
 from model.inference import PosePredictor
 from model.postprocess import rank_hypotheses
 
+TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -61,7 +63,7 @@ def evaluate_category(
     """
     model = predictor.model
     dataset = CO3DDataset(root, [category], "test", predictor.config.image_size, max(n_values), num_orders=num_orders)
-    errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": []} for n in n_values}
+    errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": [], "top_k": []} for n in n_values}
     for s, orders in enumerate(dataset.orders):
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
@@ -78,7 +80,7 @@ def evaluate_category(
                 mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
             outputs = model.heads(model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
-            answers = rank_hypotheses(outputs, mask, 1, predictor.ranking)
+            answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
             for (n, ids), poses in zip(chunk, answers, strict=True):
                 gt_r, gt_t, _, _ = normalize_cameras(
                     whole["rotations"][ids].double(), whole["translations"][ids].double()
@@ -87,17 +89,29 @@ def evaluate_category(
                 t = torch.stack([p.best_translation for p in poses])
                 errors[n]["rotation"].append(pairwise_rotation_errors(r, gt_r.float()))
                 errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
+                errors[n]["top_k"].append(best_of_top_k_errors(poses, gt_r.float()))
     sets_per_n = len(dataset.orders) * num_orders
     return {
-        n: {"rotation": torch.cat(e["rotation"]), "centre": torch.cat(e["centre"]), "sets": sets_per_n}
+        n: {**{key: torch.cat(e[key]) for key in ("rotation", "centre", "top_k")}, "sets": sets_per_n}
         for n, e in errors.items()
         if e["rotation"]
     }
 
 
+def best_of_top_k_errors(poses: list, gt_rotations: torch.Tensor) -> torch.Tensor:
+    """Per non-reference image: the smallest error (degrees) of its top-k rotations relative to image 1.
+
+    Not a protocol metric: it tells whether the truth is among the few modes ranked highest, which is
+    what a multimodal answer offers on symmetric objects (where a top-1 metric must often miss).
+    """
+    errors = [geodesic_distance(image.rotations, gt_rotations[i]).min() for i, image in enumerate(poses) if i > 0]
+    return torch.stack(errors).rad2deg()
+
+
 def summarise(errors: dict[str, torch.Tensor]) -> dict[str, float]:
     row = {f"rot_acc@{k}": accuracy(errors["rotation"], k) for k in ROTATION_THRESHOLDS_DEG}
     row.update({f"cc_acc@{k}": accuracy(errors["centre"], k) for k in CENTRE_THRESHOLDS})
+    row.update({f"top{TOP_K}_acc@{k}": accuracy(errors["top_k"], k) for k in ROTATION_THRESHOLDS_DEG})
     row["sets"] = int(errors["sets"])
     return row
 

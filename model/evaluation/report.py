@@ -16,7 +16,9 @@ def markdown_table(results: dict) -> str:
         ns = sorted(table, key=int)
         header = "| metric | " + " | ".join(f"N={n}" for n in ns) + " |"
         lines += [f"### {split} categories ({table[ns[0]]['categories']})", "", header, "|---" * (len(ns) + 1) + "|"]
-        for metric in ("rot_acc@5", "rot_acc@10", "rot_acc@15", "rot_acc@30", "cc_acc@0.1", "cc_acc@0.2"):
+        metrics = ["rot_acc@5", "rot_acc@10", "rot_acc@15", "rot_acc@30", "cc_acc@0.1", "cc_acc@0.2"]
+        metrics += [k for k in table[ns[0]] if k.startswith("top") and k.endswith(("@5", "@15"))]
+        for metric in metrics:
             lines.append(_row(metric, [table[n][metric] for n in ns]))
         lines.append("")
     meta = results.get("meta")
@@ -41,6 +43,11 @@ def benchmark_markdown(results: dict, checkpoint_meta: dict[str, str], dataset_c
         f"{meta.get('date', '?')} ({meta.get('seconds', '?')} s).",
         "- Protocol: every ordered pair of a set, 5 fixed orders per sequence, pooled per category, then averaged "
         "over categories; camera centres after a similarity alignment, as fractions of the scene scale.",
+        "",
+        "`top5_acc@k` is not a protocol metric: the share of non-reference images whose true rotation (relative "
+        "to image 1) lies within k degrees of one of its 5 highest-ranked hypotheses. On symmetric objects a "
+        "top-1 answer must often pick the wrong one of several equally good modes; this shows whether the "
+        "truth is among them.",
         "",
         "These are results on CO3D-like sets rendered from packaged meshes (below), not on CO3D: compare the "
         "shape of the results with the paper's tables, not the numbers.",

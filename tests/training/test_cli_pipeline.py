@@ -28,6 +28,7 @@ def test_train_evaluate_report(tmp_path):
     assert set(results["seen"]) == {"2", "3"}
     assert results["meta"]["checkpoint"] == str(checkpoint)
     assert results_path.with_suffix(".md").read_text().count("| rot_acc@") == 4
+    assert "| top5_acc@15 |" in results_path.with_suffix(".md").read_text()
     report = tmp_path / "benchmark.md"
     aden("report", results_path, "--out", report)
     text = report.read_text()
