@@ -27,24 +27,48 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def benchmark_markdown(results: dict, checkpoint_meta: dict[str, str], dataset_card: str | None) -> str:
-    """docs/benchmark.md: the evaluation tables with the training recipe and data they came from."""
+def _run_section(results: dict) -> list[str]:
     meta = results.get("meta", {})
-    recipe = checkpoint_meta.get("recipe", "{}")
+    lines = [
+        f"## {meta.get('model', '?')} preset, ranking by {meta.get('ranking', '?')}",
+        "",
+        f"Evaluation: `{meta.get('command', '?')}` on {meta.get('hardware', '?')}, torch {meta.get('torch', '?')}, "
+        f"{meta.get('date', '?')} ({meta.get('seconds', '?')} s).",
+        "",
+        markdown_table({k: v for k, v in results.items() if k != "meta"}).rsplit("Command:", 1)[0],
+    ]
+    per_category = results.get("per_category", {})
+    if per_category:
+        n_ref = sorted({int(n) for rows in per_category.values() for n in rows})
+        n_show = str(n_ref[len(n_ref) // 2])
+        lines += [
+            f"### Per category, N = {n_show}",
+            "",
+            "| category | sets | Acc@5 | Acc@15 | CC@0.2 | top5 Acc@15 |",
+            "|---|---|---|---|---|---|",
+        ]
+        for category, rows in sorted(per_category.items()):
+            row = rows.get(n_show) or rows.get(int(n_show))
+            keys = ("rot_acc@5", "rot_acc@15", "cc_acc@0.2", "top5_acc@15")
+            values = " | ".join(f"{row[k]:.1f}" for k in keys if k in row)
+            lines.append(f"| {category} | {row['sets']} | {values} |")
+        lines.append("")
+    return lines
+
+
+def benchmark_markdown(runs: list[dict], checkpoint_meta: dict[str, str], dataset_card: str | None) -> str:
+    """docs/benchmark.md: one section per evaluation run, with the training recipe and data they came from."""
+    checkpoint = runs[0].get("meta", {}).get("checkpoint", "?")
     lines = [
         "# Benchmark",
         "",
         "Written by `aden report` from the JSON of `aden evaluate`; do not edit by hand.",
         "",
-        f"- Model: `{meta.get('checkpoint', '?')}` ({meta.get('model', '?')} preset), ranking: {meta.get('ranking')}, "
-        f"trained {checkpoint_meta.get('train_steps', '?')} steps.",
-        f"- Training recipe: `{recipe}`",
-        f"- Evaluation: `{meta.get('command', '?')}` on {meta.get('hardware', '?')}, torch {meta.get('torch', '?')}, "
-        f"{meta.get('date', '?')} ({meta.get('seconds', '?')} s).",
+        f"- Model: `{checkpoint}`, trained {checkpoint_meta.get('train_steps', '?')} steps.",
+        f"- Training recipe: `{checkpoint_meta.get('recipe', '?')}`",
         "- Protocol: every ordered pair of a set, 5 fixed orders per sequence, pooled per category, then averaged "
         "over categories; camera centres after a similarity alignment, as fractions of the scene scale.",
-        "",
-        "`top5_acc@k` is not a protocol metric: the share of non-reference images whose true rotation (relative "
+        "- `top5_acc@k` is not a protocol metric: the share of non-reference images whose true rotation (relative "
         "to image 1) lies within k degrees of one of its 5 highest-ranked hypotheses. On symmetric objects a "
         "top-1 answer must often pick the wrong one of several equally good modes; this shows whether the "
         "truth is among them.",
@@ -52,23 +76,9 @@ def benchmark_markdown(results: dict, checkpoint_meta: dict[str, str], dataset_c
         "These are results on CO3D-like sets rendered from packaged meshes (below), not on CO3D: compare the "
         "shape of the results with the paper's tables, not the numbers.",
         "",
-        markdown_table({k: v for k, v in results.items() if k != "meta"}),
     ]
-    per_category = results.get("per_category", {})
-    if per_category:
-        n_ref = sorted({int(n) for rows in per_category.values() for n in rows})
-        n_show = str(n_ref[len(n_ref) // 2]) if n_ref else None
-        lines += [
-            f"### Per category, N = {n_show}",
-            "",
-            "| category | sets | Acc@5 | Acc@15 | CC@0.2 |",
-            "|---|---|---|---|---|",
-        ]
-        for category, rows in sorted(per_category.items()):
-            row = rows.get(n_show) or rows.get(int(n_show))
-            values = " | ".join(f"{row[k]:.1f}" for k in ("rot_acc@5", "rot_acc@15", "cc_acc@0.2"))
-            lines.append(f"| {category} | {row['sets']} | {values} |")
-        lines.append("")
+    for results in runs:
+        lines += _run_section(results)
     if dataset_card:
         lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
     return "\n".join(lines) + "\n"

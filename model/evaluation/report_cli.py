@@ -11,17 +11,17 @@ from model.evaluation.report import benchmark_markdown
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("results", type=Path, help="JSON written by `aden evaluate`")
+    parser.add_argument("results", type=Path, nargs="+", help="JSON files written by `aden evaluate` (one model)")
     parser.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
 
 
 def run(args: argparse.Namespace) -> int:
-    results = json.loads(args.results.read_text())
-    meta = results.get("meta", {})
+    runs = [json.loads(path.read_text()) for path in args.results]
+    meta = runs[0].get("meta", {})
     checkpoint_meta = read_metadata(meta["checkpoint"]) if Path(meta.get("checkpoint", "")).is_file() else {}
     card_path = Path(meta.get("data", "")) / "dataset_card.md"
     card = card_path.read_text() if card_path.is_file() else None
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(benchmark_markdown(results, checkpoint_meta, card))
+    args.out.write_text(benchmark_markdown(runs, checkpoint_meta, card))
     print(f"wrote {args.out}")
     return 0
