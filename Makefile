@@ -73,9 +73,7 @@ shipped-model: install
 		--checkpoint-every 200 --bf16 on --seed 0
 	cp $(RUN)/checkpoint.safetensors model/weights/aden_cpu.safetensors
 	$(BIN)/aden evaluate --data $(DATA) --checkpoint model/weights/aden_cpu.safetensors --out runs/eval/cpu-v1.json
-	$(BIN)/aden evaluate --data $(DATA) --checkpoint model/weights/aden_cpu.safetensors --ranking kde \
-		--out runs/eval/cpu-v1-kde.json
-	$(BIN)/aden report runs/eval/cpu-v1.json runs/eval/cpu-v1-kde.json --out docs/benchmark.md
+	$(BIN)/aden report runs/eval/cpu-v1.json --out docs/benchmark.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
