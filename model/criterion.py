@@ -18,7 +18,7 @@ from torch import nn
 from model.config import LossConfig
 from model.density import kde_log_density, mixture_log_density
 from model.generator import Hypotheses
-from model.geometry import geodesic_distance, geodesic_loss, random_rotations
+from model.geometry import geodesic_distance, geodesic_loss, matrix_to_quaternion, random_rotations
 
 
 def translation_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -77,15 +77,17 @@ class ADenCriterion(nn.Module):
             weights[:, 0] = 0.0
         return weights
 
-    def loss_generator(self, outputs: dict, gt_rotations, gt_translations, weights) -> torch.Tensor:
+    def loss_generator(self, outputs: dict, gt_rotations, gt_translations, weights, topk="config") -> torch.Tensor:
+        """Regression of the `topk` nearest hypotheses (default: the config's; None: all of them)."""
         cfg = self.config
+        topk = cfg.generator_topk if topk == "config" else topk
         rotations, translations = outputs["pred_rotations"], outputs["pred_translations"]
         index = nearest_hypotheses(
             rotations,
             translations,
             gt_rotations,
             gt_translations,
-            cfg.generator_topk,
+            topk,
             cfg.match_on,
             cfg.translation_weight,
         )
@@ -116,7 +118,7 @@ class ADenCriterion(nn.Module):
         rotations = random_rotations(shape).to(features)
         pick = torch.randint(num_generated, shape, device=features.device)
         translations = _gather(generated.translations.detach(), pick)
-        return Hypotheses(torch.empty(*shape, 4, device=features.device), rotations, translations)
+        return Hypotheses(matrix_to_quaternion(rotations), rotations, translations)
 
     def loss_discriminator(self, model: nn.Module, outputs: dict, gt_rotations, gt_translations, weights):
         features = outputs["features"]
@@ -151,15 +153,10 @@ class ADenCriterion(nn.Module):
         elif objective == "mm":
             losses = {"loss_mm": self.loss_mm(outputs, gt_r, weights)}
         elif objective == "regression":
-            regress_all = ADenCriterion(self.config.replace(generator_topk=None))
-            return {
-                "loss_generator": (loss := regress_all.loss_generator(outputs, gt_r, gt_t, weights)),
-                "loss": loss,
-                **rotation_errors(outputs, gt_r, weights),
-            }
+            losses = {"loss_generator": self.loss_generator(outputs, gt_r, gt_t, weights, topk=None)}
         else:
             raise ValueError(f"unknown objective {objective!r}")
-        if objective != "aden":
+        if objective in ("kde", "mm"):
             losses["loss_translation"] = self.loss_translation(outputs, gt_r, gt_t, weights)
         losses["loss"] = sum(losses.values())
         losses.update(rotation_errors(outputs, gt_r, weights))

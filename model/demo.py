@@ -10,7 +10,7 @@ import numpy as np
 from PIL import Image
 
 from model.checkpoint import SHIPPED_CHECKPOINT
-from model.geometry import CAMERA_CONVENTION, matrix_to_quaternion
+from model.geometry import CAMERA_CONVENTION
 from model.inference import PosePredictor
 
 log = logging.getLogger("aden.demo")
@@ -48,7 +48,7 @@ def format_poses(poses, top_k: int) -> str:
     lines = [f"{'image':>5} {'rank':>4} {'prob':>7}  {'quaternion xyzw':<33} {'translation':<26} {'angle':>6}"]
     for index, image in enumerate(poses, start=1):
         for rank in range(min(top_k, len(image.probabilities))):
-            q = matrix_to_quaternion(image.rotations[rank]).numpy()
+            q = image.quaternions[rank].numpy()
             t = image.translations[rank].numpy()
             angle = np.degrees(2 * np.arccos(min(1.0, abs(float(q[3])))))
             lines.append(
