@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("model.evaluation.report_cli", "write docs/benchmark.md from `aden evaluate` results"),
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),
+    "estimate": ("service.client.cli", "send photos to a running pose service; table, JSON, plot or export"),
 }
 
 
