@@ -41,15 +41,18 @@ def test_client_limits_match_the_model():
 def test_sync_rest_and_grpc_clients_give_the_same_typed_answer(server, photo_paths):
     boxes = [None, [50, 40, 550, 380], None]
     with RestClient(server.url) as rest, GrpcClient(server.grpc_target) as grpc_client:
-        assert rest.ready() and grpc_client.ready()
+        assert rest.ready()
+        assert grpc_client.ready()
         assert rest.model()["preset"] == "tiny"
         a = rest.estimate(photo_paths, boxes=boxes, top_k=3, request_id="client-rest-1")
         b = grpc_client.estimate(photo_paths, boxes=boxes, top_k=3, request_id="client-grpc-1", timeout_s=30)
     assert (a.transport, b.transport) == ("rest", "grpc")
     assert (a.request_id, b.request_id) == ("client-rest-1", "client-grpc-1")
     assert [i.name for i in a.images] == NAMES
-    assert a.model == b.model and a.model.preset == "tiny"
-    assert len(a.images[0].hypotheses) == 1 and np.allclose(a.images[0].best.rotation, np.eye(3))
+    assert a.model == b.model
+    assert a.model.preset == "tiny"
+    assert len(a.images[0].hypotheses) == 1
+    assert np.allclose(a.images[0].best.rotation, np.eye(3))
     assert np.allclose(a.images[0].best.camera_center, [0, 0, -1])
     for x, y in zip(a.images, b.images, strict=True):
         assert len(x.hypotheses) == len(y.hypotheses)
@@ -58,7 +61,8 @@ def test_sync_rest_and_grpc_clients_give_the_same_typed_answer(server, photo_pat
             assert np.allclose(hx.translation, hy.translation, atol=1e-4)
             assert hx.probability == pytest.approx(hy.probability, abs=1e-5)
     probabilities = [h.probability for h in a.images[1].hypotheses]
-    assert len(probabilities) == 3 and probabilities == sorted(probabilities, reverse=True)
+    assert len(probabilities) == 3
+    assert probabilities == sorted(probabilities, reverse=True)
     assert a.timing.total_s >= a.timing.inference_s > 0
 
 
@@ -67,7 +71,8 @@ def test_async_clients(server, photos):
 
     async def both():
         async with AsyncRestClient(server.url) as rest, AsyncGrpcClient(server.grpc_target) as grpc_client:
-            assert await rest.ready() and await grpc_client.ready()
+            assert await rest.ready()
+            assert await grpc_client.ready()
             answers = await asyncio.gather(rest.estimate(images, top_k=2), grpc_client.estimate(images, top_k=2))
         async with connect(server.grpc_target, grpc=True, asynchronous=True) as chosen:
             assert isinstance(chosen, AsyncGrpcClient)
@@ -97,7 +102,8 @@ def test_async_clients(server, photos):
 def test_bad_input_is_refused_before_sending(kwargs, message):
     with RestClient("http://127.0.0.1:9") as client, pytest.raises(PoseServiceError) as caught:
         client.estimate(**kwargs)
-    assert caught.value.code == "bad_input" and message in caught.value.message
+    assert caught.value.code == "bad_input"
+    assert message in caught.value.message
 
 
 def test_server_errors_and_unreachable_servers_are_typed(server, photos):
@@ -106,13 +112,15 @@ def test_server_errors_and_unreachable_servers_are_typed(server, photos):
         for client, status in ((rest, 422), (grpc_client, "INVALID_ARGUMENT")):
             with pytest.raises(PoseServiceError) as caught:
                 client.estimate(images, top_k=100_000)
-            assert caught.value.code == "invalid_argument" and caught.value.status == status
+            assert caught.value.code == "invalid_argument"
+            assert caught.value.status == status
             assert caught.value.request_id
     port = _free_port()
     for client in (RestClient(f"http://127.0.0.1:{port}"), GrpcClient(f"127.0.0.1:{port}", timeout_s=3)):
         with client, pytest.raises(PoseServiceError) as caught:
             client.estimate(images)
-        assert caught.value.code in {"connection", "unavailable"} and caught.value.retryable
+        assert caught.value.code in {"connection", "unavailable"}
+        assert caught.value.retryable
     with pytest.raises(PoseServiceError, match="http:// or https://"):
         RestClient("localhost:8000")
     with pytest.raises(PoseServiceError, match="host:port"):
@@ -123,12 +131,15 @@ def test_estimate_cli_table_json_and_exports(server, photo_paths, tmp_path, caps
     paths = [str(p) for p in photo_paths]
     assert main(["estimate", *paths, "--url", server.url, "--top-k", "2"]) == 0
     table = capsys.readouterr().out
-    assert "over rest" in table and "0: chelsea.jpg" in table and "2: right.webp" in table
+    assert "over rest" in table
+    assert "0: chelsea.jpg" in table
+    assert "2: right.webp" in table
     assert len([line for line in table.splitlines() if "°" in line]) == 1 + 2 + 2
 
     assert main(["estimate", *paths, "--grpc", "--target", server.grpc_target, "--json", "--top-k", "2"]) == 0
     answer = json.loads(capsys.readouterr().out)
-    assert answer["transport"] == "grpc" and [i["name"] for i in answer["images"]] == NAMES
+    assert answer["transport"] == "grpc"
+    assert [i["name"] for i in answer["images"]] == NAMES
     best = [np.array(i["hypotheses"][0]["rotation"]) for i in answer["images"]]
 
     for fmt in ("colmap", "nerfstudio"):
@@ -140,7 +151,8 @@ def test_estimate_cli_table_json_and_exports(server, photo_paths, tmp_path, caps
         assert sorted(p.name for p in (out / "images").iterdir()) == sorted(NAMES)
         for frame, rotation in zip(frames, best, strict=True):
             assert np.allclose(frame.rotation, rotation, atol=1e-4)
-        assert frames[0].intrinsics.width == 451 and frames[0].intrinsics.height == 300  # chelsea
+        assert frames[0].intrinsics.width == 451
+        assert frames[0].intrinsics.height == 300
     assert (tmp_path / "colmap" / "sparse" / "0" / "points3D.txt").is_file()
     capsys.readouterr()
 
