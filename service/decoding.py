@@ -86,6 +86,9 @@ def prepare_image(
         )
     try:
         image = Image.open(io.BytesIO(data), formats=[fmt])
+        frames = getattr(image, "n_frames", 1)
+        if frames > 1:  # APNG, animated WebP: which frame is the photo would be a guess
+            raise unsupported(f"image {index} is animated ({frames} frames): send one still photo per view")
         raw_width, raw_height = image.size
         if raw_width * raw_height > max_pixels:
             raise too_large(

@@ -14,6 +14,8 @@ import grpc
 class ErrorKind(enum.Enum):
     # value: (HTTP status, gRPC status code, JSON code)
     BAD_REQUEST = (400, grpc.StatusCode.INVALID_ARGUMENT, "bad_request")
+    UNAUTHENTICATED = (401, grpc.StatusCode.UNAUTHENTICATED, "unauthenticated")
+    REQUEST_TIMEOUT = (408, grpc.StatusCode.DEADLINE_EXCEEDED, "request_timeout")
     INVALID_ARGUMENT = (422, grpc.StatusCode.INVALID_ARGUMENT, "invalid_argument")
     TOO_LARGE = (413, grpc.StatusCode.INVALID_ARGUMENT, "payload_too_large")
     UNSUPPORTED_MEDIA = (415, grpc.StatusCode.INVALID_ARGUMENT, "unsupported_media_type")

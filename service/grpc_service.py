@@ -20,6 +20,7 @@ from service.errors import ErrorKind, ServiceError
 from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.observe import REQUEST_ID_HEADER, record_request, request_id
+from service.security import ApiKeys, GuardInterceptor
 from service.settings import ServiceSettings
 
 log = logging.getLogger("aden.grpc")
@@ -114,14 +115,23 @@ class Health:
 
 
 def build_grpc_server(engine: PoseEngine, settings: ServiceSettings, health: Health) -> grpc.aio.Server:
+    guard = GuardInterceptor(
+        ApiKeys.from_settings(settings),
+        # Bytes that are not an EstimatePosesRequest: INVALID_ARGUMENT, not gRPC's own INTERNAL.
+        tolerant_methods={f"/{SERVICE_NAME}/EstimatePoses": pb.EstimatePosesRequest.DESCRIPTOR.full_name},
+        on_reject=lambda method: engine.metrics.observe_rejected("grpc", "unauthenticated"),
+    )
     server = grpc.aio.server(
+        interceptors=[guard],
         options=[
             # gRPC's default of 4 MiB is too small for 10 photos: the request limit is deliberate.
             ("grpc.max_receive_message_length", settings.max_request_bytes),
             ("grpc.max_send_message_length", 64 * 1024 * 1024),
             # Without this a second server binds the same port silently and steals half the calls.
             ("grpc.so_reuseport", 0),
-        ]
+            # Idle connections are closed (GOAWAY; clients reconnect on their next call).
+            ("grpc.max_connection_idle_ms", int(settings.grpc_idle_timeout_s * 1000)),
+        ],
     )
     pb_grpc.add_PoseServiceServicer_to_server(PoseServicer(engine), server)
     health_pb2_grpc.add_HealthServicer_to_server(health.servicer, server)

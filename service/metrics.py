@@ -30,6 +30,7 @@ FAMILIES = (
     "aden_batch_requests",
     "aden_queue_depth",
     "aden_images_total",
+    "aden_rejected_total",
 )
 
 
@@ -71,6 +72,12 @@ class Metrics:
         )
         self.queue_depth = Gauge("aden_queue_depth", "Requests waiting for a batch", registry=r)
         self.images = Counter("aden_images", "Images computed by the model", registry=r)
+        self.rejected = Counter(
+            "aden_rejected",
+            "Requests refused before any route saw them (unauthenticated, body_too_large, upload_timeout)",
+            ["transport", "reason"],
+            registry=r,
+        )
 
     @guarded
     def observe_request(self, transport: str, code: str, seconds: float) -> None:
@@ -91,6 +98,10 @@ class Metrics:
         self.batch_images.observe(images)
         self.batch_requests.observe(requests)
         self.images.inc(images)
+
+    @guarded
+    def observe_rejected(self, transport: str, reason: str) -> None:
+        self.rejected.labels(transport=transport, reason=reason).inc()
 
     @guarded
     def set_queue_depth(self, depth: int) -> None:

@@ -16,7 +16,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from service.errors import ServiceError, bad_request, too_large, unsupported
 
 MAX_FIELD_BYTES = 64 * 1024  # a non-file part (boxes, top_k) is a few hundred bytes
-MAX_PARTS = 32
+MAX_PARTS = 32  # the default of ServiceSettings.max_form_parts
 FILE_FIELD = "images"
 
 
@@ -35,8 +35,9 @@ class Form:
 
 
 class _Collector:
-    def __init__(self, max_file_bytes: int) -> None:
+    def __init__(self, max_file_bytes: int, max_parts: int = MAX_PARTS) -> None:
         self.max_file_bytes = max_file_bytes
+        self.max_parts = max_parts
         self.parts: list[Part] = []
         self._header_name = bytearray()
         self._header_value = bytearray()
@@ -60,8 +61,10 @@ class _Collector:
 
     def on_part_begin(self) -> None:
         self._headers = {}
-        if len(self.parts) >= MAX_PARTS:
-            raise bad_request(f"the form has more than {MAX_PARTS} parts")
+        if len(self.parts) >= self.max_parts:
+            raise bad_request(
+                f"the form has more than {self.max_parts} parts: send 2-10 images and at most boxes and top_k"
+            )
 
     def on_header_end(self) -> None:
         self._headers[bytes(self._header_name).lower()] = bytes(self._header_value)
@@ -105,6 +108,7 @@ async def read_form(
     chunks: AsyncIterator[bytes],
     max_file_bytes: int,
     max_body_bytes: int,
+    max_parts: int = MAX_PARTS,
 ) -> Form:
     """Parses a multipart body from its chunks; ServiceError (400 / 413 / 415) on any violation."""
     media_type, params = parse_options_header(content_type or "")
@@ -123,7 +127,7 @@ async def read_form(
             raise bad_request(f"Content-Length {content_length!r} is not a number") from error
         if declared > max_body_bytes:
             raise too_large(f"the request body has {declared} bytes, over the limit of {max_body_bytes}")
-    collector = _Collector(max_file_bytes)
+    collector = _Collector(max_file_bytes, max_parts)
     parser = MultipartParser(boundary, collector.callbacks())
     received = 0
     async for chunk in chunks:

@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 import uvicorn
 from PIL import Image
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from model.checkpoint import read_metadata
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
@@ -31,6 +32,7 @@ from service.engine import ModelInfo, PoseEngine
 from service.grpc_service import Health, build_grpc_server
 from service.metrics import Metrics
 from service.rest.app import create_app
+from service.security import grpc_server_credentials, uvicorn_ssl_options
 from service.settings import ServiceSettings
 
 log = logging.getLogger("aden.server")
@@ -90,6 +92,43 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _http_protocol(header_timeout_s: float) -> type[H11Protocol]:
+    """uvicorn's h11 protocol, plus a clock on each request's headers.
+
+    uvicorn's keep-alive timeout only runs between requests: a connection that never sends a
+    request, or sends half its headers (slowloris), would be kept forever. Here every connection
+    must complete a request's headers within `header_timeout_s` of opening, or of its last answer.
+    """
+
+    class TimedH11Protocol(H11Protocol):
+        _header_clock: asyncio.TimerHandle | None = None
+
+        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+            super().connection_made(transport)
+            self._start_header_clock()
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            self._start_header_clock()
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            if self._header_clock is not None:
+                self._header_clock.cancel()
+            super().connection_lost(exc)
+
+        def _start_header_clock(self) -> None:
+            if self._header_clock is not None:
+                self._header_clock.cancel()
+            waiting_for = self.cycle  # the cycle answered last (None: a new connection)
+            self._header_clock = self.loop.call_later(header_timeout_s, self._headers_overdue, waiting_for)
+
+        def _headers_overdue(self, waiting_for: object) -> None:
+            if self.cycle is waiting_for and not self.transport.is_closing():  # no new request began
+                self.transport.close()
+
+    return TimedH11Protocol
+
+
 class _Uvicorn(uvicorn.Server):
     """uvicorn without its own signal handling: the pose server drains both transports itself."""
 
@@ -119,9 +158,16 @@ class PoseServer:
         self.grpc = build_grpc_server(self.engine, s, self.health)
         taken = f"cannot bind the gRPC port {s.host}:{s.grpc_port} (in use?): choose another --grpc-port"
         try:
-            self.grpc_port = self.grpc.add_insecure_port(f"{s.host}:{s.grpc_port}")
+            credentials = grpc_server_credentials(s)
+        except OSError as error:
+            raise StartupError(f"cannot read the TLS files: {error}") from error
+        try:
+            if credentials is None:
+                self.grpc_port = self.grpc.add_insecure_port(f"{s.host}:{s.grpc_port}")
+            else:
+                self.grpc_port = self.grpc.add_secure_port(f"{s.host}:{s.grpc_port}", credentials)
         except RuntimeError as error:
-            raise StartupError(taken) from error
+            raise StartupError(f"{taken}, or the TLS certificate and key are not valid PEM") from error
         if not self.grpc_port:
             raise StartupError(taken)
         sock = _bind(s.host, s.http_port)
@@ -132,8 +178,15 @@ class PoseServer:
             access_log=False,
             lifespan="off",
             timeout_graceful_shutdown=max(1, int(s.grace_period_s + 0.999)),
+            timeout_keep_alive=max(1, round(s.http_keep_alive_s)),
+            http=_http_protocol(s.http_header_timeout_s),
             log_level=s.log_level,
+            **uvicorn_ssl_options(s),
         )
+        try:
+            config.load()  # builds the TLS context now, so a bad certificate stops the start with a clear error
+        except (OSError, ValueError) as error:  # ssl.SSLError is an OSError
+            raise StartupError(f"cannot load the TLS certificate and key for HTTPS: {error}") from error
         self.uvicorn = _Uvicorn(config)
         logging.getLogger("uvicorn.access").disabled = True  # one line per request is ours, with its timing
         await self.grpc.start()

@@ -7,16 +7,21 @@ that say how to fix them, so a misconfigured server refuses to start instead of 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from model.checkpoint import SHIPPED_CHECKPOINT
 from model.inference import MAX_IMAGES
 
 MiB = 1024 * 1024
+MIN_API_KEY_CHARS = 16
+_KEY_CHARS = re.compile(r"^[A-Za-z0-9._~+/=-]+$")  # what fits a header and a bearer token unquoted
+# Groups of endpoints that may be opened to callers without a key (ADEN_AUTH_EXEMPT=health,metrics).
+ExemptGroup = Literal["health", "metrics", "docs"]
 
 
 def available_cpus() -> int:
@@ -61,13 +66,53 @@ class ServiceSettings(BaseSettings):
     max_image_bytes: int = Field(10 * MiB, ge=1024, description="bytes of one encoded image")
     max_request_bytes: int = Field(64 * MiB, ge=1024, description="bytes of one request body / gRPC message")
     max_image_pixels: int = Field(40_000_000, ge=1024, description="decoded pixels of one image (bombs)")
+    max_form_parts: int = Field(32, ge=3, description="parts of one multipart form (10 images, boxes, top_k)")
+    upload_timeout_s: float = Field(60.0, gt=0, description="time a request body may take to arrive; beyond: 408")
+    # Connections.
+    http_keep_alive_s: float = Field(5.0, gt=0, description="an idle HTTP connection is closed after this long")
+    http_header_timeout_s: float = Field(10.0, gt=0, description="time a client has to send a request's headers")
+    grpc_idle_timeout_s: float = Field(300.0, gt=0, description="an idle gRPC connection is closed (GOAWAY) after")
+    # Security.
+    api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = Field(
+        (), description="comma-separated API keys; when any is set, every call needs one (401 / UNAUTHENTICATED)"
+    )
+    api_keys_file: Path | None = Field(None, description="a file of API keys, one a line (e.g. a mounted secret)")
+    auth_exempt: Annotated[tuple[ExemptGroup, ...], NoDecode] = Field(
+        (), description="endpoint groups open without a key: health (probes), metrics, docs (OpenAPI, reflection)"
+    )
+    tls_cert_file: Path | None = Field(None, description="PEM certificate chain: HTTPS and gRPC over TLS")
+    tls_key_file: Path | None = Field(None, description="PEM private key of tls_cert_file")
+    tls_client_ca_file: Path | None = Field(None, description="PEM CA bundle: require client certificates (mTLS)")
     # Lifecycle.
     grace_period_s: float = Field(30.0, ge=0, description="on SIGTERM, time in-flight requests get to finish")
     shutdown_delay_s: float = Field(0.0, ge=0, description="on SIGTERM, answer 503 (not ready) this long first")
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
 
+    @field_validator("api_keys", "auth_exempt", mode="before")
+    @classmethod
+    def _split(cls, value: Any) -> Any:
+        if isinstance(value, str):  # ADEN_API_KEYS=key1,key2
+            return tuple(part.strip() for part in value.split(",") if part.strip())
+        return value
+
     @model_validator(mode="after")
     def _check(self) -> ServiceSettings:
+        for key in self.keys():
+            if len(key) < MIN_API_KEY_CHARS or not _KEY_CHARS.match(key):
+                raise ValueError(
+                    f"an API key must be at least {MIN_API_KEY_CHARS} characters of A-Z a-z 0-9 . _ ~ + / = -: "
+                    "make one with `python -c 'import secrets; print(secrets.token_urlsafe(32))'`"
+                )
+        if self.auth_exempt and not self.keys():
+            raise ValueError("auth_exempt is set but no API keys are: set ADEN_API_KEYS or ADEN_API_KEYS_FILE")
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("TLS needs both tls_cert_file and tls_key_file (PEM): give both, or neither")
+        if self.tls_client_ca_file is not None and self.tls_cert_file is None:
+            raise ValueError("tls_client_ca_file (mutual TLS) needs the server's own tls_cert_file and tls_key_file")
+        for name in ("tls_cert_file", "tls_key_file", "tls_client_ca_file", "api_keys_file"):
+            path = getattr(self, name)
+            if path is not None and not Path(path).is_file():
+                raise ValueError(f"{name} {path} is not a readable file: give the path of an existing PEM/text file")
         if self.max_request_bytes < self.max_image_bytes:
             raise ValueError(
                 f"max_request_bytes ({self.max_request_bytes}) is below max_image_bytes ({self.max_image_bytes}): "
@@ -76,6 +121,19 @@ class ServiceSettings(BaseSettings):
         if self.http_port and self.http_port == self.grpc_port:
             raise ValueError(f"http_port and grpc_port are both {self.http_port}: give them different ports")
         return self
+
+    def keys(self) -> tuple[str, ...]:
+        """The API keys, from api_keys and api_keys_file (blank lines and # comments skipped)."""
+        keys = [key.get_secret_value() for key in self.api_keys]
+        if self.api_keys_file is not None and Path(self.api_keys_file).is_file():
+            for line in Path(self.api_keys_file).read_text().splitlines():
+                if line.strip() and not line.lstrip().startswith("#"):
+                    keys.append(line.strip())
+        return tuple(keys)
+
+    @property
+    def tls(self) -> bool:
+        return self.tls_cert_file is not None
 
     def resolved_device(self) -> str:
         if self.device != "auto":

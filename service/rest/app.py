@@ -14,6 +14,8 @@ from service.engine import PoseEngine
 from service.errors import ErrorKind, ServiceError
 from service.observe import REQUEST_ID_HEADER, request_id
 from service.rest import health, poses
+from service.rest.guards import GuardMiddleware
+from service.security import ApiKeys
 
 log = logging.getLogger("aden.rest")
 
@@ -59,7 +61,15 @@ def create_app(engine: PoseEngine) -> FastAPI:
         ),
     )
     app.state.engine = engine
-    app.add_middleware(RequestIdMiddleware)
+    settings = engine.settings
+    app.add_middleware(
+        GuardMiddleware,
+        keys=ApiKeys.from_settings(settings),
+        max_body_bytes=settings.max_request_bytes,
+        upload_timeout_s=settings.upload_timeout_s,
+        on_reject=lambda reason: engine.metrics.observe_rejected("rest", reason),
+    )
+    app.add_middleware(RequestIdMiddleware)  # outermost: the guard's refusals carry the request id too
     app.include_router(poses.router)
     app.include_router(health.router)
 

@@ -11,6 +11,7 @@ import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request
+from starlette.requests import ClientDisconnect
 
 from service.engine import PoseEngine, PoseQuery
 from service.errors import ErrorKind, ServiceError, bad_request, invalid
@@ -166,6 +167,10 @@ async def estimate_poses(request: Request, engine: Engine) -> PosesResponse:
         error = failure
         code = code if code == "499" else str(failure.kind.http_status)
         raise
+    except ClientDisconnect:  # gone in the middle of its upload: nothing to answer, nothing was queued
+        code = "499"
+        error = ServiceError(ErrorKind.UNAVAILABLE, "the client disconnected during the upload")
+        raise error from None
     except Exception as failure:
         log.exception("unexpected error in POST /v1/poses")
         error = ServiceError(ErrorKind.INTERNAL, f"internal error ({type(failure).__name__}); retry the request")
@@ -185,6 +190,7 @@ async def _read_query(request: Request, engine: PoseEngine, rid: str, started: f
         request.stream(),
         settings.max_image_bytes,
         settings.max_request_bytes,
+        settings.max_form_parts,
     )
     unknown = set(form.fields) - {"boxes", "top_k"} | set(form.files) - {FILE_FIELD}
     if unknown:

@@ -87,7 +87,9 @@ class ServerThread:
 
     def metrics(self) -> dict[str, dict[tuple, float]]:
         """family name -> {(sample name, sorted labels): value}, parsed by prometheus_client's parser."""
-        text = httpx.get(self.url + "/metrics", timeout=10).text
+        keys = self.settings.keys()
+        headers = {"X-API-Key": keys[0]} if keys else {}
+        text = httpx.get(self.url + "/metrics", headers=headers, timeout=10).text
         families = {}
         for family in text_string_to_metric_families(text):
             families[family.name] = {(s.name, tuple(sorted(s.labels.items()))): s.value for s in family.samples}
