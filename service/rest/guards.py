@@ -4,6 +4,9 @@ An ASGI middleware, so a request without a valid key is answered 401 before a by
 read, a declared Content-Length over the limit 413 before reading, and a chunked body (no
 Content-Length) 413 as soon as the bytes that arrived pass the limit. The body must arrive within
 `upload_timeout_s` (slow-upload clients get 408); the routes' own readers stream what passes.
+After such an early answer uvicorn reads and discards whatever still arrives, so the client gets to
+read the answer (a lingering close), until the server's header clock (`http_header_timeout_s`)
+closes the connection: the discarded remainder costs bandwidth for a bounded time, never memory.
 """
 
 from __future__ import annotations
