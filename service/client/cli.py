@@ -54,6 +54,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--header", type=_header, action="append", default=[], metavar="NAME=VALUE", help="extra header / metadata"
     )
+    parser.add_argument(
+        "--api-key", default=None, help="sent as X-API-Key (ADEN_API_KEY), for a server that needs keys"
+    )
     parser.add_argument("--json", action="store_true", help="print the answer as JSON instead of a table")
     parser.add_argument("--plot", type=Path, default=None, metavar="OUT.png", help="draw cameras and hypotheses")
     parser.add_argument(
@@ -119,6 +122,9 @@ def load_ground_truth(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 def _estimate(args: argparse.Namespace) -> PoseEstimate:
     boxes = parse_boxes_text(args.boxes) if args.boxes is not None else None
     headers = dict(args.header)
+    key = args.api_key or os.environ.get("ADEN_API_KEY")
+    if key:
+        headers["X-API-Key"] = key
     request = {"boxes": boxes, "top_k": args.top_k, "timeout_s": args.timeout}
     if args.grpc:
         if args.url:

@@ -130,8 +130,8 @@ def plot_estimate(
         ax3d.text(*_shown(-rotation.T @ translation), f" {index}", color=colour, fontsize=9)
         if truth:
             _frustum(ax3d, *truth[index], size, aspect, color="black", linewidth=0.9, linestyle="--")
-    ax3d.scatter(0, 1, 0, color="grey", marker="*", s=60)  # the object, at distance 1 in front of camera 0
-    _set_equal(ax3d, _shown(np.vstack([centres, [[0.0, 0.0, 1.0]]])))
+    ax3d.scatter(0, 0, 0, color="grey", marker="*", s=60)  # the object: the origin, 1 in front of camera 0
+    _set_equal(ax3d, _shown(np.vstack([centres, np.zeros((1, 3))])))
     ax3d.set_xlabel("x")
     ax3d.set_ylabel("z (camera 0 looks along)")
     ax3d.set_zlabel("-y (up)")

@@ -13,7 +13,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.engine import PoseEngine
 from service.errors import ErrorKind, ServiceError
 from service.observe import REQUEST_ID_HEADER, request_id
-from service.rest import health, poses
+from service.rest import health, page, poses
 from service.rest.guards import GuardMiddleware
 from service.security import ApiKeys
 
@@ -72,6 +72,7 @@ def create_app(engine: PoseEngine) -> FastAPI:
     app.add_middleware(RequestIdMiddleware)  # outermost: the guard's refusals carry the request id too
     app.include_router(poses.router)
     app.include_router(health.router)
+    app.include_router(page.router)
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, error: ServiceError) -> JSONResponse:

@@ -1,0 +1,142 @@
+"""GET /: the pose page, served by a real server and driven in headless Chromium (Debian's, via selenium)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.service.conftest import wait_for
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--window-size=1400,1100",
+]
+
+
+def test_page_and_its_files_are_served(server):
+    page = httpx.get(server.url + "/", timeout=10)
+    assert page.status_code == 200
+    assert page.headers["content-type"].startswith("text/html")
+    assert "default-src 'self'" in page.headers["content-security-policy"]
+    assert 'src="static/page.js"' in page.text
+    assert "http" not in page.text.replace("http-equiv", "")  # nothing fetched from elsewhere
+    for name, kind in (("page.js", "text/javascript"), ("page.css", "text/css")):
+        response = httpx.get(f"{server.url}/static/{name}", timeout=10)
+        assert response.status_code == 200
+        assert response.headers["content-type"].startswith(kind)
+    assert httpx.get(server.url + "/static/index.py", timeout=10).status_code == 404
+    assert httpx.get(server.url + "/static/..%2Fpage.py", timeout=10).status_code == 404
+    assert "/" not in httpx.get(server.url + "/openapi.json", timeout=10).json()["paths"]
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
+        pytest.skip("needs Debian's chromium and chromium-driver: `make system-deps` installs them")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in [*FLAGS, f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"]:
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(30)
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture(scope="module")
+def photo_files(photos, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("page-photos")
+    names = ["chelsea.jpg", "left.png", "right.webp"]
+    for name in names:
+        (folder / name).write_bytes(photos[name])
+    (folder / "broken.jpg").write_bytes(b"\xff\xd8 this is not a JPEG")
+    return folder, names
+
+
+def _choose(driver, paths) -> None:
+    from selenium.webdriver.common.by import By
+
+    field = driver.find_element(By.ID, "files")
+    driver.execute_script("arguments[0].value = '';", field)
+    field.send_keys("\n".join(str(p) for p in paths))
+
+
+def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser, photo_files, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    folder, names = photo_files
+    browser.get(server.url + "/")
+    assert browser.title == "ADen camera poses"
+    status = browser.find_element(By.ID, "status")
+    button = browser.find_element(By.ID, "estimate")
+    assert not button.is_enabled()
+
+    _choose(browser, [folder / names[0]])
+    assert wait_for(lambda: "1 chosen" in status.text)
+    assert not button.is_enabled()
+
+    _choose(browser, [folder / n for n in names])
+    assert wait_for(lambda: button.is_enabled())
+    assert len(browser.find_elements(By.CSS_SELECTOR, "#chosen img")) == 3
+    top_k = browser.find_element(By.ID, "topk")
+    top_k.clear()
+    top_k.send_keys("4")
+    button.click()
+    assert wait_for(lambda: status.text.startswith("Done"), timeout=60), status.text
+    assert "3 photos" in status.text
+    assert "tiny" in status.text
+
+    cards = browser.find_elements(By.CSS_SELECTOR, ".image-card")
+    assert [c.get_attribute("data-index") for c in cards] == ["0", "1", "2"]
+    assert names[1] in cards[1].text
+    assert "reference" in cards[0].text
+    rows = [len(c.find_elements(By.CSS_SELECTOR, ".hyp-row")) for c in cards]
+    assert rows == [1, 4, 4]
+    first = cards[0].find_elements(By.CSS_SELECTOR, ".hyp-row")[0].text.split()
+    assert first[:3] == ["1", "1.0000", "0.0°"]
+    probabilities = [float(r.text.split()[1]) for r in cards[1].find_elements(By.CSS_SELECTOR, ".hyp-row")]
+    assert probabilities == sorted(probabilities, reverse=True)
+    assert "OpenCV world-to-camera" in browser.find_element(By.ID, "convention").text
+
+    canvas = browser.find_element(By.ID, "scene")
+    assert canvas.get_attribute("data-cameras") == "3"
+    inked = browser.execute_script(
+        "const c = arguments[0], d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+        "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;",
+        canvas,
+    )
+    assert inked > 2000  # frustums, grid and dots were drawn
+    shot = tmp_path / "pose-page.png"
+    assert browser.save_screenshot(str(shot))
+    assert shot.stat().st_size > 10_000
+
+
+def test_the_page_shows_the_services_refusal(server, browser, photo_files):
+    from selenium.webdriver.common.by import By
+
+    folder, names = photo_files
+    browser.get(server.url + "/")
+    _choose(browser, [folder / names[0], folder / "broken.jpg"])
+    button = browser.find_element(By.ID, "estimate")
+    assert wait_for(lambda: button.is_enabled())
+    button.click()
+    status = browser.find_element(By.ID, "status")
+    assert wait_for(lambda: "refused" in status.text, timeout=30), status.text
+    assert "unsupported_media_type" in status.text or "invalid_argument" in status.text
+    assert "error" in status.get_attribute("class")
