@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import io
+import json
+import os
+import platform
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -24,6 +29,65 @@ from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.server import PoseServer
 from service.settings import ServiceSettings
+
+FIGURES_ENV = "ADEN_RELIABILITY_JSON"
+
+
+def _hardware() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import psutil
+    import torch
+
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "memory_gib": round(psutil.virtual_memory().total / 2**30, 1),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+    }
+
+
+class Figures:
+    """Measured figures, by test, for docs/reliability.md: written to $ADEN_RELIABILITY_JSON when it is set."""
+
+    def __init__(self) -> None:
+        self.records: dict[str, dict] = {}
+        self.load_at_start = [round(x, 2) for x in os.getloadavg()]
+
+    def record(self, name: str, **values) -> None:
+        self.records[name] = {**values, "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+    def write(self, path: Path) -> None:
+        existing = json.loads(path.read_text()) if path.exists() else {}
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        runs = existing.get("runs", {})
+        command = " ".join(["pytest", *sys.argv[1:]])
+        runs.update({name: {**values, "commit": commit, "command": command} for name, values in self.records.items()})
+        load = {
+            "load_average_at_start": self.load_at_start,
+            "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
+        }
+        hardware = {**_hardware(), **load}
+        document = {"hardware": hardware, "runs": runs}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
+
+
+@pytest.fixture(scope="session")
+def figures() -> Iterator[Figures]:
+    recorded = Figures()
+    yield recorded
+    target = os.environ.get(FIGURES_ENV)
+    if target and recorded.records:
+        recorded.write(Path(target))
 
 
 @pytest.fixture(scope="session")
