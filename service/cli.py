@@ -30,7 +30,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("grpc_idle_timeout_s", float, "idle gRPC connections are closed after (default 300)"),
     # API keys themselves only from ADEN_API_KEYS or a file: a flag would show them in `ps`.
     ("api_keys_file", Path, "file of API keys, one a line (ADEN_API_KEYS_FILE; or ADEN_API_KEYS=k1,k2)"),
-    ("auth_exempt", str, "groups open without a key: health,metrics,docs (ADEN_AUTH_EXEMPT)"),
+    ("auth_exempt", str, "groups open without a key: health,metrics,docs,page (ADEN_AUTH_EXEMPT)"),
     ("tls_cert_file", Path, "PEM certificate: HTTPS and gRPC TLS (ADEN_TLS_CERT_FILE)"),
     ("tls_key_file", Path, "PEM private key (ADEN_TLS_KEY_FILE)"),
     ("tls_client_ca_file", Path, "PEM CA: require client certificates, mutual TLS (ADEN_TLS_CLIENT_CA_FILE)"),

@@ -28,11 +28,14 @@ EXEMPT_PATHS: dict[ExemptGroup, tuple[str, ...]] = {
     "health": ("/healthz", "/readyz"),
     "metrics": ("/metrics",),
     "docs": ("/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"),
+    # The page itself is static; it asks its user for a key and sends it with /v1/poses.
+    "page": ("/", "/static/"),
 }
 EXEMPT_GRPC_SERVICES: dict[ExemptGroup, tuple[str, ...]] = {
     "health": ("grpc.health.v1.Health",),
     "metrics": (),
     "docs": ("grpc.reflection.v1alpha.ServerReflection", "grpc.reflection.v1.ServerReflection"),
+    "page": (),
 }
 MISSING_KEY = (
     "this server needs an API key: send `Authorization: Bearer <key>` or `X-API-Key: <key>` "
@@ -86,7 +89,10 @@ class ApiKeys:
             raise ServiceError(ErrorKind.UNAUTHENTICATED, WRONG_KEY)
 
     def path_exempt(self, path: str) -> bool:
-        return path in self.exempt_paths
+        """Exact paths, and prefixes that end in "/" (other than "/" itself)."""
+        if path in self.exempt_paths:
+            return True
+        return any(p != "/" and p.endswith("/") and path.startswith(p) for p in self.exempt_paths)
 
     def method_exempt(self, method: str) -> bool:
         """`method`: "/package.Service/Method"."""

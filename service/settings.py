@@ -21,7 +21,7 @@ MiB = 1024 * 1024
 MIN_API_KEY_CHARS = 16
 _KEY_CHARS = re.compile(r"^[A-Za-z0-9._~+/=-]+$")  # what fits a header and a bearer token unquoted
 # Groups of endpoints that may be opened to callers without a key (ADEN_AUTH_EXEMPT=health,metrics).
-ExemptGroup = Literal["health", "metrics", "docs"]
+ExemptGroup = Literal["health", "metrics", "docs", "page"]
 
 
 def available_cpus() -> int:
@@ -78,7 +78,7 @@ class ServiceSettings(BaseSettings):
     )
     api_keys_file: Path | None = Field(None, description="a file of API keys, one a line (e.g. a mounted secret)")
     auth_exempt: Annotated[tuple[ExemptGroup, ...], NoDecode] = Field(
-        (), description="endpoint groups open without a key: health (probes), metrics, docs (OpenAPI, reflection)"
+        (), description="endpoint groups open without a key: health, metrics, docs (OpenAPI, reflection), page (GET /)"
     )
     tls_cert_file: Path | None = Field(None, description="PEM certificate chain: HTTPS and gRPC over TLS")
     tls_key_file: Path | None = Field(None, description="PEM private key of tls_cert_file")

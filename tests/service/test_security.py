@@ -71,7 +71,7 @@ def test_rest_with_a_key_is_served(keyed, photos, header):
 def test_exemptions_are_only_what_was_configured(keyed):
     assert httpx.get(keyed.url + "/healthz").status_code == 200
     assert httpx.get(keyed.url + "/readyz").status_code == 200
-    for path in ("/metrics", "/openapi.json", "/docs", "/v1/model", "/v1/unknown"):
+    for path in ("/metrics", "/openapi.json", "/docs", "/v1/model", "/v1/unknown", "/", "/static/page.js"):
         assert httpx.get(keyed.url + path).status_code == 401, path
     assert httpx.get(keyed.url + "/metrics", headers={"X-API-Key": KEY}).status_code == 200
     rejected = keyed.metrics()["aden_rejected"]
@@ -143,6 +143,10 @@ def test_key_settings_say_how_to_fix_them(tmp_path, monkeypatch):
     settings = settings_for(tmp_path / "m")
     assert settings.keys() == (KEY, SECOND_KEY)
     assert KEY not in repr(settings)
+    page = ApiKeys([KEY], ["page"])
+    assert page.path_exempt("/")
+    assert page.path_exempt("/static/page.js")
+    assert not page.path_exempt("/v1/poses")
 
 
 # TLS.
