@@ -174,6 +174,10 @@ class PoseEngine:
         if self.state is State.DRAINING:
             raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down: retry on another replica")
 
+    def check_admission(self) -> None:
+        """503 / 429 now, before a transport reads a body the engine would refuse anyway."""
+        self._admit()
+
     def _admit(self) -> None:
         self.check_available()
         if self._admitted >= self.settings.max_queue_requests:

@@ -181,8 +181,7 @@ async def estimate_poses(request: Request, engine: Engine) -> PosesResponse:
 
 
 async def _read_query(request: Request, engine: PoseEngine, rid: str, started: float) -> PoseQuery:
-    if not engine.ready:  # answer 503 before reading megabytes
-        engine.check_available()
+    engine.check_admission()  # answer 503 / 429 before reading megabytes
     settings = engine.settings
     form = await read_form(
         request.headers.get("content-type"),
