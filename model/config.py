@@ -76,7 +76,7 @@ class ModelConfig:
 
 
 Objective = Literal["aden", "kde", "mm", "regression"]
-Negatives = Literal["noisy", "clean", "random"]
+Negatives = Literal["noisy", "clean", "random", "noisy+clean"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,8 @@ class LossConfig:
     translation_weight: float = 1.0  # the paper sums the two terms unweighted
     # Discriminator negatives: generated from queries + N(0, sigma) (paper), generated without noise,
     # or uniformly random rotations (with generated translations), `num_random_negatives` of them.
+    # "noisy+clean" uses both the noisy and the clean generated hypotheses: the clean ones are what the
+    # discriminator ranks at inference, and with noisy negatives alone it never learns to rank them.
     negatives: Negatives = "noisy"
     query_noise_std: float = 3.0  # the paper's sigma
     num_random_negatives: int = 500

@@ -55,6 +55,15 @@ def _gather(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return values.gather(2, expanded)
 
 
+def concatenate_hypotheses(first: Hypotheses, second: Hypotheses) -> Hypotheses:
+    """The two sets side by side along the hypothesis axis (B, N, M1 + M2, ...)."""
+    return Hypotheses(
+        torch.cat([first.quaternions, second.quaternions], dim=2),
+        torch.cat([first.rotations, second.rotations], dim=2),
+        torch.cat([first.translations, second.translations], dim=2),
+    )
+
+
 def _masked_mean(per_image: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     return (per_image * weights).sum() / weights.sum().clamp_min(1.0)
 
@@ -106,10 +115,11 @@ class ADenCriterion(nn.Module):
         """The discriminator's negatives, detached from the generator (its loss never moves them)."""
         cfg = self.config
         features = outputs["features"]
-        if cfg.negatives == "noisy":
-            with torch.no_grad():
-                return model.generator(features, query_noise_std=cfg.query_noise_std)
         generated = Hypotheses(outputs["pred_quaternions"], outputs["pred_rotations"], outputs["pred_translations"])
+        if cfg.negatives in ("noisy", "noisy+clean"):
+            with torch.no_grad():
+                noisy = model.generator(features, query_noise_std=cfg.query_noise_std)
+            return noisy if cfg.negatives == "noisy" else concatenate_hypotheses(noisy, generated.detach())
         if cfg.negatives == "clean":
             return generated.detach()
         # Uniform random rotations, each paired with the translation of a random generated hypothesis.

@@ -124,7 +124,7 @@ def test_discriminator_loss_never_moves_the_generator_but_trains_the_shared_feat
     assert model.fusion.input_proj.weight.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("negatives", ["noisy", "clean", "random"])
+@pytest.mark.parametrize("negatives", ["noisy", "clean", "random", "noisy+clean"])
 @pytest.mark.parametrize("objective", ["aden", "kde", "mm"])
 def test_every_objective_and_negative_kind_gives_a_finite_loss_and_gradients(objective, negatives):
     model, batch = tiny_model_and_batch()
@@ -144,6 +144,17 @@ def test_noisy_negatives_differ_from_the_clean_hypotheses_and_grow_with_sigma():
         negatives = ADenCriterion(LossConfig(query_noise_std=sigma)).negatives(model, outputs)
         spreads.append(geodesic_distance(negatives.rotations, outputs["pred_rotations"]).mean().item())
     assert spreads[0] < 1e-5 < spreads[1] < spreads[2]
+
+
+def test_noisy_plus_clean_negatives_hold_the_noisy_set_then_the_clean_hypotheses():
+    model, batch = tiny_model_and_batch()
+    outputs = model(batch["images"], batch["crop_params"], batch["mask"])
+    negatives = ADenCriterion(LossConfig(negatives="noisy+clean")).negatives(model, outputs)
+    m = outputs["pred_rotations"].shape[2]
+    assert negatives.rotations.shape[2] == 2 * m
+    assert torch.equal(negatives.rotations[:, :, m:], outputs["pred_rotations"])
+    assert geodesic_distance(negatives.rotations[:, :, :m], outputs["pred_rotations"]).mean() > 1e-3
+    assert not negatives.rotations.requires_grad
 
 
 def test_kde_density_equals_the_hand_computed_value():

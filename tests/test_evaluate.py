@@ -8,9 +8,10 @@ import torch
 from model.aden import ADen
 from model.config import cpu
 from model.data.co3d import CO3DDataset
-from model.evaluation.evaluate import category_splits, evaluate, evaluate_category
+from model.evaluation.evaluate import HypothesisSource, category_splits, evaluate, evaluate_category
 from model.evaluation.metrics import camera_centre_errors, pairwise_rotation_errors
 from model.evaluation.report import markdown_table
+from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
 from tests.data.co3d_fixture import CATEGORY, write_fixture
 
@@ -49,7 +50,10 @@ def test_memoised_evaluation_equals_sets_run_end_to_end(root, predictor):
 
 def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
-    assert set(results) == {"per_category", "seen"}  # no dataset card: CO3D's split, toycat is seen
+    # No dataset card: CO3D's split, toycat is seen.
+    assert set(results) == {"per_category", "seen", "hypotheses", "head_ms_per_set"}
+    assert results["hypotheses"] == "generator"
+    assert results["head_ms_per_set"] > 0
     row = results["seen"][3]
     assert row["categories"] == 1
     assert row["rot_acc@15"] == results["per_category"][CATEGORY][3]["rot_acc@15"]
@@ -80,3 +84,16 @@ def test_best_of_top_k_takes_the_nearest_of_the_ranked_hypotheses():
     image = ImagePoses(hypotheses, torch.zeros(3, 4), torch.zeros(3, 3), torch.tensor([0.5, 0.3, 0.2]))
     errors = best_of_top_k_errors([reference_poses(), image], torch.stack([torch.eye(3), rot_z(90)]))
     assert errors.tolist() == pytest.approx([3.0], abs=1e-3)
+
+
+def test_a_subset_of_the_generated_hypotheses_and_a_grid_are_evaluated_by_the_same_harness(root, predictor):
+    features = torch.randn(2, 3, predictor.config.d_model)
+    subset = HypothesisSource(num_hypotheses=10)(predictor.model, features)
+    full = predictor.model.heads(features)
+    assert torch.equal(subset["pred_rotations"], full["pred_rotations"][:, :, :10])
+    assert torch.equal(subset["pred_logits"], full["pred_logits"][:, :, :10])
+    first = evaluate(predictor, root, [CATEGORY], (2,), progress=False, source=HypothesisSource(num_hypotheses=1))
+    grid = evaluate(predictor, root, [CATEGORY], (2,), progress=False, source=HypothesisSource(grid=RotationGrid(64)))
+    assert (first["hypotheses"], grid["hypotheses"]) == ("generator:1", "grid:64")
+    assert grid["per_category"][CATEGORY][2]["sets"] == first["per_category"][CATEGORY][2]["sets"] == 5
+    assert grid["head_ms_per_set"] > 0

@@ -13,8 +13,9 @@ import torch
 
 from model.checkpoint import SHIPPED_CHECKPOINT
 from model.data.co3d_format import list_categories
-from model.evaluation.evaluate import evaluate
+from model.evaluation.evaluate import HypothesisSource, evaluate
 from model.evaluation.report import markdown_table
+from model.grid_scoring import RotationGrid
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
 
@@ -26,6 +27,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, nargs="+", default=list(range(2, 9)), help="set sizes (paper: 2..8)")
     parser.add_argument("--orders", type=int, default=5, help="fixed orders per sequence (protocol: 5)")
     parser.add_argument("--ranking", choices=("discriminator", "kde", "mm"), default="discriminator")
+    hypotheses = parser.add_mutually_exclusive_group()
+    hypotheses.add_argument("--hypotheses", type=int, default=None, help="score only the first M generated ones")
+    hypotheses.add_argument("--grid", type=int, default=None, help="score a super-Fibonacci grid of K rotations")
+    parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
 
@@ -36,12 +41,19 @@ def run(args: argparse.Namespace) -> int:
     predictor.ranking = args.ranking
     categories = args.categories or list_categories(args.data)
     started = time.time()
-    results = evaluate(predictor, args.data, categories, args.n, args.orders)
+    if args.hypotheses is not None and not 1 <= args.hypotheses <= predictor.config.num_hypotheses:
+        raise SystemExit(f"error: --hypotheses must be in 1..{predictor.config.num_hypotheses}")
+    if args.grid is not None and args.grid < 1:
+        raise SystemExit("error: --grid must be >= 1")
+    grid = RotationGrid(args.grid) if args.grid else None
+    source = HypothesisSource(args.hypotheses, grid)
+    results = evaluate(predictor, args.data, categories, args.n, args.orders, True, source, args.max_sequences)
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
         "checkpoint": str(args.checkpoint),
         "model": predictor.config.name,
         "ranking": args.ranking,
+        "hypotheses": source.describe(),
         "data": str(args.data),
         "hardware": describe_hardware(),
         "torch": torch.__version__,

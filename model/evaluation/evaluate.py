@@ -7,6 +7,7 @@ category accuracies are then averaged (RelPose++'s and ADen's reporting). Camera
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from model.evaluation.metrics import (
     pairwise_rotation_errors,
 )
 from model.geometry import geodesic_distance
+from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
 from model.postprocess import rank_hypotheses
 
@@ -45,6 +47,44 @@ def category_splits(root: str | Path, categories: Sequence[str]) -> dict[str, li
     }
 
 
+class HypothesisSource:
+    """Where the scored hypotheses come from: the generator (all M, or the first `num_hypotheses` of its
+    queries, an inference-time subset for the sample-efficiency curve) or a uniform rotation grid.
+
+    It also times the heads (generation + scoring), the part whose cost depends on the number of hypotheses.
+    """
+
+    def __init__(self, num_hypotheses: int | None = None, grid: RotationGrid | None = None) -> None:
+        if num_hypotheses is not None and grid is not None:
+            raise ValueError("choose generated hypotheses or a grid, not both")
+        self.num_hypotheses, self.grid = num_hypotheses, grid
+        self.head_seconds, self.head_sets = 0.0, 0
+
+    def describe(self) -> str:
+        if self.grid is not None:
+            return f"grid:{self.grid.size}"
+        return "generator" if self.num_hypotheses is None else f"generator:{self.num_hypotheses}"
+
+    def __call__(self, model, features: torch.Tensor) -> dict:
+        started = time.perf_counter()
+        if self.grid is not None:
+            outputs = self.grid.heads(model, features, keep=TOP_K)
+        else:
+            outputs = model.heads(features)
+            if self.num_hypotheses is not None:
+                outputs = {key: _first_hypotheses(key, value, self.num_hypotheses) for key, value in outputs.items()}
+        self.head_seconds += time.perf_counter() - started
+        self.head_sets += features.shape[0]
+        return outputs
+
+
+def _first_hypotheses(key: str, value, count: int):
+    """Keeps hypotheses 0..count-1 of a (B, N, M, ...) output; the fused features pass through."""
+    if key == "features" or value is None:
+        return value
+    return value[:, :, :count]
+
+
 @torch.inference_mode()
 def evaluate_category(
     predictor: PosePredictor,
@@ -53,6 +93,8 @@ def evaluate_category(
     n_values: Sequence[int],
     num_orders: int = 5,
     batch_sets: int = 16,
+    source: HypothesisSource | None = None,
+    max_sequences: int | None = None,
 ) -> dict[int, dict[str, torch.Tensor]]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category.
 
@@ -62,9 +104,10 @@ def evaluate_category(
     running each set end to end, several times faster.
     """
     model = predictor.model
+    source = source or HypothesisSource()
     dataset = CO3DDataset(root, [category], "test", predictor.config.image_size, max(n_values), num_orders=num_orders)
     errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": [], "top_k": []} for n in n_values}
-    for s, orders in enumerate(dataset.orders):
+    for s, orders in enumerate(dataset.orders[:max_sequences]):
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
         slot = {frame: k for k, frame in enumerate(frames)}
@@ -78,7 +121,7 @@ def evaluate_category(
             crops = torch.zeros(len(chunk), n_max, 3)
             for b, (n, ids) in enumerate(chunk):
                 mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
-            outputs = model.heads(model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
+            outputs = source(model, model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
             for (n, ids), poses in zip(chunk, answers, strict=True):
@@ -90,7 +133,7 @@ def evaluate_category(
                 errors[n]["rotation"].append(pairwise_rotation_errors(r, gt_r.float()))
                 errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
                 errors[n]["top_k"].append(best_of_top_k_errors(poses, gt_r.float()))
-    sets_per_n = len(dataset.orders) * num_orders
+    sets_per_n = len(dataset.orders[:max_sequences]) * num_orders
     return {
         n: {**{key: torch.cat(e[key]) for key in ("rotation", "centre", "top_k")}, "sets": sets_per_n}
         for n, e in errors.items()
@@ -123,15 +166,27 @@ def evaluate(
     n_values: Sequence[int] = tuple(range(2, 9)),
     num_orders: int = 5,
     progress: bool = True,
+    source: HypothesisSource | None = None,
+    max_sequences: int | None = None,
 ) -> dict:
-    """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}}."""
+    """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing}.
+
+    `max_sequences` keeps the first test sequences of each category (for the costly large grids).
+    """
     root = Path(root)
+    source = source or HypothesisSource()
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
-        errors = evaluate_category(predictor, root, category, n_values, num_orders)
+        errors = evaluate_category(
+            predictor, root, category, n_values, num_orders, source=source, max_sequences=max_sequences
+        )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}
-    results: dict = {"per_category": per_category}
+    results: dict = {
+        "per_category": per_category,
+        "hypotheses": source.describe(),
+        "head_ms_per_set": 1000 * source.head_seconds / max(1, source.head_sets),
+    }
     for split, members in category_splits(root, list(per_category)).items():
         if not members:
             continue

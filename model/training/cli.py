@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 
 from model.aden import ADen
+from model.checkpoint import load_checkpoint
 from model.config import PRESETS, get_preset
 from model.criterion import ADenCriterion
 from model.data.co3d import CO3DDataset
@@ -42,6 +43,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", action="store_true", help="continue from --out/state.pt")
     parser.add_argument(
+        "--init", type=Path, default=None, help="start from this checkpoint's weights (fine-tuning; same architecture)"
+    )
+    parser.add_argument(
         "--loss", type=json.loads, default={}, help="LossConfig overrides as JSON, e.g. '{\"generator_topk\": 10}'"
     )
     parser.add_argument(
@@ -69,6 +73,12 @@ def run(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as error:
         raise SystemExit(f"error: --loss / --model: {error}") from error
     model = ADen(model_config)
+    if args.init is not None:
+        initial = load_checkpoint(args.init)
+        weights_source = {"pretrained_backbone": model_config.pretrained_backbone, "backbone_weights": None}
+        if initial.config.replace(**weights_source) != model_config.replace(backbone_weights=None):
+            raise SystemExit(f"error: --init {args.init} has a different architecture ({initial.config.name})")
+        model.load_state_dict(initial.state_dict())
     dataset = CO3DDataset(
         args.data, args.categories, "train", model_config.image_size, tuple(args.n_range), jitter=True
     )

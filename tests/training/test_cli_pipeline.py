@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+from safetensors.torch import load_file
+
 from tests.data.co3d_fixture import write_fixture
 
 
@@ -34,6 +36,20 @@ def test_train_evaluate_report(tmp_path):
     text = report.read_text()
     assert "aden train --data" in text  # the training recipe, read from the checkpoint
     assert "| cc_acc@0.2 |" in text
+    # Fine-tuning from that checkpoint with another objective; then the grid baseline on the same harness.
+    tuned = tmp_path / "tuned"
+    aden("train", "--data", root, "--out", tuned, "--preset", "tiny", "--steps", 1, "--batch-size", 1,
+         "--n-range", 2, 4, "--workers", 0, "--bf16", "off", "--init", checkpoint,
+         "--loss", '{"negatives": "noisy+clean"}')  # fmt: skip
+    before, after = load_file(checkpoint), load_file(tuned / "checkpoint.safetensors")
+    assert before.keys() == after.keys()
+    # One Adam step (lr 1e-4) moves each weight by about 1e-4: fine-tuned, not re-initialised.
+    step = (after["generator.queries.weight"] - before["generator.queries.weight"]).abs().max()
+    assert 0 < step < 1e-3
+    grid_results = tmp_path / "eval" / "grid.json"
+    aden("evaluate", "--data", root, "--checkpoint", checkpoint, "--n", 2, "--grid", 200, "--max-sequences", 1,
+         "--out", grid_results)  # fmt: skip
+    assert json.loads(grid_results.read_text())["meta"]["hypotheses"] == "grid:200"
 
 
 def test_bad_loss_override_is_refused_with_a_message(tmp_path):
