@@ -159,19 +159,28 @@ def test_sphere_coordinates_of_known_rotations():
     assert math.degrees(sphere_coordinates(tilted_up)[1]) == pytest.approx(90.0)
 
 
+def _relative_poses(n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses in the service's frame: camera 0 has R = I, t = [0, 0, 1]; the others look roughly at the origin."""
+    poses = [(np.eye(3), np.array([0.0, 0.0, 1.0]))]
+    for rotation, _ in _poses(n - 1, seed):
+        centre = -rotation[2] * (1.0 + 0.2 * seed)  # behind the camera along its view direction
+        poses.append((rotation, -rotation @ centre))
+    return poses
+
+
 def test_ground_truth_is_aligned_to_the_first_camera():
-    predicted = _poses(4, seed=5)
-    truth = [(r @ predicted[0][0].T, t) for r, t in _poses(4, seed=6)]
-    aligned = align_ground_truth(truth, predicted)
-    assert np.allclose(aligned[0][0], np.eye(3))
-    assert np.allclose(-aligned[0][0].T @ aligned[0][1], -predicted[0][0].T @ predicted[0][1])
-    # relative rotations are kept
-    for (ra, _), (rt, _) in zip(aligned, truth, strict=True):
-        assert np.allclose(ra, rt @ truth[0][0].T)
+    poses = _relative_poses(5, seed=5)
+    # The same cameras in another world frame: X' = s Q X + d, so R' = R Q^T, t' = s t - R Q^T d.
+    q = random_rotations(1, torch.Generator().manual_seed(9), dtype=torch.float64).numpy()[0]
+    s, d = 3.7, np.array([0.4, -2.0, 5.0])
+    elsewhere = [(r @ q.T, s * t - r @ q.T @ d) for r, t in poses]
+    for (ra, ta), (r, t) in zip(align_ground_truth(elsewhere, poses), poses, strict=True):
+        assert np.allclose(ra, r, atol=1e-12)
+        assert np.allclose(ta, t, atol=1e-12)
 
 
 def test_plot_writes_a_png_with_ground_truth(tmp_path):
-    poses = _poses(4, seed=2)
+    poses = _relative_poses(4, seed=2)
     estimate = _estimate(poses, top_k=20)
     gt_file = tmp_path / "truth.json"
     gt_file.write_text(json.dumps([{"rotation": r.tolist(), "translation": t.tolist()} for r, t in poses]))
