@@ -154,6 +154,10 @@ def test_estimate_cli_table_json_and_exports(server, photo_paths, tmp_path, caps
         assert frames[0].intrinsics.width == 451
         assert frames[0].intrinsics.height == 300
     assert (tmp_path / "colmap" / "sparse" / "0" / "points3D.txt").is_file()
+    plot = tmp_path / "plot.png"
+    argv = ["estimate", *paths, "--url", server.url, "--plot", str(plot), "--ground-truth", str(tmp_path / "colmap")]
+    assert main([*argv, "--top-k", "10"]) == 0
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     capsys.readouterr()
 
 

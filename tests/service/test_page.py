@@ -127,6 +127,26 @@ def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser
     assert shot.stat().st_size > 10_000
 
 
+def test_photos_dropped_on_the_page_are_taken(server, browser, photo_files):
+    from selenium.webdriver.common.by import By
+
+    folder, names = photo_files
+    browser.get(server.url + "/")
+    _choose(browser, [folder / n for n in names[:2]])
+    # Move the chosen files into a drop event, as a person dragging them from a file manager would.
+    browser.execute_script(
+        "const input = document.getElementById('files'), drop = document.getElementById('drop');"
+        "const moved = new DataTransfer(); for (const f of input.files) moved.items.add(f);"
+        "document.getElementById('clear').click();"
+        "drop.dispatchEvent(new DragEvent('drop', {dataTransfer: moved, bubbles: true, cancelable: true}));"
+    )
+    status = browser.find_element(By.ID, "status")
+    assert wait_for(lambda: status.text.startswith("2 photos ready"))
+    browser.find_element(By.ID, "estimate").click()
+    assert wait_for(lambda: status.text.startswith("Done"), timeout=60), status.text
+    assert browser.find_element(By.ID, "scene").get_attribute("data-cameras") == "2"
+
+
 def test_the_page_shows_the_services_refusal(server, browser, photo_files):
     from selenium.webdriver.common.by import By
 
