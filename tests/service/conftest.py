@@ -149,6 +149,10 @@ class ServerThread:
     def engine(self):
         return self.server.engine
 
+    @property
+    def server_loop(self) -> asyncio.AbstractEventLoop:
+        return self.loop
+
     def metrics(self) -> dict[str, dict[tuple, float]]:
         """family name -> {(sample name, sorted labels): value}, parsed by prometheus_client's parser."""
         keys = self.settings.keys()

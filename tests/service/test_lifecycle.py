@@ -33,17 +33,22 @@ def serve(checkpoint, *flags: str) -> subprocess.Popen:
     )
 
 
-@pytest.mark.parametrize("problem", ["missing", "corrupt"])
-def test_refuses_to_start_on_a_bad_checkpoint(tmp_path, problem):
+@pytest.mark.parametrize("problem", ["missing", "corrupt", "truncated"])
+def test_refuses_to_start_on_a_bad_checkpoint(tmp_path, tiny_checkpoint, problem):
     path = tmp_path / "model.safetensors"
     if problem == "corrupt":
         path.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00not a safetensors header")
-    process = serve(path, "--http-port", str(free_port()), "--grpc-port", str(free_port()))
+    elif problem == "truncated":  # a copy cut short, as by a full disk or an interrupted download
+        data = tiny_checkpoint.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    http_port, grpc_port = free_port(), free_port()
+    process = serve(path, "--http-port", str(http_port), "--grpc-port", str(grpc_port))
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 2
     expected = "not found" if problem == "missing" else "cannot be loaded"
     assert expected in stderr
     assert "--checkpoint" in stderr or "safetensors" in stderr
+    assert '"message": "listening"' not in stderr  # never half-up: neither port was opened
 
 
 def test_refuses_to_start_on_a_taken_port(tiny_checkpoint):

@@ -103,12 +103,13 @@ def test_client_that_disconnects_has_its_work_dropped(slow, photos):
             slow.sample("aden_requests", "aden_requests_total", transport="rest", code="499") >= 1
             and slow.sample("aden_requests", "aden_requests_total", transport="grpc", code="CANCELLED") >= 1
         )
-    )
+    ), slow.metrics()["aden_requests"]
     assert wait_for(lambda: slow.engine.in_flight == 0 and not slow.engine.batcher.busy)
     assert slow.sample("aden_images", "aden_images_total") == images_before, "the model ran a cancelled request"
 
 
 def test_a_model_error_fails_only_its_batch(slow, photos):
+    """Two requests (one per transport) share the failing batch: both get 500 / INTERNAL; the next batch succeeds."""
     predictor = slow.engine.predictor
     real = predictor.predict_prepared
     calls = []
@@ -119,16 +120,86 @@ def test_a_model_error_fails_only_its_batch(slow, photos):
             raise RuntimeError("simulated CUDA out of memory")
         return real(sets, top_k)
 
+    async def together():
+        async with (
+            httpx.AsyncClient(base_url=slow.url, timeout=60) as client,
+            grpc.aio.insecure_channel(slow.grpc_target) as channel,
+        ):
+            stub = pb_grpc.PoseServiceStub(channel)
+
+            async def over_grpc():
+                try:
+                    await stub.EstimatePoses(grpc_request([d for _, d in pair(photos)]), timeout=60)
+                except grpc.aio.AioRpcError as error:
+                    return error.code(), error.details()
+                return grpc.StatusCode.OK, ""
+
+            rest = client.post("/v1/poses", files=[("images", (n, d)) for n, d in pair(photos)])
+            return await asyncio.gather(rest, over_grpc())
+
     predictor.predict_prepared = fail_once
     try:
-        failed = post_poses(slow.url, pair(photos))
-        assert failed.status_code == 500
-        assert failed.json()["error"]["code"] == "internal"
-        assert "simulated CUDA out of memory" in failed.json()["error"]["message"]
+        failed_rest, (grpc_code, grpc_details) = asyncio.run(together())
+        assert calls[0] == 2, "the two requests were not one batch"
+        assert failed_rest.status_code == 500
+        assert failed_rest.json()["error"]["code"] == "internal"
+        assert "simulated CUDA out of memory" in failed_rest.json()["error"]["message"]
+        assert grpc_code == grpc.StatusCode.INTERNAL
+        assert "simulated CUDA out of memory" in grpc_details
         assert post_poses(slow.url, pair(photos)).status_code == 200
+        with grpc.insecure_channel(slow.grpc_target) as channel:
+            answer = pb_grpc.PoseServiceStub(channel).EstimatePoses(grpc_request([d for _, d in pair(photos)]))
+        assert len(answer.images) == 2
     finally:
         predictor.predict_prepared = real
     assert httpx.get(slow.url + "/readyz").status_code == 200
+
+
+def test_many_disconnects_and_cancellations_leak_nothing(slow, photos):
+    """18 REST clients that give up and 18 cancelled gRPC calls: no work computed, no task, thread or socket left."""
+    # (The test process hosts the server: its threads and sockets are the server's plus this client's.)
+
+    def loop_tasks() -> int:
+        async def count() -> int:
+            return len(asyncio.all_tasks())
+
+        return asyncio.run_coroutine_threadsafe(count(), slow.server_loop).result(timeout=10)
+
+    import psutil
+
+    process = psutil.Process()
+    wait_for(lambda: slow.engine.in_flight == 0 and not slow.engine.batcher.busy)
+    tasks_before, threads_before, fds_before = loop_tasks(), process.num_threads(), process.num_fds()
+    images_before = slow.sample("aden_images", "aden_images_total")
+
+    async def abandon_rest():  # 3 at a time: the server admits 3 (the rest would be shed with 429)
+        async with httpx.AsyncClient(base_url=slow.url, timeout=0.1) as client:
+            files = [("images", (n, d)) for n, d in pair(photos)]
+            return await asyncio.gather(
+                *(client.post("/v1/poses", files=files) for _ in range(3)), return_exceptions=True
+            )
+
+    async def abandon_grpc():
+        async with grpc.aio.insecure_channel(slow.grpc_target) as channel:
+            stub = pb_grpc.PoseServiceStub(channel)
+            calls = [stub.EstimatePoses(grpc_request([d for _, d in pair(photos)])) for _ in range(3)]
+            await asyncio.sleep(0.1)
+            for call in calls:
+                call.cancel()
+
+    outcomes = []
+    for _ in range(6):
+        outcomes += asyncio.run(abandon_rest())
+        assert wait_for(lambda: slow.engine.in_flight == 0, timeout=5, interval=0.01)
+        asyncio.run(abandon_grpc())
+        assert wait_for(lambda: slow.engine.in_flight == 0, timeout=5, interval=0.01)
+    assert all(isinstance(o, httpx.TimeoutException) for o in outcomes), outcomes
+    assert wait_for(lambda: slow.engine.in_flight == 0 and slow.engine.batcher.depth == 0, timeout=10)
+    assert wait_for(lambda: loop_tasks() <= tasks_before, timeout=10), (loop_tasks(), tasks_before)
+    assert slow.sample("aden_images", "aden_images_total") == images_before, "the model ran abandoned requests"
+    assert wait_for(lambda: process.num_fds() <= fds_before + 2, timeout=10), (process.num_fds(), fds_before)
+    assert process.num_threads() <= threads_before + 2
+    assert post_poses(slow.url, pair(photos)).status_code == 200
 
 
 def test_not_ready_answers_503_and_unavailable(slow, photos):
