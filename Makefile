@@ -74,7 +74,7 @@ test-slow: install
 RELIABILITY_JSON := runs/reliability/figures.json
 reliability: install
 	rm -f $(RELIABILITY_JSON)
-	ADEN_RELIABILITY_JSON=$(RELIABILITY_JSON) $(BIN)/pytest -m 'slow or not slow' -k 'not long' \
+	ADEN_RELIABILITY_JSON=$(RELIABILITY_JSON) $(BIN)/pytest -m 'slow or not slow' -k 'not _long' \
 		tests/service/test_bad_inputs.py tests/service/test_fuzz.py tests/service/test_load.py
 	$(BIN)/python scripts/reliability_report.py $(RELIABILITY_JSON) --out docs/reliability.md
 	cp $(RELIABILITY_JSON) docs/reliability.json

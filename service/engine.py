@@ -258,7 +258,10 @@ class PoseEngine:
                 "default_top_k": s.default_top_k,
                 "max_top_k": self.info.num_hypotheses,
                 "default_timeout_s": s.request_timeout_s,
+                "max_form_parts": s.max_form_parts,
+                "upload_timeout_s": s.upload_timeout_s,
             },
+            "api_key_required": bool(s.keys()),
             "batching": {
                 "max_batch_images": s.max_batch_images,
                 "max_queue_delay_ms": s.max_queue_delay_ms,

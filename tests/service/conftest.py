@@ -7,6 +7,7 @@ import io
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import threading
@@ -69,7 +70,7 @@ class Figures:
         existing = json.loads(path.read_text()) if path.exists() else {}
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
         runs = existing.get("runs", {})
-        command = " ".join(["pytest", *sys.argv[1:]])
+        command = shlex.join(["pytest", *sys.argv[1:]])
         runs.update({name: {**values, "commit": commit, "command": command} for name, values in self.records.items()})
         load = {
             "load_average_at_start": self.load_at_start,
