@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         "model": predictor.config.name,
         "ranking": args.ranking,
         "hypotheses": source.describe(),
+        "max_sequences": args.max_sequences,
         "data": str(args.data),
         "hardware": describe_hardware(),
         "torch": torch.__version__,

@@ -56,16 +56,23 @@ def _run_section(results: dict) -> list[str]:
     return lines
 
 
-def benchmark_markdown(runs: list[dict], checkpoint_meta: dict[str, str], dataset_card: str | None) -> str:
-    """docs/benchmark.md: one section per evaluation run, with the training recipe and data they came from."""
+def benchmark_markdown(
+    runs: list[dict], checkpoint_meta: dict[str, str], dataset_card: str | None, plot: str | None = None
+) -> str:
+    """docs/benchmark.md: the methods compared, the bar checked, then the full tables of each complete run.
+
+    The first run is the shipped model's; `plot` is the sample-efficiency PNG's path relative to the page.
+    """
+    from model.evaluation.comparison import bar_checks, comparison_table, method_name
+
     checkpoint = runs[0].get("meta", {}).get("checkpoint", "?")
     lines = [
         "# Benchmark",
         "",
         "Written by `aden report` from the JSON of `aden evaluate`; do not edit by hand.",
         "",
-        f"- Model: `{checkpoint}`, trained {checkpoint_meta.get('train_steps', '?')} steps.",
-        f"- Training recipe: `{checkpoint_meta.get('recipe', '?')}`",
+        f"- Shipped model: `{checkpoint}`, trained {checkpoint_meta.get('train_steps', '?')} steps.",
+        f"- Its training recipe: `{checkpoint_meta.get('recipe', '?')}`",
         "- Protocol: every ordered pair of a set, 5 fixed orders per sequence, pooled per category, then averaged "
         "over categories; camera centres after a similarity alignment, as fractions of the scene scale.",
         "- `top5_acc@k` is not a protocol metric: the share of non-reference images whose true rotation (relative "
@@ -77,8 +84,47 @@ def benchmark_markdown(runs: list[dict], checkpoint_meta: dict[str, str], datase
         "shape of the results with the paper's tables, not the numbers.",
         "",
     ]
+    if len(runs) > 1:
+        lines += [
+            "## Methods compared",
+            "",
+            "Accuracies are pairwise rotation accuracies averaged over the evaluated N; head time is the generator "
+            "and discriminator (or the grid scoring) per set of the evaluation batches, on the evaluation machine.",
+            "",
+            *comparison_table(runs),
+            "",
+            "Training runs behind each method:",
+            "",
+            *_recipes(runs),
+            "",
+            "### The bar of issue 4",
+            "",
+            *bar_checks(runs),
+            "",
+        ]
+    if plot:
+        lines += ["## Sample efficiency", "", f"![accuracy and head time against hypotheses]({plot})", ""]
     for results in runs:
-        lines += _run_section(results)
+        if results.get("meta", {}).get("hypotheses", "generator") == "generator":
+            lines += [f"## {method_name(results)}", ""] + _run_section(results)[1:]
     if dataset_card:
         lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
     return "\n".join(lines) + "\n"
+
+
+def _recipes(runs: list[dict]) -> list[str]:
+    from model.checkpoint import read_metadata
+
+    lines, seen = [], set()
+    for results in runs:
+        checkpoint = results.get("meta", {}).get("checkpoint", "")
+        if checkpoint in seen:
+            continue
+        seen.add(checkpoint)
+        try:
+            meta = read_metadata(checkpoint)
+        except FileNotFoundError:
+            lines.append(f"- `{checkpoint}`: checkpoint not found")
+            continue
+        lines.append(f"- `{checkpoint}` ({meta.get('train_steps', '?')} steps): `{meta.get('recipe', '?')}`")
+    return lines

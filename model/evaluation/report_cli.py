@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from model.checkpoint import read_metadata
+from model.evaluation.comparison import sample_efficiency_plot
 from model.evaluation.report import benchmark_markdown
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("results", type=Path, nargs="+", help="JSON files written by `aden evaluate` (one model)")
     parser.add_argument("--out", type=Path, default=Path("docs/benchmark.md"))
+    parser.add_argument("--plot", type=Path, default=None, help="sample-efficiency PNG (default: beside --out)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -22,6 +25,9 @@ def run(args: argparse.Namespace) -> int:
     card_path = Path(meta.get("data", "")) / "dataset_card.md"
     card = card_path.read_text() if card_path.is_file() else None
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(benchmark_markdown(runs, checkpoint_meta, card))
+    plot_path = args.plot or args.out.parent / "sample_efficiency.png"
+    plotted = sample_efficiency_plot(runs, plot_path)
+    relative = os.path.relpath(plot_path, args.out.parent) if plotted else None
+    args.out.write_text(benchmark_markdown(runs, checkpoint_meta, card, relative))
     print(f"wrote {args.out}")
     return 0

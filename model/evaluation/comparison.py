@@ -1,0 +1,147 @@
+"""The methods side by side: ADen, its baselines and ablations, each an `aden evaluate` JSON of its own.
+
+A run is named by what produced it: the training objective and negatives stored in its checkpoint, and
+the hypotheses it scored (all generated, a subset, or a grid). Accuracies are averaged over the set sizes
+N the run evaluated, as one number per split; the paper's bar is checked on these numbers by `bar_checks`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from model.checkpoint import read_metadata
+
+SPLITS = ("seen", "unseen")
+
+
+def method_name(results: dict) -> str:
+    meta = results.get("meta", {})
+    hypotheses = meta.get("hypotheses", "generator")
+    loss = _loss_config(meta.get("checkpoint", ""))
+    objective = loss.get("objective", "aden")
+    if objective == "regression":
+        return "pose regression"
+    if hypotheses.startswith("grid:"):
+        return f"grid {int(hypotheses.split(':')[1]):,} ({loss.get('negatives', '?')} negatives)"
+    count = hypotheses.split(":")[1] if ":" in hypotheses else loss.get("num_hypotheses", "")
+    ranking = meta.get("ranking", "discriminator")
+    name = "ADen" if objective == "aden" else f"{objective.upper()} objective"
+    return f"{name} M={count} ({loss.get('negatives', '?')} negatives, {ranking} ranking)"
+
+
+def _loss_config(checkpoint: str) -> dict:
+    if not Path(checkpoint).is_file():
+        return {}
+    meta = read_metadata(checkpoint)
+    loss = json.loads(meta.get("loss_config", "{}"))
+    loss["num_hypotheses"] = json.loads(meta["config"]).get("num_hypotheses") if "config" in meta else None
+    return loss
+
+
+def mean_over_n(results: dict, split: str, metric: str) -> float | None:
+    table = results.get(split)
+    if not table:
+        return None
+    values = [row[metric] for row in table.values()]
+    return sum(values) / len(values)
+
+
+def comparison_table(runs: list[dict]) -> list[str]:
+    header = "| method | head ms / set | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 | subset |"
+    lines = [header, "|---|---|---|---|---|---|---|"]
+    for results in runs:
+        cells = []
+        for split in SPLITS:
+            for metric in ("rot_acc@5", "rot_acc@15"):
+                value = mean_over_n(results, split, metric)
+                cells.append("-" if value is None else f"{value:.1f}")
+        limit = results.get("meta", {}).get("max_sequences")
+        subset = "all test sequences" if limit is None else f"first {limit} per category"
+        head_ms = results.get("head_ms_per_set")
+        head = "-" if head_ms is None else f"{head_ms:.1f}"
+        lines.append(f"| {method_name(results)} | {head} | " + " | ".join(cells) + f" | {subset} |")
+    return lines
+
+
+def bar_checks(runs: list[dict]) -> list[str]:
+    """The issue's bar, stated as met or not from the numbers (never typed in)."""
+    by_name = {method_name(r): r for r in runs}
+    aden = next((r for name, r in by_name.items() if name.startswith("ADen M=500")), None)
+    if aden is None:
+        return ["No full ADen run (M=500) among the results: the bar cannot be checked."]
+    others = {
+        "pose regression": next((r for n, r in by_name.items() if n == "pose regression"), None),
+        "the 500-rotation grid": next((r for n, r in by_name.items() if n.startswith("grid 500 ")), None),
+    }
+    lines = []
+    for label, other in others.items():
+        if other is None:
+            lines.append(f"- ADen against {label}: not evaluated.")
+            continue
+        for split in SPLITS:
+            for metric in ("rot_acc@5", "rot_acc@15"):
+                mine, theirs = mean_over_n(aden, split, metric), mean_over_n(other, split, metric)
+                if mine is None or theirs is None:
+                    continue
+                verdict = "met" if mine > theirs else "NOT met"
+                lines.append(f"- ADen beats {label}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}.")
+    grid_50k = next((r for n, r in by_name.items() if n.startswith("grid 50,000 ")), None)
+    if grid_50k is None:
+        lines.append("- ADen (500 hypotheses) against the 50k grid at Acc@5: not evaluated.")
+    else:
+        for split in SPLITS:
+            mine, theirs = mean_over_n(aden, split, "rot_acc@5"), mean_over_n(grid_50k, split, "rot_acc@5")
+            if mine is None or theirs is None:
+                continue
+            verdict = "met" if mine >= theirs else "NOT met"
+            lines.append(
+                f"- ADen (500) matches or beats the 50k grid, {split} Acc@5: {mine:.1f} vs {theirs:.1f}: {verdict}."
+            )
+    return lines
+
+
+def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
+    """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure)."""
+    curves: dict[str, list[tuple[int, float, float]]] = {"ADen (generated)": [], "grid (super-Fibonacci)": []}
+    for results in runs:
+        hypotheses = results.get("meta", {}).get("hypotheses", "generator")
+        if method_name(results) == "pose regression":
+            continue
+        accuracy = mean_over_n(results, "seen", "rot_acc@15")
+        if accuracy is None:
+            continue
+        if hypotheses.startswith("grid:"):
+            curves["grid (super-Fibonacci)"].append((int(hypotheses[5:]), accuracy, results["head_ms_per_set"]))
+        else:
+            count = (
+                int(hypotheses.split(":")[1])
+                if ":" in hypotheses
+                else _loss_config(results["meta"]["checkpoint"])["num_hypotheses"]
+            )
+            curves["ADen (generated)"].append((count, accuracy, results["head_ms_per_set"]))
+    if not any(len(points) > 1 for points in curves.values()):
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (acc_axis, time_axis) = plt.subplots(1, 2, figsize=(10, 4))
+    for label, points in curves.items():
+        points.sort()
+        counts = [p[0] for p in points]
+        acc_axis.plot(counts, [p[1] for p in points], marker="o", label=label)
+        time_axis.plot(counts, [p[2] for p in points], marker="o", label=label)
+    for axis, ylabel in ((acc_axis, "seen Acc@15 (%), mean over N"), (time_axis, "head time per set (ms)")):
+        axis.set_xscale("log")
+        axis.set_xlabel("hypotheses scored per image")
+        axis.set_ylabel(ylabel)
+        axis.grid(True, alpha=0.3)
+        axis.legend()
+    time_axis.set_yscale("log")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return True

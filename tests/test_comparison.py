@@ -1,0 +1,79 @@
+"""docs/benchmark.md's comparison: methods named from their checkpoints, the bar checked from the numbers."""
+
+import json
+
+import pytest
+import torch
+
+from model.aden import ADen
+from model.checkpoint import save_checkpoint
+from model.config import LossConfig, tiny
+from model.evaluation.comparison import bar_checks, comparison_table, method_name, sample_efficiency_plot
+from model.evaluation.report import benchmark_markdown
+
+
+def checkpoint(tmp_path, name, loss: LossConfig, num_hypotheses=8):
+    torch.manual_seed(0)
+    model = ADen(tiny().model.replace(num_hypotheses=num_hypotheses))
+    meta = {"loss_config": json.dumps(loss.__dict__), "recipe": f"aden train --out {name}", "train_steps": "10"}
+    return str(save_checkpoint(tmp_path / f"{name}.safetensors", model, meta))
+
+
+def results(path, hypotheses, acc5, acc15, head_ms=1.0):
+    others = {k: 50.0 for k in ("rot_acc@10", "rot_acc@30", "cc_acc@0.1", "cc_acc@0.2")}
+    row = {"rot_acc@5": acc5, "rot_acc@15": acc15, **others, "categories": 1, "sets": 5}
+    return {
+        "seen": {"2": row, "3": {**row, "rot_acc@5": acc5 + 2}},
+        "unseen": {"2": row},
+        "head_ms_per_set": head_ms,
+        "meta": {"checkpoint": path, "hypotheses": hypotheses, "ranking": "discriminator", "max_sequences": None},
+    }
+
+
+@pytest.fixture
+def runs(tmp_path):
+    aden = checkpoint(tmp_path, "aden", LossConfig(negatives="noisy+clean"), num_hypotheses=500)
+    regression = checkpoint(tmp_path, "regression", LossConfig(objective="regression"), num_hypotheses=1)
+    grid = checkpoint(tmp_path, "grid", LossConfig(negatives="random"))
+    return [
+        results(aden, "generator", 30.0, 60.0, head_ms=2.0),
+        results(aden, "generator:50", 10.0, 40.0, head_ms=0.5),
+        results(regression, "generator", 20.0, 70.0),
+        results(grid, "grid:500", 5.0, 20.0, head_ms=3.0),
+        results(grid, "grid:50000", 35.0, 65.0, head_ms=300.0),
+    ]
+
+
+def test_methods_are_named_from_their_checkpoints(runs):
+    names = [method_name(r) for r in runs]
+    assert names[0] == "ADen M=500 (noisy+clean negatives, discriminator ranking)"
+    assert names[1].startswith("ADen M=50 ")
+    assert names[2] == "pose regression"
+    assert names[3] == "grid 500 (random negatives)"
+    assert names[4] == "grid 50,000 (random negatives)"
+
+
+def test_the_table_averages_over_n_and_the_bar_is_judged_from_the_numbers(runs):
+    table = comparison_table(runs)
+    assert "| ADen M=500 (noisy+clean negatives, discriminator ranking) | 2.0 | 31.0 | 60.0 | 30.0 | 60.0 |" in table[2]
+    checks = "\n".join(bar_checks(runs))
+    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks
+    assert "ADen beats pose regression, seen rot_acc@15: 60.0 vs 70.0: NOT met." in checks
+    assert "ADen beats the 500-rotation grid, unseen rot_acc@5: 30.0 vs 5.0: met." in checks
+    assert "the 50k grid, seen Acc@5: 31.0 vs 36.0: NOT met." in checks
+
+
+def test_the_report_holds_the_comparison_and_the_plot_is_drawn(runs, tmp_path):
+    plot = tmp_path / "sample_efficiency.png"
+    assert sample_efficiency_plot(runs, plot)
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = benchmark_markdown(runs, {"train_steps": "10", "recipe": "r"}, None, "sample_efficiency.png")
+    assert "## Methods compared" in text
+    assert "aden train --out regression" in text  # each method's own training recipe
+    assert "![accuracy and head time against hypotheses](sample_efficiency.png)" in text
+    assert "## pose regression" in text  # the full tables of complete runs only
+    assert "## grid 500" not in text
+
+
+def test_no_plot_without_two_points_on_a_curve(runs, tmp_path):
+    assert not sample_efficiency_plot(runs[:1] + runs[2:4], tmp_path / "p.png")
