@@ -2,6 +2,8 @@
 
 The one predictor behind the demo, the evaluation and the service: it owns the model, the
 preprocessing and the ranking, and batches any number of sets of 2-10 photos into one forward pass.
+It also owns the fast path (model/fast_path.py): precision (fp32, or bf16 autocast where the hardware
+has it) and the backbone's memory layout.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from PIL import Image
 from model.aden import ADen
 from model.checkpoint import load_checkpoint
 from model.config import get_preset
+from model.fast_path import Precision, compute_context, resolve_precision, use_channels_last
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import BoxXYXY, centre_square_box, crop_and_resize, crop_parameters, square_box
 
@@ -22,20 +25,53 @@ MIN_IMAGES, MAX_IMAGES = 2, 10
 
 
 class PosePredictor:
-    def __init__(self, model: ADen, device: str | torch.device = "cpu", ranking: Ranking = "discriminator") -> None:
+    """precision: "fp32", "bf16" (autocast) or "auto" (bf16 where native: AMX / AVX512-BF16, a bf16 GPU).
+    channels_last: the backbone's weights and inputs in channels-last layout (faster with oneDNN).
+    """
+
+    def __init__(
+        self,
+        model: ADen,
+        device: str | torch.device = "cpu",
+        ranking: Ranking = "discriminator",
+        precision: str = "fp32",
+        channels_last: bool = False,
+    ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.config = model.config
         self.ranking = ranking
+        self.precision: Precision = resolve_precision(precision, self.device)
+        self.channels_last = channels_last
+        if channels_last:
+            use_channels_last(self.model)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> PosePredictor:
-        return cls(load_checkpoint(path, device), device)
+    def from_checkpoint(
+        cls, path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32", channels_last: bool = False
+    ) -> PosePredictor:
+        return cls(load_checkpoint(path, device), device, precision=precision, channels_last=channels_last)
 
     @classmethod
     def from_preset(cls, name: str, device: str | torch.device = "cpu") -> PosePredictor:
         """An untrained network of a preset (ImageNet backbone where it has one): for tests and demos."""
         return cls(ADen(get_preset(name).model), device)
+
+    def compute(self):
+        """The context every forward of this predictor runs in: bf16 autocast, or nothing for fp32."""
+        return compute_context(self.precision, self.device)
+
+    def forward(
+        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor | None]:
+        """The model's forward on (B, N, 3, S, S) crops, in this predictor's precision and layout (no ranking)."""
+        images = images.to(self.device)
+        if self.channels_last:
+            # (B, N, 3, S, S) has no channels-last format of its own: lay each (3, S, S) crop out as NHWC.
+            flat = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+            images = flat.view(images.shape)  # views keep the NHWC strides per crop
+        with self.compute():
+            return self.model(images, crop_params.to(self.device), None if mask is None else mask.to(self.device))
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""
@@ -58,7 +94,7 @@ class PosePredictor:
         mask = torch.zeros(len(sets), n_max, dtype=torch.bool)
         for b, (crops, params) in enumerate(sets):
             images[b, : len(crops)], crop_params[b, : len(crops)], mask[b, : len(crops)] = crops, params, True
-        outputs = self.model(images.to(self.device), crop_params.to(self.device), mask.to(self.device))
+        outputs = self.forward(images, crop_params, mask)
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
         return rank_hypotheses(outputs, mask, top_k, self.ranking)
 

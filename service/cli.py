@@ -14,6 +14,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("grpc_port", int, "gRPC port (ADEN_GRPC_PORT; default 50051)"),
     ("checkpoint", Path, "safetensors checkpoint (ADEN_CHECKPOINT; default: the shipped model)"),
     ("device", str, "auto, cpu, cuda, cuda:N (ADEN_DEVICE; default auto)"),
+    ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
     ("max_batch_images", int, "images per model call (ADEN_MAX_BATCH_IMAGES; default 32)"),
@@ -46,6 +47,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None, help=help_text)
     parser.add_argument(
         "--no-warmup", dest="warmup", action="store_const", const=False, default=None, help="skip the warm-up batch"
+    )
+    parser.add_argument(
+        "--no-channels-last",
+        dest="channels_last",
+        action="store_const",
+        const=False,
+        default=None,
+        help="keep the backbone in NCHW layout (ADEN_CHANNELS_LAST=false)",
     )
 
 

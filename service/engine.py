@@ -40,6 +40,7 @@ class ModelInfo:
     device: str
     camera_convention: str
     quaternion_order: str
+    precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
     min_images: int = MIN_IMAGES
     max_images: int = MAX_IMAGES
 
@@ -245,6 +246,7 @@ class PoseEngine:
             "num_hypotheses": self.info.num_hypotheses,
             "input_size": self.info.image_size,
             "device": self.info.device,
+            "precision": self.info.precision,
             "camera_convention": self.info.camera_convention,
             "quaternion_order": self.info.quaternion_order,
             "rotation_layout": "3x3 world-to-camera, row-major",

@@ -56,7 +56,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
     device = settings.resolved_device()
     try:
         metadata = read_metadata(path)
-        predictor = PosePredictor.from_checkpoint(path, device)
+        predictor = PosePredictor.from_checkpoint(path, device, settings.precision, settings.channels_last)
     except FileNotFoundError as error:
         raise StartupError(
             f"{error}: pass --checkpoint PATH (or ADEN_CHECKPOINT) naming a checkpoint written by save_checkpoint"
@@ -71,6 +71,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         num_hypotheses=config.num_hypotheses,
         image_size=config.image_size,
         device=str(predictor.device),
+        precision=predictor.precision,
         camera_convention=CAMERA_CONVENTION,
         quaternion_order=QUATERNION_ORDER,
     )

@@ -6,7 +6,6 @@ that say how to fix them, so a misconfigured server refuses to start instead of 
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -14,6 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from model import hardware
 from model.checkpoint import SHIPPED_CHECKPOINT
 from model.inference import MAX_IMAGES
 
@@ -25,19 +25,8 @@ ExemptGroup = Literal["health", "metrics", "docs", "page"]
 
 
 def available_cpus() -> int:
-    """Cores this process may use: the cgroup CPU quota when one is set, else the affinity mask.
-
-    Sizing torch's threads to every core of a node under a smaller quota causes throttling
-    (pytorch/serve #1138), so the quota wins.
-    """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    try:
-        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()
-        if quota != "max":
-            cores = min(cores, max(1, int(int(quota) / int(period))))
-    except (OSError, ValueError):
-        pass
-    return max(1, cores)
+    """Cores this process may use: the cgroup CPU quota (v2 or v1) when one is set, else the affinity mask."""
+    return hardware.available_cpus()
 
 
 class ServiceSettings(BaseSettings):
@@ -55,6 +44,10 @@ class ServiceSettings(BaseSettings):
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
     preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")
     warmup: bool = Field(True, description="run one batch before reporting ready")
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "auto", description="auto: bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32"
+    )
+    channels_last: bool = Field(True, description="channels-last backbone layout (faster with oneDNN on CPUs)")
     # Batcher.
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
     max_queue_delay_ms: float = Field(5.0, ge=0, description="wait after the first queued request for more")

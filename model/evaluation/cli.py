@@ -15,6 +15,7 @@ from model.checkpoint import SHIPPED_CHECKPOINT
 from model.data.co3d_format import list_categories
 from model.evaluation.evaluate import HypothesisSource, evaluate
 from model.evaluation.report import markdown_table
+from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
@@ -30,6 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     hypotheses = parser.add_mutually_exclusive_group()
     hypotheses.add_argument("--hypotheses", type=int, default=None, help="score only the first M generated ones")
     hypotheses.add_argument("--grid", type=int, default=None, help="score a super-Fibonacci grid of K rotations")
+    parser.add_argument(
+        "--precision",
+        choices=PRECISION_CHOICES,
+        default="fp32",
+        help="fp32, bf16 (autocast) or auto (bf16 where the CPU/GPU has it natively): the same harness for both",
+    )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
@@ -37,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
-    predictor = PosePredictor.from_checkpoint(args.checkpoint)
+    predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
     predictor.ranking = args.ranking
     categories = args.categories or list_categories(args.data)
     started = time.time()
@@ -53,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint": str(args.checkpoint),
         "model": predictor.config.name,
         "ranking": args.ranking,
+        "precision": predictor.precision,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
         "data": str(args.data),

@@ -111,7 +111,8 @@ def evaluate_category(
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
         slot = {frame: k for k, frame in enumerate(frames)}
-        features = model.backbone(whole["images"].to(predictor.device)).float()  # (F, D_backbone)
+        with predictor.compute():  # fp32, or bf16 autocast (`aden evaluate --precision`)
+            features = model.backbone(whole["images"].to(predictor.device)).float()  # (F, D_backbone)
         sets = [(n, [slot[i] for i in order[:n]]) for n in n_values for order in orders]
         for start in range(0, len(sets), batch_sets):
             chunk = sets[start : start + batch_sets]
@@ -121,7 +122,8 @@ def evaluate_category(
             crops = torch.zeros(len(chunk), n_max, 3)
             for b, (n, ids) in enumerate(chunk):
                 mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
-            outputs = source(model, model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
+            with predictor.compute():
+                outputs = source(model, model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
             for (n, ids), poses in zip(chunk, answers, strict=True):

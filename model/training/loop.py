@@ -19,6 +19,7 @@ from model.aden import ADen
 from model.checkpoint import save_checkpoint
 from model.criterion import ADenCriterion
 from model.geometry import geodesic_distance
+from model.hardware import bf16_supported  # noqa: F401  (re-exported: training code imports it from here)
 
 log = logging.getLogger("aden.train")
 
@@ -34,17 +35,6 @@ class TrainConfig:
     log_every: int = 25
     checkpoint_every: int = 500
     seed: int = 0
-
-
-def bf16_supported() -> bool:
-    """True on CPUs with native bfloat16 matmuls (AMX or AVX512-BF16), or on a CUDA GPU that has them."""
-    if torch.cuda.is_available():
-        return torch.cuda.is_bf16_supported()
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 class TrainingStep(nn.Module):

@@ -1,0 +1,62 @@
+"""The inference fast path: numeric precision, memory layout and threads, chosen once at start.
+
+Each choice is backed by a before/after figure of `aden bench` (docs/performance.md):
+- bf16 autocast on CPUs with native bf16 matmuls (AMX / AVX512-BF16) and CUDA GPUs that have them, fp32
+  elsewhere (emulated bf16 is slower than fp32). Autocast keeps LayerNorm, softmax and the pose outputs
+  in fp32 (model/generator.py), and `aden evaluate --precision` measures what bf16 costs in accuracy.
+- channels_last for the convolutional backbone (oneDNN's preferred layout on CPUs).
+- torch.inference_mode around every forward (no autograd bookkeeping); see PosePredictor.
+- intra-op threads sized to the CPU quota (model/hardware.py: available_cpus).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Literal
+
+import torch
+from torch import nn
+
+from model.hardware import bf16_supported
+
+Precision = Literal["fp32", "bf16"]
+PrecisionChoice = Literal["auto", "fp32", "bf16"]
+PRECISION_CHOICES: tuple[str, ...] = ("auto", "fp32", "bf16")
+
+
+def resolve_precision(choice: str, device: str | torch.device = "cpu") -> Precision:
+    """"auto" -> bf16 where the hardware computes it natively, else fp32; "fp32" / "bf16" are taken as given."""
+    if choice not in PRECISION_CHOICES:
+        raise ValueError(f"precision {choice!r} unknown: choose one of {', '.join(PRECISION_CHOICES)}")
+    if choice != "auto":
+        return choice  # type: ignore[return-value]
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if kind == "cpu" and bf16_supported() else "fp32"
+
+
+@contextlib.contextmanager
+def compute_context(precision: Precision, device: str | torch.device = "cpu") -> Iterator[None]:
+    """bf16 autocast for matmuls and convolutions when `precision` is bf16; nothing for fp32."""
+    kind = torch.device(device).type
+    if precision == "bf16":
+        with torch.autocast(device_type=kind, dtype=torch.bfloat16):
+            yield
+    else:
+        yield
+
+
+def use_channels_last(model: nn.Module) -> nn.Module:
+    """Stores the 4-D (convolution) weights channels-last; inputs are converted in the predictor."""
+    return model.to(memory_format=torch.channels_last)
+
+
+def set_threads(threads: int | None) -> int:
+    """Sets torch's intra-op threads (None: leave as is); returns the number in use."""
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
+    return torch.get_num_threads()
