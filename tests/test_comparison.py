@@ -77,3 +77,10 @@ def test_the_report_holds_the_comparison_and_the_plot_is_drawn(runs, tmp_path):
 
 def test_no_plot_without_two_points_on_a_curve(runs, tmp_path):
     assert not sample_efficiency_plot(runs[:1] + runs[2:4], tmp_path / "p.png")
+
+
+def test_a_baseline_on_other_test_sequences_is_not_compared(runs):
+    runs[2]["meta"]["max_sequences"] = 2  # regression scored on a subset, ADen on every sequence
+    checks = "\n".join(bar_checks(runs))
+    assert "ADen against pose regression: not evaluated on the same test sequences." in checks
+    assert "ADen beats the 500-rotation grid" in checks

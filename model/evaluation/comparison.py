@@ -65,19 +65,31 @@ def comparison_table(runs: list[dict]) -> list[str]:
 
 
 def bar_checks(runs: list[dict]) -> list[str]:
-    """The issue's bar, stated as met or not from the numbers (never typed in)."""
-    by_name = {method_name(r): r for r in runs}
-    aden = next((r for name, r in by_name.items() if name.startswith("ADen M=500")), None)
-    if aden is None:
-        return ["No full ADen run (M=500) among the results: the bar cannot be checked."]
-    others = {
-        "pose regression": next((r for n, r in by_name.items() if n == "pose regression"), None),
-        "the 500-rotation grid": next((r for n, r in by_name.items() if n.startswith("grid 500 ")), None),
-    }
+    """The issue's bar, stated as met or not from the numbers (never typed in).
+
+    The shipped model is the first run's checkpoint; it is compared with each baseline evaluated on the
+    same test sequences (the same `max_sequences`), with all its hypotheses and the discriminator's ranking.
+    """
+    shipped = runs[0].get("meta", {}).get("checkpoint")
+
+    def find(predicate, subset):
+        return next((r for r in runs if _subset(r) == subset and predicate(r)), None)
+
+    def is_shipped(r):
+        meta = r.get("meta", {})
+        plain = meta.get("hypotheses", "generator") == "generator" and meta.get("ranking") == "discriminator"
+        return plain and meta.get("checkpoint") == shipped
+
     lines = []
-    for label, other in others.items():
-        if other is None:
-            lines.append(f"- ADen against {label}: not evaluated.")
+    baselines = {
+        "pose regression": lambda r: method_name(r) == "pose regression",
+        "the 500-rotation grid": lambda r: method_name(r).startswith("grid 500 "),
+    }
+    for label, predicate in baselines.items():
+        other = next((r for r in runs if predicate(r)), None)
+        aden = None if other is None else find(is_shipped, _subset(other))
+        if other is None or aden is None:
+            lines.append(f"- ADen against {label}: not evaluated on the same test sequences.")
             continue
         for split in SPLITS:
             for metric in ("rot_acc@5", "rot_acc@15"):
@@ -86,9 +98,10 @@ def bar_checks(runs: list[dict]) -> list[str]:
                     continue
                 verdict = "met" if mine > theirs else "NOT met"
                 lines.append(f"- ADen beats {label}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}.")
-    grid_50k = next((r for n, r in by_name.items() if n.startswith("grid 50,000 ")), None)
-    if grid_50k is None:
-        lines.append("- ADen (500 hypotheses) against the 50k grid at Acc@5: not evaluated.")
+    grid_50k = next((r for r in runs if method_name(r).startswith("grid 50,000 ")), None)
+    aden = None if grid_50k is None else find(is_shipped, _subset(grid_50k))
+    if grid_50k is None or aden is None:
+        lines.append("- ADen (500 hypotheses) against the 50k grid at Acc@5: not evaluated on the same sequences.")
     else:
         for split in SPLITS:
             mine, theirs = mean_over_n(aden, split, "rot_acc@5"), mean_over_n(grid_50k, split, "rot_acc@5")
@@ -99,6 +112,10 @@ def bar_checks(runs: list[dict]) -> list[str]:
                 f"- ADen (500) matches or beats the 50k grid, {split} Acc@5: {mine:.1f} vs {theirs:.1f}: {verdict}."
             )
     return lines
+
+
+def _subset(results: dict) -> int | None:
+    return results.get("meta", {}).get("max_sequences")
 
 
 def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
