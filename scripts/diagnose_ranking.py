@@ -1,0 +1,73 @@
+"""Why top-1 fails: does the generator condition on the images, and does the discriminator rank its samples?
+
+Runs a checkpoint on training sets drawn from a stem cache (see `aden train --stem-blocks`) and prints:
+- how far one query's hypothesis moves between two different images (0 deg: the generator ignores them),
+- the best of the M hypotheses and how many lie within 20 deg of the truth (uniform samples: about 1.1),
+- the top-1 error when the discriminator ranks them, and when a KDE of the samples does.
+
+    python scripts/diagnose_ranking.py CHECKPOINT --cache data/cache/stem_cpu_14x3_seed0.safetensors
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import torch
+
+from model.checkpoint import load_checkpoint
+from model.density import kde_log_density
+from model.geometry import geodesic_distance
+from model.training.feature_cache import StemCache
+from model.training.sources import CachedStemSource
+
+
+def uniform_share_within(degrees: float) -> float:
+    """Share of SO(3) within `degrees` of a rotation, for uniform samples: (r - sin r) / pi."""
+    r = math.radians(degrees)
+    return (r - math.sin(r)) / math.pi
+
+
+@torch.inference_mode()
+def diagnose(checkpoint: str, cache: StemCache, sets: int, views: int, seed: int) -> dict[str, float]:
+    model = load_checkpoint(checkpoint)
+    batch = CachedStemSource(cache, sets, (views, views), seed).sample(views)
+    outputs = model(batch["images"], batch["crop_params"], batch["mask"], cache.stem_blocks)
+    rotations, truth = outputs["pred_rotations"], batch["rotations"]
+    errors = geodesic_distance(rotations, truth.unsqueeze(2)).rad2deg()[:, 1:]  # non-reference images
+    top1 = errors.gather(-1, outputs["pred_logits"][:, 1:].argmax(-1, keepdim=True)).squeeze(-1)
+    distances = geodesic_distance(rotations.unsqueeze(3), rotations.unsqueeze(2))  # (B, N, M, M)
+    kde_top1 = errors.gather(-1, kde_log_density(distances, 0.13)[:, 1:].argmax(-1, keepdim=True)).squeeze(-1)
+    m = rotations.shape[2]
+    images = rotations[:, 1:].reshape(-1, m, 3, 3)  # every non-reference image, each with its M hypotheses
+    between = geodesic_distance(images[:-1], images[1:]).rad2deg()  # query m in one image vs in the next
+    return {
+        "same_query_between_images_deg": between.median().item(),
+        "best_of_m_deg": errors.min(-1).values.mean().item(),
+        "hypotheses_within_20deg": (errors < 20).float().sum(-1).mean().item(),
+        "uniform_within_20deg": m * uniform_share_within(20.0),
+        "discriminator_top1_deg": top1.mean().item(),
+        "discriminator_top1_acc15": 100 * (top1 < 15).float().mean().item(),
+        "kde_top1_deg": kde_top1.mean().item(),
+        "kde_top1_acc15": 100 * (kde_top1 < 15).float().mean().item(),
+        "images": top1.numel(),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoints", nargs="+")
+    parser.add_argument("--cache", required=True)
+    parser.add_argument("--sets", type=int, default=32)
+    parser.add_argument("--views", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=3)
+    args = parser.parse_args()
+    cache = StemCache.load(args.cache)
+    for checkpoint in args.checkpoints:
+        torch.manual_seed(0)
+        print(json.dumps({"checkpoint": checkpoint, **diagnose(checkpoint, cache, args.sets, args.views, args.seed)}))
+
+
+if __name__ == "__main__":
+    main()
