@@ -13,12 +13,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
 
 import torch
 
 from model.checkpoint import load_checkpoint
 from model.density import kde_log_density
 from model.geometry import geodesic_distance
+from model.hardware import describe_hardware
 from model.training.feature_cache import StemCache
 from model.training.sources import CachedStemSource
 
@@ -62,11 +66,43 @@ def main() -> None:
     parser.add_argument("--sets", type=int, default=32)
     parser.add_argument("--views", type=int, default=5)
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--markdown", type=Path, default=None, help="also write the figures as a markdown table")
     args = parser.parse_args()
     cache = StemCache.load(args.cache)
+    rows = []
     for checkpoint in args.checkpoints:
         torch.manual_seed(0)
-        print(json.dumps({"checkpoint": checkpoint, **diagnose(checkpoint, cache, args.sets, args.views, args.seed)}))
+        rows.append({"checkpoint": checkpoint, **diagnose(checkpoint, cache, args.sets, args.views, args.seed)})
+        print(json.dumps(rows[-1]))
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown(rows, " ".join(sys.argv)))
+
+
+def markdown(rows: list[dict], command: str) -> str:
+    keys = [k for k in rows[0] if k != "checkpoint"]
+    lines = [
+        "# Ranking diagnosis",
+        "",
+        "Written by `scripts/diagnose_ranking.py`; do not edit by hand. Training sets from the stem cache, "
+        "non-reference images only.",
+        "",
+        "| figure | " + " | ".join(f"`{r['checkpoint']}`" for r in rows) + " |",
+        "|---" * (len(rows) + 1) + "|",
+    ]
+    for key in keys:
+        lines.append(
+            f"| {key} | "
+            + " | ".join(f"{r[key]:.2f}" if isinstance(r[key], float) else str(r[key]) for r in rows)
+            + " |"
+        )
+    lines += [
+        "",
+        f"Command: `python {command}`; {describe_hardware()}; torch {torch.__version__}; "
+        f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}.",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
