@@ -20,6 +20,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),
     "estimate": ("service.client.cli", "send photos to a running pose service; table, JSON, plot or export"),
+    "bench": ("perf.bench", "model forward, heads, preprocessing and fast-path timings, as JSON"),
+    "loadtest": ("perf.loadtest", "closed- and open-loop load on a pose service (REST or gRPC), as JSON and CSV"),
+    "perf-report": ("perf.report", "write docs/performance.md from `aden bench` and `aden loadtest` JSON"),
 }
 
 

@@ -1,9 +1,12 @@
 """The inference fast path: numeric precision, memory layout and threads, chosen once at start.
 
 Each choice is backed by a before/after figure of `aden bench` (docs/performance.md):
-- bf16 autocast on CPUs with native bf16 matmuls (AMX / AVX512-BF16) and CUDA GPUs that have them, fp32
-  elsewhere (emulated bf16 is slower than fp32). Autocast keeps LayerNorm, softmax and the pose outputs
-  in fp32 (model/generator.py), and `aden evaluate --precision` measures what bf16 costs in accuracy.
+- bf16 autocast of the backbone and the fusion transformer on CPUs with native bf16 matmuls (AMX /
+  AVX512-BF16) and CUDA GPUs that have them, fp32 elsewhere (emulated bf16 is slower than fp32). The heads
+  (generator and discriminator) stay fp32: the discriminator's logits of neighbouring hypotheses differ
+  by less than bf16 resolves, and bf16 heads changed the top-1 hypothesis of about one image in five
+  on rendered test sets ("bf16-all", kept for measurements). `aden evaluate --precision` measures what
+  each choice costs in accuracy.
 - channels_last for the convolutional backbone (oneDNN's preferred layout on CPUs).
 - torch.inference_mode around every forward (no autograd bookkeeping); see PosePredictor.
 - intra-op threads sized to the CPU quota (model/hardware.py: available_cpus).
@@ -20,13 +23,12 @@ from torch import nn
 
 from model.hardware import bf16_supported
 
-Precision = Literal["fp32", "bf16"]
-PrecisionChoice = Literal["auto", "fp32", "bf16"]
-PRECISION_CHOICES: tuple[str, ...] = ("auto", "fp32", "bf16")
+Precision = Literal["fp32", "bf16", "bf16-all"]
+PRECISION_CHOICES: tuple[str, ...] = ("auto", "fp32", "bf16", "bf16-all")
 
 
 def resolve_precision(choice: str, device: str | torch.device = "cpu") -> Precision:
-    """"auto" -> bf16 where the hardware computes it natively, else fp32; "fp32" / "bf16" are taken as given."""
+    """ "auto" -> bf16 where the hardware computes it natively, else fp32; the others are taken as given."""
     if choice not in PRECISION_CHOICES:
         raise ValueError(f"precision {choice!r} unknown: choose one of {', '.join(PRECISION_CHOICES)}")
     if choice != "auto":
@@ -39,9 +41,9 @@ def resolve_precision(choice: str, device: str | torch.device = "cpu") -> Precis
 
 @contextlib.contextmanager
 def compute_context(precision: Precision, device: str | torch.device = "cpu") -> Iterator[None]:
-    """bf16 autocast for matmuls and convolutions when `precision` is bf16; nothing for fp32."""
+    """bf16 autocast for matmuls and convolutions when `precision` is bf16 or bf16-all; nothing for fp32."""
     kind = torch.device(device).type
-    if precision == "bf16":
+    if precision in ("bf16", "bf16-all"):
         with torch.autocast(device_type=kind, dtype=torch.bfloat16):
             yield
     else:

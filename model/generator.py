@@ -34,6 +34,8 @@ class PoseGenerator(nn.Module):
     Each hypothesis is 7 numbers: a quaternion (normalised here) and a translation.
     """
 
+    factored = True  # inference: the first layer split per image and per query (_pose_mlp_factored); False: plain
+
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.queries = nn.Embedding(config.num_hypotheses, config.query_dim)  # e_m ~ N(0, 1) at init
@@ -62,7 +64,21 @@ class PoseGenerator(nn.Module):
             embedded = self.query_mlp(queries).expand(batch, views, -1, -1)  # (B, N, M, D)
         # float32 from here on, also under bf16 autocast: bf16's 8 bits of mantissa would round rotations
         # to about half a degree, the size of the errors the paper's Acc@5 measures.
-        raw = self.pose_mlp(features.unsqueeze(2) + embedded).float()  # (B, N, M, 7 or 8)
+        if query_noise_std > 0 or torch.is_grad_enabled() or not self.factored:
+            raw = self.pose_mlp(features.unsqueeze(2) + embedded).float()  # (B, N, M, 7 or 8)
+        else:
+            raw = self._pose_mlp_factored(features, embedded[0, 0]).float()
         quaternions = normalize_quaternion(raw[..., :4])
         log_scales = raw[..., 7] if raw.shape[-1] == 8 else None
         return Hypotheses(quaternions, quaternion_to_matrix(quaternions), raw[..., 4:7], log_scales)
+
+    def _pose_mlp_factored(self, features: torch.Tensor, embedded: torch.Tensor) -> torch.Tensor:
+        """pose_mlp(G_i + e_m) with its first layer split, W(G_i + e_m) + b = W G_i + (W e_m + b): that layer then
+        costs N + M rows instead of N x M. The same function (inference only; training keeps the plain form).
+
+        features (B, N, D), embedded (M, D) -> (B, N, M, out).
+        """
+        first = self.pose_mlp[0]
+        per_image = torch.nn.functional.linear(features, first.weight)  # (B, N, H)
+        per_query = first(embedded)  # (M, H)
+        return self.pose_mlp[1:](per_image.unsqueeze(2) + per_query)  # (B, N, M, out)

@@ -25,7 +25,8 @@ MIN_IMAGES, MAX_IMAGES = 2, 10
 
 
 class PosePredictor:
-    """precision: "fp32", "bf16" (autocast) or "auto" (bf16 where native: AMX / AVX512-BF16, a bf16 GPU).
+    """precision: "fp32", "bf16" (autocast of the backbone and fusion; heads in fp32), "bf16-all" (heads too, for
+    measurements) or "auto" (bf16 where native: AMX / AVX512-BF16, a bf16 GPU; else fp32).
     channels_last: the backbone's weights and inputs in channels-last layout (faster with oneDNN).
     """
 
@@ -58,8 +59,13 @@ class PosePredictor:
         return cls(ADen(get_preset(name).model), device)
 
     def compute(self):
-        """The context every forward of this predictor runs in: bf16 autocast, or nothing for fp32."""
+        """The context of the backbone and fusion: bf16 autocast (bf16, bf16-all), or nothing for fp32."""
         return compute_context(self.precision, self.device)
+
+    def heads_compute(self):
+        """The context of the generator and discriminator: fp32, except with "bf16-all" (measured: bf16 heads
+        flip the discriminator's top-1 choice on about 1 image in 5, model/fast_path.py)."""
+        return compute_context(self.precision if self.precision == "bf16-all" else "fp32", self.device)
 
     def forward(
         self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None
@@ -70,8 +76,12 @@ class PosePredictor:
             # (B, N, 3, S, S) has no channels-last format of its own: lay each (3, S, S) crop out as NHWC.
             flat = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
             images = flat.view(images.shape)  # views keep the NHWC strides per crop
+        if mask is None:
+            mask = torch.ones(images.shape[:2], dtype=torch.bool)
         with self.compute():
-            return self.model(images, crop_params.to(self.device), None if mask is None else mask.to(self.device))
+            features = self.model.encode(images, crop_params.to(self.device), mask.to(self.device))
+        with self.heads_compute():
+            return self.model.heads(features.float())
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""

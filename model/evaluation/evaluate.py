@@ -123,7 +123,9 @@ def evaluate_category(
             for b, (n, ids) in enumerate(chunk):
                 mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
             with predictor.compute():
-                outputs = source(model, model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device)))
+                fused = model.fuse(tokens, crops.to(predictor.device), mask.to(predictor.device))
+            with predictor.heads_compute():
+                outputs = source(model, fused.float())
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
             for (n, ids), poses in zip(chunk, answers, strict=True):

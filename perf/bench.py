@@ -1,0 +1,167 @@
+"""`aden bench`: model forward latency vs N and M (fp32, bf16) per preset, GFLOP/s against a matmul roofline,
+head cost against the grid baseline, JPEG preprocessing, the fast path's before/after, and the service reference.
+
+Writes one JSON (`--out`); `aden perf-report` renders docs/performance.md from it and from `aden loadtest` JSON.
+Everything is measured in one process, one after another, so ratios compare figures of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+from model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
+from model.config import PRESETS
+from model.fast_path import PRECISION_CHOICES, set_threads
+from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
+from model.inference import PosePredictor
+from perf import photos, suites
+from perf.stats import matmul_roofline
+
+DEFAULT_N = list(range(2, 11))
+DEFAULT_M = [50, 100, 250, 500, 1000]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/bench.json"), help="results JSON")
+    parser.add_argument("--presets", nargs="+", choices=sorted(PRESETS), default=["cpu", "tiny", "paper"])
+    parser.add_argument("--n", type=int, nargs="+", default=DEFAULT_N, help="set sizes of the N sweep (2..10)")
+    parser.add_argument("--m", type=int, nargs="+", default=DEFAULT_M, help="hypotheses M of the M sweep (at N=9)")
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        choices=("fp32", "bf16", "bf16-all"),
+        default=["fp32", "bf16", "bf16-all"],
+        help="bf16: backbone and fusion in bf16, heads fp32 (served); bf16-all: heads too",
+    )
+    parser.add_argument("--repeats", type=int, default=15, help="timed calls per configuration (after warm-up)")
+    parser.add_argument("--max-seconds", type=float, default=4.0, help="time cap per configuration")
+    parser.add_argument(
+        "--paper-repeats", type=int, default=3, help="timed calls per configuration of the paper preset (slow on CPUs)"
+    )
+    parser.add_argument("--grid-size", type=int, default=500_000, help="rotations of the grid baseline")
+    parser.add_argument("--head-views", type=int, default=2, help="images of the set whose heads are compared")
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="the served model")
+    parser.add_argument("--service-precision", choices=PRECISION_CHOICES, default="auto", help="as `aden serve`")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: the CPU quota)")
+    parser.add_argument("--views", type=int, default=9, help="images per request of the service reference")
+    parser.add_argument("--max-sets", type=int, default=3, help="sets per model call of the throughput table")
+    parser.add_argument("--compile", action="store_true", help="also measure torch.compile (minutes to compile)")
+    parser.add_argument("--roofline-size", type=int, default=2048, help="side of the roofline's square matmul")
+    parser.add_argument("--large-jpeg", default="4000x3000", help="the large photo's size (12 MP)")
+    parser.add_argument(
+        "--skip",
+        nargs="*",
+        default=[],
+        choices=("sweeps", "heads", "preprocess", "fast_path", "service"),
+        help="sections to leave out",
+    )
+
+
+def machine_facts(threads: int) -> dict:
+    flags = cpu_flags()
+    return {
+        "hardware": describe_hardware(),
+        "cpu": cpu_name(),
+        "affinity_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "cgroup_cpu_quota": cgroup_cpu_quota(),
+        "available_cpus": available_cpus(),
+        "torch_threads": threads,
+        "bf16_native": bf16_supported(),
+        "cpu_flags": sorted(flags & {"amx_bf16", "amx_tile", "amx_int8", "avx512_bf16", "avx512f", "avx2"}),
+        "torch": torch.__version__,
+        "python": sys.version.split()[0],
+        "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError as error:
+        raise SystemExit(f"error: size {text!r} must be WIDTHxHEIGHT, e.g. 4000x3000") from error
+    return width, height
+
+
+def run(args: argparse.Namespace) -> int:
+    started = time.time()
+    threads = set_threads(args.threads or available_cpus())
+    torch.manual_seed(0)
+    results: dict = {
+        "meta": {
+            "command": "aden " + " ".join(sys.argv[1:]),
+            "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            **machine_facts(threads),
+        }
+    }
+
+    def log(message: str) -> None:
+        print(f"[bench {time.time() - started:6.1f} s] {message}", flush=True)
+
+    log("roofline")
+    results["roofline"] = {
+        name: matmul_roofline(dtype, args.roofline_size)
+        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))
+    }
+    peaks = {name: r["gflops_best"] for name, r in results["roofline"].items()}
+
+    if "sweeps" not in args.skip:
+        results["forward"] = []
+        for preset in args.presets:
+            log(f"forward sweeps: {preset}")
+            repeats = args.paper_repeats if preset == "paper" else args.repeats
+            results["forward"] += suites.forward_sweeps(
+                preset, args.n, args.m, args.precisions, repeats, args.max_seconds, peaks
+            )
+
+    if "heads" not in args.skip:
+        log("heads vs grid")
+        head_precisions = [p for p in args.precisions if p != "bf16"]  # bf16 runs its heads in fp32
+        results["heads"] = [
+            suites.head_cost("cpu", args.head_views, precision, args.grid_size, args.repeats, 4 * args.max_seconds)
+            for precision in head_precisions
+        ]
+
+    served = load_checkpoint(args.checkpoint) if args.checkpoint.is_file() else None
+    image_size = served.config.image_size if served is not None else 160
+    if "preprocess" not in args.skip:
+        log("preprocessing")
+        large = parse_size(args.large_jpeg)
+        sizes = {
+            "640x480": photos.jpeg_views(1, 640, 480)[0],
+            f"{large[0]}x{large[1]}": photos.jpeg_views(1, *large)[0],
+        }
+        results["preprocess"] = suites.preprocess_rows(sizes, image_size, args.repeats, args.max_seconds)
+
+    if served is None and ("fast_path" not in args.skip or "service" not in args.skip):
+        raise SystemExit(f"error: checkpoint {args.checkpoint} not found (needed for the fast path and the service)")
+    if "fast_path" not in args.skip:
+        log("fast path ablation")
+        results["fast_path"] = suites.fast_path_ablation(
+            lambda: load_checkpoint(args.checkpoint), args.views, args.repeats, args.max_seconds, threads, args.compile
+        )
+    if "service" not in args.skip:
+        log("service reference")
+        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True)
+        jpegs = photos.jpeg_views(args.views, 640, 480)
+        results["service_reference"] = {
+            "checkpoint": str(args.checkpoint),
+            "preset": predictor.config.name,
+            **suites.service_reference(
+                predictor, jpegs, available_cpus(), args.repeats, args.max_seconds, args.max_sets
+            ),
+        }
+
+    results["meta"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
+    results["meta"]["seconds"] = round(time.time() - started, 1)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    log(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,287 @@
+"""What `aden bench` measures, one function per table of docs/performance.md.
+
+Every function returns JSON-ready rows. Models of the sweeps have random weights (the time of a forward
+does not depend on them); the service reference and the fast-path ablation use the served checkpoint.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import torch
+
+from model.aden import ADen
+from model.config import ModelConfig, get_preset
+from model.fast_path import set_threads
+from model.grid_scoring import RotationGrid
+from model.inference import PosePredictor
+from perf.stats import count_flops, summarise_ms, time_calls
+
+Timing = dict[str, float]
+
+
+def random_set(config: ModelConfig, views: int, sets: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """(sets, views, 3, S, S) crops and (sets, views, 3) crop parameters, seeded."""
+    generator = torch.Generator().manual_seed(views)
+    size = config.image_size
+    images = torch.randn(sets, views, 3, size, size, generator=generator)
+    params = torch.tensor([0.0, 0.0, 2.0]).expand(sets, views, 3).clone()
+    return images, params
+
+
+def sweep_model(config: ModelConfig) -> ADen:
+    torch.manual_seed(0)
+    return ADen(config.replace(pretrained_backbone=False, backbone_weights=None)).eval()
+
+
+def forward_row(
+    predictor: PosePredictor, views: int, repeats: int, max_seconds: float, flops: int | None = None
+) -> dict:
+    """Median / p90 of one forward of a set of `views` images; GFLOP/s when `flops` is given."""
+    images, params = random_set(predictor.config, views)
+    with torch.inference_mode():
+        samples = time_calls(lambda: predictor.forward(images, params), repeats=repeats, max_seconds=max_seconds)
+    row: dict = {"n": views, "m": predictor.config.num_hypotheses, "precision": predictor.precision}
+    row.update(summarise_ms(samples))
+    row["images_per_s"] = views / (row["median_ms"] / 1000)
+    if flops is not None:
+        row["gflop"] = flops / 1e9
+        row["gflops_per_s"] = flops / (row["median_ms"] / 1000) / 1e9
+    return row
+
+
+def model_flops(model: ADen, views: int) -> int:
+    """FLOPs of one fp32 forward of a set of `views` images (matmuls and convolutions)."""
+    images, params = random_set(model.config, views)
+    with torch.no_grad():
+        return count_flops(lambda: model(images, params))
+
+
+def forward_sweeps(
+    preset: str,
+    n_values: Sequence[int],
+    m_values: Sequence[int],
+    precisions: Sequence[str],
+    repeats: int,
+    max_seconds: float,
+    roofline: dict[str, float],
+    n_for_m: int = 9,
+) -> list[dict]:
+    """Forward latency vs N (at the preset's M) and vs M (at N = n_for_m), per precision; GFLOP/s and its
+    ratio to the matmul roofline (GFLOP/s of the same precision, measured in the same run)."""
+    base = get_preset(preset).model
+    rows = []
+    configs = [("n", base, n) for n in n_values] + [("m", base.replace(num_hypotheses=m), n_for_m) for m in m_values]
+    models: dict[int, ADen] = {}
+    for sweep, config, views in configs:
+        model = models.setdefault(config.num_hypotheses, sweep_model(config))
+        flops = model_flops(model, views)
+        for precision in precisions:
+            predictor = PosePredictor(model, precision=precision, channels_last=True)
+            row = {"preset": preset, "sweep": sweep, **forward_row(predictor, views, repeats, max_seconds, flops)}
+            # bf16 mixes a bf16 backbone with fp32 heads: its GFLOP/s is compared with both ceilings.
+            row["of_fp32_roofline"] = row["gflops_per_s"] / roofline["fp32"]
+            row["of_bf16_roofline"] = row["gflops_per_s"] / roofline["bf16"]
+            rows.append(row)
+    return rows
+
+
+def head_cost(
+    preset: str, views: int, precision: str, grid_size: int, repeats: int, max_seconds: float, chunk: int = 4096
+) -> dict:
+    """ADen's generator + discriminator (the preset's M) against the grid baseline scoring `grid_size`
+    rotations with the same discriminator, on the same fused features of one set of `views` images."""
+    model = sweep_model(get_preset(preset).model)
+    predictor = PosePredictor(model, precision=precision)
+    images, params = random_set(model.config, views)
+    mask = torch.ones(1, views, dtype=torch.bool)
+    grid = RotationGrid(grid_size, chunk=chunk)
+    with torch.inference_mode():
+        with predictor.compute():
+            features = model.encode(images, params, mask).float()
+        with predictor.heads_compute():
+            heads = time_calls(lambda: model.heads(features), repeats=repeats, max_seconds=max_seconds)
+            scored = time_calls(lambda: grid.heads(model, features), warmup=1, repeats=2, max_seconds=max_seconds)
+    aden, baseline = summarise_ms(heads), summarise_ms(scored)
+    return {
+        "preset": preset,
+        "n": views,
+        "precision": predictor.precision,
+        "heads_precision": "bf16" if predictor.precision == "bf16-all" else "fp32",
+        "m": model.config.num_hypotheses,
+        "grid_size": grid_size,
+        "aden_heads": aden,
+        "grid": baseline,
+        "grid_over_aden": baseline["median_ms"] / aden["median_ms"],
+    }
+
+
+def preprocess_rows(sizes: dict[str, bytes], image_size: int, repeats: int, max_seconds: float) -> list[dict]:
+    """Decode + crop + resize of one JPEG: the service's path (draft-mode decode, service/decoding.py) and
+    a full-resolution decode followed by the same crop and resize (the path without the reduction)."""
+    from PIL import Image
+
+    from model.preprocess import centre_square_box, crop_and_resize
+    from service.decoding import prepare_image
+
+    def full_decode(data: bytes) -> torch.Tensor:
+        import io
+
+        image = Image.open(io.BytesIO(data))
+        image.load()
+        return crop_and_resize(image, centre_square_box(*image.size), image_size)
+
+    rows = []
+    for label, data in sizes.items():
+        paths: dict[str, Callable[[], object]] = {
+            "service (draft decode)": lambda d=data: prepare_image(d, None, image_size, 10**9, 0),
+            "full decode": lambda d=data: full_decode(d),
+        }
+        for path, fn in paths.items():
+            row = {"size": label, "bytes": len(data), "path": path, "image_size": image_size}
+            row.update(summarise_ms(time_calls(fn, repeats=repeats, max_seconds=max_seconds)))
+            rows.append(row)
+    return rows
+
+
+def service_reference(
+    predictor: PosePredictor, jpegs: Sequence[bytes], workers: int, repeats: int, max_seconds: float, max_sets: int
+) -> dict:
+    """What one request costs the server without any transport: the request's JPEGs decoded in a pool of
+    `workers` threads (as service/engine.py does), then one model call with ranking (predict_prepared).
+
+    Also the raw model's throughput with 1..max_sets such sets per call: the ceiling of the service.
+    """
+    from service.decoding import prepare_image
+
+    size = predictor.config.image_size
+    pool = ThreadPoolExecutor(workers)
+
+    def preprocess() -> tuple[torch.Tensor, torch.Tensor]:
+        futures = [pool.submit(prepare_image, data, None, size, 10**9, i) for i, data in enumerate(jpegs)]
+        prepared = [f.result() for f in futures]
+        return torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared])
+
+    crops, params = preprocess()
+    try:
+        pre = summarise_ms(time_calls(preprocess, repeats=repeats, max_seconds=max_seconds))
+        forward = summarise_ms(
+            time_calls(lambda: predictor.predict_prepared([(crops, params)]), repeats=repeats, max_seconds=max_seconds)
+        )
+        both = summarise_ms(
+            time_calls(lambda: predictor.predict_prepared([preprocess()]), repeats=repeats, max_seconds=max_seconds)
+        )
+    finally:
+        pool.shutdown()
+    throughput = []
+    for sets in range(1, max_sets + 1):
+        timing = summarise_ms(
+            time_calls(
+                lambda s=sets: predictor.predict_prepared([(crops, params)] * s),
+                repeats=repeats,
+                max_seconds=max_seconds,
+            )
+        )
+        images = sets * len(jpegs)
+        throughput.append(
+            {"sets": sets, "images": images, **timing, "images_per_s": images / (timing["median_ms"] / 1000)}
+        )
+    return {
+        "views": len(jpegs),
+        "jpeg_bytes": [len(d) for d in jpegs],
+        "workers": workers,
+        "precision": predictor.precision,
+        "channels_last": predictor.channels_last,
+        "preprocess": pre,
+        "forward": forward,
+        "preprocess_plus_forward": both,
+        "throughput": throughput,
+    }
+
+
+def fast_path_ablation(
+    checkpoint_model: Callable[[], ADen], views: int, repeats: int, max_seconds: float, threads: int, compile: bool
+) -> list[dict]:
+    """One change at a time on the served model, 9 images: each row's median against the first row's.
+
+    The adopted path: inference_mode, factored heads, channels_last, bf16 autocast of the backbone and
+    fusion (where native, heads in fp32), threads = the CPU quota.
+    """
+    rows: list[dict] = []
+
+    def measure(name: str, make: Callable[[], PosePredictor], grad_mode: str = "inference", n_threads: int = threads):
+        set_threads(n_threads)
+        try:
+            predictor = make()
+            images, params = random_set(predictor.config, views)
+            context = torch.inference_mode() if grad_mode == "inference" else torch.no_grad()
+            with context:
+                started = time.perf_counter()
+                predictor.forward(images, params)  # the first call: compilation, oneDNN primitive creation
+                first_s = time.perf_counter() - started
+                samples = time_calls(
+                    lambda: predictor.forward(images, params), repeats=repeats, max_seconds=max_seconds
+                )
+            row = {"name": name, "threads": n_threads, "first_call_s": first_s, **summarise_ms(samples)}
+        except Exception as error:  # an option this torch / CPU cannot run is reported, not fatal
+            row = {"name": name, "threads": n_threads, "error": f"{type(error).__name__}: {error}"[:300]}
+        finally:
+            set_threads(threads)
+        rows.append(row)
+
+    def plain_heads(model: ADen) -> ADen:
+        model.generator.factored = model.discriminator.folded = False
+        return model
+
+    def mk(precision: str = "fp32", channels_last: bool = False, plain: bool = False) -> Callable[[], PosePredictor]:
+        def make() -> PosePredictor:
+            model = checkpoint_model()
+            return PosePredictor(
+                plain_heads(model) if plain else model, precision=precision, channels_last=channels_last
+            )
+
+        return make
+
+    measure("before: fp32, NCHW, plain heads, no_grad", mk(plain=True), grad_mode="no_grad")
+    measure("+ inference_mode", mk(plain=True))
+    measure("+ factored heads (exact)", mk())
+    measure("+ channels_last", mk(channels_last=True))
+    measure("+ bf16 backbone and fusion (adopted)", mk("bf16", channels_last=True))
+    measure("bf16 backbone and fusion, NCHW", mk("bf16"))
+    measure("bf16 everywhere, heads too (not adopted: accuracy)", mk("bf16-all", channels_last=True))
+    measure("bf16 with bf16-stored backbone weights", lambda: _bf16_weights(checkpoint_model()))
+    if threads > 1:
+        measure("adopted, 1 thread", mk("bf16", channels_last=True), n_threads=1)
+    measure("adopted, input 128 px (needs retraining)", lambda: _smaller_input(checkpoint_model(), 128))
+    if compile:
+        measure("adopted + torch.compile", lambda: _compiled(checkpoint_model()))
+    baseline = rows[0].get("median_ms")
+    for row in rows:
+        if baseline and "median_ms" in row:
+            row["speedup"] = baseline / row["median_ms"]
+    return rows
+
+
+def _bf16_weights(model: ADen) -> PosePredictor:
+    """The backbone's and fusion's weights stored in bf16 (autocast then skips casting them on every call)."""
+    predictor = PosePredictor(model, precision="bf16", channels_last=True)
+    for part in (predictor.model.backbone, predictor.model.fusion):
+        for module in part.modules():
+            if isinstance(module, torch.nn.Linear | torch.nn.Conv2d):
+                module.to(torch.bfloat16)
+    return predictor
+
+
+def _smaller_input(model: ADen, size: int) -> PosePredictor:
+    """The same network fed size x size crops: faster, but the checkpoint was trained at its own size, so
+    this row is a figure of the option, not an adopted setting (it would need retraining and re-evaluation)."""
+    model.config = model.config.replace(image_size=size)
+    return PosePredictor(model, precision="bf16", channels_last=True)
+
+
+def _compiled(model: ADen) -> PosePredictor:
+    predictor = PosePredictor(model, precision="bf16", channels_last=True)
+    predictor.model = torch.compile(predictor.model, dynamic=False)  # type: ignore[assignment]
+    return predictor
