@@ -48,6 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--grid-size", type=int, default=500_000, help="rotations of the grid baseline")
     parser.add_argument("--head-views", type=int, default=2, help="images of the set whose heads are compared")
+    parser.add_argument("--head-preset", choices=sorted(PRESETS), default="cpu", help="preset of the heads comparison")
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="the served model")
     parser.add_argument("--service-precision", choices=PRECISION_CHOICES, default="auto", help="as `aden serve`")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: the CPU quota)")
@@ -65,6 +66,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+HEAVY_COMMANDS = ("aden train", "aden evaluate", "aden bench", "aden loadtest")
+
+
+def heavy_processes() -> list[str]:
+    """Other processes of this project that would load the CPU (training, evaluation, another benchmark)."""
+    found, me = [], {os.getpid(), os.getppid()}
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            if int(entry.name) in me:
+                continue
+            words = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").split()
+        except (OSError, ValueError):
+            continue
+        line = " ".join(Path(w).name if i == 1 else w for i, w in enumerate(words))
+        hit = next((c for c in HEAVY_COMMANDS if c in line), None)
+        if hit:
+            found.append(f"{hit} (pid {entry.name})")
+    return sorted(found)
+
+
 def machine_facts(threads: int) -> dict:
     flags = cpu_flags()
     return {
@@ -79,6 +100,7 @@ def machine_facts(threads: int) -> dict:
         "torch": torch.__version__,
         "python": sys.version.split()[0],
         "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+        "other_heavy_processes": heavy_processes(),
     }
 
 
@@ -125,7 +147,9 @@ def run(args: argparse.Namespace) -> int:
         log("heads vs grid")
         head_precisions = [p for p in args.precisions if p != "bf16"]  # bf16 runs its heads in fp32
         results["heads"] = [
-            suites.head_cost("cpu", args.head_views, precision, args.grid_size, args.repeats, 4 * args.max_seconds)
+            suites.head_cost(
+                args.head_preset, args.head_views, precision, args.grid_size, args.repeats, 4 * args.max_seconds
+            )
             for precision in head_precisions
         ]
 

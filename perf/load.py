@@ -83,7 +83,7 @@ def arrival_times(rate: float, max_requests: int, duration_s: float, arrivals: s
     times, t = [], 0.0
     while len(times) < max_requests and t < duration_s:
         times.append(t)
-        t += rng.expovariate(rate) if arrivals == "poisson" else 1.0 / rate
+        t = t + rng.expovariate(rate) if arrivals == "poisson" else len(times) / rate  # no accumulated rounding
     return times
 
 

@@ -28,10 +28,10 @@ def percentile(values: Sequence[float], q: float) -> float:
 
 
 def summarise_ms(seconds: Sequence[float]) -> dict[str, float]:
-    """Samples in seconds -> {n, median_ms, p90_ms, mean_ms, min_ms} (NaN when empty)."""
+    """Samples in seconds -> {samples, median_ms, p90_ms, mean_ms, min_ms} (NaN when empty)."""
     ms = [1000 * s for s in seconds]
     return {
-        "n": len(ms),
+        "samples": len(ms),
         "median_ms": percentile(ms, 50),
         "p90_ms": percentile(ms, 90),
         "mean_ms": sum(ms) / len(ms) if ms else math.nan,

@@ -1,0 +1,402 @@
+"""`aden perf-report`: docs/performance.md from the JSON of `aden bench`, `aden loadtest` and `aden evaluate`.
+
+Every figure comes from those files; each goal of issue 6 is judged here, from the numbers, as met or not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+GOAL_FORWARD_MS = 50.0
+GOAL_E2E_RATIO = 1.25
+GOAL_THROUGHPUT_SHARE = 0.85
+GOAL_DECODE_MS = 25.0
+GOAL_ACC_POINTS = 0.5
+GOAL_CONCURRENCY = 16
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bench", type=Path, required=True, help="`aden bench` JSON")
+    parser.add_argument("--loadtest", type=Path, nargs="*", default=[], help="`aden loadtest` JSON files")
+    parser.add_argument("--eval", type=Path, nargs="*", default=[], help="`aden evaluate` JSON of fp32, bf16, ...")
+    parser.add_argument("--out", type=Path, default=Path("docs/performance.md"))
+
+
+def fmt(value, digits: int = 1) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:,.{digits}f}"
+    return str(value)
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) if not isinstance(v, str) else v for v in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("**met**" if ok else "**not met**")
+
+
+def images_per_s_at(throughput: Sequence[dict], images: float) -> float:
+    """The raw model's images/s at `images` per call, linear between the measured batch sizes (clamped)."""
+    points = sorted((row["images"], row["images_per_s"]) for row in throughput)
+    if not points:
+        return math.nan
+    if images <= points[0][0]:
+        return points[0][1]
+    for (x0, y0), (x1, y1) in zip(points, points[1:], strict=False):
+        if images <= x1:
+            return y0 + (y1 - y0) * (images - x0) / (x1 - x0)
+    return points[-1][1]
+
+
+def forward_at(bench: dict, preset: str, n: int, m: int, precision: str) -> dict | None:
+    for row in bench.get("forward", []):
+        if (row["preset"], row["n"], row["m"], row["precision"]) == (preset, n, m, precision):
+            return row
+    return None
+
+
+def level(loadtests: Sequence[dict], transport: str, concurrency: int) -> tuple[dict, dict] | None:
+    for document in loadtests:
+        for row in document["levels"]:
+            if row["transport"] == transport and row["mode"] == "closed" and row.get("concurrency") == concurrency:
+                return row, document["meta"]
+    return None
+
+
+def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
+    """Per precision and split: Acc@5/15/30 averaged over N; and the largest |Acc@5 - fp32's| over N and splits."""
+    by_precision = {e["meta"].get("precision", "fp32"): e for e in evals}
+    rows, worst = [], {}
+    reference = by_precision.get("fp32")
+    for precision, result in by_precision.items():
+        for split in ("seen", "unseen"):
+            if split not in result:
+                continue
+            per_n = result[split]
+            mean = {
+                k: sum(r[k] for r in per_n.values()) / len(per_n) for k in ("rot_acc@5", "rot_acc@15", "rot_acc@30")
+            }
+            sets = sum(r["sets"] for r in per_n.values())
+            delta = math.nan
+            if reference is not None and split in reference and precision != "fp32":
+                diffs = [abs(per_n[n]["rot_acc@5"] - reference[split][n]["rot_acc@5"]) for n in per_n]
+                mean_ref = sum(r["rot_acc@5"] for r in reference[split].values()) / len(reference[split])
+                delta = mean["rot_acc@5"] - mean_ref
+                worst[precision] = max(worst.get(precision, 0.0), abs(delta))
+                worst[precision + ":max_over_n"] = max(worst.get(precision + ":max_over_n", 0.0), max(diffs))
+            rows.append([precision, split, mean["rot_acc@5"], delta, mean["rot_acc@15"], mean["rot_acc@30"], sets])
+    return rows, worst
+
+
+def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str:
+    meta = bench["meta"]
+    ref = bench.get("service_reference", {})
+    served = ref.get("precision", "bf16")
+    out = [
+        "# Performance",
+        "",
+        "Written by `aden perf-report` from the JSON of `aden bench`, `aden loadtest` and `aden evaluate`;",
+        "do not edit by hand. Regenerate: `make performance` (or the commands below).",
+        "",
+        f"- Bench: `{meta['command']}`, {meta['date']}, {meta['seconds']} s.",
+        f"- Hardware: {meta['hardware']}; CPU quota {fmt(meta.get('cgroup_cpu_quota'))}, flags "
+        f"{', '.join(meta.get('cpu_flags', []))}; bf16 native: {meta.get('bf16_native')}; torch {meta['torch']}.",
+    ]
+    for document in loadtests:
+        m = document["meta"]
+        out.append(f"- Load test: `{m['command']}`, {m['date']} (client: {m['client_hardware']}).")
+    for result in evals:
+        m = result["meta"]
+        out.append(f"- Accuracy: `{m['command']}`, {m['date']} ({m['seconds']} s).")
+    others = meta.get("other_heavy_processes", [])
+    load_start, load_end = meta.get("load_average_at_start"), meta.get("load_average_at_end")
+    quiet = not others and load_start is not None and load_start[0] < 0.5 * meta.get("affinity_cores", 2) + 0.5
+    state = "quiet" if quiet else "LOADED: figures are not representative; rerun on an idle machine"
+    out.append(
+        f"- Machine state during the bench: {state} (load average at start {load_start}, at end {load_end}"
+        + (f"; other heavy processes: {others}" if others else "")
+        + ")."
+    )
+    out.append("- One machine's figures: compare ratios measured in one run, never absolute times across machines.")
+    out.append("")
+
+    # Goals.
+    out += ["## Goals (issue 6)", ""]
+    goals = []
+    cpu9 = forward_at(bench, "cpu", 9, 500, served)
+    goals.append(
+        [
+            "cpu preset, 9 images, model forward median",
+            f"{fmt(cpu9 and cpu9['median_ms'])} ms ({served})",
+            f"<= {GOAL_FORWARD_MS:.0f} ms",
+            verdict(None if cpu9 is None else cpu9["median_ms"] <= GOAL_FORWARD_MS),
+        ]
+    )
+    reference_ms = ref.get("preprocess_plus_forward", {}).get("median_ms")
+    for transport in ("rest", "grpc"):
+        found = level(loadtests, transport, 1)
+        if found is None or reference_ms is None:
+            goals.append([f"{transport.upper()} c=1, 9 JPEGs 640x480: end-to-end median", "-", "", verdict(None)])
+            continue
+        row, _ = found
+        ratio = row["latency_ms"]["p50"] / reference_ms
+        goals.append(
+            [
+                f"{transport.upper()} c=1, 9 JPEGs 640x480: end-to-end median / (preprocess + forward)",
+                f"{fmt(row['latency_ms']['p50'])} ms / {fmt(reference_ms)} ms = {ratio:.2f}x",
+                f"<= {GOAL_E2E_RATIO}x",
+                verdict(ratio <= GOAL_E2E_RATIO),
+            ]
+        )
+    for transport in ("rest", "grpc"):
+        found = level(loadtests, transport, GOAL_CONCURRENCY)
+        if found is None or not ref.get("throughput"):
+            goals.append([f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s vs raw model", "-", "", verdict(None)])
+            continue
+        row, _ = found
+        batch = row.get("server", {}).get("mean_batch_images", math.nan)
+        raw = images_per_s_at(ref["throughput"], batch)
+        share = row["images_per_s"] / raw if raw else math.nan
+        goals.append(
+            [
+                f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s / raw model's at the same batch "
+                f"({fmt(batch)} images)",
+                f"{fmt(row['images_per_s'])} / {fmt(raw)} = {share:.0%} (p99 {fmt(row['latency_ms']['p99'])} ms)",
+                f">= {GOAL_THROUGHPUT_SHARE:.0%}",
+                verdict(share >= GOAL_THROUGHPUT_SHARE),
+            ]
+        )
+    large = [r for r in bench.get("preprocess", []) if r["path"].startswith("service") and r["size"] != "640x480"]
+    if large:
+        r = large[0]
+        goals.append(
+            [
+                f"{r['size']} JPEG ({r['bytes'] / 1e6:.1f} MB) decode + crop + resize",
+                f"{fmt(r['median_ms'])} ms",
+                f"<= {GOAL_DECODE_MS:.0f} ms",
+                verdict(r["median_ms"] <= GOAL_DECODE_MS),
+            ]
+        )
+    acc_rows, worst = accuracy_rows(evals)
+    if "bf16" in worst:
+        goals.append(
+            [
+                "bf16 Acc@5 vs fp32 (mean over N, worst split)",
+                f"{worst['bf16']:.2f} points (largest single-N gap {worst['bf16:max_over_n']:.2f})",
+                f"<= {GOAL_ACC_POINTS} points",
+                verdict(worst["bf16"] <= GOAL_ACC_POINTS),
+            ]
+        )
+    goals.append(["H100, 9 images", "no GPU was lent to this run", "< 10 ms", verdict(None)])
+    out += table(["goal", "measured", "bound", "verdict"], goals)
+
+    # Roofline.
+    out += ["## Matmul roofline (same run)", ""]
+    out += table(
+        ["dtype", "size", "best GFLOP/s", "median GFLOP/s", "threads"],
+        [
+            [r["dtype"], r["size"], r["gflops_best"], r["gflops_median"], r["threads"]]
+            for r in bench["roofline"].values()
+        ],
+    )
+
+    # Forward sweeps.
+    if bench.get("forward"):
+        out += [
+            "## Model forward",
+            "",
+            "One set of N images (random weights), inference mode, channels_last; GFLOP counted by "
+            "torch.utils.flop_counter (matmuls and convolutions). bf16 = backbone and fusion in bf16, heads in fp32 "
+            "(served); bf16-all = heads too. `% fp32` / `% bf16`: share of the matmul roofline of that dtype.",
+            "",
+        ]
+        for preset in dict.fromkeys(r["preset"] for r in bench["forward"]):
+            for sweep, key in (("n", "n"), ("m", "m")):
+                rows = [r for r in bench["forward"] if r["preset"] == preset and r["sweep"] == sweep]
+                if not rows:
+                    continue
+                fixed = f"M = {rows[0]['m']}" if sweep == "n" else f"N = {rows[0]['n']}"
+                out += [f"### {preset}: latency vs {key.upper()} ({fixed})", ""]
+                out += table(
+                    [
+                        key.upper(),
+                        "precision",
+                        "median ms",
+                        "p90 ms",
+                        "images/s",
+                        "GFLOP",
+                        "GFLOP/s",
+                        "% fp32",
+                        "% bf16",
+                    ],
+                    [
+                        [
+                            r[key],
+                            r["precision"],
+                            r["median_ms"],
+                            r["p90_ms"],
+                            r["images_per_s"],
+                            r["gflop"],
+                            r["gflops_per_s"],
+                            100 * r["of_fp32_roofline"],
+                            100 * r["of_bf16_roofline"],
+                        ]
+                        for r in rows
+                    ],
+                )
+
+    if bench.get("heads"):
+        out += ["## Heads: ADen's generator + discriminator against the grid baseline", ""]
+        out += table(
+            ["preset", "N", "heads in", "ADen M", "ADen median ms", "grid size", "grid median ms", "grid / ADen"],
+            [
+                [
+                    h["preset"],
+                    h["n"],
+                    h["heads_precision"],
+                    h["m"],
+                    h["aden_heads"]["median_ms"],
+                    h["grid_size"],
+                    h["grid"]["median_ms"],
+                    f"{h['grid_over_aden']:.0f}x",
+                ]
+                for h in bench["heads"]
+            ],
+        )
+
+    if bench.get("preprocess"):
+        out += [
+            "## Preprocessing: decode + crop + resize of one JPEG",
+            "",
+            "The service decodes JPEGs in Pillow's draft mode (the DCT scales by 1/2..1/8 while decoding) when the "
+            "crop still gets the model's input size; the full decode is the same crop and resize without it.",
+            "",
+        ]
+        out += table(
+            ["photo", "bytes", "path", "median ms", "p90 ms"],
+            [[r["size"], r["bytes"], r["path"], r["median_ms"], r["p90_ms"]] for r in bench["preprocess"]],
+        )
+
+    if bench.get("fast_path"):
+        out += ["## Fast path: one change at a time (served checkpoint, 9 images)", ""]
+        out += table(
+            ["configuration", "threads", "median ms", "p90 ms", "first call s", "speed-up vs first row"],
+            [
+                [
+                    r["name"],
+                    r["threads"],
+                    r.get("median_ms"),
+                    r.get("p90_ms"),
+                    r.get("first_call_s"),
+                    f"{r['speedup']:.2f}x" if "speedup" in r else r.get("error", "-"),
+                ]
+                for r in bench["fast_path"]
+            ],
+        )
+
+    if ref:
+        out += [
+            "## Service reference: one request without a transport",
+            "",
+            f"{ref['views']} JPEGs of 640x480 decoded in a pool of {ref['workers']} threads (as the engine does), "
+            f"then one model call with ranking; {ref['preset']} checkpoint, {ref['precision']}.",
+            "",
+        ]
+        out += table(
+            ["stage", "median ms", "p90 ms"],
+            [
+                [name, ref[key]["median_ms"], ref[key]["p90_ms"]]
+                for name, key in (
+                    ("preprocess", "preprocess"),
+                    ("forward + ranking", "forward"),
+                    ("preprocess + forward (the goals' reference)", "preprocess_plus_forward"),
+                )
+            ],
+        )
+        out += table(
+            ["sets per call", "images", "median ms", "images/s"],
+            [[t["sets"], t["images"], t["median_ms"], t["images_per_s"]] for t in ref["throughput"]],
+        )
+
+    for document in loadtests:
+        m = document["meta"]
+        out += [
+            f"## Load test ({', '.join(sorted({r['transport'] for r in document['levels']}))}): "
+            f"{m['views']} views of {m.get('size') or 'given photos'}",
+            "",
+            f"Closed loop: C clients back to back; open loop: {m['arrivals']} arrivals, latency from the scheduled "
+            f"send. Each level: at most {m['requests_per_level']} requests or {m['seconds_per_level']} s, after "
+            f"{m['warmup']} unrecorded. Server split: difference of /metrics before and after the level "
+            "(means per request; inference per batch).",
+            "",
+        ]
+        rows = []
+        for r in document["levels"]:
+            s = r.get("server", {})
+            rows.append(
+                [
+                    r["transport"],
+                    f"c={r['concurrency']}" if r["mode"] == "closed" else f"{r['rate']}/s",
+                    r["requests"],
+                    ",".join(f"{k}:{v}" for k, v in r["errors"].items()) or "0",
+                    r["sets_per_s"],
+                    r["images_per_s"],
+                    r["latency_ms"]["p50"],
+                    r["latency_ms"]["p90"],
+                    r["latency_ms"]["p95"],
+                    r["latency_ms"]["p99"],
+                    s.get("queue", {}).get("mean_ms"),
+                    s.get("preprocess", {}).get("mean_ms"),
+                    s.get("inference_per_batch", {}).get("mean_ms"),
+                    s.get("mean_batch_images"),
+                ]
+            )
+        out += table(
+            [
+                "transport",
+                "level",
+                "requests",
+                "errors",
+                "sets/s",
+                "images/s",
+                "p50 ms",
+                "p90 ms",
+                "p95 ms",
+                "p99 ms",
+                "queue ms",
+                "preprocess ms",
+                "inference/batch ms",
+                "batch images",
+            ],
+            rows,
+        )
+
+    if acc_rows:
+        out += [
+            "## Accuracy by precision (same harness, `aden evaluate --precision`)",
+            "",
+            "Pairwise rotation accuracy (%) averaged over N; Δ: bf16's Acc@5 minus fp32's. A bounded subset "
+            "(`--max-sequences`), so small differences are within sampling noise of a few pairs.",
+            "",
+        ]
+        out += table(["precision", "split", "Acc@5", "Δ Acc@5", "Acc@15", "Acc@30", "sets"], acc_rows)
+    return "\n".join(out).rstrip() + "\n"
+
+
+def run(args: argparse.Namespace) -> int:
+    bench = json.loads(args.bench.read_text())
+    loadtests = [json.loads(p.read_text()) for p in args.loadtest]
+    evals = [json.loads(p.read_text()) for p in args.eval]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(render(bench, loadtests, evals))
+    print(f"wrote {args.out}")
+    return 0

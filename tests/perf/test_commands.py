@@ -1,0 +1,101 @@
+"""`aden loadtest` against a real loopback server (tiny model, REST and gRPC), `aden bench` at toy sizes, and
+`aden perf-report` on what they wrote. No timed assertions: the goals are judged by the benchmark, not here."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+from model.aden import ADen
+from model.checkpoint import save_checkpoint
+from model.cli import main
+from model.config import tiny
+from tests.service.conftest import ServerThread, settings_for
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path_factory.mktemp("weights") / "tiny.safetensors", ADen(tiny().model))
+
+
+@pytest.fixture(scope="module")
+def server(checkpoint):
+    running = ServerThread(settings_for(checkpoint, max_queue_delay_ms=5)).start()
+    yield running
+    running.stop()
+
+
+def test_loadtest_over_rest_and_grpc_reads_the_server_split(server, tmp_path):
+    out = tmp_path / "lt.json"
+    code = main(
+        ["loadtest", "--url", server.url, "--grpc", server.grpc_target, "--transport", "both",
+         "--concurrency", "1", "3", "--rates", "20", "--arrivals", "constant", "--requests", "6", "--duration", "20",
+         "--warmup", "1", "--views", "2-4", "--size", "320x240", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    document = json.loads(out.read_text())
+    assert document["meta"]["model"]["preset"] == "tiny"
+    levels = document["levels"]
+    assert [(r["transport"], r["mode"]) for r in levels] == [("rest", "closed")] * 2 + [("rest", "open")] + [
+        ("grpc", "closed")
+    ] * 2 + [("grpc", "open")]
+    for row in levels:
+        assert row["requests"] == row["ok"] == 6, row["errors"]
+        assert row["images_per_s"] == pytest.approx(row["sets_per_s"] * 3, rel=0.01)  # 2, 3, 4 images in turn
+        server_side = row["server"]
+        # Exactly this level's requests, read from the difference of two /metrics scrapes.
+        assert server_side["queue"]["count"] == 6
+        assert server_side["preprocess"]["count"] == 6
+        assert server_side["request"]["count"] == 6
+        assert server_side["answers_by_code"] == ({"200": 6} if row["transport"] == "rest" else {"OK": 6})
+        assert server_side["batches"] >= 1
+        assert 2 <= server_side["mean_batch_images"] <= 32
+        assert row["latency_ms"]["p50"] <= row["latency_ms"]["p99"]
+    with out.with_suffix(".csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 6
+    assert {r["level"] for r in rows} == {"1", "3", "20.0"}
+
+
+def test_loadtest_counts_refusals_by_status(server, tmp_path):
+    out = tmp_path / "refused.json"
+    key = "k" * 20  # the server wants no key; a wrong port is what fails here
+    code = main(
+        ["loadtest", "--url", "http://127.0.0.1:9", "--concurrency", "1", "--requests", "2", "--warmup", "0",
+         "--views", "2", "--size", "64x48", "--api-key", key, "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    row = json.loads(out.read_text())["levels"][0]
+    assert row["ok"] == 0
+    assert row["errors"] == {"connection": 2}
+    assert "server" not in row  # no /metrics to read
+
+
+def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
+    bench = tmp_path / "bench.json"
+    code = main(
+        ["bench", "--out", str(bench), "--presets", "tiny", "--n", "2", "3", "--m", "50", "--repeats", "2",
+         "--max-seconds", "0.2", "--grid-size", "2000", "--head-preset", "tiny", "--roofline-size", "64",
+         "--large-jpeg", "400x300", "--checkpoint", str(checkpoint), "--views", "3", "--max-sets", "2",
+         "--threads", "1"]
+    )  # fmt: skip
+    assert code == 0
+    results = json.loads(bench.read_text())
+    assert {r["n"] for r in results["forward"] if r["sweep"] == "n"} == {2, 3}
+    assert {r["precision"] for r in results["forward"]} == {"fp32", "bf16", "bf16-all"}
+    assert all(r["gflop"] > 0 and r["of_fp32_roofline"] > 0 for r in results["forward"])
+    assert results["heads"][0]["grid_size"] == 2000
+    assert {r["size"] for r in results["preprocess"]} == {"640x480", "400x300"}
+    assert results["fast_path"][0]["speedup"] == 1.0
+    assert not any("error" in r for r in results["fast_path"])
+    assert [t["images"] for t in results["service_reference"]["throughput"]] == [3, 6]
+    report = tmp_path / "performance.md"
+    assert main(["perf-report", "--bench", str(bench), "--out", str(report)]) == 0
+    text = report.read_text()
+    assert "## Goals (issue 6)" in text
+    assert "do not edit by hand" in text
+    assert "400x300 JPEG" in text

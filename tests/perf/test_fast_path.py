@@ -1,0 +1,84 @@
+"""The fast path: precision choice, cgroup quota, exact factored heads, bf16 where it keeps the ranking, NODELAY."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+import torch
+
+from model import hardware
+from model.aden import ADen
+from model.config import tiny
+from model.fast_path import resolve_precision
+from model.inference import PosePredictor
+from service.server import _bind
+
+
+def test_precision_auto_follows_the_hardware(monkeypatch):
+    monkeypatch.setattr("model.fast_path.bf16_supported", lambda: True)
+    assert resolve_precision("auto", "cpu") == "bf16"
+    monkeypatch.setattr("model.fast_path.bf16_supported", lambda: False)
+    assert resolve_precision("auto", "cpu") == "fp32"
+    assert resolve_precision("bf16", "cpu") == "bf16"
+    with pytest.raises(ValueError, match="choose one of"):
+        resolve_precision("fp16")
+
+
+@pytest.mark.parametrize(
+    ("files", "quota"),
+    [
+        ({"cpu.max": "max 100000\n"}, None),
+        ({"cpu.max": "150000 100000\n"}, 1.5),
+        ({"cpu/cpu.cfs_quota_us": "200000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 2.0),
+        ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),
+        ({}, None),
+    ],
+)
+def test_cgroup_quota_v2_and_v1(tmp_path, files, quota):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert hardware.cgroup_cpu_quota(tmp_path) == quota
+    cores = hardware.available_cpus(tmp_path)
+    assert 1 <= cores <= len(hardware.os.sched_getaffinity(0))
+    if quota is not None:
+        assert cores == min(len(hardware.os.sched_getaffinity(0)), max(1, int(quota)))
+
+
+def test_factored_heads_equal_the_plain_heads():
+    model = ADen(tiny().model).eval()
+    features = torch.randn(2, 4, model.config.d_model)
+    plain = model.heads(features)  # autograd on: the training form
+    with torch.inference_mode():
+        fast = model.heads(features)
+    for key in ("pred_quaternions", "pred_translations", "pred_logits"):
+        torch.testing.assert_close(fast[key], plain[key], atol=1e-5, rtol=1e-5)
+
+
+def test_channels_last_and_bf16_predictors():
+    model = ADen(tiny().model).eval()
+    size = model.config.image_size
+    images, params = torch.randn(1, 3, 3, size, size), torch.tensor([[[0.0, 0.0, 2.0]] * 3])
+    with torch.inference_mode():
+        reference = PosePredictor(model).forward(images, params)
+        nhwc = PosePredictor(ADen(tiny().model).eval(), channels_last=True)
+        nhwc.model.load_state_dict(model.state_dict())
+        fast = nhwc.forward(images, params)
+        torch.testing.assert_close(fast["pred_logits"], reference["pred_logits"], atol=1e-4, rtol=1e-4)
+        mixed = PosePredictor(model, precision="bf16", channels_last=True).forward(images, params)
+    # bf16 in the backbone and fusion only: the heads' outputs are fp32 and close to fp32's.
+    assert mixed["pred_logits"].dtype == torch.float32
+    assert torch.isfinite(mixed["pred_logits"]).all()
+    assert (mixed["pred_rotations"] - reference["pred_rotations"]).abs().max() < 0.1
+
+
+def test_the_rest_listener_gives_accepted_sockets_tcp_nodelay():
+    # asyncio sets TCP_NODELAY only on sockets whose proto is IPPROTO_TCP; without it, Nagle and delayed ACKs
+    # cost every request of a keep-alive connection about 40 ms.
+    sock = _bind("127.0.0.1", 0)
+    try:
+        assert sock.proto == socket.IPPROTO_TCP
+        assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+    finally:
+        sock.close()

@@ -1,0 +1,86 @@
+"""perf/stats.py and perf/server_metrics.py: percentiles, bounded timing loops, FLOP counts, the /metrics split."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from prometheus_client.exposition import generate_latest
+
+from perf import server_metrics
+from perf.stats import count_flops, matmul_roofline, percentile, summarise_ms, time_calls
+from service.metrics import Metrics
+
+
+@pytest.mark.parametrize("q", [0, 10, 50, 90, 95, 99, 100])
+def test_percentile_matches_numpy(q):
+    values = list(np.random.default_rng(q).exponential(size=37))
+    assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)))
+
+
+def test_percentile_edge_cases():
+    assert math.isnan(percentile([], 50))
+    assert percentile([3.0], 99) == 3.0
+    with pytest.raises(ValueError, match="0..100"):
+        percentile([1.0], 101)
+    summary = summarise_ms([0.001, 0.003, 0.002])
+    assert summary["samples"] == 3
+    assert summary["median_ms"] == pytest.approx(2.0)
+
+
+def test_time_calls_is_bounded_in_calls():
+    calls = []
+    samples = time_calls(lambda: calls.append(1), warmup=2, repeats=5, max_seconds=60)
+    assert len(samples) == 5
+    assert len(calls) == 7  # warm-up calls are not timed
+    # A time cap of zero still makes min_repeats calls.
+    assert len(time_calls(lambda: None, warmup=0, repeats=50, max_seconds=0.0, min_repeats=3)) == 3
+
+
+def test_count_flops_of_a_linear_layer():
+    layer = torch.nn.Linear(16, 8)
+    x = torch.randn(4, 16)
+    with torch.no_grad():
+        assert count_flops(lambda: layer(x)) == 2 * 4 * 16 * 8
+
+
+def test_roofline_reports_both_statistics():
+    result = matmul_roofline(torch.float32, size=64, repeats=2)
+    assert result["size"] == 64
+    assert result["gflops_best"] >= result["gflops_median"] > 0
+
+
+def test_histogram_quantile_interpolates_like_prometheus():
+    cumulative = [(0.1, 10.0), (0.5, 30.0), (1.0, 40.0), (math.inf, 40.0)]
+    assert server_metrics.histogram_quantile(0.25, cumulative) == pytest.approx(0.1)  # rank 10: top of bucket 1
+    assert server_metrics.histogram_quantile(0.5, cumulative) == pytest.approx(0.1 + 0.4 * 10 / 20)
+    assert server_metrics.histogram_quantile(0.99, [(1.0, 1.0), (math.inf, 5.0)]) == 1.0  # in +Inf: top bound
+    assert math.isnan(server_metrics.histogram_quantile(0.5, []))
+
+
+def test_split_is_the_difference_of_two_scrapes():
+    metrics = Metrics(max_batch_images=32)
+    metrics.observe_request("rest", "200", 5.0)  # before the level: must not count
+    metrics.observe_queue_wait(5.0)
+    before = server_metrics.parse(generate_latest(metrics.registry).decode())
+    for _ in range(4):
+        metrics.observe_request("rest", "200", 0.04)
+        metrics.observe_queue_wait(0.002)
+        metrics.observe_preprocess(0.010)
+    metrics.observe_request("grpc", "200", 0.03)
+    metrics.observe_request("rest", "429", 0.001)
+    metrics.observe_batch(2, 18, 0.05)
+    metrics.observe_batch(2, 18, 0.07)
+    after = server_metrics.parse(generate_latest(metrics.registry).decode())
+    split = server_metrics.split(server_metrics.delta(before, after), "rest")
+    assert split["queue"]["count"] == 4
+    assert split["queue"]["mean_ms"] == pytest.approx(2.0)
+    assert split["preprocess"]["mean_ms"] == pytest.approx(10.0)
+    assert split["inference_per_batch"]["mean_ms"] == pytest.approx(60.0)
+    assert split["mean_batch_images"] == 18
+    assert split["mean_batch_requests"] == 2
+    assert split["request"]["count"] == 5  # REST only: 4 answered + one 429
+    assert split["answers_by_code"] == {"200": 4, "429": 1}
+    assert 25 <= split["request"]["p50_ms"] <= 50  # inside the bucket that holds 40 ms
