@@ -86,14 +86,16 @@ def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
                 k: sum(r[k] for r in per_n.values()) / len(per_n) for k in ("rot_acc@5", "rot_acc@15", "rot_acc@30")
             }
             sets = sum(r["sets"] for r in per_n.values())
-            delta = math.nan
+            delta = largest = math.nan
             if reference is not None and split in reference and precision != "fp32":
                 diffs = [abs(per_n[n]["rot_acc@5"] - reference[split][n]["rot_acc@5"]) for n in per_n]
                 mean_ref = sum(r["rot_acc@5"] for r in reference[split].values()) / len(reference[split])
-                delta = mean["rot_acc@5"] - mean_ref
+                delta, largest = mean["rot_acc@5"] - mean_ref, max(diffs)
                 worst[precision] = max(worst.get(precision, 0.0), abs(delta))
                 worst[precision + ":max_over_n"] = max(worst.get(precision + ":max_over_n", 0.0), max(diffs))
-            rows.append([precision, split, mean["rot_acc@5"], delta, mean["rot_acc@15"], mean["rot_acc@30"], sets])
+            rows.append(
+                [precision, split, mean["rot_acc@5"], delta, largest, mean["rot_acc@15"], mean["rot_acc@30"], sets]
+            )
     return rows, worst
 
 
@@ -388,7 +390,10 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             "(`--max-sequences`), so small differences are within sampling noise of a few pairs.",
             "",
         ]
-        out += table(["precision", "split", "Acc@5", "Δ Acc@5", "Acc@15", "Acc@30", "sets"], acc_rows)
+        out += table(
+            ["precision", "split", "Acc@5", "Δ Acc@5", "largest abs Δ at one N", "Acc@15", "Acc@30", "sets (all N)"],
+            acc_rows,
+        )
     return "\n".join(out).rstrip() + "\n"
 
 
