@@ -333,7 +333,8 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         m = document["meta"]
         out += [
             f"## Load test ({', '.join(sorted({r['transport'] for r in document['levels']}))}): "
-            f"{m['views']} views of {m.get('size') or 'given photos'}",
+            f"{m['views']} views of {m.get('size') or 'given photos'}"
+            + (f", server flags `{m['serve_args']}`" if m.get("serve_args") else ", server defaults"),
             "",
             f"Closed loop: C clients back to back; open loop: {m['arrivals']} arrivals, latency from the scheduled "
             f"send. Each level: at most {m['requests_per_level']} requests or {m['seconds_per_level']} s, after "

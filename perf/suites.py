@@ -283,5 +283,7 @@ def _smaller_input(model: ADen, size: int) -> PosePredictor:
 
 def _compiled(model: ADen) -> PosePredictor:
     predictor = PosePredictor(model, precision="bf16", channels_last=True)
-    predictor.model = torch.compile(predictor.model, dynamic=False)  # type: ignore[assignment]
+    model = predictor.model  # PosePredictor.forward calls encode and heads: those are what gets compiled
+    model.encode = torch.compile(model.encode, dynamic=False)  # type: ignore[method-assign]
+    model.heads = torch.compile(model.heads, dynamic=False)  # type: ignore[method-assign]
     return predictor

@@ -13,6 +13,7 @@ from model.aden import ADen
 from model.checkpoint import save_checkpoint
 from model.cli import main
 from model.config import tiny
+from model.fast_path import resolve_precision
 from tests.service.conftest import ServerThread, settings_for
 
 
@@ -39,6 +40,7 @@ def test_loadtest_over_rest_and_grpc_reads_the_server_split(server, tmp_path):
     assert code == 0
     document = json.loads(out.read_text())
     assert document["meta"]["model"]["preset"] == "tiny"
+    assert document["meta"]["model"]["precision"] == resolve_precision("auto")  # the server's default
     levels = document["levels"]
     assert [(r["transport"], r["mode"]) for r in levels] == [("rest", "closed")] * 2 + [("rest", "open")] + [
         ("grpc", "closed")
