@@ -130,9 +130,10 @@ clean:
 # Run it on an idle machine: the figures are timings. PERF_EVAL=0 reuses the accuracy JSON already in PERF_DIR.
 PERF_DIR ?= runs/perf
 PERF_EVAL ?= 1
+PERF_BENCH_ARGS ?= --compile
 PERF_LOADTEST := --serve --transport both --concurrency 1 2 4 8 16 32 --rates 4 8 --requests 150 --duration 8 --warmup 4
 performance: install
-	$(BIN)/aden bench --out $(PERF_DIR)/bench.json
+	$(BIN)/aden bench $(PERF_BENCH_ARGS) --out $(PERF_DIR)/bench.json
 	$(BIN)/aden loadtest $(PERF_LOADTEST) --out $(PERF_DIR)/loadtest.json
 	$(BIN)/aden loadtest --serve --serve-args "--max-queue-delay-ms 0" --transport both --concurrency 1 16 \
 		--requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-no-window.json

@@ -8,6 +8,8 @@ Each choice is backed by a before/after figure of `aden bench` (docs/performance
   on rendered test sets ("bf16-all", kept for measurements). `aden evaluate --precision` measures what
   each choice costs in accuracy.
 - channels_last for the convolutional backbone (oneDNN's preferred layout on CPUs).
+- BatchNorm folded into the convolution before it (the backbone's norms are frozen: exact), and, under bf16,
+  the backbone's weights stored in bf16 (what autocast would cast them to on every call: the same numbers).
 - torch.inference_mode around every forward (no autograd bookkeeping); see PosePredictor.
 - intra-op threads sized to the CPU quota (model/hardware.py: available_cpus).
 """
@@ -62,3 +64,34 @@ def set_threads(threads: int | None) -> int:
             raise ValueError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
     return torch.get_num_threads()
+
+
+def fold_batchnorm(model: nn.Module) -> int:
+    """Folds every eval-mode BatchNorm2d that directly follows a Conv2d in an nn.Sequential into that conv
+    (w' = w * gamma / sigma, b' = (b - mu) * gamma / sigma + beta), leaving an Identity; returns how many.
+
+    Exact up to rounding; inference only (the BatchNorm's parameters are gone from the model afterwards).
+    GroupNorm (the paper's ResNet-50, the tiny CNN) depends on the data and is never folded.
+    """
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    folded = 0
+    for module in list(model.modules()):
+        if not isinstance(module, nn.Sequential):
+            continue
+        names = list(module._modules)
+        for first, second in zip(names, names[1:], strict=False):
+            conv, norm = module._modules[first], module._modules[second]
+            if isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d) and not norm.training:
+                module._modules[first] = fuse_conv_bn_eval(conv.eval(), norm)
+                module._modules[second] = nn.Identity()
+                folded += 1
+    return folded
+
+
+def store_bf16(module: nn.Module) -> None:
+    """Convolution weights and biases stored in bf16: under bf16 autocast they are cast to exactly these values
+    on every call anyway, so storing them cast saves the copies and changes no number."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Conv2d):
+            layer.to(torch.bfloat16)

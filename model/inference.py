@@ -17,7 +17,14 @@ from PIL import Image
 from model.aden import ADen
 from model.checkpoint import load_checkpoint
 from model.config import get_preset
-from model.fast_path import Precision, compute_context, resolve_precision, use_channels_last
+from model.fast_path import (
+    Precision,
+    compute_context,
+    fold_batchnorm,
+    resolve_precision,
+    store_bf16,
+    use_channels_last,
+)
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import BoxXYXY, centre_square_box, crop_and_resize, crop_parameters, square_box
 
@@ -28,6 +35,8 @@ class PosePredictor:
     """precision: "fp32", "bf16" (autocast of the backbone and fusion; heads in fp32), "bf16-all" (heads too, for
     measurements) or "auto" (bf16 where native: AMX / AVX512-BF16, a bf16 GPU; else fp32).
     channels_last: the backbone's weights and inputs in channels-last layout (faster with oneDNN).
+    fold_norms: the backbone's frozen BatchNorms folded into its convolutions (and, under bf16, its convolution
+    weights stored in bf16): the same function, fewer passes over memory; the model is then inference-only.
     """
 
     def __init__(
@@ -37,6 +46,7 @@ class PosePredictor:
         ranking: Ranking = "discriminator",
         precision: str = "fp32",
         channels_last: bool = False,
+        fold_norms: bool = False,
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -44,14 +54,26 @@ class PosePredictor:
         self.ranking = ranking
         self.precision: Precision = resolve_precision(precision, self.device)
         self.channels_last = channels_last
+        self.fold_norms = fold_norms
+        if fold_norms:  # inference only: the model is the predictor's from here on
+            fold_batchnorm(self.model.backbone)
+            if self.precision != "fp32":
+                store_bf16(self.model.backbone)
         if channels_last:
             use_channels_last(self.model)
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32", channels_last: bool = False
+        cls,
+        path: str | Path,
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+        channels_last: bool = False,
+        fold_norms: bool = True,
     ) -> PosePredictor:
-        return cls(load_checkpoint(path, device), device, precision=precision, channels_last=channels_last)
+        """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
+        model = load_checkpoint(path, device)
+        return cls(model, device, precision=precision, channels_last=channels_last, fold_norms=fold_norms)
 
     @classmethod
     def from_preset(cls, name: str, device: str | torch.device = "cpu") -> PosePredictor:

@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if "service" not in args.skip:
         log("service reference")
-        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True)
+        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
         jpegs = photos.jpeg_views(args.views, 640, 480)
         results["service_reference"] = {
             "checkpoint": str(args.checkpoint),

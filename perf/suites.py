@@ -6,6 +6,7 @@ does not depend on them); the service reference and the fast-path ablation use t
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -79,7 +80,7 @@ def forward_sweeps(
         model = models.setdefault(config.num_hypotheses, sweep_model(config))
         flops = model_flops(model, views)
         for precision in precisions:
-            predictor = PosePredictor(model, precision=precision, channels_last=True)
+            predictor = PosePredictor(copy.deepcopy(model), precision=precision, channels_last=True, fold_norms=True)
             row = {"preset": preset, "sweep": sweep, **forward_row(predictor, views, repeats, max_seconds, flops)}
             # bf16 mixes a bf16 backbone with fp32 heads: its GFLOP/s is compared with both ceilings.
             row["of_fp32_roofline"] = row["gflops_per_s"] / roofline["fp32"]
@@ -206,8 +207,8 @@ def fast_path_ablation(
 ) -> list[dict]:
     """One change at a time on the served model, 9 images: each row's median against the first row's.
 
-    The adopted path: inference_mode, factored heads, channels_last, bf16 autocast of the backbone and
-    fusion (where native, heads in fp32), threads = the CPU quota.
+    The adopted path: inference_mode, factored heads, channels_last, BatchNorm folded, bf16 autocast of the
+    backbone and fusion with bf16-stored conv weights (where native; heads in fp32), threads = the CPU quota.
     """
     rows: list[dict] = []
 
@@ -235,28 +236,31 @@ def fast_path_ablation(
         model.generator.factored = model.discriminator.folded = False
         return model
 
-    def mk(precision: str = "fp32", channels_last: bool = False, plain: bool = False) -> Callable[[], PosePredictor]:
+    def mk(
+        precision: str = "fp32", channels_last: bool = False, plain: bool = False, fold: bool = False
+    ) -> Callable[[], PosePredictor]:
         def make() -> PosePredictor:
             model = checkpoint_model()
-            return PosePredictor(
-                plain_heads(model) if plain else model, precision=precision, channels_last=channels_last
-            )
+            model = plain_heads(model) if plain else model
+            return PosePredictor(model, precision=precision, channels_last=channels_last, fold_norms=fold)
 
         return make
 
+    adopted = mk("bf16", channels_last=True, fold=True)
     measure("before: fp32, NCHW, plain heads, no_grad", mk(plain=True), grad_mode="no_grad")
     measure("+ inference_mode", mk(plain=True))
     measure("+ factored heads (exact)", mk())
     measure("+ channels_last", mk(channels_last=True))
-    measure("+ bf16 backbone and fusion (adopted)", mk("bf16", channels_last=True))
-    measure("bf16 backbone and fusion, NCHW", mk("bf16"))
-    measure("bf16 everywhere, heads too (not adopted: accuracy)", mk("bf16-all", channels_last=True))
-    measure("bf16 with bf16-stored backbone weights", lambda: _bf16_weights(checkpoint_model()))
+    measure("+ BatchNorm folded into the convs (exact)", mk(channels_last=True, fold=True))
+    measure("+ bf16 backbone and fusion, bf16-stored conv weights (adopted)", adopted)
+    measure("adopted without folding (autocast casts the weights every call)", mk("bf16", channels_last=True))
+    measure("adopted, NCHW", mk("bf16", fold=True))
+    measure("bf16 everywhere, heads too (not adopted: ranking)", mk("bf16-all", channels_last=True, fold=True))
     if threads > 1:
-        measure("adopted, 1 thread", mk("bf16", channels_last=True), n_threads=1)
+        measure("adopted, 1 thread", adopted, n_threads=1)
     measure("adopted, input 128 px (needs retraining)", lambda: _smaller_input(checkpoint_model(), 128))
     if compile:
-        measure("adopted + torch.compile", lambda: _compiled(checkpoint_model()))
+        measure("adopted + torch.compile (per input shape)", lambda: _compiled(checkpoint_model()))
     baseline = rows[0].get("median_ms")
     for row in rows:
         if baseline and "median_ms" in row:
@@ -264,25 +268,15 @@ def fast_path_ablation(
     return rows
 
 
-def _bf16_weights(model: ADen) -> PosePredictor:
-    """The backbone's and fusion's weights stored in bf16 (autocast then skips casting them on every call)."""
-    predictor = PosePredictor(model, precision="bf16", channels_last=True)
-    for part in (predictor.model.backbone, predictor.model.fusion):
-        for module in part.modules():
-            if isinstance(module, torch.nn.Linear | torch.nn.Conv2d):
-                module.to(torch.bfloat16)
-    return predictor
-
-
 def _smaller_input(model: ADen, size: int) -> PosePredictor:
     """The same network fed size x size crops: faster, but the checkpoint was trained at its own size, so
     this row is a figure of the option, not an adopted setting (it would need retraining and re-evaluation)."""
     model.config = model.config.replace(image_size=size)
-    return PosePredictor(model, precision="bf16", channels_last=True)
+    return PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True)
 
 
 def _compiled(model: ADen) -> PosePredictor:
-    predictor = PosePredictor(model, precision="bf16", channels_last=True)
+    predictor = PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True)
     model = predictor.model  # PosePredictor.forward calls encode and heads: those are what gets compiled
     model.encode = torch.compile(model.encode, dynamic=False)  # type: ignore[method-assign]
     model.heads = torch.compile(model.heads, dynamic=False)  # type: ignore[method-assign]
