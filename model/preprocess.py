@@ -78,10 +78,21 @@ def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Ten
     return normalize(canvas)
 
 
+_MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
+_STD = np.array(IMAGENET_STD, dtype=np.float32)
+
+
 def normalize(image: Image.Image) -> torch.Tensor:
-    """PIL RGB -> (3, H, W) float tensor with ImageNet normalisation."""
-    array = np.asarray(image, dtype=np.float32) / 255.0
-    tensor = torch.from_numpy(array).permute(2, 0, 1)
-    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
-    return (tensor - mean) / std
+    """PIL RGB -> (3, H, W) float tensor with ImageNet normalisation.
+
+    In numpy, single-threaded: torch's elementwise ops here would start its intra-op threads from every
+    preprocessing thread, and beside a running model call those cost 20 ms instead of 0.3 (measured).
+    """
+    array = (np.asarray(image, dtype=np.float32) / np.float32(255.0) - _MEAN) / _STD  # (H, W, 3)
+    return torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1)))
+
+
+def stack_crops(crops: Sequence[torch.Tensor]) -> torch.Tensor:
+    """(3, S, S) crops -> (N, 3, S, S), copied by numpy: a torch copy this size runs on torch's intra-op
+    threads, and from a thread beside a running model call that took ~100 ms instead of ~1 (measured)."""
+    return torch.from_numpy(np.stack([crop.numpy() for crop in crops]))

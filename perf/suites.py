@@ -155,6 +155,7 @@ def service_reference(
 
     Also the raw model's throughput with 1..max_sets such sets per call: the ceiling of the service.
     """
+    from model.preprocess import stack_crops
     from service.decoding import prepare_image
 
     size = predictor.config.image_size
@@ -163,7 +164,7 @@ def service_reference(
     def preprocess() -> tuple[torch.Tensor, torch.Tensor]:
         futures = [pool.submit(prepare_image, data, None, size, 10**9, i) for i, data in enumerate(jpegs)]
         prepared = [f.result() for f in futures]
-        return torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared])
+        return stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared])
 
     crops, params = preprocess()
     try:

@@ -19,6 +19,7 @@ import torch
 
 from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.postprocess import ImagePoses
+from model.preprocess import stack_crops
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.decoding import prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
@@ -221,7 +222,8 @@ class PoseEngine:
             raise _deadline_error(query, "while its images were decoded") from error
         preprocess_s = time.monotonic() - started
         self.metrics.observe_preprocess(preprocess_s)
-        item = _Prepared(torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared]), top_k)
+        # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
+        item = _Prepared(stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared]), top_k)
         queued = time.monotonic()
         try:
             images, stats = await self.batcher.submit(item, len(query.images), deadline)

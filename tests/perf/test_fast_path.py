@@ -82,3 +82,18 @@ def test_the_rest_listener_gives_accepted_sockets_tcp_nodelay():
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
     finally:
         sock.close()
+
+
+def test_numpy_normalize_and_stack_equal_the_torch_formulas():
+    from PIL import Image
+
+    from model.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize, stack_crops
+
+    pixels = torch.randint(0, 256, (40, 30, 3), dtype=torch.uint8).numpy()
+    image = Image.fromarray(pixels)
+    expected = (
+        torch.from_numpy(pixels).float().permute(2, 0, 1) / 255.0 - torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    ) / (torch.tensor(IMAGENET_STD).view(3, 1, 1))
+    assert torch.equal(normalize(image), expected)
+    crops = [torch.randn(3, 8, 8) for _ in range(4)]
+    assert torch.equal(stack_crops(crops), torch.stack(crops))
