@@ -201,6 +201,20 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
     goals.append(["H100, 9 images", "no GPU was lent to this run", "< 10 ms", verdict(None)])
     out += table(["goal", "measured", "bound", "verdict"], goals)
 
+    out += [
+        "What these measurements changed in the code (the figures are in the tables below):",
+        "",
+        "- REST answers on keep-alive connections waited for the client's delayed ACK (Nagle): asyncio sets",
+        "  TCP_NODELAY only on accepted sockets whose protocol number says TCP, and the listener was made with 0",
+        "  (service/server.py; tested in tests/perf/test_fast_path.py).",
+        "- ImageNet normalisation and the request's crop stack ran torch ops from the decode threads and the event",
+        "  loop, each starting torch's intra-op threads beside the model's own; on 2 cores they stalled. Now numpy.",
+        "- The heads stay fp32: bf16 heads (bf16-all below) change the discriminator's top-1 among near-equal logits.",
+        "- Exact rewrites: the generator's first layer split per image and per query, two discriminator layers folded",
+        "  into one, the backbone's frozen BatchNorms folded into its convolutions (fast-path table).",
+        "",
+    ]
+
     # Roofline.
     out += ["## Matmul roofline (same run)", ""]
     out += table(
@@ -339,7 +353,8 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             f"Closed loop: C clients back to back; open loop: {m['arrivals']} arrivals, latency from the scheduled "
             f"send. Each level: at most {m['requests_per_level']} requests or {m['seconds_per_level']} s, after "
             f"{m['warmup']} unrecorded. Server split: difference of /metrics before and after the level "
-            "(means per request; inference per batch).",
+            "(means per request; inference per batch). The load generator runs on the same machine as the server: its "
+            "CPU per request is the last column.",
             "",
         ]
         rows = []
@@ -361,6 +376,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                     s.get("preprocess", {}).get("mean_ms"),
                     s.get("inference_per_batch", {}).get("mean_ms"),
                     s.get("mean_batch_images"),
+                    1000 * r["client_cpu_s_per_request"],
                 ]
             )
         out += table(
@@ -379,6 +395,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                 "preprocess ms",
                 "inference/batch ms",
                 "batch images",
+                "client CPU ms/request",
             ],
             rows,
         )
