@@ -199,6 +199,10 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             ]
         )
     goals.append(["H100, 9 images", "no GPU was lent to this run", "< 10 ms", verdict(None)])
+    if not quiet:  # a verdict from a loaded machine's timings says nothing about the code
+        for goal in goals:
+            if goal[3] != verdict(None) and not goal[0].startswith("bf16 Acc"):
+                goal[3] += " (machine loaded: invalid)"
     out += table(["goal", "measured", "bound", "verdict"], goals)
 
     out += [
