@@ -80,8 +80,8 @@ reliability: install
 	cp $(RELIABILITY_JSON) docs/reliability.json
 
 # The shipped model, exactly as it was made (hours on 2 cores): render the data, cache the frozen MobileNetV2
-# stem, train 2400 steps with the paper's noisy negatives (cpu-v1), fine-tune 600 steps with noisy + clean
-# negatives (cpu-v2, the shipped model), evaluate, and write docs/benchmark.md. Every step is seeded.
+# stem, train 2400 steps with the paper's noisy negatives (cpu-v1), then the baselines and docs/benchmark.md.
+# Every step is seeded.
 DATA := data/render-v1
 RUN := runs/cpu-v1
 STEM_CACHE := data/cache/stem_cpu_14x3_seed0.safetensors
@@ -91,15 +91,14 @@ shipped-model: install
 	$(BIN)/aden render $(DATA) --sequences-per-object 24 --frames 24 --workers 2 --seed 1 --no-progress
 	$(BIN)/aden train $(TRAIN_COMMON) --out $(RUN) --steps 2400 --lr 3e-4 --warmup-steps 150 \
 		--checkpoint-every 200 --seed 0
-	OMP_NUM_THREADS=1 $(BIN)/aden train $(TRAIN_COMMON) --out runs/cpu-v2 --steps 600 --lr 1e-4 --warmup-steps 50 \
-		--checkpoint-every 100 --seed 1 --init $(RUN)/checkpoint.safetensors --loss '{"negatives": "noisy+clean"}'
-	cp runs/cpu-v2/checkpoint.safetensors model/weights/aden_cpu.safetensors
-	$(BIN)/aden evaluate --data $(DATA) --checkpoint model/weights/aden_cpu.safetensors --out runs/eval/cpu-v2.json
-	$(MAKE) benchmark
+	cp $(RUN)/checkpoint.safetensors model/weights/aden_cpu.safetensors
+	$(MAKE) baselines benchmark
 
-# The baselines on the same harness and budget (3000 steps in all), then docs/benchmark.md with every method.
-# Regression: 3000 steps from ImageNet. Grid scorer: cpu-v1 (2400 steps) + 600 with random negatives.
-# The comparison runs score the first SUBSET test sequences of every category (the 50k grid costs ~100x ADen).
+# The baselines on the same harness, each given at least ADen's 2400 steps: regression 3000 steps from ImageNet;
+# the grid scorer cpu-v1 + 600 steps with random negatives. Ablation: cpu-v1 + 600 steps with noisy + clean
+# negatives (cpu-v2).
+# Every run of the comparison scores the first SUBSET test sequences of each category: the 50k grid costs
+# ~100x ADen's heads, and 2 cores evaluate all test sequences of one model in ~18 min.
 SUBSET := 2
 EVAL_SUBSET := $(BIN)/aden evaluate --data $(DATA) --max-sequences $(SUBSET)
 baselines: install
@@ -108,6 +107,8 @@ baselines: install
 		--model '{"num_hypotheses": 1}'
 	$(BIN)/aden train $(TRAIN_COMMON) --out runs/grid-v1 --steps 600 --lr 1e-4 --warmup-steps 50 \
 		--checkpoint-every 100 --seed 1 --init $(RUN)/checkpoint.safetensors --loss '{"negatives": "random"}'
+	OMP_NUM_THREADS=1 $(BIN)/aden train $(TRAIN_COMMON) --out runs/cpu-v2 --steps 600 --lr 1e-4 --warmup-steps 50 \
+		--checkpoint-every 100 --seed 1 --init $(RUN)/checkpoint.safetensors --loss '{"negatives": "noisy+clean"}'
 
 COMPARISON := runs/eval/subset
 benchmark: install
@@ -119,8 +120,9 @@ benchmark: install
 		--out $(COMPARISON)/aden-m$$m.json || exit 1; done
 	for r in kde mm; do $(EVAL_SUBSET) --checkpoint model/weights/aden_cpu.safetensors --ranking $$r \
 		--out $(COMPARISON)/aden-$$r.json || exit 1; done
-	$(EVAL_SUBSET) --checkpoint $(RUN)/checkpoint.safetensors --out $(COMPARISON)/aden-v1.json
-	$(BIN)/aden report runs/eval/cpu-v2.json $(COMPARISON)/*.json --out docs/benchmark.md
+	$(EVAL_SUBSET) --checkpoint runs/cpu-v2/checkpoint.safetensors --out $(COMPARISON)/aden-noisy-clean.json
+	$(BIN)/aden report $(COMPARISON)/aden.json $$(ls $(COMPARISON)/*.json | grep -v '/aden.json$$') \
+		--out docs/benchmark.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
