@@ -17,6 +17,13 @@ SPLITS = ("seen", "unseen")
 
 def method_name(results: dict) -> str:
     meta = results.get("meta", {})
+    precision = meta.get("precision", "fp32")
+    suffix = "" if precision == "fp32" else f", {precision}"
+    return _method_name(results) + suffix
+
+
+def _method_name(results: dict) -> str:
+    meta = results.get("meta", {})
     hypotheses = meta.get("hypotheses", "generator")
     loss = _loss_config(meta.get("checkpoint", ""))
     objective = loss.get("objective", "aden")
