@@ -20,7 +20,7 @@ def checkpoint(tmp_path, name, loss: LossConfig, num_hypotheses=8):
 
 
 def results(path, hypotheses, acc5, acc15, head_ms=1.0):
-    others = {k: 50.0 for k in ("rot_acc@10", "rot_acc@30", "cc_acc@0.1", "cc_acc@0.2")}
+    others = dict.fromkeys(("rot_acc@10", "rot_acc@30", "cc_acc@0.1", "cc_acc@0.2"), 50.0)
     row = {"rot_acc@5": acc5, "rot_acc@15": acc15, **others, "categories": 1, "sets": 5}
     return {
         "seen": {"2": row, "3": {**row, "rot_acc@5": acc5 + 2}},
