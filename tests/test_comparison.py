@@ -84,3 +84,11 @@ def test_a_baseline_on_other_test_sequences_is_not_compared(runs):
     checks = "\n".join(bar_checks(runs))
     assert "ADen against pose regression: not evaluated on the same test sequences." in checks
     assert "ADen beats the 500-rotation grid" in checks
+
+
+def test_the_aden_curve_holds_only_the_first_model_ranked_by_its_discriminator(runs, tmp_path):
+    kde = {**runs[0], "meta": {**runs[0]["meta"], "ranking": "kde"}}
+    assert sample_efficiency_plot([*runs, kde], tmp_path / "a.png")
+    # Without the subset run, ADen's curve has one point; a KDE run at M = 500 must not make it a curve.
+    assert sample_efficiency_plot([runs[0], kde, runs[3], runs[4]], tmp_path / "b.png")  # the grid's two points
+    assert not sample_efficiency_plot([runs[0], kde], tmp_path / "c.png")

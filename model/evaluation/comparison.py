@@ -126,12 +126,19 @@ def _subset(results: dict) -> int | None:
 
 
 def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
-    """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure)."""
+    """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure).
+
+    ADen's curve is the first run's model with the discriminator's ranking; the grid's, every grid run.
+    """
     curves: dict[str, list[tuple[int, float, float]]] = {"ADen (generated)": [], "grid (super-Fibonacci)": []}
+    shipped = runs[0].get("meta", {}).get("checkpoint")
     for results in runs:
-        hypotheses = results.get("meta", {}).get("hypotheses", "generator")
-        if method_name(results) == "pose regression":
+        meta = results.get("meta", {})
+        hypotheses = meta.get("hypotheses", "generator")
+        if method_name(results) == "pose regression" or meta.get("ranking", "discriminator") != "discriminator":
             continue
+        if not hypotheses.startswith("grid:") and meta.get("checkpoint") != shipped:
+            continue  # one ADen curve: the first run's model, its hypotheses subsampled
         accuracy = mean_over_n(results, "seen", "rot_acc@15")
         if accuracy is None:
             continue

@@ -89,7 +89,9 @@ def benchmark_markdown(
             "## Methods compared",
             "",
             "Accuracies are pairwise rotation accuracies averaged over the evaluated N; head time is the generator "
-            "and discriminator (or the grid scoring) per set of the evaluation batches, on the evaluation machine.",
+            "and discriminator (or the grid scoring) per set of the evaluation batches, on the evaluation machine: "
+            "runs that shared the machine with other jobs time slower, so compare head costs with `aden bench` "
+            "(docs/performance.md), which times them in one quiet run.",
             "",
             *comparison_table(runs),
             "",
@@ -100,6 +102,10 @@ def benchmark_markdown(
             "### The bar of issue 4",
             "",
             *bar_checks(runs),
+            "",
+            "Each verdict compares two means; it carries no error bar. Where every method sits near the share of "
+            "pairs that the data's prior alone gets right, a difference of a point or so on a subset of test "
+            "sequences is sampling noise, and a 'met' there is no evidence either way.",
             "",
         ]
     if plot:
