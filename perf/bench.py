@@ -66,7 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-HEAVY_COMMANDS = ("aden train", "aden evaluate", "aden bench", "aden loadtest")
+HEAVY_COMMANDS = ("aden train", "aden evaluate", "aden bench", "aden loadtest", "pytest", "model.cli serve")
 
 
 def heavy_processes() -> list[str]:
@@ -184,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
         }
 
     results["meta"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
+    results["meta"]["other_heavy_processes_at_end"] = heavy_processes()
     results["meta"]["seconds"] = round(time.time() - started, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")

@@ -254,6 +254,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.concurrency and not args.rates:
         raise SystemExit("error: give --concurrency levels, --rates, or both")
     payloads = build_payloads(args)
+    from perf.bench import heavy_processes
+
+    heavy_at_start, load_at_start = heavy_processes(), [round(x, 2) for x in os.getloadavg()]
     server = None
     url, target = args.url, args.grpc
     if args.serve:
@@ -282,7 +285,10 @@ def run(args: argparse.Namespace) -> int:
             "command": "aden " + " ".join(sys.argv[1:]),
             "date": started.isoformat(timespec="seconds"),
             "client_hardware": describe_hardware(),
+            "load_average_at_start": load_at_start,
             "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
+            "other_heavy_processes_at_start": heavy_at_start,
+            "other_heavy_processes_at_end": heavy_processes(),
             "url": url,
             "grpc": target,
             "served_here": bool(args.serve),

@@ -119,15 +119,20 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
     for result in evals:
         m = result["meta"]
         out.append(f"- Accuracy: `{m['command']}`, {m['date']} ({m['seconds']} s).")
-    others = meta.get("other_heavy_processes", [])
-    load_start, load_end = meta.get("load_average_at_start"), meta.get("load_average_at_end")
-    quiet = not others and load_start is not None and load_start[0] < 0.5 * meta.get("affinity_cores", 2) + 0.5
+    cores = meta.get("affinity_cores", 2)
+    others = set(meta.get("other_heavy_processes", []) + meta.get("other_heavy_processes_at_end", []))
+    loads = [("bench", meta.get("load_average_at_start"), meta.get("load_average_at_end"))]
+    for document in loadtests:
+        m = document["meta"]
+        others |= set(m.get("other_heavy_processes_at_start", []) + m.get("other_heavy_processes_at_end", []))
+        loads.append(("load test", m.get("load_average_at_start"), m.get("load_average_at_end")))
+    # The run itself keeps about `cores` busy: a 1-minute load above cores + 0.75 at the end of a step (minutes
+    # long, so the average covers it) means others ran too. The start's average still remembers the minute before.
+    quiet = not others and all(end is not None and end[0] < cores + 0.75 for _, _, end in loads)
     state = "quiet" if quiet else "LOADED: figures are not representative; rerun on an idle machine"
-    out.append(
-        f"- Machine state during the bench: {state} (load average at start {load_start}, at end {load_end}"
-        + (f"; other heavy processes: {others}" if others else "")
-        + ")."
-    )
+    described = "; ".join(f"{name} {start} -> {end}" for name, start, end in loads)
+    seen = f"; other heavy processes seen: {sorted(others)}" if others else ""
+    out.append(f"- Machine state: {state} (1/5/15-minute load averages, start -> end: {described}{seen}).")
     out.append("- One machine's figures: compare ratios measured in one run, never absolute times across machines.")
     out.append("")
 
