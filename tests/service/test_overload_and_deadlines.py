@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 
 import grpc
 import httpx
@@ -90,10 +92,29 @@ def test_expired_deadline_is_answered_and_never_computed(slow, photos):
     assert post_poses(slow.url, pair(photos)).status_code == 200
 
 
+@contextlib.contextmanager
+def rest_request_sent(url: str, images: list[tuple[str, bytes]]):
+    """A raw connection that has sent a complete POST /v1/poses; leaving the block closes it unanswered."""
+    files = [("images", (name, data, "application/octet-stream")) for name, data in images]
+    request = httpx.Request("POST", url + "/v1/poses", files=files)
+    body = request.read()
+    address = httpx.URL(url)
+    head = (
+        f"POST /v1/poses HTTP/1.1\r\nHost: {address.host}\r\nContent-Type: {request.headers['content-type']}\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    )
+    with socket.create_connection((address.host, address.port)) as connection:
+        connection.sendall(head.encode() + body)
+        yield connection
+
+
 def test_client_that_disconnects_has_its_work_dropped(slow, photos):
     images_before = slow.sample("aden_images", "aden_images_total")
-    with pytest.raises(httpx.ReadTimeout):
-        post_poses(slow.url, pair(photos), timeout=0.1)  # gives up before the window closes
+    # The REST client sends its whole request, waits until the server holds it, then hangs up (before the
+    # batching window closes). A client-side timeout instead may fire before a loaded server has read it.
+    with rest_request_sent(slow.url, pair(photos)):
+        assert wait_for(lambda: slow.engine.in_flight >= 1, timeout=5, interval=0.01)
+    assert wait_for(lambda: slow.engine.in_flight == 0, timeout=5, interval=0.01)
     with grpc.insecure_channel(slow.grpc_target) as channel:
         future = pb_grpc.PoseServiceStub(channel).EstimatePoses.future(grpc_request([d for _, d in pair(photos)]))
         assert wait_for(lambda: slow.engine.in_flight >= 1, timeout=5, interval=0.01)
