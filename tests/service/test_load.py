@@ -290,8 +290,9 @@ def test_sigterm_under_load_answers_in_flight_refuses_new_and_exits_within_grace
     before = [r for r in results if r.sent_at + 0.05 < signalled]  # admitted before the signal
     after = [r for r in results if r.sent_at > signalled]
     # After the signal: 503 while not ready, then no listener; a request written onto a keep-alive connection
-    # just as the server closes it gets no answer (ReadError), and the server never admitted it.
-    refused = {"503", "UNAVAILABLE", "error:ConnectError", "error:ReadError", "error:RemoteProtocolError"}
+    # just as the server closes it gets no answer (ReadError), and the server never admitted it; a gRPC call
+    # that reaches the closing server's transport is ended CANCELLED by it (seen once on a loaded machine).
+    refused = {"503", "UNAVAILABLE", "CANCELLED", "error:ConnectError", "error:ReadError", "error:RemoteProtocolError"}
     assert before, "no load before SIGTERM"
     assert all(r.status in ("200", "OK") for r in before), {r.status for r in before}
     assert after, "no request after SIGTERM"
