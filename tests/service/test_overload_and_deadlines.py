@@ -83,8 +83,16 @@ def test_expired_deadline_is_answered_and_never_computed(slow, photos):
     with grpc.insecure_channel(slow.grpc_target) as channel, pytest.raises(grpc.RpcError) as raised:
         pb_grpc.PoseServiceStub(channel).EstimatePoses(grpc_request([d for _, d in pair(photos)]), timeout=0.06)
     assert raised.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    # The server counts it DEADLINE_EXCEEDED when it sees the deadline pass in its queue, or CANCELLED when a
+    # loaded machine lets the client's 60 ms run out first; either way it must never reach the model (below).
     assert wait_for(
-        lambda: slow.sample("aden_requests", "aden_requests_total", transport="grpc", code="DEADLINE_EXCEEDED") >= 1
+        lambda: (
+            sum(
+                slow.sample("aden_requests", "aden_requests_total", transport="grpc", code=code)
+                for code in ("DEADLINE_EXCEEDED", "CANCELLED")
+            )
+            >= 1
+        )
     )
     assert wait_for(lambda: slow.engine.batcher.depth == 0 and not slow.engine.batcher.busy)
     assert slow.sample("aden_images", "aden_images_total") == images_before, "the model ran an expired request"
