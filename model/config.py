@@ -12,6 +12,8 @@ from typing import Literal
 
 BackboneName = Literal["resnet50_aa", "mobilenet_v2", "tiny_cnn"]
 BACKBONE_FEATURE_DIMS: dict[str, int] = {"resnet50_aa": 2048, "mobilenet_v2": 1280, "tiny_cnn": 128}
+Pooling = Literal["mean", "spatial"]
+MOBILENET_TRUNK_CHANNELS = 320  # MobileNetV2's last inverted-residual block, before its 1x1 conv to 1280
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,13 @@ class ModelConfig:
     backbone_weights: str | None = None
     pretrained_backbone: bool = True  # ImageNet init as the paper; tests switch it off for speed
     image_size: int = 224  # square crop side fed to the backbone
+    # How a backbone map becomes one vector per image. "mean": global average pooling (RelPose++, the paper).
+    # "spatial" (MobileNetV2 only): a trainable 1x1 conv to `spatial_channels` on the stride-32 map, flattened.
+    # Average pooling of frozen ImageNet features is nearly blind to a mirror flip (ImageNet training flips
+    # its images), so a view from the left and one from the right look alike; the flattened map keeps where
+    # things are. Measured on rendered data: docs/diagnosis.md.
+    pooling: Pooling = "mean"
+    spatial_channels: int = 64
     crop_frequencies: int = 8  # sin/cos frequencies 2^0..2^(k-1) of the 3 crop parameters (RelPose++)
     # Fusion transformer over the N images of a set.
     d_model: int = 256  # width of the fused features G_i
@@ -51,9 +60,25 @@ class ModelConfig:
             raise ValueError(f"num_hypotheses must be >= 1, got {self.num_hypotheses}")
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size} is too small for the backbone; use >= 32")
+        if self.pooling not in ("mean", "spatial"):
+            raise ValueError(f"pooling {self.pooling!r} unknown; choose 'mean' or 'spatial'")
+        if self.pooling == "spatial" and self.backbone != "mobilenet_v2":
+            raise ValueError(f"spatial pooling is built for mobilenet_v2 only, not {self.backbone!r}")
+        if self.spatial_channels < 1:
+            raise ValueError(f"spatial_channels must be >= 1, got {self.spatial_channels}")
+
+    @property
+    def feature_map_side(self) -> int:
+        """Side of the backbone's stride-32 map: five stride-2 stages with padding, each rounding up."""
+        side = self.image_size
+        for _ in range(5):
+            side = (side + 1) // 2
+        return side
 
     @property
     def feature_dim(self) -> int:
+        if self.pooling == "spatial":
+            return self.spatial_channels * self.feature_map_side**2
         return BACKBONE_FEATURE_DIMS[self.backbone]
 
     @property
@@ -144,6 +169,7 @@ def cpu() -> Preset:
         backbone="mobilenet_v2",
         pretrained_backbone=True,
         image_size=160,  # MobileNetV2 costs ~2x less than at 224; training must fit hours on 2 cores
+        pooling="spatial",  # 5 x 5 x 64 = 1600 numbers per image: see ModelConfig.pooling
         d_model=256,
         depth=4,
         heads=8,

@@ -5,7 +5,10 @@ Runs a checkpoint on training sets drawn from a stem cache (see `aden train --st
 - the best of the M hypotheses and how many lie within 20 deg of the truth (uniform samples: about 1.1),
 - the top-1 error when the discriminator ranks them, and when a KDE of the samples does.
 
-    python scripts/diagnose_ranking.py CHECKPOINT --cache data/cache/stem_cpu_14x3_seed0.safetensors
+    python scripts/diagnose_ranking.py CHECKPOINT... --cache data/cache/stem_cpu_18x3_seed0.safetensors
+
+A checkpoint trained from a cache of k blocks needs that cache (its later blocks were trained): give one
+`--cache` for all checkpoints, or one per checkpoint in the same order.
 """
 
 from __future__ import annotations
@@ -62,17 +65,23 @@ def diagnose(checkpoint: str, cache: StemCache, sets: int, views: int, seed: int
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoints", nargs="+")
-    parser.add_argument("--cache", required=True)
+    parser.add_argument("--cache", nargs="+", required=True, help="one stem cache, or one per checkpoint")
     parser.add_argument("--sets", type=int, default=32)
     parser.add_argument("--views", type=int, default=5)
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--markdown", type=Path, default=None, help="also write the figures as a markdown table")
     args = parser.parse_args()
-    cache = StemCache.load(args.cache)
+    if len(args.cache) not in (1, len(args.checkpoints)):
+        parser.error(f"give 1 --cache or {len(args.checkpoints)} (one per checkpoint), not {len(args.cache)}")
+    caches = args.cache * len(args.checkpoints) if len(args.cache) == 1 else args.cache
+    loaded: dict[str, StemCache] = {}
     rows = []
-    for checkpoint in args.checkpoints:
+    for checkpoint, cache_path in zip(args.checkpoints, caches, strict=True):
+        if cache_path not in loaded:
+            loaded = {cache_path: StemCache.load(cache_path)}  # one cache in memory at a time (each ~1 GB)
         torch.manual_seed(0)
-        rows.append({"checkpoint": checkpoint, **diagnose(checkpoint, cache, args.sets, args.views, args.seed)})
+        figures = diagnose(checkpoint, loaded[cache_path], args.sets, args.views, args.seed)
+        rows.append({"checkpoint": checkpoint, "stem cache": Path(cache_path).name, **figures})
         print(json.dumps(rows[-1]))
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)

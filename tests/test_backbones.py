@@ -45,6 +45,39 @@ def test_cpu_preset_backbone_is_the_pretrained_one_with_frozen_norm_statistics()
     assert backbone.net.features[1].conv[0][1].weight.requires_grad
 
 
+def test_spatial_pooling_keeps_the_map_whole_and_resumes_from_any_cached_stem():
+    config = cpu().model
+    backbone = MobileNetV2Backbone(config).eval()
+    images = torch.randn(2, 3, config.image_size, config.image_size)
+    with torch.no_grad():
+        features = backbone(images)
+        assert features.shape == (2, config.feature_dim)
+        # Frozen-stem training starts after the whole convolutional trunk (18 blocks) or anywhere before it.
+        for blocks in (14, 18):
+            assert torch.allclose(backbone(backbone.stem(images, blocks), blocks), features, atol=1e-5)
+        map_ = backbone.pool(backbone.stem(images, 18))
+        assert torch.equal(features, map_.flatten(1))
+
+
+def test_spatial_pooling_tells_a_photo_from_its_mirror_image_where_mean_pooling_barely_does():
+    # ImageNet training flips its photos, so its average-pooled features hardly change under a mirror flip;
+    # a view from the left and one from the right would look alike. The flattened map keeps the layout.
+    photo = Image.fromarray(skdata.chelsea())
+    image = crop_and_resize(photo, centre_square_box(*photo.size), 160)[None]
+    mirrored = image.flip(-1)
+    torch.manual_seed(0)
+    spatial = MobileNetV2Backbone(cpu().model).eval()
+    mean = MobileNetV2Backbone(cpu().model.replace(pooling="mean")).eval()
+
+    def change(backbone):
+        with torch.no_grad():
+            a, b = backbone(image)[0], backbone(mirrored)[0]
+        return float((a - b).norm() / a.norm())
+
+    assert change(mean) < 0.3  # measured 0.22 (and 0.45 for the spatial features)
+    assert change(spatial) > 1.5 * change(mean)
+
+
 def test_paper_backbone_is_antialiased_resnet50_with_groupnorm():
     net = build_backbone(paper().model)
     assert isinstance(net, AntiAliasedResNet50)

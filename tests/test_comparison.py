@@ -53,6 +53,20 @@ def test_methods_are_named_from_their_checkpoints(runs):
     assert names[4] == "grid 50,000 (random negatives)"
 
 
+def test_a_mobilenet_checkpoint_with_mean_pooling_is_named_as_such(tmp_path):
+    from model.config import cpu
+
+    def mobilenet(name, pooling):
+        model = ADen(cpu().model.replace(pretrained_backbone=False, pooling=pooling))
+        meta = {"loss_config": json.dumps(LossConfig().__dict__)}
+        return str(save_checkpoint(tmp_path / f"{name}.safetensors", model, meta))
+
+    mean = results(mobilenet("mean", "mean"), "generator", 1.0, 2.0)
+    spatial = results(mobilenet("spatial", "spatial"), "generator", 1.0, 2.0)
+    assert method_name(mean) == "ADen M=500 (noisy negatives, discriminator ranking), mean-pooled features"
+    assert method_name(spatial) == "ADen M=500 (noisy negatives, discriminator ranking)"
+
+
 def test_the_table_averages_over_n_and_the_bar_is_judged_from_the_numbers(runs):
     table = comparison_table(runs)
     assert "| ADen M=500 (noisy+clean negatives, discriminator ranking) | 2.0 | 31.0 | 60.0 | 30.0 | 60.0 |" in table[2]

@@ -23,6 +23,13 @@ def test_cpu_preset_uses_the_imagenet_mobilenet():
     assert model.backbone == "mobilenet_v2"
     assert model.pretrained_backbone
     assert model.crop_encoding_dim == 48  # RelPose++'s 3 numbers x sin/cos x 8 frequencies
+    assert model.pooling == "spatial"
+    assert model.feature_dim == 64 * 5 * 5  # 160 px -> a 5 x 5 map at stride 32
+
+
+@pytest.mark.parametrize(("size", "side"), [(160, 5), (224, 7), (100, 4), (33, 2)])
+def test_feature_map_side_rounds_up_at_each_stride_2_stage(size, side):
+    assert ModelConfig(image_size=size).feature_map_side == side
 
 
 @pytest.mark.parametrize(
@@ -32,6 +39,9 @@ def test_cpu_preset_uses_the_imagenet_mobilenet():
         ({"d_model": 100, "heads": 8}, "divisible"),
         ({"num_hypotheses": 0}, "num_hypotheses"),
         ({"image_size": 8}, "too small"),
+        ({"pooling": "max"}, "pooling"),
+        ({"backbone": "resnet50_aa", "pooling": "spatial"}, "mobilenet_v2 only"),
+        ({"pooling": "spatial", "spatial_channels": 0}, "spatial_channels"),
     ],
 )
 def test_bad_model_settings_are_refused(changes, message):

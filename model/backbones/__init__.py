@@ -11,7 +11,7 @@ from torch import nn
 from model.backbones.mobilenet_v2 import MobileNetV2, shipped_weights_path
 from model.backbones.resnet_aa import AntiAliasedResNet50
 from model.backbones.tiny_cnn import TinyCNN
-from model.config import ModelConfig
+from model.config import MOBILENET_TRUNK_CHANNELS, ModelConfig
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,13 @@ class MobileNetV2Backbone(nn.Module):
         if weights is not None:
             self.net.load_state_dict(read_state_dict(weights), strict=True)
         self.net.classifier = nn.Identity()
+        self.pool: nn.Module | None = None
+        if config.pooling == "spatial":
+            # The 1x1 conv to 1280 channels is replaced by a narrower trainable one whose map is kept whole.
+            self.net.features[-1] = nn.Identity()
+            self.pool = nn.Sequential(
+                nn.Conv2d(MOBILENET_TRUNK_CHANNELS, config.spatial_channels, 1), nn.ReLU(inplace=True)
+            )
 
     def train(self, mode: bool = True) -> MobileNetV2Backbone:
         super().train(mode)
@@ -59,8 +66,10 @@ class MobileNetV2Backbone(nn.Module):
         return self
 
     def forward(self, images: torch.Tensor, start_block: int = 0) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, 1280); with start_block = k, the input is instead the output of `stem(x, k)`."""
+        """(B, 3, H, W) -> (B, feature_dim); with start_block = k, the input is instead the output of `stem(x, k)`."""
         x = self.net.features[start_block:](images)
+        if self.pool is not None:
+            return self.pool(x).flatten(1)
         return x.mean(dim=(2, 3))
 
     def stem(self, images: torch.Tensor, blocks: int) -> torch.Tensor:

@@ -19,7 +19,17 @@ def method_name(results: dict) -> str:
     meta = results.get("meta", {})
     precision = meta.get("precision", "fp32")
     suffix = "" if precision == "fp32" else f", {precision}"
-    return _method_name(results) + suffix
+    return _method_name(results) + _pooling_note(meta.get("checkpoint", "")) + suffix
+
+
+def _pooling_note(checkpoint: str) -> str:
+    """MobileNetV2 checkpoints made before spatial pooling (ModelConfig.pooling) say so in their name."""
+    if not Path(checkpoint).is_file():
+        return ""
+    config = json.loads(read_metadata(checkpoint).get("config", "{}"))
+    if config.get("backbone") == "mobilenet_v2" and config.get("pooling", "mean") == "mean":
+        return ", mean-pooled features"
+    return ""
 
 
 def _method_name(results: dict) -> str:

@@ -1,0 +1,186 @@
+"""Do frozen ImageNet MobileNetV2 features tell relative pose, average-pooled or kept as a map?
+
+The probe behind ModelConfig.pooling. On the frozen trunk's stride-32 maps (a stem cache of 18 blocks,
+`aden train --stem-blocks 18`), the same small regressor is trained to predict the relative rotation of two
+frames of one training sequence from
+- "mean": the ImageNet 1x1 conv to 1280 channels, average-pooled (the input RelPose++'s design gives the
+  transformer when the backbone is frozen), or
+- "spatial": a trainable 1x1 conv to 64 channels, the 5 x 5 map flattened (the cpu preset's pooling),
+then scored on pairs of frames of held-out test sequences (seen and unseen categories), against the
+identity rotation as a floor. Writes a markdown table.
+
+    python scripts/probe_pooling.py --cache data/cache/stem_cpu_18x3_seed0.safetensors --data data/render-v1 \\
+        --markdown docs/pooling_probe.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import roma
+import torch
+from torch import nn
+
+from model.backbones import MobileNetV2Backbone
+from model.config import get_preset
+from model.data.co3d import CO3DDataset
+from model.encodings import HarmonicEmbedding
+from model.geometry import geodesic_distance
+from model.hardware import describe_hardware
+from model.training.feature_cache import StemCache
+
+TRUNK_BLOCKS = 18
+
+
+class PairFrames:
+    """Trunk maps (F, 320, 5, 5) with crop parameters, rotations and the frame range of each sequence."""
+
+    def __init__(self, maps, crops, rotations, ranges, categories):
+        self.maps, self.crops, self.rotations = maps, crops, rotations.double()
+        self.ranges, self.categories = ranges, categories
+
+    def sample(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        """`count` random ordered pairs of frames of one sequence: (maps i, maps j, crops, relative R, seq)."""
+        sequences = rng.integers(0, len(self.ranges), count)
+        lo = np.array([self.ranges[s][0] for s in sequences])
+        hi = np.array([self.ranges[s][1] for s in sequences])
+        i = lo + (rng.random(count) * (hi - lo)).astype(int)
+        j = lo + (rng.random(count) * (hi - lo)).astype(int)
+        relative = (self.rotations[j] @ self.rotations[i].transpose(-1, -2)).float()
+        return self.maps[i], self.maps[j], torch.cat([self.crops[i], self.crops[j]], -1), relative, sequences
+
+
+class PairRegressor(nn.Module):
+    """Two frames' maps -> one 6D rotation, with the given pooling shared by both frames."""
+
+    def __init__(self, pooling: str, trunk: MobileNetV2Backbone, hidden: int = 512) -> None:
+        super().__init__()
+        self.pooling = pooling
+        if pooling == "mean":
+            self.pool = trunk.net.features[TRUNK_BLOCKS]  # ImageNet's 1x1 conv to 1280, frozen
+            self.pool.requires_grad_(False)
+            width = 1280
+        else:
+            self.pool = nn.Sequential(nn.Conv2d(320, 64, 1), nn.ReLU())
+            width = 64 * 25
+        self.crop_encoding = HarmonicEmbedding(8)
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * width + 2 * 48, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 6)
+        )
+
+    def features(self, maps: torch.Tensor) -> torch.Tensor:
+        x = self.pool(maps.float())
+        return x.mean(dim=(2, 3)) if self.pooling == "mean" else x.flatten(1)
+
+    def forward(self, maps_i, maps_j, crops) -> torch.Tensor:
+        crops = self.crop_encoding(crops.view(-1, 2, 3)).flatten(1)
+        six = self.mlp(torch.cat([self.features(maps_i), self.features(maps_j), crops], -1))
+        return roma.special_gramschmidt(six.view(-1, 3, 2))  # Zhou et al.'s continuous 6D parametrisation
+
+
+@torch.inference_mode()
+def test_frames(data: Path, trunk: MobileNetV2Backbone, image_size: int) -> PairFrames:
+    dataset = CO3DDataset(data, None, "test", image_size, (2, 10), jitter=False, fixed_orders=False)
+    maps, crops, rotations, ranges, categories, start = [], [], [], [], [], 0
+    for index, entry in enumerate(dataset.sequences):
+        item = dataset.get_set(index, list(range(len(entry.frames))))
+        maps.append(trunk.stem(item["images"].contiguous(memory_format=torch.channels_last), TRUNK_BLOCKS).half())
+        crops.append(item["crop_params"])
+        rotations.append(item["rotations"])
+        ranges.append((start, start + len(entry.frames)))
+        categories.append(entry.category)
+        start += len(entry.frames)
+    return PairFrames(torch.cat(maps), torch.cat(crops), torch.cat(rotations), ranges, categories)
+
+
+def train_frames(cache: StemCache, variant: int) -> PairFrames:
+    return PairFrames(cache.maps[variant], cache.crop_params[variant], cache.rotations, cache.sequence_ranges,
+                      cache.categories)  # fmt: skip
+
+
+def probe(pooling, trunk, cache, test, unseen, steps, batch, seed) -> dict[str, float]:
+    torch.manual_seed(seed)
+    model = PairRegressor(pooling, trunk)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    rng = np.random.default_rng(seed)
+    variants = [train_frames(cache, v) for v in range(cache.num_variants)]
+    started = time.time()
+    for _ in range(steps):
+        maps_i, maps_j, crops, relative, _ = variants[int(rng.integers(len(variants)))].sample(batch, rng)
+        loss = (model(maps_i, maps_j, crops) - relative).pow(2).sum((-1, -2)).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        maps_i, maps_j, crops, relative, sequences = test
+        errors = geodesic_distance(model(maps_i, maps_j, crops), relative).rad2deg()
+    return summarise(errors, unseen) | {"train seconds": time.time() - started}
+
+
+def summarise(errors: torch.Tensor, unseen: torch.Tensor) -> dict[str, float]:
+    out = {}
+    for split, mask in (("seen", ~unseen), ("unseen", unseen)):
+        out[f"{split} Acc@15"] = 100 * (errors[mask] < 15).float().mean().item()
+        out[f"{split} median error (deg)"] = errors[mask].median().item()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cache", type=Path, required=True, help=f"a stem cache of {TRUNK_BLOCKS} blocks")
+    parser.add_argument("--data", type=Path, required=True, help="the CO3D v2 root the cache was made from")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--batch", type=int, default=512, help="frame pairs per step")
+    parser.add_argument("--test-pairs", type=int, default=20000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--markdown", type=Path, default=None)
+    args = parser.parse_args()
+    cache = StemCache.load(args.cache)
+    if cache.stem_blocks != TRUNK_BLOCKS:
+        raise SystemExit(f"error: {args.cache} caches {cache.stem_blocks} blocks; the probe needs {TRUNK_BLOCKS}")
+    config = get_preset("cpu").model.replace(pooling="mean")  # keeps ImageNet's 1x1 conv to 1280
+    trunk = MobileNetV2Backbone(config).eval()
+    frames = test_frames(args.data, trunk, cache.image_size)
+    test = frames.sample(args.test_pairs, np.random.default_rng(args.seed + 1))
+    unseen_categories = set(frames.categories) - set(cache.categories)
+    unseen = torch.tensor([frames.categories[s] in unseen_categories for s in test[4]])
+    identity = geodesic_distance(torch.eye(3).expand_as(test[3]), test[3]).rad2deg()
+    rows = {"identity rotation (floor)": summarise(identity, unseen)}
+    for pooling in ("mean", "spatial"):
+        rows[pooling] = probe(pooling, trunk, cache, test, unseen, args.steps, args.batch, args.seed)
+        print(pooling, rows[pooling], flush=True)
+    if args.markdown:
+        args.markdown.write_text(markdown(rows, args, " ".join(sys.argv)))
+
+
+def markdown(rows: dict[str, dict[str, float]], args, command: str) -> str:
+    keys = list(rows["spatial"])
+    lines = [
+        "# Pooling probe: can frozen ImageNet MobileNetV2 features tell relative pose?",
+        "",
+        "Written by `scripts/probe_pooling.py`; do not edit by hand. A 3-layer regressor predicts the relative "
+        "rotation of two frames of one sequence from the frozen trunk's maps, pooled two ways; "
+        f"{args.steps} steps of {args.batch} training pairs, scored on {args.test_pairs} pairs of test frames "
+        "(a pair may repeat a frame, so the identity rotation is right for about 1 in 24).",
+        "",
+        "| features | " + " | ".join(keys) + " |",
+        "|---" * (len(keys) + 1) + "|",
+    ]
+    for name, row in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{row[k]:.1f}" if k in row else "-" for k in keys) + " |")
+    lines += [
+        "",
+        f"Command: `python {command}`; {describe_hardware()}; torch {torch.__version__}; "
+        f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
