@@ -31,7 +31,8 @@ class ModelConfig:
     # "spatial" (MobileNetV2 only): a trainable 1x1 conv to `spatial_channels` on the stride-32 map, flattened.
     # Average pooling of frozen ImageNet features is nearly blind to a mirror flip (ImageNet training flips
     # its images), so a view from the left and one from the right look alike; the flattened map keeps where
-    # things are. Measured on rendered data: docs/diagnosis.md.
+    # things are (docs/pooling_probe.md). An ablation so far: at the shipped budget it did not beat "mean"
+    # (docs/benchmark.md).
     pooling: Pooling = "mean"
     spatial_channels: int = 64
     crop_frequencies: int = 8  # sin/cos frequencies 2^0..2^(k-1) of the 3 crop parameters (RelPose++)
@@ -169,7 +170,6 @@ def cpu() -> Preset:
         backbone="mobilenet_v2",
         pretrained_backbone=True,
         image_size=160,  # MobileNetV2 costs ~2x less than at 224; training must fit hours on 2 cores
-        pooling="spatial",  # 5 x 5 x 64 = 1600 numbers per image: see ModelConfig.pooling
         d_model=256,
         depth=4,
         heads=8,

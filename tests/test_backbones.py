@@ -46,7 +46,7 @@ def test_cpu_preset_backbone_is_the_pretrained_one_with_frozen_norm_statistics()
 
 
 def test_spatial_pooling_keeps_the_map_whole_and_resumes_from_any_cached_stem():
-    config = cpu().model
+    config = cpu().model.replace(pooling="spatial")
     backbone = MobileNetV2Backbone(config).eval()
     images = torch.randn(2, 3, config.image_size, config.image_size)
     with torch.no_grad():
@@ -66,8 +66,8 @@ def test_spatial_pooling_tells_a_photo_from_its_mirror_image_where_mean_pooling_
     image = crop_and_resize(photo, centre_square_box(*photo.size), 160)[None]
     mirrored = image.flip(-1)
     torch.manual_seed(0)
-    spatial = MobileNetV2Backbone(cpu().model).eval()
-    mean = MobileNetV2Backbone(cpu().model.replace(pooling="mean")).eval()
+    spatial = MobileNetV2Backbone(cpu().model.replace(pooling="spatial")).eval()
+    mean = MobileNetV2Backbone(cpu().model).eval()
 
     def change(backbone):
         with torch.no_grad():

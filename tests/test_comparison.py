@@ -53,7 +53,7 @@ def test_methods_are_named_from_their_checkpoints(runs):
     assert names[4] == "grid 50,000 (random negatives)"
 
 
-def test_a_mobilenet_checkpoint_with_mean_pooling_is_named_as_such(tmp_path):
+def test_a_checkpoint_with_spatial_pooling_is_named_as_such(tmp_path):
     from model.config import cpu
 
     def mobilenet(name, pooling):
@@ -63,8 +63,8 @@ def test_a_mobilenet_checkpoint_with_mean_pooling_is_named_as_such(tmp_path):
 
     mean = results(mobilenet("mean", "mean"), "generator", 1.0, 2.0)
     spatial = results(mobilenet("spatial", "spatial"), "generator", 1.0, 2.0)
-    assert method_name(mean) == "ADen M=500 (noisy negatives, discriminator ranking), mean-pooled features"
-    assert method_name(spatial) == "ADen M=500 (noisy negatives, discriminator ranking)"
+    assert method_name(mean) == "ADen M=500 (noisy negatives, discriminator ranking)"
+    assert method_name(spatial) == "ADen M=500 (noisy negatives, discriminator ranking), spatial pooling"
 
 
 def test_the_table_averages_over_n_and_the_bar_is_judged_from_the_numbers(runs):

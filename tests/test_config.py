@@ -23,8 +23,9 @@ def test_cpu_preset_uses_the_imagenet_mobilenet():
     assert model.backbone == "mobilenet_v2"
     assert model.pretrained_backbone
     assert model.crop_encoding_dim == 48  # RelPose++'s 3 numbers x sin/cos x 8 frequencies
-    assert model.pooling == "spatial"
-    assert model.feature_dim == 64 * 5 * 5  # 160 px -> a 5 x 5 map at stride 32
+    assert model.pooling == "mean"
+    assert model.feature_dim == 1280
+    assert model.replace(pooling="spatial").feature_dim == 64 * 5 * 5  # 160 px -> a 5 x 5 map at stride 32
 
 
 @pytest.mark.parametrize(("size", "side"), [(160, 5), (224, 7), (100, 4), (33, 2)])

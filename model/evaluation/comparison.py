@@ -23,13 +23,11 @@ def method_name(results: dict) -> str:
 
 
 def _pooling_note(checkpoint: str) -> str:
-    """MobileNetV2 checkpoints made before spatial pooling (ModelConfig.pooling) say so in their name."""
+    """Checkpoints with spatially pooled backbone features (the ModelConfig.pooling ablation) say so."""
     if not Path(checkpoint).is_file():
         return ""
     config = json.loads(read_metadata(checkpoint).get("config", "{}"))
-    if config.get("backbone") == "mobilenet_v2" and config.get("pooling", "mean") == "mean":
-        return ", mean-pooled features"
-    return ""
+    return ", spatial pooling" if config.get("pooling", "mean") == "spatial" else ""
 
 
 def _method_name(results: dict) -> str:
