@@ -3,8 +3,8 @@
 The probe behind ModelConfig.pooling. On the frozen trunk's stride-32 maps (a stem cache of 18 blocks,
 `aden train --stem-blocks 18`), the same small regressor is trained to predict the relative rotation of two
 frames of one training sequence from
-- "mean": the ImageNet 1x1 conv to 1280 channels, average-pooled (the input RelPose++'s design gives the
-  transformer when the backbone is frozen), or
+- "mean": the ImageNet 1x1 conv to 1280 channels (BatchNorm frozen), average-pooled (what RelPose++'s design
+  gives the transformer when the backbone is frozen), or
 - "spatial": a trainable 1x1 conv to 64 channels, the 5 x 5 map flattened (the cpu preset's pooling),
 then scored on pairs of frames of held-out test sequences (seen and unseen categories), against the
 identity rotation as a floor. Writes a markdown table.
@@ -56,31 +56,32 @@ class PairFrames:
 
 
 class PairRegressor(nn.Module):
-    """Two frames' maps -> one 6D rotation, with the given pooling shared by both frames."""
+    """Two frames' features -> one 6D rotation. "mean" features come pooled already (`mean_pooled`); "spatial"
+    ones are the trunk's maps, through a trainable 1x1 conv shared by both frames."""
 
-    def __init__(self, pooling: str, trunk: MobileNetV2Backbone, hidden: int = 512) -> None:
+    def __init__(self, pooling: str, hidden: int = 512) -> None:
         super().__init__()
-        self.pooling = pooling
-        if pooling == "mean":
-            self.pool = trunk.net.features[TRUNK_BLOCKS]  # ImageNet's 1x1 conv to 1280, frozen
-            self.pool.requires_grad_(False)
-            width = 1280
-        else:
-            self.pool = nn.Sequential(nn.Conv2d(320, 64, 1), nn.ReLU())
-            width = 64 * 25
+        self.pool = nn.Identity() if pooling == "mean" else nn.Sequential(nn.Conv2d(320, 64, 1), nn.ReLU())
+        width = 1280 if pooling == "mean" else 64 * 25
         self.crop_encoding = HarmonicEmbedding(8)
         self.mlp = nn.Sequential(
             nn.Linear(2 * width + 2 * 48, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 6)
         )
 
     def features(self, maps: torch.Tensor) -> torch.Tensor:
-        x = self.pool(maps.float())
-        return x.mean(dim=(2, 3)) if self.pooling == "mean" else x.flatten(1)
+        return self.pool(maps.float()).flatten(1)
 
     def forward(self, maps_i, maps_j, crops) -> torch.Tensor:
         crops = self.crop_encoding(crops.view(-1, 2, 3)).flatten(1)
         six = self.mlp(torch.cat([self.features(maps_i), self.features(maps_j), crops], -1))
         return roma.special_gramschmidt(six.view(-1, 3, 2))  # Zhou et al.'s continuous 6D parametrisation
+
+
+@torch.inference_mode()
+def mean_pooled(maps: torch.Tensor, trunk: MobileNetV2Backbone, chunk: int = 1024) -> torch.Tensor:
+    """(F, 320, 5, 5) trunk maps -> (F, 1280): ImageNet's last 1x1 conv (BatchNorm in eval mode), averaged."""
+    last = trunk.net.features[TRUNK_BLOCKS].eval()
+    return torch.cat([last(maps[s : s + chunk].float()).mean(dim=(2, 3)) for s in range(0, len(maps), chunk)])
 
 
 @torch.inference_mode()
@@ -98,17 +99,15 @@ def test_frames(data: Path, trunk: MobileNetV2Backbone, image_size: int) -> Pair
     return PairFrames(torch.cat(maps), torch.cat(crops), torch.cat(rotations), ranges, categories)
 
 
-def train_frames(cache: StemCache, variant: int) -> PairFrames:
-    return PairFrames(cache.maps[variant], cache.crop_params[variant], cache.rotations, cache.sequence_ranges,
-                      cache.categories)  # fmt: skip
+def train_frames(cache: StemCache, variant: int, features: torch.Tensor) -> PairFrames:
+    return PairFrames(features, cache.crop_params[variant], cache.rotations, cache.sequence_ranges, cache.categories)
 
 
-def probe(pooling, trunk, cache, test, unseen, steps, batch, seed) -> dict[str, float]:
+def probe(pooling, variants, test, unseen, steps, batch, seed) -> dict[str, float]:
     torch.manual_seed(seed)
-    model = PairRegressor(pooling, trunk)
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    model = PairRegressor(pooling)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     rng = np.random.default_rng(seed)
-    variants = [train_frames(cache, v) for v in range(cache.num_variants)]
     started = time.time()
     for _ in range(steps):
         maps_i, maps_j, crops, relative, _ = variants[int(rng.integers(len(variants)))].sample(batch, rng)
@@ -152,7 +151,13 @@ def main() -> None:
     identity = geodesic_distance(torch.eye(3).expand_as(test[3]), test[3]).rad2deg()
     rows = {"identity rotation (floor)": summarise(identity, unseen)}
     for pooling in ("mean", "spatial"):
-        rows[pooling] = probe(pooling, trunk, cache, test, unseen, args.steps, args.batch, args.seed)
+        if pooling == "mean":
+            variants = [train_frames(cache, v, mean_pooled(cache.maps[v], trunk)) for v in range(cache.num_variants)]
+            pooled_test = (mean_pooled(test[0], trunk), mean_pooled(test[1], trunk), *test[2:])
+        else:
+            variants = [train_frames(cache, v, cache.maps[v]) for v in range(cache.num_variants)]
+            pooled_test = test
+        rows[pooling] = probe(pooling, variants, pooled_test, unseen, args.steps, args.batch, args.seed)
         print(pooling, rows[pooling], flush=True)
     if args.markdown:
         args.markdown.write_text(markdown(rows, args, " ".join(sys.argv)))
