@@ -88,3 +88,11 @@ def describe_hardware() -> str:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
     return f"{cpu_name()} ({cores} cores, {torch.get_num_threads()} torch threads){gpu}"
+
+
+def provenance_line(command: str) -> str:
+    """The closing line of a generated doc: the command, the hardware, torch's version and the time (UTC)."""
+    from datetime import datetime, timezone
+
+    when = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return f"Command: `{command}`; {describe_hardware()}; torch {torch.__version__}; {when}."

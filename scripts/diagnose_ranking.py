@@ -17,7 +17,6 @@ import argparse
 import json
 import math
 import sys
-from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
@@ -25,7 +24,7 @@ import torch
 from model.checkpoint import load_checkpoint
 from model.density import kde_log_density
 from model.geometry import geodesic_distance
-from model.hardware import describe_hardware
+from model.hardware import provenance_line
 from model.training.feature_cache import StemCache
 from model.training.sources import CachedStemSource
 
@@ -107,8 +106,7 @@ def markdown(rows: list[dict], command: str) -> str:
         )
     lines += [
         "",
-        f"Command: `python {command}`; {describe_hardware()}; torch {torch.__version__}; "
-        f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}.",
+        provenance_line(f"python {command}"),
         "",
     ]
     return "\n".join(lines)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +30,7 @@ from model.config import get_preset
 from model.data.co3d import CO3DDataset
 from model.encodings import HarmonicEmbedding
 from model.geometry import geodesic_distance
-from model.hardware import describe_hardware
+from model.hardware import provenance_line
 from model.training.feature_cache import StemCache
 
 TRUNK_BLOCKS = 18
@@ -180,8 +179,7 @@ def markdown(rows: dict[str, dict[str, float]], args, command: str) -> str:
         lines.append(f"| {name} | " + " | ".join(f"{row[k]:.1f}" if k in row else "-" for k in keys) + " |")
     lines += [
         "",
-        f"Command: `python {command}`; {describe_hardware()}; torch {torch.__version__}; "
-        f"{datetime.now(timezone.utc).isoformat(timespec='seconds')}.",
+        provenance_line(f"python {command}"),
         "",
     ]
     return "\n".join(lines)
