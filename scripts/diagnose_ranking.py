@@ -73,13 +73,12 @@ def main() -> None:
     if len(args.cache) not in (1, len(args.checkpoints)):
         parser.error(f"give 1 --cache or {len(args.checkpoints)} (one per checkpoint), not {len(args.cache)}")
     caches = args.cache * len(args.checkpoints) if len(args.cache) == 1 else args.cache
-    loaded: dict[str, StemCache] = {}
-    rows = []
+    rows, loaded_path, cache = [], None, None
     for checkpoint, cache_path in zip(args.checkpoints, caches, strict=True):
-        if cache_path not in loaded:
-            loaded = {cache_path: StemCache.load(cache_path)}  # one cache in memory at a time (each ~1 GB)
+        if cache_path != loaded_path:  # one cache in memory at a time (each ~1 GB)
+            loaded_path, cache = cache_path, StemCache.load(cache_path)
         torch.manual_seed(0)
-        figures = diagnose(checkpoint, loaded[cache_path], args.sets, args.views, args.seed)
+        figures = diagnose(checkpoint, cache, args.sets, args.views, args.seed)
         rows.append({"checkpoint": checkpoint, "stem cache": Path(cache_path).name, **figures})
         print(json.dumps(rows[-1]))
     if args.markdown:

@@ -5,7 +5,7 @@ The probe behind ModelConfig.pooling. On the frozen trunk's stride-32 maps (a st
 frames of one training sequence from
 - "mean": the ImageNet 1x1 conv to 1280 channels (BatchNorm frozen), average-pooled (what RelPose++'s design
   gives the transformer when the backbone is frozen), or
-- "spatial": a trainable 1x1 conv to 64 channels, the 5 x 5 map flattened (the cpu preset's pooling),
+- "spatial": a trainable 1x1 conv to 64 channels, the 5 x 5 map flattened (ModelConfig.pooling = "spatial"),
 then scored on pairs of frames of held-out test sequences (seen and unseen categories), against the
 identity rotation as a floor. Writes a markdown table.
 
@@ -25,11 +25,11 @@ import roma
 import torch
 from torch import nn
 
-from model.backbones import MobileNetV2Backbone
+from model.backbones import MobileNetV2Backbone, spatial_pool
 from model.config import get_preset
 from model.data.co3d import CO3DDataset
 from model.encodings import HarmonicEmbedding
-from model.geometry import geodesic_distance
+from model.geometry import geodesic_distance, relative_rotation
 from model.hardware import provenance_line
 from model.training.feature_cache import StemCache
 
@@ -50,7 +50,7 @@ class PairFrames:
         hi = np.array([self.ranges[s][1] for s in sequences])
         i = lo + (rng.random(count) * (hi - lo)).astype(int)
         j = lo + (rng.random(count) * (hi - lo)).astype(int)
-        relative = (self.rotations[j] @ self.rotations[i].transpose(-1, -2)).float()
+        relative = relative_rotation(self.rotations[i], self.rotations[j]).float()
         return self.maps[i], self.maps[j], torch.cat([self.crops[i], self.crops[j]], -1), relative, sequences
 
 
@@ -60,8 +60,9 @@ class PairRegressor(nn.Module):
 
     def __init__(self, pooling: str, hidden: int = 512) -> None:
         super().__init__()
-        self.pool = nn.Identity() if pooling == "mean" else nn.Sequential(nn.Conv2d(320, 64, 1), nn.ReLU())
-        width = 1280 if pooling == "mean" else 64 * 25
+        config = get_preset("cpu").model.replace(pooling=pooling)
+        self.pool = spatial_pool(config) if pooling == "spatial" else nn.Identity()
+        width = config.feature_dim
         self.crop_encoding = HarmonicEmbedding(8)
         self.mlp = nn.Sequential(
             nn.Linear(2 * width + 2 * 48, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 6)

@@ -35,6 +35,11 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     return {k.removeprefix("module."): v for k, v in state.items()}
 
 
+def spatial_pool(config: ModelConfig) -> nn.Module:
+    """ModelConfig.pooling = "spatial": a trainable 1x1 conv on MobileNetV2's stride-32 trunk map (then flattened)."""
+    return nn.Sequential(nn.Conv2d(MOBILENET_TRUNK_CHANNELS, config.spatial_channels, 1), nn.ReLU(inplace=True))
+
+
 class MobileNetV2Backbone(nn.Module):
     """ImageNet MobileNetV2 features with its BatchNorm frozen.
 
@@ -54,9 +59,7 @@ class MobileNetV2Backbone(nn.Module):
         if config.pooling == "spatial":
             # The 1x1 conv to 1280 channels is replaced by a narrower trainable one whose map is kept whole.
             self.net.features[-1] = nn.Identity()
-            self.pool = nn.Sequential(
-                nn.Conv2d(MOBILENET_TRUNK_CHANNELS, config.spatial_channels, 1), nn.ReLU(inplace=True)
-            )
+            self.pool = spatial_pool(config)
 
     def train(self, mode: bool = True) -> MobileNetV2Backbone:
         super().train(mode)

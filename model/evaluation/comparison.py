@@ -19,21 +19,14 @@ def method_name(results: dict) -> str:
     meta = results.get("meta", {})
     precision = meta.get("precision", "fp32")
     suffix = "" if precision == "fp32" else f", {precision}"
-    return _method_name(results) + _pooling_note(meta.get("checkpoint", "")) + suffix
-
-
-def _pooling_note(checkpoint: str) -> str:
-    """Checkpoints with spatially pooled backbone features (the ModelConfig.pooling ablation) say so."""
-    if not Path(checkpoint).is_file():
-        return ""
-    config = json.loads(read_metadata(checkpoint).get("config", "{}"))
-    return ", spatial pooling" if config.get("pooling", "mean") == "spatial" else ""
-
-
-def _method_name(results: dict) -> str:
-    meta = results.get("meta", {})
-    hypotheses = meta.get("hypotheses", "generator")
     loss = _loss_config(meta.get("checkpoint", ""))
+    # Spatially pooled backbone features (the ModelConfig.pooling ablation) are named; the paper's mean is not.
+    pooling = ", spatial pooling" if loss.get("pooling") == "spatial" else ""
+    return _method_name(meta, loss) + pooling + suffix
+
+
+def _method_name(meta: dict, loss: dict) -> str:
+    hypotheses = meta.get("hypotheses", "generator")
     objective = loss.get("objective", "aden")
     if objective == "regression":
         return "pose regression"
@@ -46,11 +39,14 @@ def _method_name(results: dict) -> str:
 
 
 def _loss_config(checkpoint: str) -> dict:
+    """The checkpoint's LossConfig, plus the two ModelConfig fields a method's name needs."""
     if not Path(checkpoint).is_file():
         return {}
     meta = read_metadata(checkpoint)
     loss = json.loads(meta.get("loss_config", "{}"))
-    loss["num_hypotheses"] = json.loads(meta["config"]).get("num_hypotheses") if "config" in meta else None
+    config = json.loads(meta.get("config", "{}"))
+    loss["num_hypotheses"] = config.get("num_hypotheses")
+    loss["pooling"] = config.get("pooling", "mean")
     return loss
 
 
