@@ -12,6 +12,8 @@ Each choice is backed by a before/after figure of `aden bench` (docs/performance
   the backbone's weights stored in bf16 (what autocast would cast them to on every call: the same numbers).
 - torch.inference_mode around every forward (no autograd bookkeeping); see PosePredictor.
 - intra-op threads sized to the CPU quota (model/hardware.py: available_cpus).
+- torch.compile, opt-in (PosePredictor(compile=True), ADEN_COMPILE): each part of the forward compiled once with
+  dynamic shapes, so every batch size and N share one graph; it costs about a minute of compiling at start.
 """
 
 from __future__ import annotations
@@ -95,3 +97,18 @@ def store_bf16(module: nn.Module) -> None:
     for layer in module.modules():
         if isinstance(layer, nn.Conv2d):
             layer.to(torch.bfloat16)
+
+
+COMPILED_PARTS = ("backbone", "fusion", "generator", "discriminator")
+
+
+def compile_model(model: nn.Module) -> None:
+    """Replaces each part of the forward by its torch.compile'd self, with dynamic shapes.
+
+    Parts, not the whole forward: `ADen.encode` selects the real images with a boolean mask, which would
+    break the graph there anyway. Dynamic shapes: the batcher makes a new (sets, images) shape for nearly
+    every batch, and a graph per shape costs seconds each. Sizes 1 and 2+ still get one graph each (torch
+    specialises on 1), which is why the service warms up with one set and with two.
+    """
+    for name in COMPILED_PARTS:
+        setattr(model, name, torch.compile(getattr(model, name), dynamic=True))

@@ -19,6 +19,7 @@ from model.checkpoint import load_checkpoint
 from model.config import get_preset
 from model.fast_path import (
     Precision,
+    compile_model,
     compute_context,
     fold_batchnorm,
     resolve_precision,
@@ -37,6 +38,8 @@ class PosePredictor:
     channels_last: the backbone's weights and inputs in channels-last layout (faster with oneDNN).
     fold_norms: the backbone's frozen BatchNorms folded into its convolutions (and, under bf16, its convolution
     weights stored in bf16): the same function, fewer passes over memory; the model is then inference-only.
+    compile: torch.compile each part with dynamic shapes (model/fast_path.py: compile_model); the first forward
+    of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
     """
 
     def __init__(
@@ -47,6 +50,7 @@ class PosePredictor:
         precision: str = "fp32",
         channels_last: bool = False,
         fold_norms: bool = False,
+        compile: bool = False,
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -61,6 +65,9 @@ class PosePredictor:
                 store_bf16(self.model.backbone)
         if channels_last:
             use_channels_last(self.model)
+        self.compiled = compile
+        if compile:
+            compile_model(self.model)
 
     @classmethod
     def from_checkpoint(
@@ -70,10 +77,13 @@ class PosePredictor:
         precision: str = "fp32",
         channels_last: bool = False,
         fold_norms: bool = True,
+        compile: bool = False,
     ) -> PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
-        return cls(model, device, precision=precision, channels_last=channels_last, fold_norms=fold_norms)
+        return cls(
+            model, device, precision=precision, channels_last=channels_last, fold_norms=fold_norms, compile=compile
+        )
 
     @classmethod
     def from_preset(cls, name: str, device: str | torch.device = "cpu") -> PosePredictor:

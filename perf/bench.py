@@ -22,7 +22,7 @@ from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import PosePredictor
-from perf import photos, suites
+from perf import alternatives, photos, suites
 from perf.stats import matmul_roofline
 
 DEFAULT_N = list(range(2, 11))
@@ -54,7 +54,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: the CPU quota)")
     parser.add_argument("--views", type=int, default=9, help="images per request of the service reference")
     parser.add_argument("--max-sets", type=int, default=3, help="sets per model call of the throughput table")
-    parser.add_argument("--compile", action="store_true", help="also measure torch.compile (minutes to compile)")
+    parser.add_argument(
+        "--compile", action="store_true", help="also measure torch.compile (ADEN_COMPILE; about a minute to compile)"
+    )
+    parser.add_argument(
+        "--onnx", action="store_true", help="also measure ONNX Runtime (needs `pip install -e .[bench]`)"
+    )
     parser.add_argument("--roofline-size", type=int, default=2048, help="side of the roofline's square matmul")
     parser.add_argument("--large-jpeg", default="4000x3000", help="the large photo's size (12 MP)")
     parser.add_argument(
@@ -169,7 +174,18 @@ def run(args: argparse.Namespace) -> int:
     if "fast_path" not in args.skip:
         log("fast path ablation")
         results["fast_path"] = suites.fast_path_ablation(
-            lambda: load_checkpoint(args.checkpoint), args.views, args.repeats, args.max_seconds, threads, args.compile
+            lambda: load_checkpoint(args.checkpoint),
+            args.views,
+            args.repeats,
+            args.max_seconds,
+            threads,
+            args.compile,
+            args.onnx,
+        )
+    if args.compile and "fast_path" not in args.skip:
+        log("torch.compile against the adopted path, N sweep")
+        results["compiled_forward"] = alternatives.compiled_forward(
+            lambda: load_checkpoint(args.checkpoint), args.n, args.repeats, args.max_seconds
         )
     if "service" not in args.skip:
         log("service reference")

@@ -64,6 +64,51 @@ def forward_at(bench: dict, preset: str, n: int, m: int, precision: str) -> dict
     return None
 
 
+def alternatives_notes(bench: dict) -> list[str]:
+    """One line each on torch.compile and ONNX Runtime against the adopted path, from the fast-path table."""
+    rows = {r["name"]: r for r in bench.get("fast_path", [])}
+    adopted = next((r for name, r in rows.items() if name.endswith("(adopted)")), None)
+    notes = []
+    for name, r in rows.items():
+        if adopted is None or "median_ms" not in adopted:
+            break
+        if "torch.compile" in name and "median_ms" in r:
+            notes.append(
+                f"- torch.compile is opt-in (`aden serve --compile`, ADEN_COMPILE=true): {fmt(r['median_ms'])} ms "
+                f"against {fmt(adopted['median_ms'])} ms for 9 images, for {fmt(r['first_call_s'])} s of compiling "
+                "before the server reports ready; off by default, so a server (and each test server) starts in seconds."
+            )
+        elif name.startswith("ONNX Runtime"):
+            figure = f"{fmt(r['median_ms'])} ms" if "median_ms" in r else f"not measured ({r.get('error', '-')})"
+            notes.append(
+                f"- ONNX Runtime (fp32, the whole forward exported once with dynamic sets and views): {figure} against "
+                f"{fmt(adopted['median_ms'])} ms for the adopted path. Not adopted: it has no bf16 on this CPU, and a "
+                "second runtime would need its own export, tests and numerics for at best the same speed."
+            )
+    return notes
+
+
+def compiled_at(bench: dict, n: int) -> dict | None:
+    rows = [r for r in bench.get("compiled_forward", {}).get("rows", []) if r["n"] == n]
+    return rows[0] if rows else None
+
+
+def bounds(ref: dict) -> list[str]:
+    """What the machine allows at concurrency 16, from the service reference of the same run: when decoding and
+    the model share the same cores, the service's images/s is at most forward / (preprocess + forward) of the
+    raw model's."""
+    if not ref.get("preprocess") or not ref.get("forward"):
+        return []
+    pre, forward = ref["preprocess"]["median_ms"], ref["forward"]["median_ms"]
+    return [
+        f"Ceiling of the concurrency goal on this machine: decoding {ref['views']} JPEGs takes {fmt(pre)} ms on the "
+        f"{ref['workers']} cores the model also uses ({fmt(forward)} ms a call), so with every core busy the service "
+        f"can reach at most {forward / (pre + forward):.0%} of the raw model's images/s "
+        f"({fmt(forward)} / ({fmt(pre)} + {fmt(forward)})).",
+        "",
+    ]
+
+
 def level(loadtests: Sequence[dict], transport: str, concurrency: int) -> tuple[dict, dict] | None:
     for document in loadtests:
         for row in document["levels"]:
@@ -148,6 +193,17 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             verdict(None if cpu9 is None else cpu9["median_ms"] <= GOAL_FORWARD_MS),
         ]
     )
+    compiled9 = compiled_at(bench, 9)
+    if compiled9 is not None:
+        goals.append(
+            [
+                "same, with torch.compile (opt-in: ADEN_COMPILE=true)",
+                f"{fmt(compiled9['compiled']['median_ms'])} ms (eager {fmt(compiled9['eager']['median_ms'])} ms "
+                "in the same run)",
+                f"<= {GOAL_FORWARD_MS:.0f} ms",
+                verdict(compiled9["compiled"]["median_ms"] <= GOAL_FORWARD_MS),
+            ]
+        )
     reference_ms = ref.get("preprocess_plus_forward", {}).get("median_ms")
     for transport in ("rest", "grpc"):
         found = level(loadtests, transport, 1)
@@ -209,6 +265,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             if goal[3] != verdict(None) and not goal[0].startswith("bf16 Acc"):
                 goal[3] += " (machine loaded: invalid)"
     out += table(["goal", "measured", "bound", "verdict"], goals)
+    out += bounds(ref)
 
     out += [
         "What these measurements changed in the code (the figures are in the tables below):",
@@ -221,8 +278,9 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         "- The heads stay fp32: bf16 heads (bf16-all below) change the discriminator's top-1 among near-equal logits.",
         "- Exact rewrites: the generator's first layer split per image and per query, two discriminator layers folded",
         "  into one, the backbone's frozen BatchNorms folded into its convolutions (fast-path table).",
-        "",
     ]
+    out += alternatives_notes(bench)
+    out.append("")
 
     # Roofline.
     out += ["## Matmul roofline (same run)", ""]
@@ -325,6 +383,33 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                     f"{r['speedup']:.2f}x" if "speedup" in r else r.get("error", "-"),
                 ]
                 for r in bench["fast_path"]
+            ],
+        )
+
+    compiled = bench.get("compiled_forward")
+    if compiled:
+        out += [
+            "## torch.compile (opt-in) against the adopted path",
+            "",
+            "The served checkpoint, one set of N images, the adopted path eager and with each part compiled with "
+            "dynamic shapes (model/fast_path.py: compile_model), timed alternately in one run. The service's warm-up "
+            f"(one set, then two) compiled {compiled['graphs_after_warmup']} graphs in "
+            f"{fmt(compiled['warmup_compile_s'])} s; the N below added "
+            f"{compiled['graphs_at_end'] - compiled['graphs_after_warmup']} more.",
+            "",
+        ]
+        out += table(
+            ["N", "precision", "eager median ms", "compiled median ms", "compiled p90 ms", "speed-up"],
+            [
+                [
+                    r["n"],
+                    r["precision"],
+                    r["eager"]["median_ms"],
+                    r["compiled"]["median_ms"],
+                    r["compiled"]["p90_ms"],
+                    f"{r['speedup']:.2f}x",
+                ]
+                for r in compiled["rows"]
             ],
         )
 

@@ -7,9 +7,11 @@ does not depend on them); the service reference and the fast-path ablation use t
 from __future__ import annotations
 
 import copy
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import torch
 
@@ -18,6 +20,7 @@ from model.config import ModelConfig, get_preset
 from model.fast_path import set_threads
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
+from perf.alternatives import onnx_runtime_forward
 from perf.stats import count_flops, summarise_ms, time_calls
 
 Timing = dict[str, float]
@@ -204,7 +207,13 @@ def service_reference(
 
 
 def fast_path_ablation(
-    checkpoint_model: Callable[[], ADen], views: int, repeats: int, max_seconds: float, threads: int, compile: bool
+    checkpoint_model: Callable[[], ADen],
+    views: int,
+    repeats: int,
+    max_seconds: float,
+    threads: int,
+    compile: bool,
+    onnx: bool = False,
 ) -> list[dict]:
     """One change at a time on the served model, 9 images: each row's median against the first row's.
 
@@ -213,25 +222,34 @@ def fast_path_ablation(
     """
     rows: list[dict] = []
 
-    def measure(name: str, make: Callable[[], PosePredictor], grad_mode: str = "inference", n_threads: int = threads):
+    def measure_call(name: str, make_call: Callable[[], Callable[[], object]], n_threads: int = threads) -> None:
         set_threads(n_threads)
         try:
-            predictor = make()
-            images, params = random_set(predictor.config, views)
-            context = torch.inference_mode() if grad_mode == "inference" else torch.no_grad()
-            with context:
-                started = time.perf_counter()
-                predictor.forward(images, params)  # the first call: compilation, oneDNN primitive creation
-                first_s = time.perf_counter() - started
-                samples = time_calls(
-                    lambda: predictor.forward(images, params), repeats=repeats, max_seconds=max_seconds
-                )
+            call = make_call()
+            started = time.perf_counter()
+            call()  # the first call: compilation, oneDNN primitive creation
+            first_s = time.perf_counter() - started
+            samples = time_calls(call, repeats=repeats, max_seconds=max_seconds)
             row = {"name": name, "threads": n_threads, "first_call_s": first_s, **summarise_ms(samples)}
-        except Exception as error:  # an option this torch / CPU cannot run is reported, not fatal
+        except Exception as error:  # an option this torch / CPU / install cannot run is reported, not fatal
             row = {"name": name, "threads": n_threads, "error": f"{type(error).__name__}: {error}"[:300]}
         finally:
             set_threads(threads)
         rows.append(row)
+
+    def measure(name: str, make: Callable[[], PosePredictor], grad_mode: str = "inference", n_threads: int = threads):
+        def make_call() -> Callable[[], object]:
+            predictor = make()
+            images, params = random_set(predictor.config, views)
+            context = torch.inference_mode if grad_mode == "inference" else torch.no_grad
+
+            def call() -> object:
+                with context():
+                    return predictor.forward(images, params)
+
+            return call
+
+        measure_call(name, make_call, n_threads)
 
     def plain_heads(model: ADen) -> ADen:
         model.generator.factored = model.discriminator.folded = False
@@ -261,7 +279,13 @@ def fast_path_ablation(
         measure("adopted, 1 thread", adopted, n_threads=1)
     measure("adopted, input 128 px (needs retraining)", lambda: _smaller_input(checkpoint_model(), 128))
     if compile:
-        measure("adopted + torch.compile (per input shape)", lambda: _compiled(checkpoint_model()))
+        measure("adopted + torch.compile, dynamic shapes (opt-in: ADEN_COMPILE)", lambda: _compiled(checkpoint_model()))
+    if onnx:
+        with tempfile.TemporaryDirectory() as folder:
+            measure_call(
+                "ONNX Runtime, fp32, whole forward (not adopted)",
+                lambda: onnx_runtime_forward(checkpoint_model(), views, threads, Path(folder)),
+            )
     baseline = rows[0].get("median_ms")
     for row in rows:
         if baseline and "median_ms" in row:
@@ -277,8 +301,5 @@ def _smaller_input(model: ADen, size: int) -> PosePredictor:
 
 
 def _compiled(model: ADen) -> PosePredictor:
-    predictor = PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True)
-    model = predictor.model  # PosePredictor.forward calls encode and heads: those are what gets compiled
-    model.encode = torch.compile(model.encode, dynamic=False)  # type: ignore[method-assign]
-    model.heads = torch.compile(model.heads, dynamic=False)  # type: ignore[method-assign]
-    return predictor
+    """The adopted path, each part torch.compile'd with dynamic shapes (model/fast_path.py: compile_model)."""
+    return PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True, compile=True)

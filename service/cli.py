@@ -56,6 +56,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="keep the backbone in NCHW layout (ADEN_CHANNELS_LAST=false)",
     )
+    parser.add_argument(
+        "--compile",
+        dest="compile",
+        action="store_const",
+        const=True,
+        default=None,
+        help="torch.compile the model, compiled during the warm-up (ADEN_COMPILE=true)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -124,9 +124,12 @@ class PoseEngine:
         self.state = State.READY
 
     def _warm_up(self) -> None:
+        """One set, then two: a compiled model (ADEN_COMPILE) makes its graph for batches of one set and the one
+        for every larger batch here, not under the first requests."""
         size = self.info.image_size
         crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
-        self.predictor.predict_prepared([(crops, params)], top_k=1)
+        for sets in (1, 2):
+            self.predictor.predict_prepared([(crops, params)] * sets, top_k=1)
 
     def begin_drain(self) -> None:
         self.state = State.DRAINING

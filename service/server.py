@@ -56,7 +56,9 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
     device = settings.resolved_device()
     try:
         metadata = read_metadata(path)
-        predictor = PosePredictor.from_checkpoint(path, device, settings.precision, settings.channels_last)
+        predictor = PosePredictor.from_checkpoint(
+            path, device, settings.precision, settings.channels_last, compile=settings.compile
+        )
     except FileNotFoundError as error:
         raise StartupError(
             f"{error}: pass --checkpoint PATH (or ADEN_CHECKPOINT) naming a checkpoint written by save_checkpoint"

@@ -43,11 +43,16 @@ class ServiceSettings(BaseSettings):
     device: str = Field("auto", description="torch device: auto (CUDA when present, else CPU), cpu, cuda, cuda:1")
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
     preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")
-    warmup: bool = Field(True, description="run one batch before reporting ready")
+    warmup: bool = Field(True, description="run the warm-up batches (one set, then two) before reporting ready")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto", description="auto: bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32"
     )
     channels_last: bool = Field(True, description="channels-last backbone layout (faster with oneDNN on CPUs)")
+    compile: bool = Field(
+        False,
+        description="torch.compile the model with dynamic shapes: a faster forward (docs/performance.md) for about "
+        "a minute of compiling during the warm-up, before the server reports ready",
+    )
     # Batcher.
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
     max_queue_delay_ms: float = Field(5.0, ge=0, description="wait after the first queued request for more")

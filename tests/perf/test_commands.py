@@ -95,9 +95,22 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert results["fast_path"][0]["speedup"] == 1.0
     assert not any("error" in r for r in results["fast_path"])
     assert [t["images"] for t in results["service_reference"]["throughput"]] == [3, 6]
+    # The torch.compile table (`--compile`, minutes on the served model) rendered from a row of its shape.
+    timing = {"median_ms": 40.0, "p90_ms": 41.0}
+    results["compiled_forward"] = {
+        "warmup_compile_s": 60.0,
+        "graphs_after_warmup": 8,
+        "graphs_at_end": 8,
+        "rows": [{"n": 9, "precision": "bf16", "eager": {**timing, "median_ms": 55.0}, "compiled": timing,
+                  "speedup": 55 / 40}],
+    }  # fmt: skip
+    bench.write_text(json.dumps(results))
     report = tmp_path / "performance.md"
     assert main(["perf-report", "--bench", str(bench), "--out", str(report)]) == 0
     text = report.read_text()
+    assert "| same, with torch.compile (opt-in: ADEN_COMPILE=true) | 40.0 ms (eager 55.0 ms in the same run)" in text
+    assert "compiled 8 graphs in 60.0 s; the N below added 0 more" in text
+    assert "Ceiling of the concurrency goal on this machine" in text
     assert "## Goals (issue 6)" in text
     assert "do not edit by hand" in text
     assert "400x300 JPEG" in text

@@ -9,7 +9,7 @@ import torch
 
 from model import hardware
 from model.aden import ADen
-from model.config import tiny
+from model.config import cpu, tiny
 from model.fast_path import resolve_precision
 from model.inference import PosePredictor
 from service.server import _bind
@@ -97,3 +97,46 @@ def test_numpy_normalize_and_stack_equal_the_torch_formulas():
     assert torch.equal(normalize(image), expected)
     crops = [torch.randn(3, 8, 8) for _ in range(4)]
     assert torch.equal(stack_crops(crops), torch.stack(crops))
+
+
+def test_compiled_predictor_equals_eager_and_keeps_one_graph_across_set_sizes():
+    # Dynamic shapes: after the one-set and two-set graphs (the service's warm-up), new sizes compile nothing.
+    torch._dynamo.reset()
+    model = ADen(tiny().model).eval()
+    eager = PosePredictor(model)
+    same_weights = ADen(tiny().model).eval()
+    same_weights.load_state_dict(model.state_dict())
+    compiled = PosePredictor(same_weights, compile=True)
+    assert isinstance(compiled.model.backbone, torch._dynamo.eval_frame.OptimizedModule)
+    size = model.config.image_size
+
+    def outputs(predictor, sets, views):
+        generator = torch.Generator().manual_seed(sets * 10 + views)
+        images = torch.randn(sets, views, 3, size, size, generator=generator)
+        with torch.inference_mode():
+            return predictor.forward(images, torch.tensor([0.0, 0.0, 2.0]).expand(sets, views, 3))
+
+    for sets, views in [(1, 2), (2, 2)]:
+        outputs(compiled, sets, views)
+    frames_before = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    for sets, views in [(3, 5), (1, 9), (4, 10)]:
+        got, want = outputs(compiled, sets, views), outputs(eager, sets, views)
+        for key in ("pred_quaternions", "pred_translations", "pred_logits"):
+            torch.testing.assert_close(got[key], want[key], atol=1e-4, rtol=1e-4)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == frames_before
+
+
+def test_onnx_runtime_forward_matches_the_fp32_model(tmp_path):
+    pytest.importorskip("onnxruntime", reason="the ONNX Runtime row needs `pip install -e .[bench]`")
+    from perf.alternatives import onnx_runtime_forward, random_crops
+
+    # The served architecture (MobileNetV2; the tiny CNN's adaptive pooling does not export), made small.
+    config = cpu().model.replace(pretrained_backbone=False, image_size=64, depth=1, num_hypotheses=32)
+    model = ADen(config).eval()
+    reference = PosePredictor(ADen(config).eval())
+    reference.model.load_state_dict(model.state_dict())
+    quaternions, translations, logits = onnx_runtime_forward(model, views=3, threads=1, folder=tmp_path)()
+    with torch.inference_mode():
+        want = reference.forward(*random_crops(model.config.image_size, 1, 3))
+    torch.testing.assert_close(torch.from_numpy(logits), want["pred_logits"], atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(torch.from_numpy(quaternions), want["pred_quaternions"], atol=1e-4, rtol=1e-4)

@@ -27,6 +27,9 @@ def test_environment_then_flags(monkeypatch, tmp_path):
     assert flagged.http_port == 9000
     assert flagged.max_batch_images == 40
     assert flagged.warmup is False
+    assert flagged.compile is False  # opt-in: compiling costs about a minute at start
+    compiled = ServiceSettings(**{k: v for k, v in vars(parser.parse_args(["--compile"])).items() if v is not None})
+    assert compiled.compile is True
 
 
 def test_bad_settings_say_how_to_fix_them(monkeypatch):
