@@ -92,7 +92,7 @@ shipped-model: install
 	$(BIN)/aden train $(TRAIN_COMMON) --out $(RUN) --steps 2400 --lr 3e-4 --warmup-steps 150 \
 		--checkpoint-every 200 --seed 0
 	cp $(RUN)/checkpoint.safetensors model/weights/aden_cpu.safetensors
-	$(MAKE) baselines benchmark diagnosis
+	$(MAKE) baselines ablations benchmark diagnosis
 
 # The baselines on the same harness, each given at least ADen's 2400 steps: regression 3000 steps from ImageNet;
 # the grid scorer cpu-v1 + 600 steps with random negatives. Ablations: cpu-v1 + 600 steps with noisy + clean
@@ -137,10 +137,13 @@ ablations: install
 SUBSET := 2
 EVAL_SUBSET := $(BIN)/aden evaluate --data $(DATA) --max-sequences $(SUBSET)
 COMPARISON := runs/eval/subset
+# The 500k grid costs ~10 s a set of 5 images on 2 cores (~6 h on the subset): it, the smaller grids and ADen
+# also score a slice of it, the first test sequence of each category in one order (~20 min in all).
+EVAL_SLICE := $(BIN)/aden evaluate --data $(DATA) --max-sequences 1 --orders 1
 benchmark: install
 	$(EVAL_SUBSET) --checkpoint model/weights/aden_cpu.safetensors --out $(COMPARISON)/aden.json
 	$(EVAL_SUBSET) --checkpoint runs/regression-v1/checkpoint.safetensors --out $(COMPARISON)/regression.json
-	for k in 500 5000; do $(EVAL_SUBSET) --checkpoint runs/grid-v1/checkpoint.safetensors --grid $$k \
+	for k in 500 5000 50000; do $(EVAL_SUBSET) --checkpoint runs/grid-v1/checkpoint.safetensors --grid $$k \
 		--out $(COMPARISON)/grid-$$k.json || exit 1; done
 	for m in 50 100 250; do $(EVAL_SUBSET) --checkpoint model/weights/aden_cpu.safetensors --hypotheses $$m \
 		--out $(COMPARISON)/aden-m$$m.json || exit 1; done
@@ -149,6 +152,14 @@ benchmark: install
 	$(EVAL_SUBSET) --checkpoint runs/cpu-v2/checkpoint.safetensors --out $(COMPARISON)/aden-noisy-clean.json
 	$(EVAL_SUBSET) --checkpoint runs/cpu-v3/checkpoint.safetensors --out $(COMPARISON)/aden-spatial.json
 	$(EVAL_SUBSET) --checkpoint runs/regression-v3/checkpoint.safetensors --out $(COMPARISON)/regression-spatial.json
+	for r in aden-continued topk-10 topk-50 topk-all negatives-clean random-5000; do $(EVAL_SUBSET) \
+		--checkpoint runs/ablation/$$r/checkpoint.safetensors --out $(COMPARISON)/ablation-$$r.json || exit 1; done
+	for r in kde mm; do $(EVAL_SUBSET) --checkpoint runs/ablation/train-$$r/checkpoint.safetensors --ranking $$r \
+		--out $(COMPARISON)/ablation-train-$$r.json || exit 1; done
+	$(EVAL_SUBSET) --checkpoint runs/grid-v1/checkpoint.safetensors --out $(COMPARISON)/ablation-random-500.json
+	for k in 500 5000 50000 500000; do $(EVAL_SLICE) --checkpoint runs/grid-v1/checkpoint.safetensors --grid $$k \
+		--out $(COMPARISON)/slice-grid-$$k.json || exit 1; done
+	$(EVAL_SLICE) --checkpoint model/weights/aden_cpu.safetensors --out $(COMPARISON)/slice-aden.json
 	$(BIN)/aden report $(COMPARISON)/aden.json $$(ls $(COMPARISON)/*.json | grep -v '/aden.json$$') \
 		--out docs/benchmark.md
 

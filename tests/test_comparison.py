@@ -8,14 +8,21 @@ import torch
 from model.aden import ADen
 from model.checkpoint import save_checkpoint
 from model.config import LossConfig, tiny
-from model.evaluation.comparison import bar_checks, comparison_table, method_name, sample_efficiency_plot
+from model.evaluation.comparison import (
+    ablation_table,
+    bar_checks,
+    comparison_table,
+    method_name,
+    sample_efficiency_plot,
+)
 from model.evaluation.report import benchmark_markdown
 
 
-def checkpoint(tmp_path, name, loss: LossConfig, num_hypotheses=8):
+def checkpoint(tmp_path, name, loss: LossConfig, num_hypotheses=8, init=None):
     torch.manual_seed(0)
     model = ADen(tiny().model.replace(num_hypotheses=num_hypotheses))
-    meta = {"loss_config": json.dumps(loss.__dict__), "recipe": f"aden train --out {name}", "train_steps": "10"}
+    command = f"aden train --out {name}" + (f" --init {init}" if init else "")
+    meta = {"loss_config": json.dumps(loss.__dict__), "recipe": json.dumps({"command": command}), "train_steps": "10"}
     return str(save_checkpoint(tmp_path / f"{name}.safetensors", model, meta))
 
 
@@ -49,8 +56,39 @@ def test_methods_are_named_from_their_checkpoints(runs):
     assert names[0] == "ADen M=500 (noisy+clean negatives, discriminator ranking)"
     assert names[1].startswith("ADen M=50 ")
     assert names[2] == "pose regression"
-    assert names[3] == "grid 500 (random negatives)"
-    assert names[4] == "grid 50,000 (random negatives)"
+    assert names[3] == "grid 500 (random 500 negatives)"
+    assert names[4] == "grid 50,000 (random 500 negatives)"
+
+
+def test_training_ablations_are_named_by_the_setting_they_change_and_tabled_apart(runs, tmp_path):
+    def fine_tuned(name, loss, ranking="discriminator"):
+        run = results(checkpoint(tmp_path, name, loss, init="runs/cpu-v1/checkpoint.safetensors"), "generator", 1, 2)
+        run["meta"]["ranking"] = ranking
+        return run
+
+    ablations = [
+        fine_tuned("control", LossConfig()),
+        fine_tuned("top10", LossConfig(generator_topk=10)),
+        fine_tuned("all", LossConfig(generator_topk=None)),
+        fine_tuned("random", LossConfig(negatives="random", num_random_negatives=5000)),
+        fine_tuned("kde", LossConfig(objective="kde"), ranking="kde"),
+    ]
+    assert [method_name(r) for r in ablations] == [
+        "ADen M=8 (noisy negatives, discriminator ranking)",
+        "ADen M=8 (generator loss on top-10, noisy negatives, discriminator ranking)",
+        "ADen M=8 (generator loss on all, noisy negatives, discriminator ranking)",
+        "ADen M=8 (random 5,000 negatives, discriminator ranking)",
+        "KDE objective M=8 (kde ranking)",
+    ]
+    everything = runs + ablations
+    assert len(comparison_table(everything)) == 2 + len(runs)  # header, rule, the methods trained from ImageNet
+    table = ablation_table(everything)
+    assert len(table) == 2 + len(ablations)
+    assert "| ADen M=8 (generator loss on top-10, noisy negatives, discriminator ranking) | " in table[3]
+    assert "| `runs/cpu-v1/checkpoint.safetensors` | 10 | 2.0 | 2.0 | 1.0 | 2.0 |" in table[3]
+    text = benchmark_markdown(everything, {"train_steps": "10", "recipe": "r"}, None)
+    assert "## Training ablations" in text
+    assert "## KDE objective" not in text  # no full tables for the ablations
 
 
 def test_a_checkpoint_with_spatial_pooling_is_named_as_such(tmp_path):

@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         "precision": predictor.precision,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
+        "orders": args.orders,
+        "n": args.n,
         "data": str(args.data),
         "hardware": describe_hardware(),
         "torch": torch.__version__,

@@ -8,6 +8,7 @@ N the run evaluated, as one number per split; the paper's bar is checked on thes
 from __future__ import annotations
 
 import json
+from collections import defaultdict
 from pathlib import Path
 
 from model.checkpoint import read_metadata
@@ -31,11 +32,19 @@ def _method_name(meta: dict, loss: dict) -> str:
     if objective == "regression":
         return "pose regression"
     if hypotheses.startswith("grid:"):
-        return f"grid {int(hypotheses.split(':')[1]):,} ({loss.get('negatives', '?')} negatives)"
+        return f"grid {int(hypotheses.split(':')[1]):,} ({_negatives(loss)} negatives)"
     count = hypotheses.split(":")[1] if ":" in hypotheses else loss.get("num_hypotheses", "")
     ranking = meta.get("ranking", "discriminator")
-    name = "ADen" if objective == "aden" else f"{objective.upper()} objective"
-    return f"{name} M={count} ({loss.get('negatives', '?')} negatives, {ranking} ranking)"
+    if objective != "aden":  # the likelihood objectives train no discriminator on negatives
+        return f"{objective.upper()} objective M={count} ({ranking} ranking)"
+    topk = loss.get("generator_topk", 1)
+    generator = "" if topk == 1 else f"generator loss on {'all' if topk is None else f'top-{topk}'}, "
+    return f"ADen M={count} ({generator}{_negatives(loss)} negatives, {ranking} ranking)"
+
+
+def _negatives(loss: dict) -> str:
+    negatives = loss.get("negatives", "?")
+    return f"random {loss.get('num_random_negatives', 500):,}" if negatives == "random" else negatives
 
 
 def _loss_config(checkpoint: str) -> dict:
@@ -50,6 +59,49 @@ def _loss_config(checkpoint: str) -> dict:
     return loss
 
 
+def fine_tuned_from(results: dict) -> tuple[str, int] | None:
+    """(the --init checkpoint, steps) of a run fine-tuned from another model and scored on its own
+    hypotheses: the training ablations. None for a model trained from ImageNet, or a grid evaluation."""
+    meta = results.get("meta", {})
+    checkpoint = meta.get("checkpoint", "")
+    if meta.get("hypotheses", "generator").startswith("grid:") or not Path(checkpoint).is_file():
+        return None
+    stored = read_metadata(checkpoint)
+    recipe = stored.get("recipe", "")
+    try:
+        command = json.loads(recipe).get("command", "")
+    except (ValueError, AttributeError):  # a recipe stored as the bare command
+        command = recipe
+    words = command.split()
+    if "--init" not in words:
+        return None
+    return words[words.index("--init") + 1], int(stored.get("train_steps", 0))
+
+
+def _row_cells(results: dict) -> list[str]:
+    cells = []
+    for split in SPLITS:
+        for metric in ("rot_acc@5", "rot_acc@15"):
+            value = mean_over_n(results, split, metric)
+            cells.append("-" if value is None else f"{value:.1f}")
+    return cells
+
+
+def ablation_table(runs: list[dict]) -> list[str]:
+    """The fine-tuned runs (training ablations), each named by what its loss changes."""
+    lines = [
+        "| method | fine-tuned from | steps | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for results in runs:
+        origin = fine_tuned_from(results)
+        if origin is not None:
+            lines.append(
+                f"| {method_name(results)} | `{origin[0]}` | {origin[1]} | " + " | ".join(_row_cells(results)) + " |"
+            )
+    return lines
+
+
 def mean_over_n(results: dict, split: str, metric: str) -> float | None:
     table = results.get(split)
     if not table:
@@ -62,13 +114,10 @@ def comparison_table(runs: list[dict]) -> list[str]:
     header = "| method | head ms / set | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 | subset |"
     lines = [header, "|---|---|---|---|---|---|---|"]
     for results in runs:
-        cells = []
-        for split in SPLITS:
-            for metric in ("rot_acc@5", "rot_acc@15"):
-                value = mean_over_n(results, split, metric)
-                cells.append("-" if value is None else f"{value:.1f}")
-        limit = results.get("meta", {}).get("max_sequences")
-        subset = "all test sequences" if limit is None else f"first {limit} per category"
+        if fine_tuned_from(results) is not None:
+            continue  # in ablation_table
+        cells = _row_cells(results)
+        subset = subset_label(results)
         head_ms = results.get("head_ms_per_set")
         head = "-" if head_ms is None else f"{head_ms:.1f}"
         lines.append(f"| {method_name(results)} | {head} | " + " | ".join(cells) + f" | {subset} |")
@@ -125,16 +174,25 @@ def bar_checks(runs: list[dict]) -> list[str]:
     return lines
 
 
-def _subset(results: dict) -> int | None:
-    return results.get("meta", {}).get("max_sequences")
+def _subset(results: dict) -> tuple[int | None, int]:
+    """Which test sets a run scored: its first `max_sequences` per category, in `orders` orders each."""
+    meta = results.get("meta", {})
+    return meta.get("max_sequences"), meta.get("orders", 5)  # runs before `orders` was recorded used 5
+
+
+def subset_label(results: dict) -> str:
+    limit, orders = _subset(results)
+    label = "all test sequences" if limit is None else f"first {limit} per category"
+    return label if orders == 5 else f"{label}, {orders} order{'s' if orders > 1 else ''}"
 
 
 def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
     """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure).
 
-    ADen's curve is the first run's model with the discriminator's ranking; the grid's, every grid run.
+    ADen's curve is the first run's model with the discriminator's ranking; the grid's, every grid run. Runs on
+    different test sets (subset_label) make separate curves: their accuracies are not comparable.
     """
-    curves: dict[str, list[tuple[int, float, float]]] = {"ADen (generated)": [], "grid (super-Fibonacci)": []}
+    curves: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
     shipped = runs[0].get("meta", {}).get("checkpoint")
     for results in runs:
         meta = results.get("meta", {})
@@ -147,14 +205,16 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
         if accuracy is None:
             continue
         if hypotheses.startswith("grid:"):
-            curves["grid (super-Fibonacci)"].append((int(hypotheses[5:]), accuracy, results["head_ms_per_set"]))
+            curves[f"grid (super-Fibonacci), {subset_label(results)}"].append(
+                (int(hypotheses[5:]), accuracy, results["head_ms_per_set"])
+            )
         else:
             count = (
                 int(hypotheses.split(":")[1])
                 if ":" in hypotheses
                 else _loss_config(results["meta"]["checkpoint"])["num_hypotheses"]
             )
-            curves["ADen (generated)"].append((count, accuracy, results["head_ms_per_set"]))
+            curves[f"ADen (generated), {subset_label(results)}"].append((count, accuracy, results["head_ms_per_set"]))
     if not any(len(points) > 1 for points in curves.values()):
         return False
     import matplotlib
@@ -163,7 +223,7 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
     import matplotlib.pyplot as plt
 
     figure, (acc_axis, time_axis) = plt.subplots(1, 2, figsize=(10, 4))
-    for label, points in curves.items():
+    for label, points in sorted(curves.items()):
         points.sort()
         counts = [p[0] for p in points]
         acc_axis.plot(counts, [p[1] for p in points], marker="o", label=label)

@@ -63,7 +63,7 @@ def benchmark_markdown(
 
     The first run is the shipped model's; `plot` is the sample-efficiency PNG's path relative to the page.
     """
-    from model.evaluation.comparison import bar_checks, comparison_table, method_name
+    from model.evaluation.comparison import ablation_table, bar_checks, comparison_table, fine_tuned_from, method_name
 
     checkpoint = runs[0].get("meta", {}).get("checkpoint", "?")
     lines = [
@@ -99,6 +99,15 @@ def benchmark_markdown(
             "",
             *_recipes(runs),
             "",
+            "## Training ablations",
+            "",
+            "The paper's ablations of the training loss, each the shipped model fine-tuned with one setting changed "
+            "(the step counts are in the table and the recipes above). The row with nothing changed is the control: "
+            "what the same extra steps give with the paper's defaults. Each is evaluated on the same test sequences "
+            "as the methods above.",
+            "",
+            *ablation_table(runs),
+            "",
             "### The bar of issue 4",
             "",
             *bar_checks(runs),
@@ -110,8 +119,8 @@ def benchmark_markdown(
         ]
     if plot:
         lines += ["## Sample efficiency", "", f"![accuracy and head time against hypotheses]({plot})", ""]
-    for results in runs:
-        if results.get("meta", {}).get("hypotheses", "generator") == "generator":
+    for results in runs:  # full tables: the main methods (an ablation's differ from its control's by noise)
+        if results.get("meta", {}).get("hypotheses", "generator") == "generator" and not fine_tuned_from(results):
             lines += [f"## {method_name(results)}", ""] + _run_section(results)[1:]
     if dataset_card:
         lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
