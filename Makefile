@@ -119,7 +119,8 @@ baselines: install
 # control with none changed (aden-continued): generator loss on the top-10 / top-50 / all hypotheses; discriminator
 # negatives generated without noise, or 5000 uniformly random rotations (random 500 is grid-v1); the supplement's
 # KDE and MM likelihoods as the training loss. 200 steps, not 600 as cpu-v2 and grid-v1: ~5 min each on 2 cores
-# (random 5000 ~10x the discriminator's cost); random 50000 would be ~100x and is left out.
+# (random 5000 ~10x the discriminator's cost); random 50000 would be ~100x and is left out. M = 1000: the shipped
+# model's 500 queries and 500 fresh ones (the sample-efficiency curve beyond the trained M).
 ABLATION := $(BIN)/aden train $(TRAIN_COMMON) --steps 200 --lr 1e-4 --warmup-steps 20 --checkpoint-every 100 \
 	--seed 1 --init $(RUN)/checkpoint.safetensors
 ablations: install
@@ -131,6 +132,7 @@ ablations: install
 	$(ABLATION) --out runs/ablation/train-kde --loss '{"objective": "kde"}'
 	$(ABLATION) --out runs/ablation/train-mm --loss '{"objective": "mm"}'
 	$(ABLATION) --out runs/ablation/random-5000 --loss '{"negatives": "random", "num_random_negatives": 5000}'
+	$(ABLATION) --out runs/ablation/m-1000 --model '{"num_hypotheses": 1000}'
 
 # Every run of the comparison scores the first SUBSET test sequences of each category: the 50k grid costs
 # ~100x ADen's heads, and 2 cores evaluate all test sequences of one model in ~18 min.
@@ -152,7 +154,7 @@ benchmark: install
 	$(EVAL_SUBSET) --checkpoint runs/cpu-v2/checkpoint.safetensors --out $(COMPARISON)/aden-noisy-clean.json
 	$(EVAL_SUBSET) --checkpoint runs/cpu-v3/checkpoint.safetensors --out $(COMPARISON)/aden-spatial.json
 	$(EVAL_SUBSET) --checkpoint runs/regression-v3/checkpoint.safetensors --out $(COMPARISON)/regression-spatial.json
-	for r in aden-continued topk-10 topk-50 topk-all negatives-clean random-5000; do $(EVAL_SUBSET) \
+	for r in aden-continued topk-10 topk-50 topk-all negatives-clean random-5000 m-1000; do $(EVAL_SUBSET) \
 		--checkpoint runs/ablation/$$r/checkpoint.safetensors --out $(COMPARISON)/ablation-$$r.json || exit 1; done
 	for r in kde mm; do $(EVAL_SUBSET) --checkpoint runs/ablation/train-$$r/checkpoint.safetensors --ranking $$r \
 		--out $(COMPARISON)/ablation-train-$$r.json || exit 1; done

@@ -53,6 +53,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def with_queries_of(initial: dict, fresh: dict) -> dict:
+    """`initial`'s weights with its generator queries resized to `fresh`'s M: the first min(M, M') are the
+    checkpoint's, any others keep their fresh N(0, 1) initialisation (growing M, as the sample-efficiency curve
+    needs beyond the trained M)."""
+    key = "generator.queries.weight"
+    queries, target = initial[key], fresh[key].clone()
+    kept = min(len(queries), len(target))
+    target[:kept] = queries[:kept]
+    return {**initial, key: target}
+
+
 def setup_distributed() -> int:
     """Joins a torchrun group when launched by one (gloo on CPU, nccl on GPU); returns this rank."""
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -75,10 +86,11 @@ def run(args: argparse.Namespace) -> int:
     model = ADen(model_config)
     if args.init is not None:
         initial = load_checkpoint(args.init)
-        weights_source = {"pretrained_backbone": model_config.pretrained_backbone, "backbone_weights": None}
-        if initial.config.replace(**weights_source) != model_config.replace(backbone_weights=None):
+        # Everything but M must match: a model with more (or fewer) queries starts from the checkpoint's first ones.
+        same = {"pretrained_backbone": model_config.pretrained_backbone, "num_hypotheses": model_config.num_hypotheses}
+        if initial.config.replace(**same, backbone_weights=None) != model_config.replace(backbone_weights=None):
             raise SystemExit(f"error: --init {args.init} has a different architecture ({initial.config.name})")
-        model.load_state_dict(initial.state_dict())
+        model.load_state_dict(with_queries_of(initial.state_dict(), model.state_dict()))
     dataset = CO3DDataset(
         args.data, args.categories, "train", model_config.image_size, tuple(args.n_range), jitter=True
     )

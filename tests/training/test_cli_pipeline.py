@@ -46,6 +46,15 @@ def test_train_evaluate_report(tmp_path):
     # One Adam step (lr 1e-4) moves each weight by about 1e-4: fine-tuned, not re-initialised.
     step = (after["generator.queries.weight"] - before["generator.queries.weight"]).abs().max()
     assert 0 < step < 1e-3
+    # Growing M: the checkpoint's 64 queries, then 32 fresh ones.
+    grown = tmp_path / "grown"
+    aden("train", "--data", root, "--out", grown, "--preset", "tiny", "--steps", 1, "--batch-size", 1,
+         "--n-range", 2, 4, "--workers", 0, "--bf16", "off", "--init", checkpoint,
+         "--model", '{"num_hypotheses": 96}')  # fmt: skip
+    queries = load_file(grown / "checkpoint.safetensors")["generator.queries.weight"]
+    assert queries.shape[0] == 96
+    assert (queries[:64] - before["generator.queries.weight"]).abs().max() < 1e-3
+    assert (queries[64:] - before["generator.queries.weight"][:32]).abs().max() > 0.1  # not copies
     grid_results = tmp_path / "eval" / "grid.json"
     aden("evaluate", "--data", root, "--checkpoint", checkpoint, "--n", 2, "--grid", 200, "--max-sequences", 1,
          "--out", grid_results)  # fmt: skip
