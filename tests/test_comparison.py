@@ -144,3 +144,19 @@ def test_the_aden_curve_holds_only_the_first_model_ranked_by_its_discriminator(r
     # Without the subset run, ADen's curve has one point; a KDE run at M = 500 must not make it a curve.
     assert sample_efficiency_plot([runs[0], kde, runs[3], runs[4]], tmp_path / "b.png")  # the grid's two points
     assert not sample_efficiency_plot([runs[0], kde], tmp_path / "c.png")
+
+
+def test_curves_split_by_test_set_and_a_model_with_another_m_is_a_point_of_its_own(runs, tmp_path):
+    from model.evaluation.comparison import sample_efficiency_curves
+
+    bigger = results(checkpoint(tmp_path, "m1000", LossConfig(), num_hypotheses=1000), "generator", 1, 7.0)
+    same_m = results(checkpoint(tmp_path, "topk", LossConfig(generator_topk=10), num_hypotheses=500), "generator", 1, 9)
+    slice_grid = {**runs[3], "meta": {**runs[3]["meta"], "max_sequences": 1, "orders": 1}}
+    curves = sample_efficiency_curves([*runs, bigger, same_m, slice_grid])
+    assert curves["ADen (generated), all test sequences"] == [(50, 40.0, 0.5), (500, 60.0, 2.0)]
+    assert curves["grid (super-Fibonacci), all test sequences"] == [(500, 20.0, 3.0), (50000, 65.0, 300.0)]
+    assert curves["grid (super-Fibonacci), first 1 per category, 1 order"] == [(500, 20.0, 3.0)]
+    (own,) = [
+        label for label in curves if label.startswith("ADen ") and label != "ADen (generated), all test sequences"
+    ]
+    assert curves[own] == [(1000, 7.0, 1.0)]  # the M = 500 ablation is not drawn

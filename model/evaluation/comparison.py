@@ -187,35 +187,10 @@ def subset_label(results: dict) -> str:
 
 
 def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
-    """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure).
-
-    ADen's curve is the first run's model with the discriminator's ranking; the grid's, every grid run. Runs on
-    different test sets (subset_label) make separate curves: their accuracies are not comparable.
-    """
-    curves: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
-    shipped = runs[0].get("meta", {}).get("checkpoint")
-    for results in runs:
-        meta = results.get("meta", {})
-        hypotheses = meta.get("hypotheses", "generator")
-        if method_name(results) == "pose regression" or meta.get("ranking", "discriminator") != "discriminator":
-            continue
-        if not hypotheses.startswith("grid:") and meta.get("checkpoint") != shipped:
-            continue  # one ADen curve: the first run's model, its hypotheses subsampled
-        accuracy = mean_over_n(results, "seen", "rot_acc@15")
-        if accuracy is None:
-            continue
-        if hypotheses.startswith("grid:"):
-            curves[f"grid (super-Fibonacci), {subset_label(results)}"].append(
-                (int(hypotheses[5:]), accuracy, results["head_ms_per_set"])
-            )
-        else:
-            count = (
-                int(hypotheses.split(":")[1])
-                if ":" in hypotheses
-                else _loss_config(results["meta"]["checkpoint"])["num_hypotheses"]
-            )
-            curves[f"ADen (generated), {subset_label(results)}"].append((count, accuracy, results["head_ms_per_set"]))
-    if not any(len(points) > 1 for points in curves.values()):
+    """Acc@15 and head time against the number of scored hypotheses (the paper's sample-efficiency figure):
+    the curves of `sample_efficiency_curves`, drawn to `path`; False (and no file) when none has two points."""
+    curves = sample_efficiency_curves(runs)
+    if not any(len(points) > 1 for points in curves.values()):  # a lone point is no curve
         return False
     import matplotlib
 
@@ -224,7 +199,6 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
 
     figure, (acc_axis, time_axis) = plt.subplots(1, 2, figsize=(10, 4))
     for label, points in sorted(curves.items()):
-        points.sort()
         counts = [p[0] for p in points]
         acc_axis.plot(counts, [p[1] for p in points], marker="o", label=label)
         time_axis.plot(counts, [p[2] for p in points], marker="o", label=label)
@@ -240,3 +214,42 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return True
+
+
+def sample_efficiency_curves(runs: list[dict]) -> dict[str, list[tuple[int, float, float]]]:
+    """Label -> sorted (hypotheses, seen Acc@15, head ms per set) points.
+
+    ADen's curve is the first run's model with the discriminator's ranking; the grid's, every grid run. Runs on
+    different test sets (subset_label) make separate curves: their accuracies are not comparable.
+    """
+    curves: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
+    shipped = runs[0].get("meta", {}).get("checkpoint")
+    shipped_m = _loss_config(shipped or "").get("num_hypotheses")
+    for results in runs:
+        meta = results.get("meta", {})
+        hypotheses = meta.get("hypotheses", "generator")
+        if method_name(results) == "pose regression" or meta.get("ranking", "discriminator") != "discriminator":
+            continue
+        own_model = ""
+        if not hypotheses.startswith("grid:") and meta.get("checkpoint") != shipped:
+            # The ADen curve is the first run's model, its hypotheses subsampled; other models are drawn only
+            # where they have another M (the range beyond the shipped M), as points of their own.
+            if _loss_config(meta.get("checkpoint", "")).get("num_hypotheses") == shipped_m:
+                continue
+            own_model = f" {Path(meta['checkpoint']).parent.name}"
+        accuracy = mean_over_n(results, "seen", "rot_acc@15")
+        if accuracy is None:
+            continue
+        if hypotheses.startswith("grid:"):
+            curves[f"grid (super-Fibonacci), {subset_label(results)}"].append(
+                (int(hypotheses[5:]), accuracy, results["head_ms_per_set"])
+            )
+        else:
+            count = (
+                int(hypotheses.split(":")[1])
+                if ":" in hypotheses
+                else _loss_config(results["meta"]["checkpoint"])["num_hypotheses"]
+            )
+            label = f"ADen{own_model} (generated), {subset_label(results)}"
+            curves[label].append((count, accuracy, results["head_ms_per_set"]))
+    return {label: sorted(points) for label, points in curves.items()}
