@@ -134,18 +134,19 @@ ablations: install
 	$(ABLATION) --out runs/ablation/random-5000 --loss '{"negatives": "random", "num_random_negatives": 5000}'
 	$(ABLATION) --out runs/ablation/m-1000 --model '{"num_hypotheses": 1000}'
 
-# Every run of the comparison scores the first SUBSET test sequences of each category: the 50k grid costs
-# ~100x ADen's heads, and 2 cores evaluate all test sequences of one model in ~18 min.
+# Every run of the comparison scores the first SUBSET test sequences of each category: 2 cores evaluate all test
+# sequences of one model in ~18 min, and the 50k grid costs ~100x ADen's heads (~40 min on the subset).
 SUBSET := 2
 EVAL_SUBSET := $(BIN)/aden evaluate --data $(DATA) --max-sequences $(SUBSET)
 COMPARISON := runs/eval/subset
-# The 500k grid costs ~10 s a set of 5 images on 2 cores (~6 h on the subset): it, the smaller grids and ADen
-# also score a slice of it, the first test sequence of each category in one order (~20 min in all).
+# The 50k and 500k grids score a slice of the subset, the first test sequence of each category in one order, with
+# the smaller grids and ADen on the same slice (~25 min in all): the 500k grid costs ~10 s a set of 5 images on
+# 2 cores, ~6 h on the subset.
 EVAL_SLICE := $(BIN)/aden evaluate --data $(DATA) --max-sequences 1 --orders 1
 benchmark: install
 	$(EVAL_SUBSET) --checkpoint model/weights/aden_cpu.safetensors --out $(COMPARISON)/aden.json
 	$(EVAL_SUBSET) --checkpoint runs/regression-v1/checkpoint.safetensors --out $(COMPARISON)/regression.json
-	for k in 500 5000 50000; do $(EVAL_SUBSET) --checkpoint runs/grid-v1/checkpoint.safetensors --grid $$k \
+	for k in 500 5000; do $(EVAL_SUBSET) --checkpoint runs/grid-v1/checkpoint.safetensors --grid $$k \
 		--out $(COMPARISON)/grid-$$k.json || exit 1; done
 	for m in 50 100 250; do $(EVAL_SUBSET) --checkpoint model/weights/aden_cpu.safetensors --hypotheses $$m \
 		--out $(COMPARISON)/aden-m$$m.json || exit 1; done

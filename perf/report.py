@@ -82,8 +82,11 @@ def alternatives_notes(bench: dict) -> list[str]:
             figure = f"{fmt(r['median_ms'])} ms" if "median_ms" in r else f"not measured ({r.get('error', '-')})"
             notes.append(
                 f"- ONNX Runtime (fp32, the whole forward exported once with dynamic sets and views): {figure} against "
-                f"{fmt(adopted['median_ms'])} ms for the adopted path. Not adopted: it has no bf16 on this CPU, and a "
-                "second runtime would need its own export, tests and numerics for at best the same speed."
+                f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16. "
+                "Measured, not yet a serving runtime: serving it means exporting at start (torch's TorchScript "
+                "exporter, deprecated; its torch.export-based successor fails on this graph in torch 2.13) or "
+                "shipping an .onnx file beside the checkpoint, and a second inference path to keep equal to the "
+                "first (tests/perf/test_fast_path.py checks the export against torch)."
             )
     return notes
 

@@ -133,7 +133,7 @@ def bar_checks(runs: list[dict]) -> list[str]:
     shipped = runs[0].get("meta", {}).get("checkpoint")
 
     def find(predicate, subset):
-        return next((r for r in runs if _subset(r) == subset and predicate(r)), None)
+        return next((r for r in runs if scored_sets(r) == subset and predicate(r)), None)
 
     def is_shipped(r):
         meta = r.get("meta", {})
@@ -147,7 +147,7 @@ def bar_checks(runs: list[dict]) -> list[str]:
     }
     for label, predicate in baselines.items():
         other = next((r for r in runs if predicate(r)), None)
-        aden = None if other is None else find(is_shipped, _subset(other))
+        aden = None if other is None else find(is_shipped, scored_sets(other))
         if other is None or aden is None:
             lines.append(f"- ADen against {label}: not evaluated on the same test sequences.")
             continue
@@ -159,7 +159,7 @@ def bar_checks(runs: list[dict]) -> list[str]:
                 verdict = "met" if mine > theirs else "NOT met"
                 lines.append(f"- ADen beats {label}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}.")
     grid_50k = next((r for r in runs if method_name(r).startswith("grid 50,000 ")), None)
-    aden = None if grid_50k is None else find(is_shipped, _subset(grid_50k))
+    aden = None if grid_50k is None else find(is_shipped, scored_sets(grid_50k))
     if grid_50k is None or aden is None:
         lines.append("- ADen (500 hypotheses) against the 50k grid at Acc@5: not evaluated on the same sequences.")
     else:
@@ -174,14 +174,14 @@ def bar_checks(runs: list[dict]) -> list[str]:
     return lines
 
 
-def _subset(results: dict) -> tuple[int | None, int]:
+def scored_sets(results: dict) -> tuple[int | None, int]:
     """Which test sets a run scored: its first `max_sequences` per category, in `orders` orders each."""
     meta = results.get("meta", {})
     return meta.get("max_sequences"), meta.get("orders", 5)  # runs before `orders` was recorded used 5
 
 
 def subset_label(results: dict) -> str:
-    limit, orders = _subset(results)
+    limit, orders = scored_sets(results)
     label = "all test sequences" if limit is None else f"first {limit} per category"
     return label if orders == 5 else f"{label}, {orders} order{'s' if orders > 1 else ''}"
 

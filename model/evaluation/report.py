@@ -63,7 +63,14 @@ def benchmark_markdown(
 
     The first run is the shipped model's; `plot` is the sample-efficiency PNG's path relative to the page.
     """
-    from model.evaluation.comparison import ablation_table, bar_checks, comparison_table, fine_tuned_from, method_name
+    from model.evaluation.comparison import (
+        ablation_table,
+        bar_checks,
+        comparison_table,
+        fine_tuned_from,
+        method_name,
+        scored_sets,
+    )
 
     checkpoint = runs[0].get("meta", {}).get("checkpoint", "?")
     lines = [
@@ -119,8 +126,9 @@ def benchmark_markdown(
         ]
     if plot:
         lines += ["## Sample efficiency", "", f"![accuracy and head time against hypotheses]({plot})", ""]
-    for results in runs:  # full tables: the main methods (an ablation's differ from its control's by noise)
-        if results.get("meta", {}).get("hypotheses", "generator") == "generator" and not fine_tuned_from(results):
+    for results in runs:  # full tables: the main methods on the shipped model's test sets (not the ablations)
+        main = not fine_tuned_from(results) and scored_sets(results) == scored_sets(runs[0])
+        if results.get("meta", {}).get("hypotheses", "generator") == "generator" and main:
             lines += [f"## {method_name(results)}", ""] + _run_section(results)[1:]
     if dataset_card:
         lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
