@@ -85,7 +85,7 @@ def test_training_ablations_are_named_by_the_setting_they_change_and_tabled_apar
     table = ablation_table(everything)
     assert len(table) == 2 + len(ablations)
     assert "| ADen M=8 (generator loss on top-10, noisy negatives, discriminator ranking) | " in table[3]
-    assert "| `runs/cpu-v1/checkpoint.safetensors` | 10 | 2.0 | 2.0 | 1.0 | 2.0 |" in table[3]
+    assert "| `runs/cpu-v1/checkpoint.safetensors` | 10 | 2.0 | 2.0 | 1.0 | 2.0 | all test sequences |" in table[3]
     text = benchmark_markdown(everything, {"train_steps": "10", "recipe": "r"}, None)
     assert "## Training ablations" in text
     assert "## KDE objective" not in text  # no full tables for the ablations

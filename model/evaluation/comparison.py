@@ -90,14 +90,15 @@ def _row_cells(results: dict) -> list[str]:
 def ablation_table(runs: list[dict]) -> list[str]:
     """The fine-tuned runs (training ablations), each named by what its loss changes."""
     lines = [
-        "| method | fine-tuned from | steps | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 |",
-        "|---|---|---|---|---|---|---|",
+        "| method | fine-tuned from | steps | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 | subset |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for results in runs:
         origin = fine_tuned_from(results)
         if origin is not None:
+            cells = " | ".join(_row_cells(results))
             lines.append(
-                f"| {method_name(results)} | `{origin[0]}` | {origin[1]} | " + " | ".join(_row_cells(results)) + " |"
+                f"| {method_name(results)} | `{origin[0]}` | {origin[1]} | {cells} | {subset_label(results)} |"
             )
     return lines
 

@@ -110,8 +110,7 @@ def benchmark_markdown(
             "",
             "The paper's ablations of the training loss, each the shipped model fine-tuned with one setting changed "
             "(the step counts are in the table and the recipes above). The row with nothing changed is the control: "
-            "what the same extra steps give with the paper's defaults. Each is evaluated on the same test sequences "
-            "as the methods above.",
+            "what the same extra steps give with the paper's defaults.",
             "",
             *ablation_table(runs),
             "",
