@@ -82,7 +82,7 @@ class _WholeForward(nn.Module):
 
 def onnx_runtime_forward(model: ADen, views: int, threads: int, folder: Path) -> Callable[[], object]:
     """The whole fp32 forward (BatchNorms folded) exported to ONNX with dynamic (B, N) and run by ONNX Runtime's
-    CPU provider; returns the call to time. Raises ImportError without `pip install -e .[onnx]`."""
+    CPU provider; returns the call to time. Raises ImportError without `pip install -e .[bench]`."""
     import onnxruntime
 
     predictor = PosePredictor(model, precision="fp32", fold_norms=True)  # folds the norms; the export traces this
