@@ -152,7 +152,14 @@ def test_curves_split_by_test_set_and_a_model_with_another_m_is_a_point_of_its_o
     bigger = results(checkpoint(tmp_path, "m1000", LossConfig(), num_hypotheses=1000), "generator", 1, 7.0)
     same_m = results(checkpoint(tmp_path, "topk", LossConfig(generator_topk=10), num_hypotheses=500), "generator", 1, 9)
     slice_grid = {**runs[3], "meta": {**runs[3]["meta"], "max_sequences": 1, "orders": 1}}
-    curves = sample_efficiency_curves([*runs, bigger, same_m, slice_grid])
+    from model.config import cpu
+
+    spatial = ADen(cpu().model.replace(pretrained_backbone=False, pooling="spatial", num_hypotheses=1))
+    meta = {"loss_config": json.dumps(LossConfig(objective="regression").__dict__)}
+    regression = str(save_checkpoint(tmp_path / "regression-spatial.safetensors", spatial, meta))
+    spatial_regression = results(regression, "generator", 1, 2)
+    assert method_name(spatial_regression) == "pose regression, spatial pooling"  # no curve: one hypothesis
+    curves = sample_efficiency_curves([*runs, bigger, same_m, slice_grid, spatial_regression])
     assert curves["ADen (generated), all test sequences"] == [(50, 40.0, 0.5), (500, 60.0, 2.0)]
     assert curves["grid (super-Fibonacci), all test sequences"] == [(500, 20.0, 3.0), (50000, 65.0, 300.0)]
     assert curves["grid (super-Fibonacci), first 1 per category, 1 order"] == [(500, 20.0, 3.0)]

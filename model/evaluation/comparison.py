@@ -198,7 +198,7 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, (acc_axis, time_axis) = plt.subplots(1, 2, figsize=(10, 4))
+    figure, (acc_axis, time_axis) = plt.subplots(1, 2, figsize=(10, 5.5))
     for label, points in sorted(curves.items()):
         counts = [p[0] for p in points]
         acc_axis.plot(counts, [p[1] for p in points], marker="o", label=label)
@@ -208,9 +208,9 @@ def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:
         axis.set_xlabel("hypotheses scored per image")
         axis.set_ylabel(ylabel)
         axis.grid(True, alpha=0.3)
-        axis.legend()
     time_axis.set_yscale("log")
-    figure.tight_layout()
+    figure.legend(*acc_axis.get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8)
+    figure.tight_layout(rect=(0, 0.2, 1, 1))  # the shared legend below both panels
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -229,7 +229,8 @@ def sample_efficiency_curves(runs: list[dict]) -> dict[str, list[tuple[int, floa
     for results in runs:
         meta = results.get("meta", {})
         hypotheses = meta.get("hypotheses", "generator")
-        if method_name(results) == "pose regression" or meta.get("ranking", "discriminator") != "discriminator":
+        regression = method_name(results).startswith("pose regression")  # one hypothesis: no curve to draw
+        if regression or meta.get("ranking", "discriminator") != "discriminator":
             continue
         own_model = ""
         if not hypotheses.startswith("grid:") and meta.get("checkpoint") != shipped:
