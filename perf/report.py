@@ -96,22 +96,6 @@ def compiled_at(bench: dict, n: int) -> dict | None:
     return rows[0] if rows else None
 
 
-def bounds(ref: dict) -> list[str]:
-    """What the machine allows at concurrency 16, from the service reference of the same run: when decoding and
-    the model share the same cores, the service's images/s is at most forward / (preprocess + forward) of the
-    raw model's."""
-    if not ref.get("preprocess") or not ref.get("forward"):
-        return []
-    pre, forward = ref["preprocess"]["median_ms"], ref["forward"]["median_ms"]
-    return [
-        f"Ceiling of the concurrency goal on this machine: decoding {ref['views']} JPEGs takes {fmt(pre)} ms on the "
-        f"{ref['workers']} cores the model also uses ({fmt(forward)} ms a call), so with every core busy the service "
-        f"can reach at most {forward / (pre + forward):.0%} of the raw model's images/s "
-        f"({fmt(forward)} / ({fmt(pre)} + {fmt(forward)})).",
-        "",
-    ]
-
-
 def level(loadtests: Sequence[dict], transport: str, concurrency: int) -> tuple[dict, dict] | None:
     for document in loadtests:
         for row in document["levels"]:
@@ -268,7 +252,6 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             if goal[3] != verdict(None) and not goal[0].startswith("bf16 Acc"):
                 goal[3] += " (machine loaded: invalid)"
     out += table(["goal", "measured", "bound", "verdict"], goals)
-    out += bounds(ref)
 
     out += [
         "What these measurements changed in the code (the figures are in the tables below):",

@@ -110,7 +110,6 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     text = report.read_text()
     assert "| same, with torch.compile (opt-in: ADEN_COMPILE=true) | 40.0 ms (eager 55.0 ms in the same run)" in text
     assert "compiled 8 graphs in 60.0 s; the N below added 0 more" in text
-    assert "Ceiling of the concurrency goal on this machine" in text
     assert "## Goals (issue 6)" in text
     assert "do not edit by hand" in text
     assert "400x300 JPEG" in text
