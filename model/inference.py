@@ -65,7 +65,6 @@ class PosePredictor:
                 store_bf16(self.model.backbone)
         if channels_last:
             use_channels_last(self.model)
-        self.compiled = compile
         if compile:
             compile_model(self.model)
 

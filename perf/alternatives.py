@@ -17,12 +17,7 @@ from torch import nn
 from model.aden import ADen
 from model.inference import PosePredictor
 from perf.stats import summarise_ms, time_calls
-
-
-def random_crops(image_size: int, sets: int, views: int) -> tuple[torch.Tensor, torch.Tensor]:
-    generator = torch.Generator().manual_seed(sets * 100 + views)
-    images = torch.randn(sets, views, 3, image_size, image_size, generator=generator)
-    return images, torch.tensor([0.0, 0.0, 2.0]).expand(sets, views, 3).clone()
+from perf.suites import random_set
 
 
 def compiled_forward(
@@ -35,17 +30,16 @@ def compiled_forward(
     """
     eager = PosePredictor(checkpoint_model(), precision="auto", channels_last=True, fold_norms=True)
     compiled = PosePredictor(checkpoint_model(), precision="auto", channels_last=True, fold_norms=True, compile=True)
-    size = compiled.config.image_size
     started = time.perf_counter()
     with torch.inference_mode():
         for sets in (1, 2):
-            compiled.forward(*random_crops(size, sets, 2))
+            compiled.forward(*random_set(compiled.config, 2, sets))
     compile_s = time.perf_counter() - started
     graphs_after_warmup = _graphs_compiled()
     rows = []
     with torch.inference_mode():
         for views in n_values:
-            images, params = random_crops(size, 1, views)
+            images, params = random_set(compiled.config, views)
             row = {"n": views, "precision": compiled.precision}
             for name, predictor in (("eager", eager), ("compiled", compiled)):
                 call = lambda p=predictor, x=images, c=params: p.forward(x, c)  # noqa: E731
@@ -87,7 +81,7 @@ def onnx_runtime_forward(model: ADen, views: int, threads: int, folder: Path) ->
 
     predictor = PosePredictor(model, precision="fp32", fold_norms=True)  # folds the norms; the export traces this
     wrapper = _WholeForward(predictor.model).eval()
-    images, params = random_crops(predictor.config.image_size, 1, views)
+    images, params = random_set(predictor.config, views)
     path = folder / "aden.onnx"
     # The TorchScript exporter: torch 2.13's torch.export-based one failed to decompose this graph. Its warnings
     # (it is deprecated; tracing turns shape checks into constants) are expected: the test compares the outputs.

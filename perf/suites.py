@@ -20,7 +20,6 @@ from model.config import ModelConfig, get_preset
 from model.fast_path import set_threads
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
-from perf.alternatives import onnx_runtime_forward
 from perf.stats import count_flops, summarise_ms, time_calls
 
 Timing = dict[str, float]
@@ -281,6 +280,8 @@ def fast_path_ablation(
     if compile:
         measure("adopted + torch.compile, dynamic shapes (opt-in: ADEN_COMPILE)", lambda: _compiled(checkpoint_model()))
     if onnx:
+        from perf.alternatives import onnx_runtime_forward  # perf.alternatives imports this module
+
         with tempfile.TemporaryDirectory() as folder:
             measure_call(
                 "ONNX Runtime, fp32, whole forward (not adopted)",

@@ -128,7 +128,8 @@ def test_compiled_predictor_equals_eager_and_keeps_one_graph_across_set_sizes():
 
 def test_onnx_runtime_forward_matches_the_fp32_model(tmp_path):
     pytest.importorskip("onnxruntime", reason="the ONNX Runtime row needs `pip install -e .[bench]`")
-    from perf.alternatives import onnx_runtime_forward, random_crops
+    from perf.alternatives import onnx_runtime_forward
+    from perf.suites import random_set
 
     # The served architecture (MobileNetV2; the tiny CNN's adaptive pooling does not export), made small.
     config = cpu().model.replace(pretrained_backbone=False, image_size=64, depth=1, num_hypotheses=32)
@@ -137,6 +138,6 @@ def test_onnx_runtime_forward_matches_the_fp32_model(tmp_path):
     reference.model.load_state_dict(model.state_dict())
     quaternions, translations, logits = onnx_runtime_forward(model, views=3, threads=1, folder=tmp_path)()
     with torch.inference_mode():
-        want = reference.forward(*random_crops(model.config.image_size, 1, 3))
+        want = reference.forward(*random_set(model.config, 3))
     torch.testing.assert_close(torch.from_numpy(logits), want["pred_logits"], atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(torch.from_numpy(quaternions), want["pred_quaternions"], atol=1e-4, rtol=1e-4)
