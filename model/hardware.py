@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
+import threading
 from pathlib import Path
 
 import torch
@@ -82,6 +84,20 @@ def available_cpus(root: Path = _CGROUP_ROOT) -> int:
     if quota is not None:
         cores = min(cores, max(1, int(quota)))
     return max(1, cores)
+
+
+def lower_thread_priority(nice: int) -> bool:
+    """Raises the calling thread's nice value to `nice` (Linux: a thread is a task with its own nice value).
+
+    The service runs its decode threads at a low priority, so that on a CPU server the model's intra-op
+    threads keep their cores; decoding fills the gaps (docs/performance.md, contention). Returns False
+    where the platform has no per-thread priority; raising one's own nice needs no privilege.
+    """
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return False
+    tid = threading.get_native_id()
+    os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+    return True
 
 
 def describe_hardware() -> str:

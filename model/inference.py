@@ -27,7 +27,14 @@ from model.fast_path import (
     use_channels_last,
 )
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
-from model.preprocess import BoxXYXY, centre_square_box, crop_and_resize, crop_parameters, square_box
+from model.preprocess import (
+    BoxXYXY,
+    centre_square_box,
+    crop_and_resize,
+    crop_parameters,
+    normalize_pixels,
+    square_box,
+)
 
 MIN_IMAGES, MAX_IMAGES = 2, 10
 
@@ -124,7 +131,9 @@ class PosePredictor:
     def predict_prepared(
         self, sets: Sequence[tuple[torch.Tensor, torch.Tensor]], top_k: int = 5
     ) -> list[list[ImagePoses]]:
-        """Sets of prepared crops (N_b, 3, S, S) and crop parameters (N_b, 3) -> per set, per image poses."""
+        """Sets of prepared crops (N_b, 3, S, S) and crop parameters (N_b, 3) -> per set, per image poses.
+
+        Crops are normalised floats, or uint8 pixels (the service's), normalised here."""
         for crops, _ in sets:
             if not MIN_IMAGES <= len(crops) <= MAX_IMAGES:
                 raise ValueError(f"a set needs {MIN_IMAGES}-{MAX_IMAGES} images, got {len(crops)}")
@@ -134,6 +143,8 @@ class PosePredictor:
         crop_params = torch.zeros(len(sets), n_max, 3)
         mask = torch.zeros(len(sets), n_max, dtype=torch.bool)
         for b, (crops, params) in enumerate(sets):
+            if crops.dtype == torch.uint8:
+                crops = normalize_pixels(crops)
             images[b, : len(crops)], crop_params[b, : len(crops)], mask[b, : len(crops)] = crops, params, True
         outputs = self.forward(images, crop_params, mask)
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}

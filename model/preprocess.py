@@ -58,12 +58,11 @@ def crop_parameters(square: BoxXYXY, width: int, height: int) -> torch.Tensor:
     return torch.tensor([-cc_x, -cc_y, 2 * side / short], dtype=torch.float32)
 
 
-def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:
+def crop_and_resize_pixels(image: Image.Image, square: BoxXYXY, size: int) -> np.ndarray:
     """Crops `square` (it may extend past the photo: padded with black) and resizes it to size x size.
 
     Only the part inside the photo is resampled (Pillow's antialiased resize of a sub-pixel box), then
-    pasted onto black: no padded copy of a large photo is ever made. Returns a float tensor
-    (3, size, size) normalised with ImageNet mean and std.
+    pasted onto black: no padded copy of a large photo is ever made. Returns uint8 pixels (size, size, 3).
     """
     rgb = image.convert("RGB")
     x0, y0, x1, y1 = (float(v) for v in square)
@@ -75,15 +74,20 @@ def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Ten
     if right > left and bottom > top:
         region = rgb.resize((right - left, bottom - top), Image.Resampling.BILINEAR, box=inside)
         canvas.paste(region, (left, top))
-    return normalize(canvas)
+    return np.array(canvas)  # writable: torch.from_numpy warns on a read-only view
+
+
+def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:
+    """crop_and_resize_pixels, normalised: a float tensor (3, size, size) with ImageNet mean and std."""
+    return normalize(crop_and_resize_pixels(image, square, size))
 
 
 _MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
 _STD = np.array(IMAGENET_STD, dtype=np.float32)
 
 
-def normalize(image: Image.Image) -> torch.Tensor:
-    """PIL RGB -> (3, H, W) float tensor with ImageNet normalisation.
+def normalize(image: Image.Image | np.ndarray) -> torch.Tensor:
+    """PIL RGB or uint8 (H, W, 3) pixels -> (3, H, W) float tensor with ImageNet normalisation.
 
     In numpy, single-threaded: torch's elementwise ops here would start its intra-op threads from every
     preprocessing thread, and beside a running model call those cost 20 ms instead of 0.3 (measured).
@@ -92,7 +96,25 @@ def normalize(image: Image.Image) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(array.transpose(2, 0, 1)))
 
 
+def pixels_chw(pixels: np.ndarray) -> torch.Tensor:
+    """uint8 (H, W, 3) pixels -> uint8 (3, H, W), no copy (a channels-last view)."""
+    return torch.from_numpy(pixels).permute(2, 0, 1)
+
+
+def normalize_pixels(pixels: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., 3, H, W) -> float, ImageNet-normalised: `normalize`'s formula, equal to it bit for bit.
+
+    The service hands the model uint8 crops and normalises them here, in the model's thread, for a whole
+    batch at once: in the decode threads the same arithmetic cost a quarter of each image's CPU (measured).
+    """
+    shape = (3, 1, 1)
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(shape)
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(shape)
+    return (pixels.float() / 255.0 - mean) / std
+
+
 def stack_crops(crops: Sequence[torch.Tensor]) -> torch.Tensor:
-    """(3, S, S) crops -> (N, 3, S, S), copied by numpy: a torch copy this size runs on torch's intra-op
-    threads, and from a thread beside a running model call that took ~100 ms instead of ~1 (measured)."""
+    """(3, S, S) crops (float, or uint8 pixels) -> (N, 3, S, S), copied by numpy: a torch copy this size runs
+    on torch's intra-op threads, and from a thread beside a running model call that took ~100 ms instead of ~1
+    (measured)."""
     return torch.from_numpy(np.stack([crop.numpy() for crop in crops]))

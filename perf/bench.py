@@ -22,7 +22,7 @@ from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import PosePredictor
-from perf import alternatives, photos, suites
+from perf import alternatives, contention, photos, suites
 from perf.stats import matmul_roofline
 
 DEFAULT_N = list(range(2, 11))
@@ -66,7 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--skip",
         nargs="*",
         default=[],
-        choices=("sweeps", "heads", "preprocess", "fast_path", "service"),
+        choices=("sweeps", "heads", "preprocess", "fast_path", "service", "contention"),
         help="sections to leave out",
     )
 
@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
         }
         results["preprocess"] = suites.preprocess_rows(sizes, image_size, args.repeats, args.max_seconds)
 
-    if served is None and ("fast_path" not in args.skip or "service" not in args.skip):
+    if served is None and {"fast_path", "service", "contention"} - set(args.skip):
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found (needed for the fast path and the service)")
     if "fast_path" not in args.skip:
         log("fast path ablation")
@@ -198,6 +198,18 @@ def run(args: argparse.Namespace) -> int:
                 predictor, jpegs, available_cpus(), args.repeats, args.max_seconds, args.max_sets
             ),
         }
+
+    if "contention" not in args.skip:
+        log("contention: the model call beside decoding")
+        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
+        results["contention"] = contention.contention(
+            predictor,
+            photos.jpeg_views(args.views, 640, 480),
+            args.max_sets,
+            available_cpus(),
+            args.repeats,
+            args.max_seconds,
+        )
 
     results["meta"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]
     results["meta"]["other_heavy_processes_at_end"] = heavy_processes()

@@ -91,6 +91,30 @@ def alternatives_notes(bench: dict) -> list[str]:
     return notes
 
 
+def _contention_case(bench: dict, prefix: str) -> dict | None:
+    return next((r for r in bench.get("contention", {}).get("rows", []) if r["case"].startswith(prefix)), None)
+
+
+def contention_notes(bench: dict) -> list[str]:
+    """The measured reason a batch is slower inside the server, and what the decode threads' priority changed."""
+    alone = _contention_case(bench, "forward alone")
+    same = _contention_case(bench, "forward and decode at once, decode at the model's")
+    low = _contention_case(bench, "forward and decode at once, decode at nice")
+    busy = _contention_case(bench, "forward beside")
+    if not (alone and same and low and busy):
+        return []
+    c = bench["contention"]
+    ms = lambda r, key="forward": fmt(r[key]["median_ms"])  # noqa: E731
+    return [
+        f"- A batch is slower inside a busy server than alone because the model shares the cores. On "
+        f"{c['threads']} threads, {c['images']} images took {ms(alone)} ms alone, {ms(busy)} ms beside a thread "
+        f"that kept {c['busy_share']:.0%} of one core busy outside the GIL, and {ms(same)} ms while the next batch's "
+        f"JPEGs were decoded at the model's priority (contention table). Decode threads now run at nice 19 "
+        f"(ADEN_PREPROCESS_NICE): {ms(low)} ms for the batch, {ms(low, 'span')} ms until both were done against "
+        f"{ms(same, 'span')} ms."
+    ]
+
+
 def compiled_at(bench: dict, n: int) -> dict | None:
     rows = [r for r in bench.get("compiled_forward", {}).get("rows", []) if r["n"] == n]
     return rows[0] if rows else None
@@ -225,13 +249,14 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                 verdict(share >= GOAL_THROUGHPUT_SHARE),
             ]
         )
-    large = [r for r in bench.get("preprocess", []) if r["path"].startswith("service") and r["size"] != "640x480"]
+    large = [r for r in bench.get("preprocess", []) if r["path"].startswith("service (") and r["size"] != "640x480"]
     if large:
         r = large[0]
+        floor = [f["median_ms"] for f in bench["preprocess"] if f["size"] == r["size"] and "floor" in f["path"]]
         goals.append(
             [
                 f"{r['size']} JPEG ({r['bytes'] / 1e6:.1f} MB) decode + crop + resize",
-                f"{fmt(r['median_ms'])} ms",
+                f"{fmt(r['median_ms'])} ms" + (f" (the draft decode alone: {fmt(floor[0])} ms)" if floor else ""),
                 f"<= {GOAL_DECODE_MS:.0f} ms",
                 verdict(r["median_ms"] <= GOAL_DECODE_MS),
             ]
@@ -260,11 +285,13 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         "  TCP_NODELAY only on accepted sockets whose protocol number says TCP, and the listener was made with 0",
         "  (service/server.py; tested in tests/perf/test_fast_path.py).",
         "- ImageNet normalisation and the request's crop stack ran torch ops from the decode threads and the event",
-        "  loop, each starting torch's intra-op threads beside the model's own; on 2 cores they stalled. Now numpy.",
+        "  loop, each starting torch's intra-op threads beside the model's own; on 2 cores they stalled. Now numpy,",
+        "  and the normalisation has since moved to the model's thread: decode threads hand over uint8 pixels.",
         "- The heads stay fp32: bf16 heads (bf16-all below) change the discriminator's top-1 among near-equal logits.",
         "- Exact rewrites: the generator's first layer split per image and per query, two discriminator layers folded",
         "  into one, the backbone's frozen BatchNorms folded into its convolutions (fast-path table).",
     ]
+    out += contention_notes(bench)
     out += alternatives_notes(bench)
     out.append("")
 
@@ -347,7 +374,10 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             "## Preprocessing: decode + crop + resize of one JPEG",
             "",
             "The service decodes JPEGs in Pillow's draft mode (the DCT scales by 1/2..1/8 while decoding) when the "
-            "crop still gets the model's input size; the full decode is the same crop and resize without it.",
+            "crop still gets the model's input size, and hands the model uint8 pixels: the ImageNet normalisation "
+            "runs in the model's thread for the whole batch (the 'before' row did it here, per image). The full "
+            "decode is the same crop and resize without the reduction; the draft decode alone (no crop, resize or "
+            "copy) is what libjpeg-turbo's entropy decoding of the file costs, the floor of the service's path.",
             "",
         ]
         out += table(
@@ -421,6 +451,25 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         out += table(
             ["sets per call", "images", "median ms", "images/s"],
             [[t["sets"], t["images"], t["median_ms"], t["images_per_s"]] for t in ref["throughput"]],
+        )
+
+    if bench.get("contention"):
+        c = bench["contention"]
+        out += [
+            "## Contention: the model call beside the server's other work",
+            "",
+            f"One batch of the served model ({c['sets']} sets of {c['views']} JPEGs of 640x480, {c['precision']}, "
+            f"{c['threads']} threads), and the next batch's JPEGs decoded in a pool of {c['workers']} threads "
+            "(perf/contention.py). Cases alternate round by round. Span: until everything in the case was done; "
+            "forward: the model call within it.",
+            "",
+        ]
+        out += table(
+            ["case", "span median ms", "forward median ms", "images/s over the span"],
+            [
+                [r["case"], r["span"]["median_ms"], r.get("forward", {}).get("median_ms"), r["images_per_s"]]
+                for r in c["rows"]
+            ],
         )
 
     for document in loadtests:

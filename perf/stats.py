@@ -57,6 +57,26 @@ def time_calls(
     return samples
 
 
+def time_alternating(
+    fns: dict[str, Callable[[], object]], warmup: int = 2, repeats: int = 10, max_seconds: float = 10.0
+) -> dict[str, list[float]]:
+    """Seconds per call of each of `fns`, called round-robin (one call of each per round), so a change in the
+    machine's load hits every one of them alike; at most `repeats` rounds or `max_seconds` per function."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    started = time.perf_counter()
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            samples[name].append(time.perf_counter() - t0)
+        if time.perf_counter() - started > max_seconds * len(fns):
+            break
+    return samples
+
+
 def count_flops(fn: Callable[[], object]) -> int:
     """Floating-point operations of one call of `fn` (matmuls and convolutions; 2 per multiply-add), counted by
     torch.utils.flop_counter.FlopCounterMode. Elementwise operations are not counted: a lower bound."""

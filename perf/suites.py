@@ -20,7 +20,7 @@ from model.config import ModelConfig, get_preset
 from model.fast_path import set_threads
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
-from perf.stats import count_flops, summarise_ms, time_calls
+from perf.stats import count_flops, summarise_ms, time_alternating, time_calls
 
 Timing = dict[str, float]
 
@@ -122,30 +122,45 @@ def head_cost(
 
 
 def preprocess_rows(sizes: dict[str, bytes], image_size: int, repeats: int, max_seconds: float) -> list[dict]:
-    """Decode + crop + resize of one JPEG: the service's path (draft-mode decode, service/decoding.py) and
-    a full-resolution decode followed by the same crop and resize (the path without the reduction)."""
+    """Decode + crop + resize of one JPEG: the service's path (draft-mode decode to uint8 pixels,
+    service/decoding.py); the same with the ImageNet normalisation in the decode thread (before it moved to
+    the model's thread); a full-resolution decode followed by the same crop and resize (the path without the
+    reduction); and the draft decode alone, nothing after it: the floor of the service's path. The paths
+    alternate call by call."""
+    import io
+    import math
+
     from PIL import Image
 
-    from model.preprocess import centre_square_box, crop_and_resize
+    from model.preprocess import centre_square_box, crop_and_resize_pixels, normalize
     from service.decoding import prepare_image
 
-    def full_decode(data: bytes) -> torch.Tensor:
-        import io
-
+    def full_decode(data: bytes) -> object:
         image = Image.open(io.BytesIO(data))
         image.load()
-        return crop_and_resize(image, centre_square_box(*image.size), image_size)
+        return crop_and_resize_pixels(image, centre_square_box(*image.size), image_size)
+
+    def draft_decode_only(data: bytes) -> object:
+        image = Image.open(io.BytesIO(data))
+        scale = image_size / min(image.size)
+        image.draft(image.mode, (math.ceil(image.width * scale), math.ceil(image.height * scale)))
+        image.load()
+        return image
 
     rows = []
     for label, data in sizes.items():
         paths: dict[str, Callable[[], object]] = {
-            "service (draft decode)": lambda d=data: prepare_image(d, None, image_size, 10**9, 0),
+            "service (draft decode, uint8 crop)": lambda d=data: prepare_image(d, None, image_size, 10**9, 0),
+            "service + normalisation in the decode thread (before)": lambda d=data: normalize(
+                prepare_image(d, None, image_size, 10**9, 0)[0].permute(1, 2, 0).numpy()
+            ),
             "full decode": lambda d=data: full_decode(d),
+            "draft decode alone (the floor)": lambda d=data: draft_decode_only(d),
         }
-        for path, fn in paths.items():
-            row = {"size": label, "bytes": len(data), "path": path, "image_size": image_size}
-            row.update(summarise_ms(time_calls(fn, repeats=repeats, max_seconds=max_seconds)))
-            rows.append(row)
+        samples = time_alternating(paths, repeats=repeats, max_seconds=max_seconds)
+        for path, seconds in samples.items():
+            rows.append({"size": label, "bytes": len(data), "path": path, "image_size": image_size})
+            rows[-1].update(summarise_ms(seconds))
     return rows
 
 

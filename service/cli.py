@@ -17,6 +17,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
+    ("preprocess_nice", int, "nice value of the decode threads, 0-19 (ADEN_PREPROCESS_NICE; default 19)"),
     ("max_batch_images", int, "images per model call (ADEN_MAX_BATCH_IMAGES; default 32)"),
     ("max_queue_delay_ms", float, "batching window after the first waiting request (default 5)"),
     ("max_queue_requests", int, "requests in progress before 429 (ADEN_MAX_QUEUE_REQUESTS; default 64)"),

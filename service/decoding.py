@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from model.preprocess import centre_square_box, crop_and_resize, crop_parameters, square_box
+from model.preprocess import centre_square_box, crop_and_resize_pixels, crop_parameters, pixels_chw, square_box
 from service.errors import ServiceError, invalid, too_large, unsupported
 
 Box = tuple[float, float, float, float]
@@ -77,7 +77,10 @@ def to_rgb(image: Image.Image) -> Image.Image:
 def prepare_image(
     data: bytes, box: Sequence[float] | None, image_size: int, max_pixels: int, index: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Encoded bytes -> (crop (3, S, S), crop parameters (3,)), or a ServiceError naming image `index`."""
+    """Encoded bytes -> (uint8 crop (3, S, S), crop parameters (3,)), or a ServiceError naming image `index`.
+
+    The crop stays uint8: the predictor normalises a whole batch in the model's thread (normalize_pixels).
+    """
     fmt = sniff_format(data)
     if fmt is None:
         raise unsupported(
@@ -119,4 +122,4 @@ def prepare_image(
     # The drafted photo is smaller than the original: scale the square into its pixels.
     fx, fy = rgb.width / width, rgb.height / height
     scaled = (square[0] * fx, square[1] * fy, square[2] * fx, square[3] * fy)
-    return crop_and_resize(rgb, scaled, image_size), crop_parameters(square, width, height)
+    return pixels_chw(crop_and_resize_pixels(rgb, scaled, image_size)), crop_parameters(square, width, height)

@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from model.hardware import lower_thread_priority
 from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
@@ -96,7 +97,12 @@ class PoseEngine:
         self._admitted = 0  # requests admitted and not yet answered
         self._idle = asyncio.Event()
         self._idle.set()
-        self._pool = ThreadPoolExecutor(settings.resolved_preprocess_workers(), thread_name_prefix="aden-preprocess")
+        self._pool = ThreadPoolExecutor(
+            settings.resolved_preprocess_workers(),
+            thread_name_prefix="aden-preprocess",
+            initializer=lower_thread_priority,
+            initargs=(settings.preprocess_nice,),
+        )
         self.batcher: DynamicBatcher[_Prepared, list[ImagePoses]] = DynamicBatcher(
             self._run_batch,
             settings.max_batch_images,

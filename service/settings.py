@@ -43,6 +43,13 @@ class ServiceSettings(BaseSettings):
     device: str = Field("auto", description="torch device: auto (CUDA when present, else CPU), cpu, cuda, cuda:1")
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
     preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")
+    preprocess_nice: int = Field(
+        19,
+        ge=0,
+        le=19,
+        description="nice value of the decode threads (Linux; 0: the model's own priority): low, so the model's "
+        "threads keep their cores and decoding fills the gaps (faster under load, docs/performance.md)",
+    )
     warmup: bool = Field(True, description="run the warm-up batches (one set, then two) before reporting ready")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto", description="auto: bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32"

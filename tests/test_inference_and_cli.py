@@ -42,6 +42,21 @@ def test_batched_sets_equal_sets_predicted_alone(photos):
             assert torch.allclose(a.probabilities, t.probabilities, atol=1e-5)
 
 
+def test_uint8_crops_give_the_same_poses_as_normalised_ones(photos):
+    # The service hands the predictor uint8 pixels and the predictor normalises them (model/preprocess.py).
+    from model.preprocess import centre_square_box, crop_and_resize_pixels, normalize, pixels_chw
+
+    predictor = PosePredictor.from_preset("tiny")
+    size = predictor.config.image_size
+    pixels = [crop_and_resize_pixels(p, centre_square_box(*p.size), size) for p in photos[:3]]
+    params = torch.tensor([[0.0, 0.0, 2.0]] * 3)
+    as_uint8 = predictor.predict_prepared([(torch.stack([pixels_chw(p) for p in pixels]), params)], top_k=3)[0]
+    as_float = predictor.predict_prepared([(torch.stack([normalize(p) for p in pixels]), params)], top_k=3)[0]
+    for a, b in zip(as_uint8, as_float, strict=True):
+        assert torch.equal(a.rotations, b.rotations)
+        assert torch.equal(a.probabilities, b.probabilities)
+
+
 def test_predictor_refuses_wrong_counts_with_actionable_messages(photos):
     predictor = PosePredictor.from_preset("tiny")
     with pytest.raises(ValueError, match="2-10 images"):

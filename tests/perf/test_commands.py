@@ -95,6 +95,13 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert results["fast_path"][0]["speedup"] == 1.0
     assert not any("error" in r for r in results["fast_path"])
     assert [t["images"] for t in results["service_reference"]["throughput"]] == [3, 6]
+    assert {r["path"] for r in results["preprocess"]} >= {"draft decode alone (the floor)", "full decode"}
+    contention = results["contention"]
+    assert (contention["sets"], contention["images"]) == (2, 6)
+    cases = {r["case"]: r for r in contention["rows"]}
+    assert len(cases) == 6
+    assert "forward" not in cases["decode alone (the pool, no forward)"]
+    assert all(r["span"]["median_ms"] > 0 for r in contention["rows"])
     # The torch.compile table (`--compile`, minutes on the served model) rendered from a row of its shape.
     timing = {"median_ms": 40.0, "p90_ms": 41.0}
     results["compiled_forward"] = {
@@ -113,3 +120,6 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert "## Goals (issue 6)" in text
     assert "do not edit by hand" in text
     assert "400x300 JPEG" in text
+    assert "(the draft decode alone:" in text
+    assert "## Contention: the model call beside the server's other work" in text
+    assert "A batch is slower inside a busy server than alone" in text

@@ -1,8 +1,13 @@
-"""The fast path: precision choice, cgroup quota, exact factored heads, bf16 where it keeps the ranking, NODELAY."""
+"""The fast path: precision choice, cgroup quota, exact factored heads, bf16 where it keeps the ranking, NODELAY,
+low-priority decode threads."""
 
 from __future__ import annotations
 
+import os
 import socket
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 import torch
@@ -87,7 +92,7 @@ def test_the_rest_listener_gives_accepted_sockets_tcp_nodelay():
 def test_numpy_normalize_and_stack_equal_the_torch_formulas():
     from PIL import Image
 
-    from model.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize, stack_crops
+    from model.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize, normalize_pixels, pixels_chw, stack_crops
 
     pixels = torch.randint(0, 256, (40, 30, 3), dtype=torch.uint8).numpy()
     image = Image.fromarray(pixels)
@@ -95,6 +100,8 @@ def test_numpy_normalize_and_stack_equal_the_torch_formulas():
         torch.from_numpy(pixels).float().permute(2, 0, 1) / 255.0 - torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
     ) / (torch.tensor(IMAGENET_STD).view(3, 1, 1))
     assert torch.equal(normalize(image), expected)
+    # The service's path: uint8 crops stacked, then normalised in the model's thread, bit for bit the same.
+    assert torch.equal(normalize_pixels(stack_crops([pixels_chw(pixels)] * 2)), torch.stack([expected] * 2))
     crops = [torch.randn(3, 8, 8) for _ in range(4)]
     assert torch.equal(stack_crops(crops), torch.stack(crops))
 
@@ -141,3 +148,40 @@ def test_onnx_runtime_forward_matches_the_fp32_model(tmp_path):
         want = reference.forward(*random_set(model.config, 3))
     torch.testing.assert_close(torch.from_numpy(logits), want["pred_logits"], atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(torch.from_numpy(quaternions), want["pred_quaternions"], atol=1e-4, rtol=1e-4)
+
+
+def _nice_of_this_thread() -> int:
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_lower_thread_priority_changes_only_the_calling_thread():
+    from model.hardware import lower_thread_priority
+
+    before = _nice_of_this_thread()
+    with ThreadPoolExecutor(1, initializer=lower_thread_priority, initargs=(19,)) as pool:
+        assert pool.submit(_nice_of_this_thread).result() == 19
+    with ThreadPoolExecutor(1, initializer=lower_thread_priority, initargs=(0,)) as pool:
+        assert pool.submit(_nice_of_this_thread).result() == before
+    assert _nice_of_this_thread() == before
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_the_servers_decode_threads_run_at_the_configured_nice(tmp_path):
+    # A real loopback server decodes a request; its decode threads carry ADEN_PREPROCESS_NICE, the rest not.
+    import httpx
+
+    from model.checkpoint import save_checkpoint
+    from perf.photos import jpeg_views
+    from tests.service.conftest import ServerThread, settings_for
+
+    checkpoint = save_checkpoint(tmp_path / "tiny.safetensors", ADen(tiny().model))
+    before = _nice_of_this_thread()
+    server = ServerThread(settings_for(checkpoint, preprocess_nice=7)).start()
+    try:
+        files = [("images", (f"{i}.jpg", data, "image/jpeg")) for i, data in enumerate(jpeg_views(3, 64, 48))]
+        assert httpx.post(f"{server.url}/v1/poses", files=files, timeout=30).status_code == 200
+        assert server.engine._pool.submit(_nice_of_this_thread).result() == 7
+        assert _nice_of_this_thread() == before
+    finally:
+        server.stop()

@@ -10,7 +10,7 @@ import torch
 from prometheus_client.exposition import generate_latest
 
 from perf import server_metrics
-from perf.stats import count_flops, matmul_roofline, percentile, summarise_ms, time_calls
+from perf.stats import count_flops, matmul_roofline, percentile, summarise_ms, time_alternating, time_calls
 from service.metrics import Metrics
 
 
@@ -37,6 +37,13 @@ def test_time_calls_is_bounded_in_calls():
     assert len(calls) == 7  # warm-up calls are not timed
     # A time cap of zero still makes min_repeats calls.
     assert len(time_calls(lambda: None, warmup=0, repeats=50, max_seconds=0.0, min_repeats=3)) == 3
+
+
+def test_time_alternating_calls_round_robin():
+    order = []
+    samples = time_alternating({"a": lambda: order.append("a"), "b": lambda: order.append("b")}, warmup=1, repeats=3)
+    assert order == ["a", "b"] * 4  # one warm-up round, then three timed rounds
+    assert [len(v) for v in samples.values()] == [3, 3]
 
 
 def test_count_flops_of_a_linear_layer():

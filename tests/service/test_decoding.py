@@ -10,7 +10,7 @@ import torch
 from PIL import Image
 from skimage import data as skdata
 
-from model.preprocess import centre_square_box, crop_and_resize
+from model.preprocess import centre_square_box, crop_and_resize, normalize_pixels
 from service.decoding import prepare_image, sniff_format, to_rgb
 from service.errors import ErrorKind, ServiceError
 
@@ -41,10 +41,12 @@ def test_jpeg_draft_decoding_matches_a_full_decode(astronaut):
     """The drafted (1/8-scale DCT) crop is close to cropping the fully decoded photo."""
     big = astronaut.resize((2048, 2048))
     data = save(big, "JPEG", quality=95)
-    crop, params = prepare_image(data, None, SIZE, 10**8, 0)
+    pixels, params = prepare_image(data, None, SIZE, 10**8, 0)
     full = Image.open(io.BytesIO(data))
     reference = crop_and_resize(full, centre_square_box(*full.size), SIZE)
-    assert crop.shape == (3, SIZE, SIZE)
+    assert pixels.dtype == torch.uint8
+    assert pixels.shape == (3, SIZE, SIZE)
+    crop = normalize_pixels(pixels)
     assert torch.allclose(params, torch.tensor([0.0, 0.0, 2.0]), atol=1e-6)
     assert (crop - reference).abs().mean() < 0.05  # normalised units; a wrong crop differs by ~1
 
@@ -57,11 +59,11 @@ def test_exif_orientation_is_applied_and_boxes_are_in_displayed_pixels(astronaut
     upright = wide.transpose(Image.Transpose.ROTATE_270)
     assert upright.size == (200, 400)
     box = (20, 100, 180, 300)  # inside 200 x 400, outside x of nothing
-    crop, _ = prepare_image(data, box, SIZE, 10**8, 1)
+    pixels, _ = prepare_image(data, box, SIZE, 10**8, 1)
     from model.preprocess import square_box
 
     reference = crop_and_resize(upright, square_box(box), SIZE)
-    assert (crop - reference).abs().mean() < 0.08
+    assert (normalize_pixels(pixels) - reference).abs().mean() < 0.08
     with pytest.raises(ServiceError, match=r"outside the image \(200 x 400"):
         prepare_image(data, (0, 0, 300, 100), SIZE, 10**8, 1)
 
@@ -80,8 +82,10 @@ def test_colour_modes_become_rgb(astronaut, mode):
     assert rgb.mode == "RGB"
     if mode == "I;16":  # rescaled, not clipped to white
         assert abs(np.asarray(rgb).mean() - np.asarray(astronaut.convert("L")).mean()) < 1.0
-    crop, _ = prepare_image(save(image, fmt), None, SIZE, 10**8, 0)
-    assert torch.isfinite(crop).all()
+    pixels, _ = prepare_image(save(image, fmt), None, SIZE, 10**8, 0)
+    assert pixels.dtype == torch.uint8
+    assert pixels.shape == (3, SIZE, SIZE)
+    assert 0 < pixels.float().mean() < 255
 
 
 def test_decoding_errors_name_the_image_and_the_fix(astronaut):

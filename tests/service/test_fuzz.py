@@ -12,6 +12,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
@@ -85,7 +86,7 @@ def _decode(data: bytes, box) -> None:
         return
     crop, params = prepared
     assert crop.shape == (3, SIZE, SIZE)
-    assert bool(crop.isfinite().all())
+    assert crop.dtype == torch.uint8
     assert bool(params.isfinite().all())
 
 
