@@ -101,7 +101,8 @@ def contention_notes(bench: dict) -> list[str]:
     same = _contention_case(bench, "forward and decode at once, decode at the model's")
     low = _contention_case(bench, "forward and decode at once, decode at nice")
     busy = _contention_case(bench, "forward beside")
-    if not (alone and same and low and busy):
+    serial = _contention_case(bench, "decode, then forward")
+    if not (alone and same and low and busy and serial):
         return []
     c = bench["contention"]
     ms = lambda r, key="forward": fmt(r[key]["median_ms"])  # noqa: E731
@@ -111,7 +112,13 @@ def contention_notes(bench: dict) -> list[str]:
         f"that kept {c['busy_share']:.0%} of one core busy outside the GIL, and {ms(same)} ms while the next batch's "
         f"JPEGs were decoded at the model's priority (contention table). Decode threads now run at nice 19 "
         f"(ADEN_PREPROCESS_NICE): {ms(low)} ms for the batch, {ms(low, 'span')} ms until both were done against "
-        f"{ms(same, 'span')} ms."
+        f"{ms(same, 'span')} ms.",
+        f"- Decoding a batch and then computing it gave {fmt(serial['images_per_s'])} images/s, "
+        f"{serial['images_per_s'] / alone['images_per_s']:.0%} of the forward alone ({fmt(alone['images_per_s'])}); "
+        f"both at once with decoding at nice 19, {fmt(low['images_per_s'])} "
+        f"({low['images_per_s'] / alone['images_per_s']:.0%}). That is about what a server on these cores keeps of "
+        "the raw model's images/s once it decodes its own JPEGs, before any HTTP or gRPC work (the c=16 goal asks "
+        f"{GOAL_THROUGHPUT_SHARE:.0%}).",
     ]
 
 
