@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 import torch
 from PIL import Image
@@ -26,6 +27,7 @@ from model.fast_path import (
     store_bf16,
     use_channels_last,
 )
+from model.onnx_runtime import OnnxRuntimeForward
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import (
     BoxXYXY,
@@ -37,6 +39,8 @@ from model.preprocess import (
 )
 
 MIN_IMAGES, MAX_IMAGES = 2, 10
+Runtime = Literal["torch", "onnxruntime"]
+RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
 
 class PosePredictor:
@@ -47,6 +51,8 @@ class PosePredictor:
     weights stored in bf16): the same function, fewer passes over memory; the model is then inference-only.
     compile: torch.compile each part with dynamic shapes (model/fast_path.py: compile_model); the first forward
     of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
+    runtime: "torch", or "onnxruntime": the fp32 forward exported at construction and run by ONNX Runtime on
+    the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are folded.
     """
 
     def __init__(
@@ -58,8 +64,18 @@ class PosePredictor:
         channels_last: bool = False,
         fold_norms: bool = False,
         compile: bool = False,
+        runtime: Runtime = "torch",
     ) -> None:
         self.device = torch.device(device)
+        if runtime not in RUNTIMES:
+            raise ValueError(f"unknown runtime {runtime!r}; choose one of {RUNTIMES}")
+        if runtime == "onnxruntime":
+            if self.device.type != "cpu" or compile or precision not in ("auto", "fp32"):
+                raise ValueError(
+                    "the onnxruntime runtime runs the fp32 forward on the CPU: use device cpu, precision auto or "
+                    "fp32, and no compile"
+                )
+            precision, fold_norms = "fp32", True
         self.model = model.to(self.device).eval()
         self.config = model.config
         self.ranking = ranking
@@ -74,6 +90,11 @@ class PosePredictor:
             use_channels_last(self.model)
         if compile:
             compile_model(self.model)
+        self.runtime: Runtime = runtime
+        self._onnx = None
+        if runtime == "onnxruntime":
+            sizes = range(MIN_IMAGES, MAX_IMAGES + 1)
+            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes)
 
     @classmethod
     def from_checkpoint(
@@ -84,11 +105,18 @@ class PosePredictor:
         channels_last: bool = False,
         fold_norms: bool = True,
         compile: bool = False,
+        runtime: Runtime = "torch",
     ) -> PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
         return cls(
-            model, device, precision=precision, channels_last=channels_last, fold_norms=fold_norms, compile=compile
+            model,
+            device,
+            precision=precision,
+            channels_last=channels_last,
+            fold_norms=fold_norms,
+            compile=compile,
+            runtime=runtime,
         )
 
     @classmethod
@@ -109,13 +137,15 @@ class PosePredictor:
         self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None
     ) -> dict[str, torch.Tensor | None]:
         """The model's forward on (B, N, 3, S, S) crops, in this predictor's precision and layout (no ranking)."""
+        if mask is None:
+            mask = torch.ones(images.shape[:2], dtype=torch.bool)
+        if self._onnx is not None:
+            return self._onnx(images, crop_params, mask)
         images = images.to(self.device)
         if self.channels_last:
             # (B, N, 3, S, S) has no channels-last format of its own: lay each (3, S, S) crop out as NHWC.
             flat = images.flatten(0, 1).contiguous(memory_format=torch.channels_last)
             images = flat.view(images.shape)  # views keep the NHWC strides per crop
-        if mask is None:
-            mask = torch.ones(images.shape[:2], dtype=torch.bool)
         with self.compute():
             features = self.model.encode(images, crop_params.to(self.device), mask.to(self.device))
         with self.heads_compute():

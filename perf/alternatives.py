@@ -1,18 +1,15 @@
 """Runtimes tried against the adopted fast path, on the served checkpoint: torch.compile and ONNX Runtime.
 
-torch.compile is opt-in in the service (ADEN_COMPILE); ONNX Runtime is measured only (docs/performance.md says
-why). Both are compared with the adopted eager path in the same run, interleaved per N.
+Both are opt-in in the service (ADEN_COMPILE, ADEN_RUNTIME=onnxruntime) and compared with the adopted eager path
+in the same run.
 """
 
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import torch
-from torch import nn
 
 from model.aden import ADen
 from model.inference import PosePredictor
@@ -59,51 +56,10 @@ def _graphs_compiled() -> int:
     return int(torch._dynamo.utils.counters["stats"]["unique_graphs"])
 
 
-class _WholeForward(nn.Module):
-    """(B, N, 3, S, S) crops and (B, N, 3) crop parameters -> quaternions, translations, logits; every image real."""
-
-    def __init__(self, model: ADen) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, images: torch.Tensor, crop_params: torch.Tensor):
-        batch, views = images.shape[:2]
-        features = self.model.backbone(images.flatten(0, 1)).view(batch, views, -1)
-        mask = torch.ones(batch, views, dtype=torch.bool, device=images.device)
-        out = self.model.heads(self.model.fuse(features, crop_params, mask))
-        return out["pred_quaternions"], out["pred_translations"], out["pred_logits"]
-
-
-def onnx_runtime_forward(model: ADen, views: int, threads: int, folder: Path) -> Callable[[], object]:
-    """The whole fp32 forward (BatchNorms folded) exported to ONNX with dynamic (B, N) and run by ONNX Runtime's
-    CPU provider; returns the call to time. Raises ImportError without `pip install -e .[bench]`."""
-    import onnxruntime
-
-    predictor = PosePredictor(model, precision="fp32", fold_norms=True)  # folds the norms; the export traces this
-    wrapper = _WholeForward(predictor.model).eval()
+def onnx_runtime_forward(model: ADen, views: int) -> Callable[[], object]:
+    """The served onnxruntime runtime (model/onnx_runtime.py: the whole fp32 forward, BatchNorms folded, exported
+    with dynamic sets and views, torch's thread count) on one set of `views` images; returns the call to time.
+    Raises RuntimeError without onnxruntime."""
+    predictor = PosePredictor(model, runtime="onnxruntime")
     images, params = random_set(predictor.config, views)
-    path = folder / "aden.onnx"
-    # The TorchScript exporter: torch 2.13's torch.export-based one failed to decompose this graph. Its warnings
-    # (it is deprecated; tracing turns shape checks into constants) are expected: the test compares the outputs.
-    # Grad off for the factored / folded heads; the transformer's fused fast path off, as ONNX has no such op.
-    fastpath = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(
-                wrapper,
-                (images, params),
-                str(path),
-                dynamo=False,
-                input_names=["images", "crop_params"],
-                output_names=["quaternions", "translations", "logits"],
-                dynamic_axes={name: {0: "sets", 1: "views"} for name in ("images", "crop_params")},
-            )
-    finally:
-        torch.backends.mha.set_fastpath_enabled(fastpath)
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = threads
-    session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    feed = {"images": images.numpy(), "crop_params": params.numpy()}
-    return lambda: session.run(None, feed)
+    return lambda: predictor.forward(images, params)

@@ -81,12 +81,12 @@ def alternatives_notes(bench: dict) -> list[str]:
         elif name.startswith("ONNX Runtime"):
             figure = f"{fmt(r['median_ms'])} ms" if "median_ms" in r else f"not measured ({r.get('error', '-')})"
             notes.append(
-                f"- ONNX Runtime (fp32, the whole forward exported once with dynamic sets and views): {figure} against "
-                f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16. "
-                "Measured, not yet a serving runtime: serving it means exporting at start (torch's TorchScript "
-                "exporter, deprecated; its torch.export-based successor fails on this graph in torch 2.13) or "
-                "shipping an .onnx file beside the checkpoint, and a second inference path to keep equal to the "
-                "first (tests/perf/test_fast_path.py checks the export against torch)."
+                f"- ONNX Runtime (opt-in: `aden serve --runtime onnxruntime`, ADEN_RUNTIME=onnxruntime; the fp32 "
+                f"forward exported from the checkpoint at start, dynamic sets and views): {figure} against "
+                f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16, "
+                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: a second "
+                "inference path (tests/test_onnx_runtime.py keeps it equal to torch's), exported with torch's "
+                "deprecated TorchScript exporter (its torch.export-based successor fails on this graph in torch 2.13)."
             )
     return notes
 
@@ -211,6 +211,16 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             verdict(None if cpu9 is None else cpu9["median_ms"] <= GOAL_FORWARD_MS),
         ]
     )
+    onnx9 = next((r for r in bench.get("fast_path", []) if r["name"].startswith("ONNX Runtime")), None)
+    if onnx9 is not None and "median_ms" in onnx9:
+        goals.append(
+            [
+                "same, on ONNX Runtime (opt-in: ADEN_RUNTIME=onnxruntime), fast-path table",
+                f"{fmt(onnx9['median_ms'])} ms (fp32)",
+                f"<= {GOAL_FORWARD_MS:.0f} ms",
+                verdict(onnx9["median_ms"] <= GOAL_FORWARD_MS),
+            ]
+        )
     compiled9 = compiled_at(bench, 9)
     if compiled9 is not None:
         goals.append(
@@ -395,13 +405,14 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
     if bench.get("fast_path"):
         out += ["## Fast path: one change at a time (served checkpoint, 9 images)", ""]
         out += table(
-            ["configuration", "threads", "median ms", "p90 ms", "first call s", "speed-up vs first row"],
+            ["configuration", "threads", "median ms", "p90 ms", "setup s", "first call s", "speed-up vs first row"],
             [
                 [
                     r["name"],
                     r["threads"],
                     r.get("median_ms"),
                     r.get("p90_ms"),
+                    r.get("setup_s"),
                     r.get("first_call_s"),
                     f"{r['speedup']:.2f}x" if "speedup" in r else r.get("error", "-"),
                 ]

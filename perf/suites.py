@@ -7,11 +7,9 @@ does not depend on them); the service reference and the fast-path ablation use t
 from __future__ import annotations
 
 import copy
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import torch
 
@@ -239,12 +237,15 @@ def fast_path_ablation(
     def measure_call(name: str, make_call: Callable[[], Callable[[], object]], n_threads: int = threads) -> None:
         set_threads(n_threads)
         try:
-            call = make_call()
+            started = time.perf_counter()
+            call = make_call()  # the predictor: folding, an ONNX export and its session
+            setup_s = time.perf_counter() - started
             started = time.perf_counter()
             call()  # the first call: compilation, oneDNN primitive creation
             first_s = time.perf_counter() - started
             samples = time_calls(call, repeats=repeats, max_seconds=max_seconds)
-            row = {"name": name, "threads": n_threads, "first_call_s": first_s, **summarise_ms(samples)}
+            row = {"name": name, "threads": n_threads, "setup_s": setup_s, "first_call_s": first_s}
+            row.update(summarise_ms(samples))
         except Exception as error:  # an option this torch / CPU / install cannot run is reported, not fatal
             row = {"name": name, "threads": n_threads, "error": f"{type(error).__name__}: {error}"[:300]}
         finally:
@@ -297,11 +298,10 @@ def fast_path_ablation(
     if onnx:
         from perf.alternatives import onnx_runtime_forward  # perf.alternatives imports this module
 
-        with tempfile.TemporaryDirectory() as folder:
-            measure_call(
-                "ONNX Runtime, fp32, whole forward (not adopted)",
-                lambda: onnx_runtime_forward(checkpoint_model(), views, threads, Path(folder)),
-            )
+        measure_call(
+            "ONNX Runtime, fp32, whole forward (opt-in: ADEN_RUNTIME=onnxruntime)",
+            lambda: onnx_runtime_forward(checkpoint_model(), views),
+        )
     baseline = rows[0].get("median_ms")
     for row in rows:
         if baseline and "median_ms" in row:

@@ -15,6 +15,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("checkpoint", Path, "safetensors checkpoint (ADEN_CHECKPOINT; default: the shipped model)"),
     ("device", str, "auto, cpu, cuda, cuda:N (ADEN_DEVICE; default auto)"),
     ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
+    ("runtime", str, "torch, or onnxruntime: the fp32 forward exported at start, CPU only (ADEN_RUNTIME)"),
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
     ("preprocess_nice", int, "nice value of the decode threads, 0-19 (ADEN_PREPROCESS_NICE; default 19)"),

@@ -43,6 +43,7 @@ class ModelInfo:
     camera_convention: str
     quaternion_order: str
     precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
+    runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
     min_images: int = MIN_IMAGES
     max_images: int = MAX_IMAGES
 
@@ -258,6 +259,7 @@ class PoseEngine:
             "input_size": self.info.image_size,
             "device": self.info.device,
             "precision": self.info.precision,
+            "runtime": self.info.runtime,
             "camera_convention": self.info.camera_convention,
             "quaternion_order": self.info.quaternion_order,
             "rotation_layout": "3x3 world-to-camera, row-major",

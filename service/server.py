@@ -57,7 +57,12 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
     try:
         metadata = read_metadata(path)
         predictor = PosePredictor.from_checkpoint(
-            path, device, settings.precision, settings.channels_last, compile=settings.compile
+            path,
+            device,
+            settings.precision,
+            settings.channels_last,
+            compile=settings.compile,
+            runtime=settings.runtime,
         )
     except FileNotFoundError as error:
         raise StartupError(
@@ -74,6 +79,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         image_size=config.image_size,
         device=str(predictor.device),
         precision=predictor.precision,
+        runtime=predictor.runtime,
         camera_convention=CAMERA_CONVENTION,
         quaternion_order=QUATERNION_ORDER,
     )

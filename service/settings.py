@@ -60,6 +60,11 @@ class ServiceSettings(BaseSettings):
         description="torch.compile the model with dynamic shapes: a faster forward (docs/performance.md) for about "
         "a minute of compiling during the warm-up, before the server reports ready",
     )
+    runtime: Literal["torch", "onnxruntime"] = Field(
+        "torch",
+        description="what runs the forward: torch (bf16 where native), or onnxruntime (the fp32 forward exported "
+        "at start, CPU only; faster on the development machine, docs/performance.md)",
+    )
     # Batcher.
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
     max_queue_delay_ms: float = Field(5.0, ge=0, description="wait after the first queued request for more")

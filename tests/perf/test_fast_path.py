@@ -14,7 +14,7 @@ import torch
 
 from model import hardware
 from model.aden import ADen
-from model.config import cpu, tiny
+from model.config import tiny
 from model.fast_path import resolve_precision
 from model.inference import PosePredictor
 from service.server import _bind
@@ -131,23 +131,6 @@ def test_compiled_predictor_equals_eager_and_keeps_one_graph_across_set_sizes():
         for key in ("pred_quaternions", "pred_translations", "pred_logits"):
             torch.testing.assert_close(got[key], want[key], atol=1e-4, rtol=1e-4)
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == frames_before
-
-
-def test_onnx_runtime_forward_matches_the_fp32_model(tmp_path):
-    pytest.importorskip("onnxruntime", reason="the ONNX Runtime row needs `pip install -e .[bench]`")
-    from perf.alternatives import onnx_runtime_forward
-    from perf.suites import random_set
-
-    # The served architecture (MobileNetV2; the tiny CNN's adaptive pooling does not export), made small.
-    config = cpu().model.replace(pretrained_backbone=False, image_size=64, depth=1, num_hypotheses=32)
-    model = ADen(config).eval()
-    reference = PosePredictor(ADen(config).eval())
-    reference.model.load_state_dict(model.state_dict())
-    quaternions, translations, logits = onnx_runtime_forward(model, views=3, threads=1, folder=tmp_path)()
-    with torch.inference_mode():
-        want = reference.forward(*random_set(model.config, 3))
-    torch.testing.assert_close(torch.from_numpy(logits), want["pred_logits"], atol=1e-4, rtol=1e-4)
-    torch.testing.assert_close(torch.from_numpy(quaternions), want["pred_quaternions"], atol=1e-4, rtol=1e-4)
 
 
 def _nice_of_this_thread() -> int:

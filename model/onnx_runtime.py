@@ -1,0 +1,102 @@
+"""ONNX Runtime as the model's runtime: the fp32 forward exported once, then run by its CPU provider.
+
+Opt-in (`aden serve --runtime onnxruntime`): on the development machine the exported forward ran faster
+than the adopted torch path (docs/performance.md, fast-path table) and starts in seconds where
+torch.compile takes half a minute. The export is made from the loaded checkpoint when the predictor is
+built, so it can never drift from the weights it serves; tests compare it with the torch forward.
+
+A graph takes (B, N, 3, S, S) crops, (B, N, 3) crop parameters and the (B, N) mask of real images. B is
+dynamic; N is not: the TorchScript tracer bakes the sequence length into nn.MultiheadAttention's reshapes
+(an export with N dynamic, made at N=3, refused N=5), so there is one graph per N the service accepts,
+about 2 s of export each for the shipped model. Unlike ADen.encode a graph runs the backbone on padded
+slots too (a bool-indexed gather is not worth its export risk): each image's feature depends on that image
+alone and the fusion never attends to padded keys, so the real images' outputs are unchanged.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import warnings
+from collections.abc import Iterable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from model.aden import ADen
+
+OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits")
+
+
+class _ExportedForward(nn.Module):
+    def __init__(self, model: ADen) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor):
+        batch, views = images.shape[:2]
+        features = self.model.backbone(images.flatten(0, 1)).view(batch, views, -1)
+        out = self.model.heads(self.model.fuse(features, crop_params, mask))
+        return tuple(out[name] for name in OUTPUTS)
+
+
+def export_onnx(model: ADen, path: Path, views: int) -> Path:
+    """Writes the fp32 forward of `model` on sets of `views` images (eval mode, norms folded or not) to `path`."""
+    size = model.config.image_size
+    images = torch.zeros(1, views, 3, size, size)
+    params = torch.tensor([0.0, 0.0, 2.0]).expand(1, views, 3).contiguous()
+    mask = torch.ones(1, views, dtype=torch.bool)
+    # The TorchScript exporter: torch 2.13's torch.export-based one failed to decompose this graph. Its warnings
+    # (it is deprecated; tracing turns shape checks into constants) are expected: the tests compare the outputs.
+    # Grad off for the factored / folded heads; the transformer's fused fast path off, as ONNX has no such op.
+    fastpath = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                _ExportedForward(model).eval(),
+                (images, params, mask),
+                str(path),
+                dynamo=False,
+                input_names=["images", "crop_params", "mask"],
+                output_names=list(OUTPUTS),
+                dynamic_axes={name: {0: "sets"} for name in ("images", "crop_params", "mask")},
+            )
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fastpath)
+    return path
+
+
+class OnnxRuntimeForward:
+    """The exported forward in ONNX Runtime sessions, one per set size in `views`: (images, crop_params, mask)
+    -> the prediction dict.
+
+    Needs onnxruntime (`pip install -e .[serve]`); `threads`: its intra-op threads (the CPU quota).
+    """
+
+    def __init__(self, model: ADen, threads: int, views: Iterable[int]) -> None:
+        try:
+            import onnxruntime
+        except ImportError as error:
+            raise RuntimeError("the onnxruntime runtime needs onnxruntime: pip install -e '.[serve]'") from error
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        self.sessions = {}
+        with tempfile.TemporaryDirectory() as folder:  # a session keeps its graph in memory
+            for n in views:
+                path = export_onnx(model, Path(folder) / f"aden-{n}.onnx", n)
+                self.sessions[n] = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    def __call__(self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor) -> dict:
+        views = images.shape[1]
+        if views not in self.sessions:
+            raise ValueError(f"no exported graph for sets of {views} images; exported: {sorted(self.sessions)}")
+        feed = {
+            "images": images.float().contiguous().numpy(),
+            "crop_params": crop_params.float().contiguous().numpy(),
+            "mask": mask.contiguous().numpy(),
+        }
+        outputs = self.sessions[views].run(list(OUTPUTS), feed)
+        return {name: torch.from_numpy(value) for name, value in zip(OUTPUTS, outputs, strict=True)}

@@ -1,0 +1,78 @@
+"""The onnxruntime runtime (model/onnx_runtime.py): the same poses as the torch forward, on mixed set sizes, in
+the predictor and behind a real loopback server."""
+
+from __future__ import annotations
+
+import copy
+
+import httpx
+import pytest
+import torch
+
+from model.aden import ADen
+from model.checkpoint import save_checkpoint
+from model.config import cpu
+from model.inference import PosePredictor
+from perf.photos import jpeg_views
+from tests.service.conftest import ServerThread, settings_for
+
+pytest.importorskip("onnxruntime", reason="the onnxruntime runtime comes with `pip install -e .[serve]`")
+
+
+def small_mobilenet() -> ADen:
+    # The served architecture (MobileNetV2; the tiny CNN's adaptive pooling does not export), made small.
+    torch.manual_seed(0)
+    config = cpu().model.replace(pretrained_backbone=False, image_size=64, depth=1, num_hypotheses=32)
+    return ADen(config).eval()
+
+
+def test_onnx_runtime_gives_the_torch_poses_on_sets_of_different_sizes():
+    model = small_mobilenet()
+    torch_predictor = PosePredictor(copy.deepcopy(model), fold_norms=True)
+    onnx_predictor = PosePredictor(model, runtime="onnxruntime")
+    assert (onnx_predictor.runtime, onnx_predictor.precision) == ("onnxruntime", "fp32")
+    generator = torch.Generator().manual_seed(1)
+    sets = [
+        (torch.randint(0, 256, (views, 3, 64, 64), dtype=torch.uint8, generator=generator), torch.rand(views, 3))
+        for views in (2, 5, 3)  # padded to 5 in one call: the mask must keep the padding out
+    ]
+    got = onnx_predictor.predict_prepared(sets, top_k=4)
+    want = torch_predictor.predict_prepared(sets, top_k=4)
+    for got_set, want_set in zip(got, want, strict=True):
+        assert len(got_set) == len(want_set)
+        for a, b in zip(got_set, want_set, strict=True):
+            torch.testing.assert_close(a.probabilities, b.probabilities, atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(a.rotations, b.rotations, atol=1e-4, rtol=1e-4)
+
+
+def test_each_graph_serves_its_own_set_size_only():
+    from model.onnx_runtime import OnnxRuntimeForward
+
+    forward = OnnxRuntimeForward(small_mobilenet(), threads=1, views=[3])
+    out = forward(torch.zeros(2, 3, 3, 64, 64), torch.zeros(2, 3, 3), torch.ones(2, 3, dtype=torch.bool))
+    assert out["pred_logits"].shape == (2, 3, 32)  # the number of sets is dynamic
+    with pytest.raises(ValueError, match="no exported graph for sets of 5 images"):
+        forward(torch.zeros(1, 5, 3, 64, 64), torch.zeros(1, 5, 3), torch.ones(1, 5, dtype=torch.bool))
+
+
+def test_onnx_runtime_refuses_what_it_cannot_run():
+    with pytest.raises(ValueError, match="fp32 forward on the CPU"):
+        PosePredictor(small_mobilenet(), precision="bf16", runtime="onnxruntime")
+    with pytest.raises(ValueError, match="unknown runtime"):
+        PosePredictor(small_mobilenet(), runtime="tensorrt")
+
+
+def test_a_server_on_the_onnxruntime_runtime_answers(tmp_path):
+    checkpoint = save_checkpoint(tmp_path / "small.safetensors", small_mobilenet())
+    server = ServerThread(settings_for(checkpoint, runtime="onnxruntime")).start()
+    try:
+        described = httpx.get(f"{server.url}/v1/model", timeout=10).json()
+        assert (described["runtime"], described["precision"]) == ("onnxruntime", "fp32")
+        files = [("images", (f"{i}.jpg", data, "image/jpeg")) for i, data in enumerate(jpeg_views(3, 96, 72))]
+        answer = httpx.post(f"{server.url}/v1/poses", files=files, data={"top_k": "2"}, timeout=30)
+        assert answer.status_code == 200, answer.text
+        images = answer.json()["images"]
+        assert len(images) == 3
+        assert all(len(image["hypotheses"]) == 2 for image in images[1:])
+    finally:
+        server.stop()
