@@ -183,15 +183,16 @@ clean:
 PERF_DIR ?= runs/perf
 PERF_EVAL ?= 1
 PERF_BENCH_ARGS ?= --compile --onnx
-PERF_LOADTEST := --serve --transport both --concurrency 1 2 4 8 16 32 --rates 4 8 --requests 150 --duration 8 --warmup 4
+PERF_LOADTEST := --serve --transport both --concurrency 1 2 4 8 16 32 --rates 4 8 --requests 150 --duration 8 --warmup 4 \
+	--reference-at 1 16
 performance: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden bench $(PERF_BENCH_ARGS) --out $(PERF_DIR)/bench.json
 	$(BIN)/aden loadtest $(PERF_LOADTEST) --out $(PERF_DIR)/loadtest.json
 	$(BIN)/aden loadtest --serve --serve-args "--max-queue-delay-ms 0" --transport both --concurrency 1 16 \
-		--requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-no-window.json
+		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-no-window.json
 	$(BIN)/aden loadtest --serve --serve-args "--runtime onnxruntime" --transport both --concurrency 1 16 \
-		--requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-onnxruntime.json
+		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-onnxruntime.json
 	if [ "$(PERF_EVAL)" = 1 ]; then for p in fp32 bf16 bf16-all; do \
 		$(BIN)/aden evaluate --data data/render-v1 --max-sequences 4 --precision $$p --out $(PERF_DIR)/eval-$$p.json \
 		|| exit 1; done; fi

@@ -49,6 +49,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     levels.add_argument("--requests", type=int, default=200, help="at most this many requests per level")
     levels.add_argument("--duration", type=float, default=10.0, help="at most this many seconds per level")
     levels.add_argument("--warmup", type=int, default=4, help="unrecorded requests before each level")
+    levels.add_argument(
+        "--reference-at",
+        type=int,
+        nargs="*",
+        default=[],
+        help="with --serve: closed-loop levels (concurrencies) timed against the served model in this process, "
+        "measured just before and after the level (perf/reference.py)",
+    )
     levels.add_argument("--max-outstanding", type=int, default=256, help="open loop: unanswered requests at most")
     payload = parser.add_argument_group("payload")
     payload.add_argument("--images", type=Path, nargs="*", default=None, help="photos to send (default: generated)")
@@ -143,7 +151,7 @@ def _client(transport: str, url: str | None, target: str | None, args: argparse.
 
 
 async def run_transport(
-    transport: str, url: str | None, target: str | None, metrics_url: str | None, args, payloads
+    transport: str, url: str | None, target: str | None, metrics_url: str | None, args, payloads, reference=None
 ) -> list[dict]:
     levels = [("closed", c) for c in args.concurrency] + [("open", r) for r in args.rates]
     widest = max([*args.concurrency, args.max_outstanding if args.rates else 1])
@@ -158,6 +166,9 @@ async def run_transport(
         for mode, value in levels:
             if args.warmup:
                 await load.closed_loop(send, payloads, max(1, min(int(value), args.warmup)), args.warmup, args.duration)
+            referenced = reference is not None and mode == "closed" and int(value) in args.reference_at
+            max_sets = max(1, reference.settings.max_batch_images // len(payloads[0])) if referenced else 0
+            reference_before = reference.measure(max_sets) if referenced else None
             before = await scrape(scraper, metrics_url, headers)
             cpu_before, started = time.process_time(), time.monotonic()
             if mode == "closed":
@@ -181,6 +192,8 @@ async def run_transport(
             row["client_cpu_s_per_request"] = client_cpu / max(1, len(samples))
             if before is not None and after is not None:
                 row["server"] = server_metrics.split(server_metrics.delta(before, after), transport)
+            if referenced:
+                row["reference"] = {"before": reference_before, "after": reference.measure(max_sets)}
             rows.append(row)
             print(_line(row), flush=True)
     return rows
@@ -254,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.concurrency and not args.rates:
         raise SystemExit("error: give --concurrency levels, --rates, or both")
     payloads = build_payloads(args)
+    if args.reference_at and not args.serve:
+        raise SystemExit("error: --reference-at needs --serve (the reference is the model the started server runs)")
     from perf.bench import heavy_processes
 
     heavy_at_start, load_at_start = heavy_processes(), [round(x, 2) for x in os.getloadavg()]
@@ -275,8 +290,13 @@ def run(args: argparse.Namespace) -> int:
                 model_info = httpx.get(url.rstrip("/") + "/v1/model", headers=headers, timeout=10).json()
             except (httpx.HTTPError, ValueError):
                 model_info = {}
+        reference = None
+        if args.reference_at:
+            from perf.reference import ServedReference
+
+            reference = ServedReference(shlex.split(args.serve_args), payloads[0])
         for transport in transports:
-            rows += asyncio.run(run_transport(transport, url, target, metrics_url, args, payloads))
+            rows += asyncio.run(run_transport(transport, url, target, metrics_url, args, payloads, reference))
     finally:
         if server is not None:
             server.stop()
@@ -293,6 +313,7 @@ def run(args: argparse.Namespace) -> int:
             "grpc": target,
             "served_here": bool(args.serve),
             "serve_args": args.serve_args,
+            "reference_at": args.reference_at,
             "views": args.views,
             "image_bytes": [len(b) for b in payloads[0]],
             "size": None if args.images else args.size,

@@ -135,6 +135,48 @@ def level(loadtests: Sequence[dict], transport: str, concurrency: int) -> tuple[
     return None
 
 
+def mean_reference(before: dict, after: dict) -> dict:
+    """The two references' medians averaged: what the goal ratios divide by."""
+    keys = ("preprocess", "forward", "preprocess_plus_forward")
+    mean = {key: (before[key]["median_ms"] + after[key]["median_ms"]) / 2 for key in keys}
+    mean["throughput"] = [
+        {"sets": b["sets"], "images": b["images"], "images_per_s": (b["images_per_s"] + a["images_per_s"]) / 2}
+        for b, a in zip(before["throughput"], after["throughput"], strict=True)
+    ]
+    return mean
+
+
+def referenced_ratios(document: dict) -> list[str]:
+    """One line per level timed against its own reference (`--reference-at`): the goals' ratios for this server."""
+    lines = []
+    for row in document["levels"]:
+        if "reference" not in row:
+            continue
+        reference, _ = level_reference(row, {})
+        batch = row.get("server", {}).get("mean_batch_images", math.nan)
+        raw = images_per_s_at(reference["throughput"], batch)
+        lines.append(
+            f"- {row['transport'].upper()} c={row['concurrency']}: end-to-end median "
+            f"{row['latency_ms']['p50'] / reference['preprocess_plus_forward']:.2f}x the reference's preprocess + "
+            f"forward ({fmt(reference['preprocess_plus_forward'])} ms); images/s {row['images_per_s'] / raw:.0%} of "
+            f"its raw model's at {fmt(batch)} images ({fmt(raw)}), the reference timed just before and after."
+        )
+    return [*lines, ""] if lines else []
+
+
+def level_reference(row: dict, bench_reference: dict) -> tuple[dict, str]:
+    """What a load level's goal ratio divides by: the served model timed just before and after the level by the
+    load test itself (`--reference-at`) where it was, else the bench's service reference, minutes apart."""
+    if "reference" in row:
+        before, after = row["reference"]["before"], row["reference"]["after"]
+        spans = "/".join(fmt(r["preprocess_plus_forward"]["median_ms"]) for r in (before, after))
+        return mean_reference(before, after), f"reference timed before/after the level: {spans} ms"
+    flat = {
+        key: ref["median_ms"] for key, ref in bench_reference.items() if isinstance(ref, dict) and "median_ms" in ref
+    }
+    return {**flat, "throughput": bench_reference.get("throughput", [])}, "the bench's reference"
+
+
 def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
     """Per precision and split: Acc@5/15/30 averaged over N; and the largest |Acc@5 - fp32's| over N and splits."""
     by_precision = {e["meta"].get("precision", "fp32"): e for e in evals}
@@ -232,9 +274,10 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                 verdict(compiled9["compiled"]["median_ms"] <= GOAL_FORWARD_MS),
             ]
         )
-    reference_ms = ref.get("preprocess_plus_forward", {}).get("median_ms")
     for transport in ("rest", "grpc"):
         found = level(loadtests, transport, 1)
+        reference, where = level_reference(found[0] if found else {}, ref)
+        reference_ms = reference.get("preprocess_plus_forward")
         if found is None or reference_ms is None:
             goals.append([f"{transport.upper()} c=1, 9 JPEGs 640x480: end-to-end median", "-", "", verdict(None)])
             continue
@@ -243,25 +286,27 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         goals.append(
             [
                 f"{transport.upper()} c=1, 9 JPEGs 640x480: end-to-end median / (preprocess + forward)",
-                f"{fmt(row['latency_ms']['p50'])} ms / {fmt(reference_ms)} ms = {ratio:.2f}x",
+                f"{fmt(row['latency_ms']['p50'])} ms / {fmt(reference_ms)} ms = {ratio:.2f}x ({where})",
                 f"<= {GOAL_E2E_RATIO}x",
                 verdict(ratio <= GOAL_E2E_RATIO),
             ]
         )
     for transport in ("rest", "grpc"):
         found = level(loadtests, transport, GOAL_CONCURRENCY)
-        if found is None or not ref.get("throughput"):
+        reference, where = level_reference(found[0] if found else {}, ref)
+        if found is None or not reference.get("throughput"):
             goals.append([f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s vs raw model", "-", "", verdict(None)])
             continue
         row, _ = found
         batch = row.get("server", {}).get("mean_batch_images", math.nan)
-        raw = images_per_s_at(ref["throughput"], batch)
+        raw = images_per_s_at(reference["throughput"], batch)
         share = row["images_per_s"] / raw if raw else math.nan
         goals.append(
             [
                 f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s / raw model's at the same batch "
                 f"({fmt(batch)} images)",
-                f"{fmt(row['images_per_s'])} / {fmt(raw)} = {share:.0%} (p99 {fmt(row['latency_ms']['p99'])} ms)",
+                f"{fmt(row['images_per_s'])} / {fmt(raw)} = {share:.0%} (p99 {fmt(row['latency_ms']['p99'])} ms; "
+                f"{where})",
                 f">= {GOAL_THROUGHPUT_SHARE:.0%}",
                 verdict(share >= GOAL_THROUGHPUT_SHARE),
             ]
@@ -546,6 +591,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             ],
             rows,
         )
+        out += referenced_ratios(document)
 
     if acc_rows:
         out += [

@@ -68,6 +68,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def settings_from_flags(argv: list[str]):
+    """The ServiceSettings `aden serve ARGV` would run with (its ADEN_* environment included)."""
+    from service.settings import ServiceSettings
+
+    parser = argparse.ArgumentParser(prog="aden serve")
+    configure(parser)
+    args = parser.parse_args(argv)
+    return ServiceSettings(**{k: v for k, v in vars(args).items() if v is not None})
+
+
 def run(args: argparse.Namespace) -> int:
     from service.logs import configure_logging
     from service.settings import ServiceSettings

@@ -123,3 +123,39 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert "(the draft decode alone:" in text
     assert "## Contention: the model call beside the server's other work" in text
     assert "A batch is slower inside a busy server than alone" in text
+
+
+def test_loadtest_times_its_own_reference_next_to_the_levels_it_is_asked_for(checkpoint, tmp_path):
+    # A real `aden serve` child process; the reference is its model, loaded from the same flags in this process.
+    out = tmp_path / "referenced.json"
+    serve_args = f"--checkpoint {checkpoint} --threads 1 --preprocess-workers 1"
+    code = main(
+        ["loadtest", "--serve", "--serve-args", serve_args, "--concurrency", "1", "2", "--reference-at", "1",
+         "--requests", "4", "--duration", "10", "--warmup", "1", "--views", "3", "--size", "160x120",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    document = json.loads(out.read_text())
+    first, second = document["levels"]
+    assert "reference" not in second  # only the levels named
+    for when in ("before", "after"):
+        reference = first["reference"][when]
+        assert reference["views"] == 3
+        assert reference["workers"] == 1
+        assert reference["preprocess_plus_forward"]["median_ms"] > 0
+        assert [t["images"] for t in reference["throughput"]][:2] == [3, 6]
+    bench = tmp_path / "bench.json"
+    assert main(["bench", "--out", str(bench), "--skip", "sweeps", "heads", "preprocess", "fast_path", "contention",
+                 "--checkpoint", str(checkpoint), "--views", "3", "--max-sets", "2", "--repeats", "2",
+                 "--roofline-size", "64", "--threads", "1"]) == 0  # fmt: skip
+    report = tmp_path / "performance.md"
+    assert main(["perf-report", "--bench", str(bench), "--loadtest", str(out), "--out", str(report)]) == 0
+    text = report.read_text()
+    assert "reference timed before/after the level" in text  # the goal rows
+    assert "- REST c=1: end-to-end median" in text  # the load test's own line
+    assert "- REST c=2:" not in text
+
+
+def test_loadtest_reference_needs_a_server_it_started(tmp_path):
+    with pytest.raises(SystemExit, match="--reference-at needs --serve"):
+        main(["loadtest", "--url", "http://127.0.0.1:9", "--reference-at", "1", "--out", str(tmp_path / "x.json")])
