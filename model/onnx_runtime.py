@@ -83,6 +83,9 @@ class OnnxRuntimeForward:
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
+        # No spin-waiting between runs: spinning threads kept the cores from the service's low-priority decode
+        # threads, so batches shrank to one request under load (measured: c=16 ran 9-image batches).
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions = {}
         with tempfile.TemporaryDirectory() as folder:  # a session keeps its graph in memory
             for n in views:

@@ -82,10 +82,11 @@ def alternatives_notes(bench: dict) -> list[str]:
             figure = f"{fmt(r['median_ms'])} ms" if "median_ms" in r else f"not measured ({r.get('error', '-')})"
             notes.append(
                 f"- ONNX Runtime (opt-in: `aden serve --runtime onnxruntime`, ADEN_RUNTIME=onnxruntime; the fp32 "
-                f"forward exported from the checkpoint at start, dynamic sets and views): {figure} against "
+                f"forward exported from the checkpoint at start, one graph per set size): {figure} against "
                 f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16, "
-                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: a second "
-                "inference path (tests/test_onnx_runtime.py keeps it equal to torch's), exported with torch's "
+                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: under load it keeps "
+                "less of its raw speed than the torch path (its load-test table below), it is a second inference "
+                "path (tests/test_onnx_runtime.py keeps it equal to torch's), and it is exported with torch's "
                 "deprecated TorchScript exporter (its torch.export-based successor fails on this graph in torch 2.13)."
             )
     return notes
@@ -155,11 +156,16 @@ def referenced_ratios(document: dict) -> list[str]:
         reference, _ = level_reference(row, {})
         batch = row.get("server", {}).get("mean_batch_images", math.nan)
         raw = images_per_s_at(reference["throughput"], batch)
+        head = f"- {row['transport'].upper()} c={row['concurrency']}: "
+        if row["concurrency"] == 1:  # latency against one request's work; deeper levels queue by design
+            pre_forward = reference["preprocess_plus_forward"]
+            head += (
+                f"end-to-end median {row['latency_ms']['p50'] / pre_forward:.2f}x the reference's preprocess + "
+                f"forward ({fmt(pre_forward)} ms); "
+            )
         lines.append(
-            f"- {row['transport'].upper()} c={row['concurrency']}: end-to-end median "
-            f"{row['latency_ms']['p50'] / reference['preprocess_plus_forward']:.2f}x the reference's preprocess + "
-            f"forward ({fmt(reference['preprocess_plus_forward'])} ms); images/s {row['images_per_s'] / raw:.0%} of "
-            f"its raw model's at {fmt(batch)} images ({fmt(raw)}), the reference timed just before and after."
+            f"{head}images/s {row['images_per_s'] / raw:.0%} of the raw model's at {fmt(batch)} images "
+            f"({fmt(raw)}), the reference timed just before and after the level."
         )
     return [*lines, ""] if lines else []
 
