@@ -64,17 +64,20 @@ def crop_and_resize_pixels(image: Image.Image, square: BoxXYXY, size: int) -> np
     Only the part inside the photo is resampled (Pillow's antialiased resize of a sub-pixel box), then
     pasted onto black: no padded copy of a large photo is ever made. Returns uint8 pixels (size, size, 3).
     """
-    rgb = image.convert("RGB")
+    rgb = image if image.mode == "RGB" else image.convert("RGB")  # convert() copies even an RGB image
     x0, y0, x1, y1 = (float(v) for v in square)
     scale_x, scale_y = size / (x1 - x0), size / (y1 - y0)
     inside = (max(x0, 0.0), max(y0, 0.0), min(x1, float(rgb.width)), min(y1, float(rgb.height)))
-    canvas = Image.new("RGB", (size, size))
     left, top = round((inside[0] - x0) * scale_x), round((inside[1] - y0) * scale_y)
     right, bottom = round((inside[2] - x0) * scale_x), round((inside[3] - y0) * scale_y)
+    if (left, top, right, bottom) == (0, 0, size, size):  # all inside the photo: nothing to pad
+        region = rgb.resize((size, size), Image.Resampling.BILINEAR, box=inside)
+        return np.array(region)  # writable: torch.from_numpy warns on a read-only view
+    canvas = Image.new("RGB", (size, size))
     if right > left and bottom > top:
         region = rgb.resize((right - left, bottom - top), Image.Resampling.BILINEAR, box=inside)
         canvas.paste(region, (left, top))
-    return np.array(canvas)  # writable: torch.from_numpy warns on a read-only view
+    return np.array(canvas)
 
 
 def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:

@@ -107,7 +107,8 @@ def prepare_image(
             if scale < 1:  # Pillow picks the largest 1/8..1/1 reduction that keeps at least this size
                 image.draft(image.mode, (math.ceil(raw_width * scale), math.ceil(raw_height * scale)))
         image.load()
-        upright: Image.Image = ImageOps.exif_transpose(image)
+        ImageOps.exif_transpose(image, in_place=True)  # in place: an upright photo is not copied
+        upright: Image.Image = image
     except ServiceError:
         raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as error:

@@ -68,3 +68,21 @@ def test_large_photo_is_downsampled_with_antialiasing():
     crop = denormalise(crop_and_resize(Image.fromarray(board).convert("RGB"), (0, 0, 1200, 1200), 32))
     assert abs(crop.mean().item() - 0.5) < 0.02
     assert crop.std().item() < 0.02
+
+
+@pytest.mark.parametrize("square", [(40.0, 0.0, 280.0, 240.0), (-30.5, 10.0, 200.5, 240.5), (0.0, 0.0, 320.0, 320.0)])
+def test_crop_pixels_equal_a_resize_pasted_on_black(square):
+    # The fast path (a crop inside the photo is the resize itself) and the padded one give the pixels of the
+    # plain recipe: resize the part inside the photo, paste it onto a black canvas.
+    from model.preprocess import crop_and_resize_pixels
+
+    rng = np.random.default_rng(0)
+    photo = Image.fromarray(rng.integers(0, 256, (240, 320, 3), dtype=np.uint8))
+    x0, y0, x1, y1 = square
+    size = 64
+    inside = (max(x0, 0.0), max(y0, 0.0), min(x1, 320.0), min(y1, 240.0))
+    left, top = round((inside[0] - x0) * size / (x1 - x0)), round((inside[1] - y0) * size / (y1 - y0))
+    right, bottom = round((inside[2] - x0) * size / (x1 - x0)), round((inside[3] - y0) * size / (y1 - y0))
+    canvas = Image.new("RGB", (size, size))
+    canvas.paste(photo.resize((right - left, bottom - top), Image.Resampling.BILINEAR, box=inside), (left, top))
+    assert np.array_equal(crop_and_resize_pixels(photo, square, size), np.asarray(canvas))
