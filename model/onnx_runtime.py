@@ -1,9 +1,10 @@
 """ONNX Runtime as the model's runtime: the fp32 forward exported once, then run by its CPU provider.
 
-Opt-in (`aden serve --runtime onnxruntime`): on the development machine the exported forward ran faster
-than the adopted torch path (docs/performance.md, fast-path table) and starts in seconds where
-torch.compile takes half a minute. The export is made from the loaded checkpoint when the predictor is
-built, so it can never drift from the weights it serves; tests compare it with the torch forward.
+Opt-in (`aden serve --runtime onnxruntime`). On the development machine one set ran 1.1-1.6x faster than
+the adopted torch path with ORT's spin-waiting on, and about as fast without it (spinning starved the
+decode threads under load); batches of several sets ran slower (docs/performance.md). The export is made
+from the loaded checkpoint when the predictor is built, so it can never drift from the weights it serves;
+tests compare it with the torch forward.
 
 A graph takes (B, N, 3, S, S) crops, (B, N, 3) crop parameters and the (B, N) mask of real images. B is
 dynamic; N is not: the TorchScript tracer bakes the sequence length into nn.MultiheadAttention's reshapes

@@ -84,8 +84,8 @@ def alternatives_notes(bench: dict) -> list[str]:
                 f"- ONNX Runtime (opt-in: `aden serve --runtime onnxruntime`, ADEN_RUNTIME=onnxruntime; the fp32 "
                 f"forward exported from the checkpoint at start, one graph per set size): {figure} against "
                 f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16, "
-                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: under load it keeps "
-                "less of its raw speed than the torch path (its load-test table below), it is a second inference "
+                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: its load-test table "
+                "and service-reference lines below set it against the default server's, it is a second inference "
                 "path (tests/test_onnx_runtime.py keeps it equal to torch's), and it is exported with torch's "
                 "deprecated TorchScript exporter (its torch.export-based successor fails on this graph in torch 2.13)."
             )

@@ -63,7 +63,7 @@ class ServiceSettings(BaseSettings):
     runtime: Literal["torch", "onnxruntime"] = Field(
         "torch",
         description="what runs the forward: torch (bf16 where native), or onnxruntime (the fp32 forward exported "
-        "at start, CPU only; faster on the development machine, docs/performance.md)",
+        "at start, CPU only; measured against torch in docs/performance.md)",
     )
     # Batcher.
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
