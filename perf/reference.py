@@ -23,7 +23,7 @@ class ServedReference:
 
         self.settings = settings_from_flags(list(serve_flags))
         torch.set_num_threads(self.settings.resolved_threads())
-        self.predictor, self.info = load_model(self.settings)
+        self.predictor, _ = load_model(self.settings)
         self.jpegs = list(jpegs)
         self.repeats = repeats
 

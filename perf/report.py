@@ -170,6 +170,19 @@ def referenced_ratios(document: dict) -> list[str]:
     return [*lines, ""] if lines else []
 
 
+def reference_drift(loadtests: Sequence[dict]) -> float | None:
+    """The largest relative change of the service reference between its two timings around one level."""
+    changes = []
+    for document in loadtests:
+        for row in document["levels"]:
+            if "reference" in row:
+                before, after = (
+                    row["reference"][w]["preprocess_plus_forward"]["median_ms"] for w in ("before", "after")
+                )
+                changes.append(abs(after - before) / min(before, after))
+    return max(changes) if changes else None
+
+
 def level_reference(row: dict, bench_reference: dict) -> tuple[dict, str]:
     """What a load level's goal ratio divides by: the served model timed just before and after the level by the
     load test itself (`--reference-at`) where it was, else the bench's service reference, minutes apart."""
@@ -244,6 +257,13 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
     described = "; ".join(f"{name} {start} -> {end}" for name, start, end in loads)
     seen = f"; other heavy processes seen: {sorted(others)}" if others else ""
     out.append(f"- Machine state: {state} (1/5/15-minute load averages, start -> end: {described}{seen}).")
+    drift = reference_drift(loadtests)
+    if drift is not None:
+        out.append(
+            f"- Drift: the service reference timed just before and just after one load level differed by up to "
+            f"{drift:.0%} (preprocess + forward), the server idle both times: this machine's speed moves "
+            "within a minute, so each ratio below is good to about that much."
+        )
     out.append("- One machine's figures: compare ratios measured in one run, never absolute times across machines.")
     out.append("")
 

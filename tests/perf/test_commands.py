@@ -154,6 +154,7 @@ def test_loadtest_times_its_own_reference_next_to_the_levels_it_is_asked_for(che
     assert "reference timed before/after the level" in text  # the goal rows
     assert "- REST c=1: end-to-end median" in text  # the load test's own line
     assert "- REST c=2:" not in text
+    assert "- Drift: the service reference timed just before and just after one load level differed by up to" in text
 
 
 def test_loadtest_reference_needs_a_server_it_started(tmp_path):
