@@ -6,6 +6,7 @@ service size their threads with `available_cpus()` and pick bf16 with `bf16_supp
 
 from __future__ import annotations
 
+import logging
 import os
 import platform
 import sys
@@ -96,7 +97,11 @@ def lower_thread_priority(nice: int) -> bool:
     if nice <= 0 or not sys.platform.startswith("linux"):
         return False
     tid = threading.get_native_id()
-    os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+    except OSError as error:  # a sandbox that forbids it: run at the inherited priority, never fail the pool
+        logging.getLogger("aden.hardware").warning("cannot lower this thread's priority: %s", error)
+        return False
     return True
 
 

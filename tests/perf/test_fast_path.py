@@ -150,6 +150,21 @@ def test_lower_thread_priority_changes_only_the_calling_thread():
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_a_forbidden_priority_change_leaves_the_thread_working(monkeypatch):
+    # In a sandbox that refuses setpriority, the decode pool must still run (an initializer that raises
+    # would break every decode of the server).
+    from model.hardware import lower_thread_priority
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "setpriority", refuse)
+    with ThreadPoolExecutor(1, initializer=lower_thread_priority, initargs=(19,)) as pool:
+        assert pool.submit(lambda: 2 + 2).result() == 4
+    assert lower_thread_priority(19) is False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
 def test_the_servers_decode_threads_run_at_the_configured_nice(tmp_path):
     # A real loopback server decodes a request; its decode threads carry ADEN_PREPROCESS_NICE, the rest not.
     import httpx
