@@ -107,8 +107,8 @@ def pixels_chw(pixels: np.ndarray) -> torch.Tensor:
 def normalize_pixels(pixels: torch.Tensor) -> torch.Tensor:
     """uint8 (..., 3, H, W) -> float, ImageNet-normalised: `normalize`'s formula, equal to it bit for bit.
 
-    The service hands the model uint8 crops and normalises them here, in the model's thread, for a whole
-    batch at once: in the decode threads the same arithmetic cost a quarter of each image's CPU (measured).
+    The service hands the model uint8 crops and the predictor normalises them here, in the model's thread,
+    a request's crops at once: in the decode threads the same arithmetic cost a quarter of each image's CPU (measured).
     """
     shape = (3, 1, 1)
     mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(shape)

@@ -57,9 +57,9 @@ def _graphs_compiled() -> int:
 
 
 def onnx_runtime_forward(model: ADen, views: int) -> Callable[[], object]:
-    """The served onnxruntime runtime (model/onnx_runtime.py: the whole fp32 forward, BatchNorms folded, exported
-    with dynamic sets and views, torch's thread count) on one set of `views` images; returns the call to time.
-    Raises RuntimeError without onnxruntime."""
+    """The served onnxruntime runtime (model/onnx_runtime.py: the whole fp32 forward, BatchNorms folded, one graph
+    per set size as the server exports them, torch's thread count) on one set of `views` images; returns the call
+    to time. Raises RuntimeError without onnxruntime."""
     predictor = PosePredictor(model, runtime="onnxruntime")
     images, params = random_set(predictor.config, views)
     return lambda: predictor.forward(images, params)

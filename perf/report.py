@@ -147,6 +147,13 @@ def mean_reference(before: dict, after: dict) -> dict:
     return mean
 
 
+def raw_share(row: dict, reference: dict) -> tuple[float, float, float]:
+    """(the level's mean batch in images, the raw model's images/s at that batch, the level's share of it)."""
+    batch = row.get("server", {}).get("mean_batch_images", math.nan)
+    raw = images_per_s_at(reference["throughput"], batch)
+    return batch, raw, (row["images_per_s"] / raw if raw else math.nan)
+
+
 def referenced_ratios(document: dict) -> list[str]:
     """One line per level timed against its own reference (`--reference-at`): the goals' ratios for this server."""
     lines = []
@@ -154,8 +161,7 @@ def referenced_ratios(document: dict) -> list[str]:
         if "reference" not in row:
             continue
         reference, _ = level_reference(row, {})
-        batch = row.get("server", {}).get("mean_batch_images", math.nan)
-        raw = images_per_s_at(reference["throughput"], batch)
+        batch, raw, share = raw_share(row, reference)
         head = f"- {row['transport'].upper()} c={row['concurrency']}: "
         if row["concurrency"] == 1:  # latency against one request's work; deeper levels queue by design
             pre_forward = reference["preprocess_plus_forward"]
@@ -164,7 +170,7 @@ def referenced_ratios(document: dict) -> list[str]:
                 f"forward ({fmt(pre_forward)} ms); "
             )
         lines.append(
-            f"{head}images/s {row['images_per_s'] / raw:.0%} of the raw model's at {fmt(batch)} images "
+            f"{head}images/s {share:.0%} of the raw model's at {fmt(batch)} images "
             f"({fmt(raw)}), the reference timed just before and after the level."
         )
     return [*lines, ""] if lines else []
@@ -324,9 +330,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             goals.append([f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s vs raw model", "-", "", verdict(None)])
             continue
         row, _ = found
-        batch = row.get("server", {}).get("mean_batch_images", math.nan)
-        raw = images_per_s_at(reference["throughput"], batch)
-        share = row["images_per_s"] / raw if raw else math.nan
+        batch, raw, share = raw_share(row, reference)
         goals.append(
             [
                 f"{transport.upper()} c={GOAL_CONCURRENCY}: images/s / raw model's at the same batch "

@@ -68,23 +68,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def settings_from_flags(argv: list[str]):
-    """The ServiceSettings `aden serve ARGV` would run with (its ADEN_* environment included)."""
+def settings_from_args(args: argparse.Namespace):
+    """ServiceSettings from parsed `aden serve` flags: the flags given override the ADEN_* environment."""
     from service.settings import ServiceSettings
 
+    return ServiceSettings(**{k: v for k, v in vars(args).items() if k != "command" and v is not None})
+
+
+def settings_from_flags(argv: list[str]):
+    """The ServiceSettings `aden serve ARGV` would run with (its ADEN_* environment included)."""
     parser = argparse.ArgumentParser(prog="aden serve")
     configure(parser)
-    args = parser.parse_args(argv)
-    return ServiceSettings(**{k: v for k, v in vars(args).items() if v is not None})
+    return settings_from_args(parser.parse_args(argv))
 
 
 def run(args: argparse.Namespace) -> int:
     from service.logs import configure_logging
-    from service.settings import ServiceSettings
 
-    overrides = {k: v for k, v in vars(args).items() if k != "command" and v is not None}
     try:
-        settings = ServiceSettings(**overrides)
+        settings = settings_from_args(args)
     except ValidationError as error:
         problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in error.errors())
         print(f"aden serve: invalid settings: {problems}", file=sys.stderr)
