@@ -80,6 +80,48 @@ def crop_and_resize_pixels(image: Image.Image, square: BoxXYXY, size: int) -> np
     return np.array(canvas)
 
 
+PixelBox = tuple[int, int, int, int]
+
+
+def snap_square_to_pixels(square: BoxXYXY) -> PixelBox:
+    """The square's nearest whole-pixel square (x0, y0, x1, y1): same centre to half a pixel, side rounded."""
+    x0, y0, x1, y1 = (float(v) for v in square)
+    side = max(1, round(max(x1 - x0, y1 - y0)))
+    left, top = round((x0 + x1 - side) / 2), round((y0 + y1 - side) / 2)
+    return left, top, left + side, top + side
+
+
+def crop_and_resize_snapped(image: Image.Image, square: PixelBox, size: int) -> torch.Tensor:
+    """The service's crop: a whole-pixel square (black past the photo) resized to uint8 (3, size, size).
+
+    torch's antialiased bilinear resize of uint8 pixels (AVX2) follows Pillow's filter: the pixels are
+    crop_and_resize_pixels' to a fraction of a level on average, a few at sharp edges off by more (tested),
+    and it is faster than Pillow's (docs/performance.md, preprocessing). It cannot take a sub-pixel box:
+    the caller snaps the square (snap_square_to_pixels) and reports the snapped one in the crop
+    parameters, so they describe exactly what the model sees.
+    Only the part inside the photo is copied and resized, then placed on black. Runs torch ops: call it
+    from a thread whose torch ops are single-threaded (service/decode_threads.py) beside a running model.
+    """
+    rgb = image if image.mode == "RGB" else image.convert("RGB")
+    x0, y0, x1, y1 = square
+    side = x1 - x0
+    inside = (max(x0, 0), max(y0, 0), min(x1, rgb.width), min(y1, rgb.height))
+    if inside[2] <= inside[0] or inside[3] <= inside[1]:
+        return torch.zeros(size, size, 3, dtype=torch.uint8).permute(2, 0, 1)
+    left, top = round((inside[0] - x0) * size / side), round((inside[1] - y0) * size / side)
+    right, bottom = round((inside[2] - x0) * size / side), round((inside[3] - y0) * size / side)
+    right, bottom = max(right, left + 1), max(bottom, top + 1)
+    region = torch.from_numpy(np.array(rgb.crop(inside))).permute(2, 0, 1)[None]  # channels-last: the fast path
+    resized = torch.nn.functional.interpolate(
+        region, size=(bottom - top, right - left), mode="bilinear", antialias=True, align_corners=False
+    )[0]
+    if (left, top, right, bottom) == (0, 0, size, size):
+        return resized
+    canvas = torch.zeros(size, size, 3, dtype=torch.uint8)
+    canvas[top:bottom, left:right] = resized.permute(1, 2, 0)
+    return canvas.permute(2, 0, 1)
+
+
 def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Tensor:
     """crop_and_resize_pixels, normalised: a float tensor (3, size, size) with ImageNet mean and std."""
     return normalize(crop_and_resize_pixels(image, square, size))

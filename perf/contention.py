@@ -18,7 +18,6 @@ from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
-from model.hardware import lower_thread_priority
 from model.inference import PosePredictor
 from model.preprocess import stack_crops
 from perf.stats import summarise_ms
@@ -55,11 +54,12 @@ class _BusyThread:
 def contention(
     predictor: PosePredictor, jpegs: Sequence[bytes], sets: int, workers: int, repeats: int, max_seconds: float
 ) -> dict:
+    from service.decode_threads import init_decode_thread
     from service.decoding import prepare_image
 
     size = predictor.config.image_size
     batch_jpegs = list(jpegs) * sets
-    pools = {nice: ThreadPoolExecutor(workers, initializer=lower_thread_priority, initargs=(nice,)) for nice in (0, 19)}
+    pools = {nice: ThreadPoolExecutor(workers, initializer=init_decode_thread, initargs=(nice,)) for nice in (0, 19)}
 
     def submit_decodes(nice: int) -> list:
         return [pools[nice].submit(prepare_image, d, None, size, 10**9, i) for i, d in enumerate(batch_jpegs)]

@@ -466,10 +466,12 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             "## Preprocessing: decode + crop + resize of one JPEG",
             "",
             "The service decodes JPEGs in Pillow's draft mode (the DCT scales by 1/2..1/8 while decoding) when the "
-            "crop still gets the model's input size, and hands the model uint8 pixels: the ImageNet normalisation "
-            "runs in the model's thread for the whole batch (the 'before' row did it here, per image). The full "
-            "decode is the same crop and resize without the reduction; the draft decode alone (no crop, resize or "
-            "copy) is what libjpeg-turbo's entropy decoding of the file costs, the floor of the service's path.",
+            "crop still gets the model's input size, crops and resizes with torch's antialiased uint8 resize (the "
+            "'Pillow' row is the same decode with Pillow's), and hands the model uint8 pixels: the ImageNet "
+            "normalisation runs in the model's thread for a request's crops at once (the 'normalisation' row did "
+            "it here, per image). The full decode is Pillow's crop and resize without the reduction; the draft "
+            "decode alone (no crop, resize or copy) is what libjpeg-turbo's entropy decoding of the file costs, "
+            "the floor of the service's path. Timed in one thread set up as the service's decode threads are.",
             "",
         ]
         out += table(

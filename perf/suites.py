@@ -120,17 +120,25 @@ def head_cost(
 
 
 def preprocess_rows(sizes: dict[str, bytes], image_size: int, repeats: int, max_seconds: float) -> list[dict]:
-    """Decode + crop + resize of one JPEG: the service's path (draft-mode decode to uint8 pixels,
-    service/decoding.py); the same with the ImageNet normalisation in the decode thread (before it moved to
-    the model's thread); a full-resolution decode followed by the same crop and resize (the path without the
-    reduction); and the draft decode alone, nothing after it: the floor of the service's path. The paths
-    alternate call by call."""
+    """Decode + crop + resize of one JPEG, timed in a thread set up as the service's decode threads are
+    (service/decode_threads.py): the service's path (draft-mode decode to a uint8 crop resized by torch,
+    service/decoding.py); the draft decode with Pillow's crop and resize (before torch's); the service's
+    path with the ImageNet normalisation in the decode thread (before it moved to the model's thread); a
+    full-resolution decode followed by Pillow's crop and resize (the path without the reduction); and the
+    draft decode alone, nothing after it: the floor of the service's path. The paths alternate call by call."""
+    from service.decode_threads import init_decode_thread
+
+    with ThreadPoolExecutor(1, initializer=init_decode_thread, initargs=(0,)) as decode_thread:
+        return decode_thread.submit(_preprocess_rows, sizes, image_size, repeats, max_seconds).result()
+
+
+def _preprocess_rows(sizes: dict[str, bytes], image_size: int, repeats: int, max_seconds: float) -> list[dict]:
     import io
     import math
 
     from PIL import Image
 
-    from model.preprocess import centre_square_box, crop_and_resize_pixels, normalize
+    from model.preprocess import centre_square_box, crop_and_resize_pixels, normalize, pixels_chw
     from service.decoding import prepare_image
 
     def full_decode(data: bytes) -> object:
@@ -145,10 +153,17 @@ def preprocess_rows(sizes: dict[str, bytes], image_size: int, repeats: int, max_
         image.load()
         return image
 
+    def draft_decode_pillow_resize(data: bytes) -> object:
+        image = draft_decode_only(data)
+        return pixels_chw(crop_and_resize_pixels(image, centre_square_box(*image.size), image_size))
+
     rows = []
     for label, data in sizes.items():
         paths: dict[str, Callable[[], object]] = {
-            "service (draft decode, uint8 crop)": lambda d=data: prepare_image(d, None, image_size, 10**9, 0),
+            "service (draft decode, torch's crop and resize)": lambda d=data: prepare_image(
+                d, None, image_size, 10**9, 0
+            ),
+            "draft decode + Pillow's crop and resize (before)": lambda d=data: draft_decode_pillow_resize(d),
             "service + normalisation in the decode thread (before)": lambda d=data: normalize(
                 prepare_image(d, None, image_size, 10**9, 0)[0].permute(1, 2, 0).numpy()
             ),
@@ -166,15 +181,17 @@ def service_reference(
     predictor: PosePredictor, jpegs: Sequence[bytes], workers: int, repeats: int, max_seconds: float, max_sets: int
 ) -> dict:
     """What one request costs the server without any transport: the request's JPEGs decoded in a pool of
-    `workers` threads (as service/engine.py does), then one model call with ranking (predict_prepared).
+    `workers` threads set up as service/engine.py's (at the model's priority), then one model call with
+    ranking (predict_prepared).
 
     Also the raw model's throughput with 1..max_sets such sets per call: the ceiling of the service.
     """
     from model.preprocess import stack_crops
+    from service.decode_threads import init_decode_thread
     from service.decoding import prepare_image
 
     size = predictor.config.image_size
-    pool = ThreadPoolExecutor(workers)
+    pool = ThreadPoolExecutor(workers, initializer=init_decode_thread, initargs=(0,))  # the service's, at nice 0
 
     def preprocess() -> tuple[torch.Tensor, torch.Tensor]:
         futures = [pool.submit(prepare_image, data, None, size, 10**9, i) for i, data in enumerate(jpegs)]

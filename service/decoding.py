@@ -15,7 +15,13 @@ import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from model.preprocess import centre_square_box, crop_and_resize_pixels, crop_parameters, pixels_chw, square_box
+from model.preprocess import (
+    centre_square_box,
+    crop_and_resize_snapped,
+    crop_parameters,
+    snap_square_to_pixels,
+    square_box,
+)
 from service.errors import ServiceError, invalid, too_large, unsupported
 
 Box = tuple[float, float, float, float]
@@ -79,7 +85,8 @@ def prepare_image(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Encoded bytes -> (uint8 crop (3, S, S), crop parameters (3,)), or a ServiceError naming image `index`.
 
-    The crop stays uint8: the predictor normalises a whole batch in the model's thread (normalize_pixels).
+    The crop stays uint8: the predictor normalises a request's crops in the model's thread (normalize_pixels).
+    Call it from a decode thread (service/decode_threads.py): the resize is a torch op.
     """
     fmt = sniff_format(data)
     if fmt is None:
@@ -120,7 +127,9 @@ def prepare_image(
         checked = check_box(box, width, height, index)
         square = centre_square_box(width, height) if checked is None else square_box(checked)
     rgb = to_rgb(upright)
-    # The drafted photo is smaller than the original: scale the square into its pixels.
+    # The drafted photo is smaller than the original: scale the square into its pixels, snap it to them,
+    # and tell the model the square it is shown (in the photo's pixels).
     fx, fy = rgb.width / width, rgb.height / height
-    scaled = (square[0] * fx, square[1] * fy, square[2] * fx, square[3] * fy)
-    return pixels_chw(crop_and_resize_pixels(rgb, scaled, image_size)), crop_parameters(square, width, height)
+    snapped = snap_square_to_pixels((square[0] * fx, square[1] * fy, square[2] * fx, square[3] * fy))
+    shown = (snapped[0] / fx, snapped[1] / fy, snapped[2] / fx, snapped[3] / fy)
+    return crop_and_resize_snapped(rgb, snapped, image_size), crop_parameters(shown, width, height)

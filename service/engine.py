@@ -17,11 +17,11 @@ from typing import Any
 
 import torch
 
-from model.hardware import lower_thread_priority
 from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
+from service.decode_threads import init_decode_thread
 from service.decoding import prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
 from service.metrics import Metrics
@@ -101,7 +101,7 @@ class PoseEngine:
         self._pool = ThreadPoolExecutor(
             settings.resolved_preprocess_workers(),
             thread_name_prefix="aden-preprocess",
-            initializer=lower_thread_priority,
+            initializer=init_decode_thread,
             initargs=(settings.preprocess_nice,),
         )
         self.batcher: DynamicBatcher[_Prepared, list[ImagePoses]] = DynamicBatcher(

@@ -86,3 +86,49 @@ def test_crop_pixels_equal_a_resize_pasted_on_black(square):
     canvas = Image.new("RGB", (size, size))
     canvas.paste(photo.resize((right - left, bottom - top), Image.Resampling.BILINEAR, box=inside), (left, top))
     assert np.array_equal(crop_and_resize_pixels(photo, square, size), np.asarray(canvas))
+
+
+def test_snapping_keeps_the_centre_to_half_a_pixel_and_rounds_the_side():
+    from model.preprocess import snap_square_to_pixels
+
+    assert snap_square_to_pixels((40.0, 0.0, 280.0, 240.0)) == (40, 0, 280, 240)
+    # side 230.7 -> 231; centre x 84.95 -> 84.5
+    assert snap_square_to_pixels((-30.4, 10.2, 200.3, 240.9)) == (-31, 10, 200, 241)
+    x0, y0, x1, y1 = snap_square_to_pixels((0.3, 0.3, 1.1, 1.1))
+    assert (x1 - x0, y1 - y0) == (1, 1)  # never empty
+
+
+@pytest.mark.parametrize(
+    ("square", "size"),
+    [((40, 0, 280, 240), 160), ((100, 50, 400, 350), 224), ((-50, -20, 250, 280), 160), ((300, 300, 700, 700), 64)],
+)
+def test_the_services_torch_resize_gives_pillows_pixels(square, size):
+    # The service resizes with torch (crop_and_resize_snapped), training and evaluation with Pillow: on a real
+    # photo, inside it and past its border, the two agree to a fraction of a level, and a crop one output
+    # pixel off does not (so the tolerance tells a right crop from a wrong one).
+    from skimage import data
+
+    from model.preprocess import crop_and_resize_pixels, crop_and_resize_snapped
+
+    photo = Image.fromarray(data.astronaut())
+    pillow = crop_and_resize_pixels(photo, square, size).astype(int)
+
+    def torch_pixels(box):
+        crop = crop_and_resize_snapped(photo, box, size)
+        assert crop.dtype == torch.uint8
+        assert crop.shape == (3, size, size)
+        return crop.permute(1, 2, 0).numpy().astype(int)
+
+    difference = np.abs(torch_pixels(square) - pillow)
+    assert difference.mean() < 0.1
+    assert (difference > 2).mean() < 0.01
+    x0, y0, x1, y1 = square
+    shift = max(1, round((x1 - x0) / size))
+    assert np.abs(torch_pixels((x0 + shift, y0, x1 + shift, y1)) - pillow).mean() > 1.0
+
+
+def test_a_square_wholly_outside_the_photo_is_black():
+    from model.preprocess import crop_and_resize_snapped
+
+    photo = Image.new("RGB", (100, 80), (200, 100, 50))
+    assert crop_and_resize_snapped(photo, (150, 0, 250, 100), 32).max() == 0

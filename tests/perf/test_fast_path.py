@@ -164,9 +164,38 @@ def test_a_forbidden_priority_change_leaves_the_thread_working(monkeypatch):
     assert lower_thread_priority(19) is False
 
 
+def test_decode_threads_run_torch_ops_on_one_thread_and_leave_the_others_theirs():
+    # From a thread of its own a torch op would start an OpenMP team beside the model's; a decode thread's
+    # team is one thread, while the calling thread and threads started later keep torch's setting.
+    from service.decode_threads import init_decode_thread
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with ThreadPoolExecutor(1, initializer=init_decode_thread, initargs=(0,)) as pool:
+            assert pool.submit(torch.get_num_threads).result() == 1
+        with ThreadPoolExecutor(1) as pool:
+            assert pool.submit(torch.get_num_threads).result() == 2
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_a_decode_thread_whose_torch_threads_cannot_be_set_still_decodes(monkeypatch):
+    import service.decode_threads as decode_threads
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("no OpenMP library found")
+
+    monkeypatch.setattr(decode_threads, "threadpool_limits", refuse)
+    with ThreadPoolExecutor(1, initializer=decode_threads.init_decode_thread, initargs=(0,)) as pool:
+        assert pool.submit(lambda: 2 + 2).result() == 4
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
 def test_the_servers_decode_threads_run_at_the_configured_nice(tmp_path):
-    # A real loopback server decodes a request; its decode threads carry ADEN_PREPROCESS_NICE, the rest not.
+    # A real loopback server decodes a request; its decode threads carry ADEN_PREPROCESS_NICE, the rest not,
+    # and run torch's ops on one thread.
     import httpx
 
     from model.checkpoint import save_checkpoint
@@ -180,6 +209,7 @@ def test_the_servers_decode_threads_run_at_the_configured_nice(tmp_path):
         files = [("images", (f"{i}.jpg", data, "image/jpeg")) for i, data in enumerate(jpeg_views(3, 64, 48))]
         assert httpx.post(f"{server.url}/v1/poses", files=files, timeout=30).status_code == 200
         assert server.engine._pool.submit(_nice_of_this_thread).result() == 7
+        assert server.engine._pool.submit(torch.get_num_threads).result() == 1  # its torch ops stay on it
         assert _nice_of_this_thread() == before
     finally:
         server.stop()

@@ -101,3 +101,23 @@ def test_decoding_errors_name_the_image_and_the_fix(astronaut):
     with pytest.raises(ServiceError) as raised:
         prepare_image(b"BM" + data, None, SIZE, 10**8, 0)
     assert raised.value.kind is ErrorKind.UNSUPPORTED_MEDIA
+
+
+def test_crop_parameters_describe_the_snapped_square_the_model_is_shown(astronaut):
+    # A sub-pixel box on a drafted JPEG: the crop is snapped to the drafted pixels, and the parameters are
+    # those of the snapped square (in the photo's pixels), a fraction of a drafted pixel from the exact ones.
+    from model.preprocess import crop_parameters, snap_square_to_pixels, square_box
+
+    photo = astronaut.resize((1024, 768))
+    data = save(photo, "JPEG", quality=95)
+    box = (301.3, 200.7, 617.9, 541.1)
+    pixels, params = prepare_image(data, box, SIZE, 10**8, 0)
+    exact = square_box(box)
+    scale = 1 / 4  # 1024 x 768 drafted for a 64-pixel crop of a ~390-pixel square: 1/4
+    snapped = snap_square_to_pixels([v * scale for v in exact])
+    shown = [v / scale for v in snapped]
+    assert torch.allclose(params, crop_parameters(shown, 1024, 768), atol=1e-6)
+    assert not torch.allclose(params, crop_parameters(exact, 1024, 768), atol=1e-6)
+    assert torch.allclose(params, crop_parameters(exact, 1024, 768), atol=2 * 2 / scale / 768)
+    reference = crop_and_resize(photo, exact, SIZE)
+    assert (normalize_pixels(pixels) - reference).abs().mean() < 0.08
