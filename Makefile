@@ -195,9 +195,12 @@ performance: install
 		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-onnxruntime.json
 	if [ "$(PERF_EVAL)" = 1 ]; then for p in fp32 bf16 bf16-all; do \
 		$(BIN)/aden evaluate --data data/render-v1 --max-sequences 4 --precision $$p --out $(PERF_DIR)/eval-$$p.json \
-		|| exit 1; done; fi
+		|| exit 1; done; \
+		$(BIN)/aden evaluate --data data/render-v1 --max-sequences 4 --precision bf16 --preprocess service \
+		--out $(PERF_DIR)/eval-bf16-service.json || exit 1; fi
 	$(BIN)/aden perf-report --bench $(PERF_DIR)/bench.json \
 		--loadtest $(PERF_DIR)/loadtest.json $(PERF_DIR)/loadtest-no-window.json $(PERF_DIR)/loadtest-onnxruntime.json \
-		--eval $(PERF_DIR)/eval-fp32.json $(PERF_DIR)/eval-bf16.json $(PERF_DIR)/eval-bf16-all.json --out docs/performance.md
+		--eval $(PERF_DIR)/eval-fp32.json $(PERF_DIR)/eval-bf16.json $(PERF_DIR)/eval-bf16-all.json \
+		$(PERF_DIR)/eval-bf16-service.json --out docs/performance.md
 	mkdir -p docs/performance
 	cp $(PERF_DIR)/bench.json $(PERF_DIR)/loadtest*.json $(PERF_DIR)/loadtest*.csv $(PERF_DIR)/eval-*.json docs/performance/

@@ -202,9 +202,18 @@ def level_reference(row: dict, bench_reference: dict) -> tuple[dict, str]:
     return {**flat, "throughput": bench_reference.get("throughput", [])}, "the bench's reference"
 
 
+SERVICE_CROPS = " + service crops"
+
+
+def eval_variant(meta: dict) -> str:
+    """An evaluation's row label: its precision, marked when the photos were cropped as the service does."""
+    return meta.get("precision", "fp32") + (SERVICE_CROPS if meta.get("preprocess") == "service" else "")
+
+
 def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
-    """Per precision and split: Acc@5/15/30 averaged over N; and the largest |Acc@5 - fp32's| over N and splits."""
-    by_precision = {e["meta"].get("precision", "fp32"): e for e in evals}
+    """Per variant (precision, and `+ service crops` for `aden evaluate --preprocess service`) and split:
+    Acc@5/15/30 averaged over N; and the largest |Acc@5 - fp32's| over N and splits."""
+    by_precision = {eval_variant(e["meta"]): e for e in evals}
     rows, worst = [], {}
     reference = by_precision.get("fp32")
     for precision, result in by_precision.items():
@@ -363,10 +372,20 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
                 verdict(worst["bf16"] <= GOAL_ACC_POINTS),
             ]
         )
+    served = "bf16" + SERVICE_CROPS
+    if served in worst:
+        goals.append(
+            [
+                "bf16 on the service's crops (its decoding and resize) Acc@5 vs fp32 on the recipe's",
+                f"{worst[served]:.2f} points (largest single-N gap {worst[served + ':max_over_n']:.2f})",
+                f"<= {GOAL_ACC_POINTS} points",
+                verdict(worst[served] <= GOAL_ACC_POINTS),
+            ]
+        )
     goals.append(["H100, 9 images", "no GPU was lent to this run", "< 10 ms", verdict(None)])
     if not quiet:  # a verdict from a loaded machine's timings says nothing about the code
         for goal in goals:
-            if goal[3] != verdict(None) and not goal[0].startswith("bf16 Acc"):
+            if goal[3] != verdict(None) and not goal[0].startswith("bf16"):
                 goal[3] += " (machine loaded: invalid)"
     out += table(["goal", "measured", "bound", "verdict"], goals)
 
@@ -629,8 +648,10 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         out += [
             "## Accuracy by precision (same harness, `aden evaluate --precision`)",
             "",
-            "Pairwise rotation accuracy (%) averaged over N; Δ: bf16's Acc@5 minus fp32's. A bounded subset "
-            "(`--max-sequences`), so small differences are within sampling noise of a few pairs.",
+            "Pairwise rotation accuracy (%) averaged over N; Δ: the row's Acc@5 minus fp32's. A bounded subset "
+            "(`--max-sequences`), so small differences are within sampling noise of a few pairs. 'service crops': "
+            "the photo files cropped as the service does (`--preprocess service`: its decoding, snapped square "
+            "and torch's resize), where the other rows use the training recipe's Pillow crop.",
             "",
         ]
         out += table(

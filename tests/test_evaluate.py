@@ -97,3 +97,28 @@ def test_a_subset_of_the_generated_hypotheses_and_a_grid_are_evaluated_by_the_sa
     assert (first["hypotheses"], grid["hypotheses"]) == ("generator:1", "grid:64")
     assert grid["per_category"][CATEGORY][2]["sets"] == first["per_category"][CATEGORY][2]["sets"] == 5
     assert grid["head_ms_per_set"] > 0
+
+
+def test_the_service_crops_are_the_recipes_to_within_resampling_and_evaluate_the_same_way(tmp_path, predictor):
+    # `aden evaluate --preprocess service` scores the crops the service makes of the photo files: the same
+    # squares (snapped to pixels) resized by torch instead of Pillow, with the same cameras. On a real photo;
+    # the tolerance tells them from crops one pixel off.
+    from PIL import Image
+    from skimage import data
+
+    root = write_fixture(tmp_path)
+    photo = Image.fromarray(data.astronaut()).resize((200, 100))
+    for path in root.glob(f"{CATEGORY}/*/images/*.jpg"):
+        photo.save(path, quality=95)
+    recipe = CO3DDataset(root, [CATEGORY], "test", 64, 5, num_orders=5)
+    served = CO3DDataset(root, [CATEGORY], "test", 64, 5, num_orders=5, preprocess="service")
+    order = recipe.orders[0][0][:3]
+    a, b = recipe.get_set(0, order), served.get_set(0, order)
+    assert ((a["images"] - b["images"]).abs().mean(dim=(1, 2, 3)) < 0.03).all()
+    assert ((a["images"].roll(1, dims=-1) - b["images"]).abs().mean(dim=(1, 2, 3)) > 0.06).all()
+    assert torch.allclose(a["crop_params"], b["crop_params"], atol=2 * 2 / 100)  # two pixels of the short side
+    assert torch.equal(a["rotations"], b["rotations"])
+    results = evaluate(predictor, root, [CATEGORY], (2,), progress=False, preprocess="service")
+    assert results["seen"][2]["sets"] == 5
+    with pytest.raises(ValueError, match="jitter"):
+        CO3DDataset(root, [CATEGORY], "train", 64, 3, preprocess="service")

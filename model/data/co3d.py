@@ -18,11 +18,13 @@ are drawn from a seeded generator; `load_orders` reads RelPose++'s JSON files wh
 
 from __future__ import annotations
 
+import io
 import json
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -31,7 +33,7 @@ from torch.utils.data import Dataset
 
 from model.data.cameras import normalize_cameras
 from model.data.co3d_format import list_categories, opencv_camera, read_category
-from model.preprocess import EVAL_CROP_SCALE, crop_and_resize, crop_parameters, square_box
+from model.preprocess import EVAL_CROP_SCALE, crop_and_resize, crop_parameters, normalize_pixels, square_box
 
 MIN_QUALITY = 0.5
 MASK_THRESHOLD = 0.4
@@ -164,6 +166,21 @@ def load_orders(path_pattern: str, category: str, num_orders: int = NUM_TEST_ORD
     return orders
 
 
+Preprocess = Literal["recipe", "service"]
+
+
+def served_crop(path: Path, box: Sequence[float], size: int) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
+    """The crop the service makes of this photo file and box (service/decoding.py: its decoding, draft mode,
+    snapped square and torch resize), normalised: what `aden evaluate --preprocess service` scores."""
+    from service.decoding import prepare_image  # only here: the data pipeline itself does not need the service
+
+    data = path.read_bytes()
+    with Image.open(io.BytesIO(data)) as img:
+        width, height = img.size
+    pixels, params = prepare_image(data, box, size, width * height, 0)
+    return normalize_pixels(pixels), params, (width, height)
+
+
 class CO3DDataset(Dataset):
     """Sets of N views of one object from a CO3D v2 root (real, or written by `aden render`).
 
@@ -186,6 +203,7 @@ class CO3DDataset(Dataset):
         min_quality: float = MIN_QUALITY,
         bbox_cache_dir: str | Path | None = None,
         orders: dict[str, list[list[int]]] | None = None,
+        preprocess: Preprocess = "recipe",
     ) -> None:
         self.root = Path(root)
         self.categories = list(categories) if categories else list_categories(self.root)
@@ -202,6 +220,11 @@ class CO3DDataset(Dataset):
         self.num_images = (n_min, n_max)
         self.image_size = image_size
         self.jitter = split == "train" if jitter is None else jitter
+        if preprocess not in ("recipe", "service"):
+            raise ValueError(f"preprocess must be 'recipe' or 'service', got {preprocess!r}")
+        if preprocess == "service" and self.jitter:
+            raise ValueError("the service's preprocessing has no training jitter: use it with jitter=False")
+        self.preprocess = preprocess
         self.num_orders = num_orders
         self.split = split
         self.sequences: list[SequenceEntry] = []
@@ -247,9 +270,6 @@ class CO3DDataset(Dataset):
         images, crops, boxes, rotations, translations, intrinsics = [], [], [], [], [], []
         for i in frame_indices:
             frame = entry.frames[i]
-            with Image.open(self.root / frame.image_path) as img:
-                image = img.convert("RGB")
-            w, h = image.size
             if self.jitter:
                 scale = float(rng.uniform(*TRAIN_SCALE_RANGE))
                 # RelPose++ shifts by a fraction of the unscaled box side; square_box's shift is of the scaled side.
@@ -257,8 +277,15 @@ class CO3DDataset(Dataset):
             else:
                 scale, shift = EVAL_CROP_SCALE, (0.0, 0.0)
             square = square_box(frame.bbox, scale=scale, shift=shift)  # type: ignore[arg-type]
-            images.append(crop_and_resize(image, square, self.image_size))
-            crops.append(crop_parameters(square, w, h))
+            if self.preprocess == "service":
+                crop, params, (w, h) = served_crop(self.root / frame.image_path, frame.bbox, self.image_size)
+            else:
+                with Image.open(self.root / frame.image_path) as img:
+                    image = img.convert("RGB")
+                w, h = image.size
+                crop, params = crop_and_resize(image, square, self.image_size), crop_parameters(square, w, h)
+            images.append(crop)
+            crops.append(params)
             boxes.append(torch.tensor(square, dtype=torch.float32))
             r, t, k = opencv_camera(frame.viewpoint, (h, w))
             rotations.append(r)

@@ -37,6 +37,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="fp32",
         help="fp32, bf16 (autocast) or auto (bf16 where the CPU/GPU has it natively): the same harness for both",
     )
+    parser.add_argument(
+        "--preprocess",
+        choices=("recipe", "service"),
+        default="recipe",
+        help="crop with the recipe (Pillow, as in training) or as the service does (its decoding of the photo "
+        "file: draft mode, snapped square, torch's resize): the served path's accuracy",
+    )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
@@ -54,13 +61,16 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("error: --grid must be >= 1")
     grid = RotationGrid(args.grid) if args.grid else None
     source = HypothesisSource(args.hypotheses, grid)
-    results = evaluate(predictor, args.data, categories, args.n, args.orders, True, source, args.max_sequences)
+    results = evaluate(
+        predictor, args.data, categories, args.n, args.orders, True, source, args.max_sequences, args.preprocess
+    )
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
         "checkpoint": str(args.checkpoint),
         "model": predictor.config.name,
         "ranking": args.ranking,
         "precision": predictor.precision,
+        "preprocess": args.preprocess,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
         "orders": args.orders,

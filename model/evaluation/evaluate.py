@@ -15,7 +15,7 @@ import torch
 from tqdm import tqdm
 
 from model.data.cameras import normalize_cameras
-from model.data.co3d import CO3DDataset
+from model.data.co3d import CO3DDataset, Preprocess
 from model.evaluation.metrics import (
     CENTRE_THRESHOLDS,
     ROTATION_THRESHOLDS_DEG,
@@ -95,6 +95,7 @@ def evaluate_category(
     batch_sets: int = 16,
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
+    preprocess: Preprocess = "recipe",
 ) -> dict[int, dict[str, torch.Tensor]]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category.
 
@@ -105,7 +106,15 @@ def evaluate_category(
     """
     model = predictor.model
     source = source or HypothesisSource()
-    dataset = CO3DDataset(root, [category], "test", predictor.config.image_size, max(n_values), num_orders=num_orders)
+    dataset = CO3DDataset(
+        root,
+        [category],
+        "test",
+        predictor.config.image_size,
+        max(n_values),
+        num_orders=num_orders,
+        preprocess=preprocess,
+    )
     errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": [], "top_k": []} for n in n_values}
     for s, orders in enumerate(dataset.orders[:max_sequences]):
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
@@ -172,17 +181,26 @@ def evaluate(
     progress: bool = True,
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
+    preprocess: Preprocess = "recipe",
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing}.
 
     `max_sequences` keeps the first test sequences of each category (for the costly large grids).
+    `preprocess="service"` crops the photo files as the service does (CO3DDataset, served_crop).
     """
     root = Path(root)
     source = source or HypothesisSource()
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
         errors = evaluate_category(
-            predictor, root, category, n_values, num_orders, source=source, max_sequences=max_sequences
+            predictor,
+            root,
+            category,
+            n_values,
+            num_orders,
+            source=source,
+            max_sequences=max_sequences,
+            preprocess=preprocess,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}

@@ -91,3 +91,22 @@ def test_split_is_the_difference_of_two_scrapes():
     assert split["request"]["count"] == 5  # REST only: 4 answered + one 429
     assert split["answers_by_code"] == {"200": 4, "429": 1}
     assert 25 <= split["request"]["p50_ms"] <= 50  # inside the bucket that holds 40 ms
+
+
+def test_accuracy_rows_set_each_precision_and_the_service_crops_against_fp32():
+    from perf.report import accuracy_rows
+
+    def result(precision: str, acc5: tuple[float, float], preprocess: str = "recipe") -> dict:
+        per_n = {
+            str(n): {"rot_acc@5": a, "rot_acc@15": 90.0, "rot_acc@30": 95.0, "sets": 5}
+            for n, a in zip((2, 3), acc5, strict=True)
+        }
+        return {"meta": {"precision": precision, "preprocess": preprocess}, "seen": per_n}
+
+    evals = [result("fp32", (50.0, 60.0)), result("bf16", (50.0, 59.0)), result("bf16", (49.0, 58.0), "service")]
+    rows, worst = accuracy_rows(evals)
+    assert [r[0] for r in rows] == ["fp32", "bf16", "bf16 + service crops"]
+    assert worst["bf16"] == pytest.approx(0.5)
+    assert worst["bf16 + service crops"] == pytest.approx(1.5)
+    assert worst["bf16 + service crops:max_over_n"] == pytest.approx(2.0)
+    assert accuracy_rows([{"meta": {"precision": "fp32"}, "seen": evals[0]["seen"]}])[0][0][0] == "fp32"  # older JSON
