@@ -2,10 +2,13 @@
 
 A short deadline loop (Triton's and LitServe's rule): the first waiting request opens a window of
 `max_queue_delay_s`; the batch is dispatched when the window closes or when the waiting images
-reach `max_batch_images`, whichever comes first. A request is never split. Requests whose deadline
-passed, or whose caller went away, are dropped before compute. The model call runs in one worker
-thread; its outputs are checked against its inputs, and an error reaches every request of its
-batch and nothing else.
+reach `max_batch_images`, whichever comes first. With `wait_for_incoming`, the window also closes
+when no other request is on its way (`incoming`: admitted, its images still being decoded): a
+request alone is computed at once instead of waiting for one that may never come; under load
+requests are always on their way and the window batches them as before. A request is never split.
+Requests whose deadline passed, or whose caller went away, are dropped before compute. The model
+call runs in one worker thread; its outputs are checked against its inputs, and an error reaches
+every request of its batch and nothing else.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import collections
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
@@ -66,6 +69,7 @@ class DynamicBatcher(Generic[Item, Output]):
         max_queue_delay_s: float,
         on_batch: Callable[[BatchStats], None] | None = None,
         on_depth: Callable[[int], None] | None = None,
+        wait_for_incoming: bool = False,
     ) -> None:
         if max_batch_images < 1:
             raise ValueError(f"max_batch_images must be >= 1, got {max_batch_images}")
@@ -81,6 +85,8 @@ class DynamicBatcher(Generic[Item, Output]):
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aden-model")
         self._worker: asyncio.Task[None] | None = None
         self.busy = False  # a model call is running
+        self.wait_for_incoming = wait_for_incoming
+        self._incoming = 0  # requests announced by incoming() and not yet submitted
 
     @property
     def depth(self) -> int:
@@ -102,6 +108,16 @@ class DynamicBatcher(Generic[Item, Output]):
             if not waiting.future.done():
                 waiting.future.set_exception(BatchFailed("the server shut down before this request was computed"))
         self._executor.shutdown(wait=True)
+
+    @contextlib.contextmanager
+    def incoming(self) -> Iterator[None]:
+        """Announces a request that will be submitted when its images are decoded: the window waits for it."""
+        self._incoming += 1
+        try:
+            yield
+        finally:
+            self._incoming -= 1
+            self._arrived.set()  # the loop re-checks: the last one on its way may have failed
 
     async def submit(self, item: Item, images: int, deadline: float | None = None) -> tuple[Output, BatchStats]:
         """Waits for `item`'s output. Cancelling the caller drops the item if it is not computed yet."""
@@ -164,6 +180,8 @@ class DynamicBatcher(Generic[Item, Output]):
             waiting_images = sum(w.images for w in self._queue)
             remaining = self._queue[0].enqueued + self.max_queue_delay_s - time.monotonic()
             if waiting_images >= self.max_batch_images or remaining <= 0:
+                return
+            if self.wait_for_incoming and self._incoming == 0:
                 return
             self._arrived.clear()
             with contextlib.suppress(asyncio.TimeoutError):

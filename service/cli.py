@@ -21,6 +21,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("preprocess_nice", int, "nice value of the decode threads, 0-19 (ADEN_PREPROCESS_NICE; default 19)"),
     ("max_batch_images", int, "images per model call (ADEN_MAX_BATCH_IMAGES; default 32)"),
     ("max_queue_delay_ms", float, "batching window after the first waiting request (default 5)"),
+    ("batch_window", str, "incoming (wait only for requests being decoded) or fixed (ADEN_BATCH_WINDOW)"),
     ("max_queue_requests", int, "requests in progress before 429 (ADEN_MAX_QUEUE_REQUESTS; default 64)"),
     ("retry_after_s", int, "the Retry-After of a 429 (ADEN_RETRY_AFTER_S; default 1)"),
     ("request_timeout_s", float, "deadline of a request that sets none (default 30)"),

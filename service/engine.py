@@ -110,6 +110,7 @@ class PoseEngine:
             settings.max_queue_delay_ms / 1000,
             on_batch=lambda s: metrics.observe_batch(s.requests, s.images, s.inference_s),
             on_depth=metrics.set_queue_depth,
+            wait_for_incoming=settings.batch_window == "incoming",
         )
 
     # Lifecycle.
@@ -222,14 +223,15 @@ class PoseEngine:
         boxes = query.boxes or [None] * len(query.images)
         size, max_pixels = self.info.image_size, self.settings.max_image_pixels
         started = time.monotonic()
-        jobs = [
-            loop.run_in_executor(self._pool, prepare_image, data, box, size, max_pixels, index)
-            for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
-        ]
-        try:
-            prepared = await asyncio.wait_for(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
-        except asyncio.TimeoutError as error:
-            raise _deadline_error(query, "while its images were decoded") from error
+        with self.batcher.incoming():  # a batch about to be dispatched waits for these images (batch_window)
+            jobs = [
+                loop.run_in_executor(self._pool, prepare_image, data, box, size, max_pixels, index)
+                for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
+            ]
+            try:
+                prepared = await asyncio.wait_for(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
+            except asyncio.TimeoutError as error:
+                raise _deadline_error(query, "while its images were decoded") from error
         preprocess_s = time.monotonic() - started
         self.metrics.observe_preprocess(preprocess_s)
         # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
@@ -280,6 +282,7 @@ class PoseEngine:
             "batching": {
                 "max_batch_images": s.max_batch_images,
                 "max_queue_delay_ms": s.max_queue_delay_ms,
+                "batch_window": s.batch_window,
                 "max_queue_requests": s.max_queue_requests,
             },
         }

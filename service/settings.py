@@ -68,6 +68,11 @@ class ServiceSettings(BaseSettings):
     # Batcher.
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
     max_queue_delay_ms: float = Field(5.0, ge=0, description="wait after the first queued request for more")
+    batch_window: Literal["incoming", "fixed"] = Field(
+        "incoming",
+        description="incoming: the window waits only while other requests' images are being decoded (alone, a "
+        "request is computed at once); fixed: it always waits max_queue_delay_ms (Triton's rule)",
+    )
     max_queue_requests: int = Field(64, ge=1, description="admitted, not yet computed requests; beyond: 429")
     retry_after_s: int = Field(1, ge=0, description="the Retry-After of a 429")
     # Requests.

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import pytest
 
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
+
+
+class DecodeFailed(Exception):
+    pass
 
 
 class Recorder:
@@ -59,6 +64,55 @@ def test_a_lone_request_waits_at_most_the_window():
 
     waited = asyncio.run(run(batcher, scenario()))
     assert 0.04 <= waited < 5  # the window, plus whatever a busy machine adds
+
+
+def test_with_wait_for_incoming_a_lone_request_is_computed_at_once():
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+
+    async def scenario():
+        started = time.monotonic()
+        await batcher.submit("x", 2)
+        return time.monotonic() - started
+
+    assert asyncio.run(run(batcher, scenario())) < 1.0  # not the 2 s window
+
+
+def test_the_window_waits_for_a_request_being_decoded_and_batches_it():
+    # "b" is announced (its images are being decoded) before "a" is queued: "a" waits for it, and the two
+    # share one batch, long before the 2 s window would close.
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+
+    async def scenario():
+        started = time.monotonic()
+        with batcher.incoming():
+            first = asyncio.create_task(batcher.submit("a", 2))
+            await asyncio.sleep(0.2)
+            assert model.batches == []  # still waiting for b
+        await batcher.submit("b", 3)
+        await first
+        return time.monotonic() - started
+
+    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert model.batches == [["a", "b"]]
+
+
+def test_a_request_that_fails_while_decoding_releases_the_window():
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+
+    async def scenario():
+        started = time.monotonic()
+        first = asyncio.create_task(batcher.submit("a", 2))
+        with contextlib.suppress(DecodeFailed), batcher.incoming():
+            await asyncio.sleep(0.1)
+            raise DecodeFailed("image 1 could not be decoded")
+        await first
+        return time.monotonic() - started
+
+    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert model.batches == [["a"]]
 
 
 def test_expired_and_cancelled_requests_are_never_computed():

@@ -174,3 +174,23 @@ def test_grpc_health_and_reflection(server):
         replies = stub.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]))
         names = {s.name for reply in replies for s in reply.list_services_response.service}
     assert {"pose.v1.PoseService", "grpc.health.v1.Health"} <= names
+
+
+def test_a_lone_request_skips_the_window_unless_it_is_fixed(tiny_checkpoint, photos):
+    # batch_window=incoming (the default): nothing else is being decoded, so the request is computed at once;
+    # batch_window=fixed: it waits the whole window (Triton's rule). /v1/model says which.
+    from tests.service.conftest import ServerThread, settings_for
+
+    images = [("a.jpg", photos["chelsea.jpg"]), ("b.jpg", photos["coffee.jpg"])]
+    waited = {}
+    for window in ("incoming", "fixed"):
+        running = ServerThread(settings_for(tiny_checkpoint, max_queue_delay_ms=1500, batch_window=window)).start()
+        try:
+            assert httpx.get(running.url + "/v1/model").json()["batching"]["batch_window"] == window
+            response = post_poses(running.url, images)
+            assert response.status_code == 200, response.text
+            waited[window] = response.json()["timing"]["queue_seconds"]
+        finally:
+            running.stop()
+    assert waited["incoming"] < 0.5
+    assert waited["fixed"] >= 1.4

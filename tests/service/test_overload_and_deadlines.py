@@ -18,9 +18,11 @@ WINDOW_MS = 300
 
 @pytest.fixture(scope="module")
 def slow(tiny_checkpoint):
-    """A 300 ms batching window (requests wait in the queue) and room for only 3 requests in progress."""
+    """A fixed 300 ms batching window (every request waits in the queue) and room for only 3 in progress."""
     running = ServerThread(
-        settings_for(tiny_checkpoint, max_queue_delay_ms=WINDOW_MS, max_queue_requests=3, retry_after_s=2)
+        settings_for(
+            tiny_checkpoint, max_queue_delay_ms=WINDOW_MS, batch_window="fixed", max_queue_requests=3, retry_after_s=2
+        )
     ).start()
     yield running
     running.stop()
