@@ -69,6 +69,7 @@ def test_sigterm_drains_in_flight_requests_and_exits_zero(tiny_checkpoint, photo
         "--http-port", str(http_port),
         "--grpc-port", str(grpc_port),
         "--max-queue-delay-ms", "600",  # in-flight requests wait in the queue when SIGTERM arrives
+        "--batch-window", "fixed",
         "--shutdown-delay-s", "0.8",
         "--grace-period-s", "20",
     )  # fmt: skip
