@@ -191,6 +191,8 @@ performance: install
 	$(BIN)/aden loadtest $(PERF_LOADTEST) --out $(PERF_DIR)/loadtest.json
 	$(BIN)/aden loadtest --serve --serve-args "--max-queue-delay-ms 0" --transport both --concurrency 1 16 \
 		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-no-window.json
+	$(BIN)/aden loadtest --serve --serve-args "--batch-window fixed" --transport both --concurrency 1 16 \
+		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-fixed-window.json
 	$(BIN)/aden loadtest --serve --serve-args "--runtime onnxruntime" --transport both --concurrency 1 16 \
 		--reference-at 1 16 --requests 150 --duration 8 --warmup 4 --out $(PERF_DIR)/loadtest-onnxruntime.json
 	if [ "$(PERF_EVAL)" = 1 ]; then for p in fp32 bf16 bf16-all; do \
@@ -199,7 +201,8 @@ performance: install
 		$(BIN)/aden evaluate --data data/render-v1 --max-sequences 4 --precision bf16 --preprocess service \
 		--out $(PERF_DIR)/eval-bf16-service.json || exit 1; fi
 	$(BIN)/aden perf-report --bench $(PERF_DIR)/bench.json \
-		--loadtest $(PERF_DIR)/loadtest.json $(PERF_DIR)/loadtest-no-window.json $(PERF_DIR)/loadtest-onnxruntime.json \
+		--loadtest $(PERF_DIR)/loadtest.json $(PERF_DIR)/loadtest-no-window.json $(PERF_DIR)/loadtest-fixed-window.json \
+		$(PERF_DIR)/loadtest-onnxruntime.json \
 		--eval $(PERF_DIR)/eval-fp32.json $(PERF_DIR)/eval-bf16.json $(PERF_DIR)/eval-bf16-all.json \
 		$(PERF_DIR)/eval-bf16-service.json --out docs/performance.md
 	mkdir -p docs/performance

@@ -92,6 +92,66 @@ def alternatives_notes(bench: dict) -> list[str]:
     return notes
 
 
+def preprocess_notes(bench: dict) -> list[str]:
+    """What torch's resize in the decode threads changed, from the preprocessing rows (same run, alternating)."""
+    notes = []
+    for size in ("640x480", "4000x3000"):
+        rows = {r["path"]: r for r in bench.get("preprocess", []) if r["size"] == size}
+        served = next((r for path, r in rows.items() if path.startswith("service (")), None)
+        pillow = next((r for path, r in rows.items() if "Pillow's crop and resize (before)" in path), None)
+        if served and pillow:
+            notes.append(f"{size} {fmt(served['median_ms'])} ms against {fmt(pillow['median_ms'])} ms")
+    if not notes:
+        return []
+    return [
+        "- Decode threads crop and resize with torch's antialiased uint8 resize instead of Pillow's (the square "
+        "snapped to whole pixels, the crop parameters those of the snapped square; pixels within a fraction of a "
+        f"level of Pillow's, tested; torch's ops single-threaded in those threads): {'; '.join(notes)} "
+        "(preprocessing table)."
+    ]
+
+
+def _level(document: dict, transport: str, concurrency: int) -> dict | None:
+    return next(
+        (
+            r
+            for r in document["levels"]
+            if (r["transport"], r["mode"], r.get("concurrency")) == (transport, "closed", concurrency)
+        ),
+        None,
+    )
+
+
+def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
+    """The incoming batch window (the default) against the fixed one, from their two load tests."""
+    default = next((d for d in loadtests if not d["meta"].get("serve_args")), None)
+    fixed = next((d for d in loadtests if "--batch-window fixed" in (d["meta"].get("serve_args") or "")), None)
+    if default is None or fixed is None:
+        return []
+    parts = []
+    for transport in ("rest", "grpc"):
+        one, one_fixed = _level(default, transport, 1), _level(fixed, transport, 1)
+        many, many_fixed = _level(default, transport, 16), _level(fixed, transport, 16)
+        if one and one_fixed:
+            parts.append(
+                f"{transport.upper()} c=1 median {fmt(one['latency_ms']['p50'])} ms against "
+                f"{fmt(one_fixed['latency_ms']['p50'])} ms"
+            )
+        if many and many_fixed:
+            parts.append(
+                f"{transport.upper()} c=16 {fmt(many['images_per_s'])} images/s against "
+                f"{fmt(many_fixed['images_per_s'])}"
+            )
+    if not parts:
+        return []
+    return [
+        "- The batching window waits only while other requests' images are being decoded (ADEN_BATCH_WINDOW="
+        "incoming, the default): a lone request is computed at once instead of after max_queue_delay_ms; "
+        "against the fixed window (`--batch-window fixed`, Triton's rule, its own load test below): "
+        f"{'; '.join(parts)} (separate load tests, minutes apart: read them against the drift above)."
+    ]
+
+
 def _contention_case(bench: dict, prefix: str) -> dict | None:
     return next((r for r in bench.get("contention", {}).get("rows", []) if r["case"].startswith(prefix)), None)
 
@@ -403,6 +463,8 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
         "  into one, the backbone's frozen BatchNorms folded into its convolutions (fast-path table).",
     ]
     out += contention_notes(bench)
+    out += preprocess_notes(bench)
+    out += batch_window_notes(loadtests)
     out += alternatives_notes(bench)
     out.append("")
 

@@ -110,3 +110,32 @@ def test_accuracy_rows_set_each_precision_and_the_service_crops_against_fp32():
     assert worst["bf16 + service crops"] == pytest.approx(1.5)
     assert worst["bf16 + service crops:max_over_n"] == pytest.approx(2.0)
     assert accuracy_rows([{"meta": {"precision": "fp32"}, "seen": evals[0]["seen"]}])[0][0][0] == "fp32"  # older JSON
+
+
+def test_the_batch_window_and_resize_notes_quote_their_runs():
+    from perf.report import batch_window_notes, preprocess_notes
+
+    def level(transport: str, concurrency: int, p50: float, images_per_s: float) -> dict:
+        return {
+            "transport": transport,
+            "mode": "closed",
+            "concurrency": concurrency,
+            "latency_ms": {"p50": p50},
+            "images_per_s": images_per_s,
+        }
+
+    default = {"meta": {"serve_args": None}, "levels": [level("rest", 1, 80.0, 110.0), level("rest", 16, 900.0, 140.0)]}
+    fixed = {
+        "meta": {"serve_args": "--batch-window fixed"},
+        "levels": [level("rest", 1, 86.0, 100.0), level("rest", 16, 910.0, 138.0)],
+    }
+    (note,) = batch_window_notes([default, fixed])
+    assert "REST c=1 median 80.0 ms against 86.0 ms; REST c=16 140.0 images/s against 138.0" in note
+    assert batch_window_notes([default]) == []
+    rows = [
+        {"size": "640x480", "path": "service (draft decode, torch's crop and resize)", "median_ms": 2.0},
+        {"size": "640x480", "path": "draft decode + Pillow's crop and resize (before)", "median_ms": 2.3},
+    ]
+    (note,) = preprocess_notes({"preprocess": rows})
+    assert "640x480 2.0 ms against 2.3 ms" in note
+    assert preprocess_notes({}) == []
