@@ -123,7 +123,8 @@ def _level(document: dict, transport: str, concurrency: int) -> dict | None:
 
 
 def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
-    """The incoming batch window (the default) against the fixed one, from their two load tests."""
+    """The incoming batch window (the default) against the fixed one, from their two load tests: the server's
+    queue wait at c=1 and the batch size at c=16 (the server split; end-to-end times move with the drift)."""
     default = next((d for d in loadtests if not d["meta"].get("serve_args")), None)
     fixed = next((d for d in loadtests if "--batch-window fixed" in (d["meta"].get("serve_args") or "")), None)
     if default is None or fixed is None:
@@ -132,23 +133,22 @@ def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
     for transport in ("rest", "grpc"):
         one, one_fixed = _level(default, transport, 1), _level(fixed, transport, 1)
         many, many_fixed = _level(default, transport, 16), _level(fixed, transport, 16)
-        if one and one_fixed:
+        queue = [r.get("server", {}).get("queue", {}).get("mean_ms") for r in (one, one_fixed) if r]
+        if len(queue) == 2 and None not in queue:
+            parts.append(f"{transport.upper()} c=1 queue wait {fmt(queue[0])} ms against {fmt(queue[1])} ms")
+        batch = [r.get("server", {}).get("mean_batch_images") for r in (many, many_fixed) if r]
+        if len(batch) == 2 and None not in batch:
             parts.append(
-                f"{transport.upper()} c=1 median {fmt(one['latency_ms']['p50'])} ms against "
-                f"{fmt(one_fixed['latency_ms']['p50'])} ms"
-            )
-        if many and many_fixed:
-            parts.append(
-                f"{transport.upper()} c=16 {fmt(many['images_per_s'])} images/s against "
-                f"{fmt(many_fixed['images_per_s'])}"
+                f"{transport.upper()} c=16 batches of {fmt(batch[0])} images against {fmt(batch[1])}, "
+                f"{fmt(many['images_per_s'])} images/s against {fmt(many_fixed['images_per_s'])}"
             )
     if not parts:
         return []
     return [
         "- The batching window waits only while other requests' images are being decoded (ADEN_BATCH_WINDOW="
-        "incoming, the default): a lone request is computed at once instead of after max_queue_delay_ms; "
-        "against the fixed window (`--batch-window fixed`, Triton's rule, its own load test below): "
-        f"{'; '.join(parts)} (separate load tests, minutes apart: read them against the drift above)."
+        "incoming, the default): a lone request is computed at once instead of after max_queue_delay_ms. Against "
+        f"the fixed window (`--batch-window fixed`, Triton's rule, its own load test below), server split: "
+        f"{'; '.join(parts)} (separate load tests: their end-to-end times differ by the drift above)."
     ]
 
 

@@ -115,22 +115,25 @@ def test_accuracy_rows_set_each_precision_and_the_service_crops_against_fp32():
 def test_the_batch_window_and_resize_notes_quote_their_runs():
     from perf.report import batch_window_notes, preprocess_notes
 
-    def level(transport: str, concurrency: int, p50: float, images_per_s: float) -> dict:
+    def level(transport: str, concurrency: int, queue_ms: float, batch: float, images_per_s: float) -> dict:
         return {
             "transport": transport,
             "mode": "closed",
             "concurrency": concurrency,
-            "latency_ms": {"p50": p50},
             "images_per_s": images_per_s,
+            "server": {"queue": {"mean_ms": queue_ms}, "mean_batch_images": batch},
         }
 
-    default = {"meta": {"serve_args": None}, "levels": [level("rest", 1, 80.0, 110.0), level("rest", 16, 900.0, 140.0)]}
+    default = {
+        "meta": {"serve_args": None},
+        "levels": [level("rest", 1, 0.2, 9, 110.0), level("rest", 16, 600, 26, 140.0)],
+    }
     fixed = {
         "meta": {"serve_args": "--batch-window fixed"},
-        "levels": [level("rest", 1, 86.0, 100.0), level("rest", 16, 910.0, 138.0)],
+        "levels": [level("rest", 1, 5.4, 9, 100.0), level("rest", 16, 610, 26.5, 138.0)],
     }
     (note,) = batch_window_notes([default, fixed])
-    assert "REST c=1 median 80.0 ms against 86.0 ms; REST c=16 140.0 images/s against 138.0" in note
+    assert "REST c=1 queue wait 0.2 ms against 5.4 ms; REST c=16 batches of 26 images against 26.5, 140.0" in note
     assert batch_window_notes([default]) == []
     rows = [
         {"size": "640x480", "path": "service (draft decode, torch's crop and resize)", "median_ms": 2.0},
