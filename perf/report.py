@@ -111,17 +111,6 @@ def preprocess_notes(bench: dict) -> list[str]:
     ]
 
 
-def _level(document: dict, transport: str, concurrency: int) -> dict | None:
-    return next(
-        (
-            r
-            for r in document["levels"]
-            if (r["transport"], r["mode"], r.get("concurrency")) == (transport, "closed", concurrency)
-        ),
-        None,
-    )
-
-
 def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
     """The incoming batch window (the default) against the fixed one, from their two load tests: the server's
     queue wait at c=1 and the batch size at c=16 (the server split; end-to-end times move with the drift)."""
@@ -129,10 +118,15 @@ def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
     fixed = next((d for d in loadtests if "--batch-window fixed" in (d["meta"].get("serve_args") or "")), None)
     if default is None or fixed is None:
         return []
+
+    def row(document: dict, transport: str, concurrency: int) -> dict | None:
+        found = level([document], transport, concurrency)
+        return found[0] if found else None
+
     parts = []
     for transport in ("rest", "grpc"):
-        one, one_fixed = _level(default, transport, 1), _level(fixed, transport, 1)
-        many, many_fixed = _level(default, transport, 16), _level(fixed, transport, 16)
+        one, one_fixed = row(default, transport, 1), row(fixed, transport, 1)
+        many, many_fixed = row(default, transport, 16), row(fixed, transport, 16)
         queue = [r.get("server", {}).get("queue", {}).get("mean_ms") for r in (one, one_fixed) if r]
         if len(queue) == 2 and None not in queue:
             parts.append(f"{transport.upper()} c=1 queue wait {fmt(queue[0])} ms against {fmt(queue[1])} ms")
