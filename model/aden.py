@@ -11,6 +11,7 @@ from model.discriminator import PoseDiscriminator
 from model.encodings import HarmonicEmbedding
 from model.fusion import FusionTransformer
 from model.generator import Hypotheses, PoseGenerator
+from model.patch_fusion import PatchFusion
 
 
 class ADen(nn.Module):
@@ -30,8 +31,15 @@ class ADen(nn.Module):
         super().__init__()
         self.config = config
         self.backbone = build_backbone(config)
+        if config.feature_norm:
+            # Set from the training crops by `fit_feature_norm`; the identity until then.
+            self.register_buffer("feature_mean", torch.zeros(config.feature_dim))
+            self.register_buffer("feature_std", torch.ones(config.feature_dim))
         self.crop_encoding = HarmonicEmbedding(config.crop_frequencies)
-        self.fusion = FusionTransformer(config, config.feature_dim + config.crop_encoding_dim)
+        if config.pooling == "patches":
+            self.fusion: nn.Module = PatchFusion(config, config.feature_dim, config.crop_encoding_dim)
+        else:
+            self.fusion = FusionTransformer(config, config.feature_dim + config.crop_encoding_dim)
         self.generator = PoseGenerator(config)
         self.discriminator = PoseDiscriminator(config)
 
@@ -46,29 +54,38 @@ class ADen(nn.Module):
         batch, views = images.shape[:2]
         # Only real images go through the backbone: padding costs nothing and cannot leak.
         real = images[mask]
-        features = self.backbone(real, start_block) if start_block else self.backbone(real)  # (V, F)
-        tokens = features.new_zeros(batch, views, features.shape[-1])
+        features = self.backbone(real, start_block) if start_block else self.backbone(real)  # (V, F) or (V, T, F)
+        tokens = features.new_zeros(batch, views, *features.shape[1:])
         tokens[mask] = features
         return self.fuse(tokens, crop_params, mask)
 
     def fuse(self, image_features: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Backbone features (B, N, F) of each image, with its crop, -> fused features G (B, N, D).
+        """Backbone features (B, N, F), or patches (B, N, T, F), of each image, with its crop, -> fused G (B, N, D).
 
         Each image's backbone feature depends on that image alone, so an evaluation that meets a frame in
         many sets computes it once and starts here.
         """
-        tokens = torch.cat([image_features, self.crop_encoding(crop_params.to(image_features.dtype))], dim=-1)
-        return self.fusion(tokens, mask)
+        if self.config.feature_norm:
+            image_features = (image_features - self.feature_mean) / self.feature_std
+        crops = self.crop_encoding(crop_params.to(image_features.dtype))
+        if self.config.pooling == "patches":
+            return self.fusion(image_features, crops, mask)
+        return self.fusion(torch.cat([image_features, crops], dim=-1), mask)
 
     def score(self, features: torch.Tensor, hypotheses: Hypotheses) -> torch.Tensor:
         """Discriminator logits (B, N, K) for any K poses per image."""
         return self.discriminator(features, hypotheses.rotations, hypotheses.translations)
 
-    def heads(self, features: torch.Tensor) -> dict[str, torch.Tensor | None]:
-        """Fused features G (B, N, D) -> the prediction dict of `forward`."""
-        hypotheses = self.generator(features)
-        # The discriminator ranks the generator's samples but never moves them: the two are not adversaries.
-        logits = self.score(features, hypotheses.detach())
+    def heads(self, features: torch.Tensor, hypotheses_grad: bool = True) -> dict[str, torch.Tensor | None]:
+        """Fused features G (B, N, D) -> the prediction dict of `forward`.
+
+        hypotheses_grad=False: the M hypotheses and their logits without autograd (the features keep theirs), for
+        a loss that back-propagates through a few selected hypotheses only (ADenCriterion regenerates those).
+        """
+        with torch.set_grad_enabled(hypotheses_grad and torch.is_grad_enabled()):
+            hypotheses = self.generator(features)
+            # The discriminator ranks the generator's samples but never moves them: the two are not adversaries.
+            logits = self.score(features, hypotheses.detach())
         return {
             "pred_quaternions": hypotheses.quaternions,
             "pred_rotations": hypotheses.rotations,
@@ -79,11 +96,26 @@ class ADen(nn.Module):
         }
 
     def forward(
-        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None, start_block: int = 0
+        self,
+        images: torch.Tensor,
+        crop_params: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        start_block: int = 0,
+        hypotheses_grad: bool = True,
     ) -> dict[str, torch.Tensor | None]:
         if mask is None:
             mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        return self.heads(self.encode(images, crop_params, mask, start_block))
+        return self.heads(self.encode(images, crop_params, mask, start_block), hypotheses_grad)
+
+
+@torch.no_grad()
+def fit_feature_norm(model: ADen, features: torch.Tensor) -> None:
+    """Sets the per-channel statistics of `ModelConfig.feature_norm` from backbone features (V, feature_dim)."""
+    if not model.config.feature_norm:
+        raise ValueError("this model has no feature normalisation (ModelConfig.feature_norm is False)")
+    features = features.float()
+    model.feature_mean.copy_(features.mean(0))
+    model.feature_std.copy_(features.std(0) + 1e-3)  # the floor keeps dead channels (all zeros) finite
 
 
 def build_model(config: ModelConfig) -> ADen:

@@ -12,7 +12,7 @@ from typing import Literal
 
 BackboneName = Literal["resnet50_aa", "mobilenet_v2", "tiny_cnn"]
 BACKBONE_FEATURE_DIMS: dict[str, int] = {"resnet50_aa": 2048, "mobilenet_v2": 1280, "tiny_cnn": 128}
-Pooling = Literal["mean", "spatial"]
+Pooling = Literal["mean", "spatial", "patches"]
 MOBILENET_TRUNK_CHANNELS = 320  # MobileNetV2's last inverted-residual block, before its 1x1 conv to 1280
 
 
@@ -32,9 +32,14 @@ class ModelConfig:
     # Average pooling of frozen ImageNet features is nearly blind to a mirror flip (ImageNet training flips
     # its images), so a view from the left and one from the right look alike; the flattened map keeps where
     # things are (docs/pooling_probe.md). An ablation so far: at the shipped budget it did not beat "mean"
-    # (docs/benchmark.md).
+    # (docs/benchmark.md). "patches" (MobileNetV2 only): no pooling at all; every position of the stride-32 map is a
+    # token of the fusion, which compares views patch by patch (model/patch_fusion.py).
     pooling: Pooling = "mean"
     spatial_channels: int = 64
+    # Standardise each backbone channel (statistics of the training crops, kept in the checkpoint) before the fusion.
+    # Post-ReLU6 ImageNet features share a large mean that dwarfs what tells one view from another; unnormalised,
+    # the fusion sits on a long plateau (docs/learning.md).
+    feature_norm: bool = False
     crop_frequencies: int = 8  # sin/cos frequencies 2^0..2^(k-1) of the 3 crop parameters (RelPose++)
     # Fusion transformer over the N images of a set.
     d_model: int = 256  # width of the fused features G_i
@@ -61,10 +66,10 @@ class ModelConfig:
             raise ValueError(f"num_hypotheses must be >= 1, got {self.num_hypotheses}")
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size} is too small for the backbone; use >= 32")
-        if self.pooling not in ("mean", "spatial"):
-            raise ValueError(f"pooling {self.pooling!r} unknown; choose 'mean' or 'spatial'")
-        if self.pooling == "spatial" and self.backbone != "mobilenet_v2":
-            raise ValueError(f"spatial pooling is built for mobilenet_v2 only, not {self.backbone!r}")
+        if self.pooling not in ("mean", "spatial", "patches"):
+            raise ValueError(f"pooling {self.pooling!r} unknown; choose 'mean', 'spatial' or 'patches'")
+        if self.pooling in ("spatial", "patches") and self.backbone != "mobilenet_v2":
+            raise ValueError(f"{self.pooling} pooling is built for mobilenet_v2 only, not {self.backbone!r}")
         if self.spatial_channels < 1:
             raise ValueError(f"spatial_channels must be >= 1, got {self.spatial_channels}")
 
@@ -78,6 +83,7 @@ class ModelConfig:
 
     @property
     def feature_dim(self) -> int:
+        """Width of one backbone token: the whole image's vector, or one patch's with pooling "patches"."""
         if self.pooling == "spatial":
             return self.spatial_channels * self.feature_map_side**2
         return BACKBONE_FEATURE_DIMS[self.backbone]
@@ -118,6 +124,10 @@ class LossConfig:
     # Nearest by geodesic rotation distance (the paper's definition), or rotation + translation error.
     match_on: Literal["rotation", "pose"] = "rotation"
     translation_weight: float = 1.0  # the paper sums the two terms unweighted
+    # The generator's distances made smooth (Huber) below these sizes; 0 keeps the plain distances. A plain distance
+    # has a kink at 0 where image 1's target (the identity, in every set) always sits (model/criterion.py: huber).
+    smooth_below_deg: float = 0.0
+    smooth_below_translation: float = 0.0
     # Discriminator negatives: generated from queries + N(0, sigma) (paper), generated without noise,
     # or uniformly random rotations (with generated translations), `num_random_negatives` of them.
     # "noisy+clean" uses both the noisy and the clean generated hypotheses: the clean ones are what the
@@ -125,6 +135,9 @@ class LossConfig:
     negatives: Negatives = "noisy"
     query_noise_std: float = 3.0  # the paper's sigma
     num_random_negatives: int = 500
+    # Generated negatives per image: a random subset of this many queries (noisy, and clean with "noisy+clean");
+    # None: all M (the paper). The discriminator's training cost scales with it.
+    num_negatives: int | None = None
     kde_bandwidth: float = 0.13  # radians; the supplement's 2-sigma of 15 degrees
     # Image 1 is the canonical frame by definition; training on it teaches the reference encoding.
     include_reference_image: bool = True
@@ -134,6 +147,8 @@ class LossConfig:
             raise ValueError("generator_topk must be >= 1, or None for 'all'")
         if self.query_noise_std < 0:
             raise ValueError("query_noise_std must be >= 0")
+        if self.num_negatives is not None and self.num_negatives < 1:
+            raise ValueError("num_negatives must be >= 1, or None for all M")
         if self.kde_bandwidth <= 0:
             raise ValueError("kde_bandwidth must be > 0")
 

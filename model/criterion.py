@@ -55,6 +55,11 @@ def _gather(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return values.gather(2, expanded)
 
 
+def _gather_hypotheses(hypotheses: Hypotheses, index: torch.Tensor) -> Hypotheses:
+    parts = (hypotheses.quaternions, hypotheses.rotations, hypotheses.translations)
+    return Hypotheses(*(_gather(part, index) for part in parts))
+
+
 def concatenate_hypotheses(first: Hypotheses, second: Hypotheses) -> Hypotheses:
     """The two sets side by side along the hypothesis axis (B, N, M1 + M2, ...)."""
     return Hypotheses(
@@ -62,6 +67,18 @@ def concatenate_hypotheses(first: Hypotheses, second: Hypotheses) -> Hypotheses:
         torch.cat([first.rotations, second.rotations], dim=2),
         torch.cat([first.translations, second.translations], dim=2),
     )
+
+
+def huber(distance: torch.Tensor, delta: float) -> torch.Tensor:
+    """A distance made smooth below `delta`: delta/2 + ... quadratic there, the distance itself (minus delta/2) above.
+
+    A plain distance |x| has a unit gradient that flips sign at 0. Image 1's target is the identity in every set,
+    so with a plain geodesic loss its term never leaves that kink: its gradient keeps a constant norm, dominates the
+    clipped total and drowns the signal of the other images (measured: docs/learning.md, arm `reference`).
+    """
+    if delta <= 0:
+        return distance
+    return torch.where(distance < delta, 0.5 * distance**2 / delta, distance - 0.5 * delta)
 
 
 def _masked_mean(per_image: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -86,8 +103,15 @@ class ADenCriterion(nn.Module):
             weights[:, 0] = 0.0
         return weights
 
-    def loss_generator(self, outputs: dict, gt_rotations, gt_translations, weights, topk="config") -> torch.Tensor:
-        """Regression of the `topk` nearest hypotheses (default: the config's; None: all of them)."""
+    def loss_generator(
+        self, outputs: dict, gt_rotations, gt_translations, weights, topk="config", model: nn.Module | None = None
+    ) -> torch.Tensor:
+        """Regression of the `topk` nearest hypotheses (default: the config's; None: all of them).
+
+        Outputs made without autograd (`ADen.heads(hypotheses_grad=False)`): the selected hypotheses are generated
+        again, with autograd, from their queries alone (`model` is needed then). Same loss, same gradient, at the
+        cost of k hypotheses per image instead of M.
+        """
         cfg = self.config
         topk = cfg.generator_topk if topk == "config" else topk
         rotations, translations = outputs["pred_rotations"], outputs["pred_translations"]
@@ -100,15 +124,23 @@ class ADenCriterion(nn.Module):
             cfg.match_on,
             cfg.translation_weight,
         )
-        rot_err = geodesic_loss(_gather(rotations, index), gt_rotations.unsqueeze(2))  # (B, N, k)
-        trans_err = translation_error(_gather(translations, index), gt_translations.unsqueeze(2))
+        if rotations.requires_grad or model is None:
+            rotations, translations = _gather(rotations, index), _gather(translations, index)
+        else:
+            selected = model.generator(outputs["features"], query_index=index)
+            rotations, translations = selected.rotations, selected.translations
+        rot_err = geodesic_loss(rotations, gt_rotations.unsqueeze(2))  # (B, N, k)
+        trans_err = translation_error(translations, gt_translations.unsqueeze(2))
+        rot_err = huber(rot_err, math.radians(cfg.smooth_below_deg))
+        trans_err = huber(trans_err, cfg.smooth_below_translation)
         return _masked_mean((rot_err + cfg.translation_weight * trans_err).mean(-1), weights)
 
     def loss_translation(self, outputs: dict, gt_rotations, gt_translations, weights) -> torch.Tensor:
         """Translation of the rotation-nearest hypothesis: KDE / MM model rotations only."""
         translations = outputs["pred_translations"]
         index = nearest_hypotheses(outputs["pred_rotations"], translations, gt_rotations, gt_translations, 1)
-        err = translation_error(_gather(translations, index), gt_translations.unsqueeze(2)).mean(-1)
+        err = translation_error(_gather(translations, index), gt_translations.unsqueeze(2))
+        err = huber(err, self.config.smooth_below_translation).mean(-1)
         return _masked_mean(self.config.translation_weight * err, weights)
 
     def negatives(self, model: nn.Module, outputs: dict) -> Hypotheses:
@@ -116,14 +148,20 @@ class ADenCriterion(nn.Module):
         cfg = self.config
         features = outputs["features"]
         generated = Hypotheses(outputs["pred_quaternions"], outputs["pred_rotations"], outputs["pred_translations"])
+        batch, views, num_generated = generated.translations.shape[:3]
+        # A random subset of the queries (num_negatives of them) when set; all M, the paper's, otherwise.
+        subset = None
+        if cfg.num_negatives is not None and cfg.num_negatives < num_generated:
+            order = torch.rand(batch, views, num_generated, device=features.device).argsort(-1)
+            subset = order[..., : cfg.num_negatives]
+        clean = generated.detach() if subset is None else _gather_hypotheses(generated.detach(), subset)
         if cfg.negatives in ("noisy", "noisy+clean"):
             with torch.no_grad():
-                noisy = model.generator(features, query_noise_std=cfg.query_noise_std)
-            return noisy if cfg.negatives == "noisy" else concatenate_hypotheses(noisy, generated.detach())
+                noisy = model.generator(features, query_noise_std=cfg.query_noise_std, query_index=subset)
+            return noisy if cfg.negatives == "noisy" else concatenate_hypotheses(noisy, clean)
         if cfg.negatives == "clean":
-            return generated.detach()
+            return clean
         # Uniform random rotations, each paired with the translation of a random generated hypothesis.
-        batch, views, num_generated = generated.translations.shape[:3]
         shape = (batch, views, cfg.num_random_negatives)
         rotations = random_rotations(shape).to(features)
         pick = torch.randint(num_generated, shape, device=features.device)
@@ -155,7 +193,7 @@ class ADenCriterion(nn.Module):
         objective = self.config.objective
         if objective == "aden":
             losses = {
-                "loss_generator": self.loss_generator(outputs, gt_r, gt_t, weights),
+                "loss_generator": self.loss_generator(outputs, gt_r, gt_t, weights, model=model),
                 "loss_discriminator": self.loss_discriminator(model, outputs, gt_r, gt_t, weights),
             }
         elif objective == "kde":

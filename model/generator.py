@@ -53,9 +53,21 @@ class PoseGenerator(nn.Module):
             # Start translations at the typical camera ([0, 0, 1] in the first camera's frame).
             self.pose_mlp[-1].bias[4:7] = torch.tensor([0.0, 0.0, 1.0])
 
-    def forward(self, features: torch.Tensor, query_noise_std: float = 0.0) -> Hypotheses:
-        """G (B, N, D) -> hypotheses (B, N, M, ...). Noise N(0, std) on e_m makes the paper's negatives."""
+    def forward(
+        self, features: torch.Tensor, query_noise_std: float = 0.0, query_index: torch.Tensor | None = None
+    ) -> Hypotheses:
+        """G (B, N, D) -> hypotheses (B, N, M, ...). Noise N(0, std) on e_m makes the paper's negatives.
+
+        query_index (B, N, k): only those queries' hypotheses (B, N, k, ...), the same numbers as the matching rows
+        of the full output. Training uses it to back-propagate through the few hypotheses a loss selects, not all M.
+        """
         batch, views, _ = features.shape
+        if query_index is not None:
+            queries = self.queries(query_index)  # (B, N, k, Q)
+            if query_noise_std > 0:
+                queries = queries + query_noise_std * torch.randn_like(queries)
+            raw = self.pose_mlp(features.unsqueeze(2) + self.query_mlp(queries)).float()
+            return self._hypotheses(raw)
         queries = self.queries.weight  # (M, Q)
         if query_noise_std > 0:
             noise = torch.randn(batch, views, *queries.shape, device=queries.device, dtype=queries.dtype)
@@ -68,6 +80,10 @@ class PoseGenerator(nn.Module):
             raw = self.pose_mlp(features.unsqueeze(2) + embedded).float()  # (B, N, M, 7 or 8)
         else:
             raw = self._pose_mlp_factored(features, embedded[0, 0]).float()
+        return self._hypotheses(raw)
+
+    @staticmethod
+    def _hypotheses(raw: torch.Tensor) -> Hypotheses:
         quaternions = normalize_quaternion(raw[..., :4])
         log_scales = raw[..., 7] if raw.shape[-1] == 8 else None
         return Hypotheses(quaternions, quaternion_to_matrix(quaternions), raw[..., 4:7], log_scales)

@@ -36,7 +36,8 @@ class _ExportedForward(nn.Module):
 
     def forward(self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor):
         batch, views = images.shape[:2]
-        features = self.model.backbone(images.flatten(0, 1)).view(batch, views, -1)
+        features = self.model.backbone(images.flatten(0, 1))
+        features = features.view(batch, views, *features.shape[1:])
         out = self.model.heads(self.model.fuse(features, crop_params, mask))
         return tuple(out[name] for name in OUTPUTS)
 

@@ -56,6 +56,7 @@ class MobileNetV2Backbone(nn.Module):
             self.net.load_state_dict(read_state_dict(weights), strict=True)
         self.net.classifier = nn.Identity()
         self.pool: nn.Module | None = None
+        self.keep_patches = config.pooling == "patches"
         if config.pooling == "spatial":
             # The 1x1 conv to 1280 channels is replaced by a narrower trainable one whose map is kept whole.
             self.net.features[-1] = nn.Identity()
@@ -69,10 +70,13 @@ class MobileNetV2Backbone(nn.Module):
         return self
 
     def forward(self, images: torch.Tensor, start_block: int = 0) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, feature_dim); with start_block = k, the input is instead the output of `stem(x, k)`."""
+        """(B, 3, H, W) -> (B, feature_dim), or (B, h * w, feature_dim) patches with pooling "patches";
+        with start_block = k, the input is instead the output of `stem(x, k)`."""
         x = self.net.features[start_block:](images)
         if self.pool is not None:
             return self.pool(x).flatten(1)
+        if self.keep_patches:
+            return x.flatten(2).transpose(1, 2)
         return x.mean(dim=(2, 3))
 
     def stem(self, images: torch.Tensor, blocks: int) -> torch.Tensor:

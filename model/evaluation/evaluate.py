@@ -29,6 +29,7 @@ from model.inference import PosePredictor
 from model.postprocess import rank_hypotheses
 
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
+ERROR_KINDS = ("rotation", "centre", "top_k", "prior", "best_of_m")
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -96,26 +97,33 @@ def evaluate_category(
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
+    split: str = "test",
 ) -> dict[int, dict[str, torch.Tensor]]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category.
 
     The index is built once (at the largest N); a set of size N is the first N frames of each fixed order.
     A frame's backbone feature depends on that frame alone, so it is computed once per sequence and
     reused by every set that holds the frame (35 sets per sequence for N = 2..8): the same numbers as
-    running each set end to end, several times faster.
+    running each set end to end, several times faster. `split="train"` scores the training sequences with the
+    same protocol (fixed orders, evaluation crops): the overfitting stage's figure.
+
+    Beside the top-1 pairs: "prior", the identity rotation's pair errors (what a model that reads nothing scores
+    when views are close), and "best_of_m", each non-reference image's best hypothesis relative to image 1.
     """
     model = predictor.model
     source = source or HypothesisSource()
     dataset = CO3DDataset(
         root,
         [category],
-        "test",
+        split,
         predictor.config.image_size,
         max(n_values),
+        jitter=False,
+        fixed_orders=True,
         num_orders=num_orders,
         preprocess=preprocess,
     )
-    errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": [], "top_k": []} for n in n_values}
+    errors: dict[int, dict[str, list]] = {n: {key: [] for key in ERROR_KINDS} for n in n_values}
     for s, orders in enumerate(dataset.orders[:max_sequences]):
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
@@ -127,7 +135,7 @@ def evaluate_category(
             chunk = sets[start : start + batch_sets]
             n_max = max(n for n, _ in chunk)
             mask = torch.zeros(len(chunk), n_max, dtype=torch.bool)
-            tokens = features.new_zeros(len(chunk), n_max, features.shape[-1])
+            tokens = features.new_zeros(len(chunk), n_max, *features.shape[1:])
             crops = torch.zeros(len(chunk), n_max, 3)
             for b, (n, ids) in enumerate(chunk):
                 mask[b, :n], tokens[b, :n], crops[b, :n] = True, features[ids], whole["crop_params"][ids]
@@ -137,7 +145,7 @@ def evaluate_category(
                 outputs = source(model, fused.float())
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
-            for (n, ids), poses in zip(chunk, answers, strict=True):
+            for b, ((n, ids), poses) in enumerate(zip(chunk, answers, strict=True)):
                 gt_r, gt_t, _, _ = normalize_cameras(
                     whole["rotations"][ids].double(), whole["translations"][ids].double()
                 )
@@ -146,12 +154,20 @@ def evaluate_category(
                 errors[n]["rotation"].append(pairwise_rotation_errors(r, gt_r.float()))
                 errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
                 errors[n]["top_k"].append(best_of_top_k_errors(poses, gt_r.float()))
+                errors[n]["prior"].append(pairwise_rotation_errors(torch.eye(3).expand(n, 3, 3), gt_r.float()))
+                errors[n]["best_of_m"].append(best_of_m_errors(outputs["pred_rotations"][b, 1:n], gt_r[1:].float()))
     sets_per_n = len(dataset.orders[:max_sequences]) * num_orders
     return {
-        n: {**{key: torch.cat(e[key]) for key in ("rotation", "centre", "top_k")}, "sets": sets_per_n}
+        n: {**{key: torch.cat(e[key]) for key in ERROR_KINDS}, "sets": sets_per_n}
         for n, e in errors.items()
         if e["rotation"]
     }
+
+
+def best_of_m_errors(rotations: torch.Tensor, gt_rotations: torch.Tensor) -> torch.Tensor:
+    """(N - 1, M, 3, 3) hypotheses of the non-reference images, (N - 1, 3, 3) truths -> (N - 1,) degrees: how close
+    the best of all M comes (the generator's share; top-1 is the discriminator's pick among them)."""
+    return geodesic_distance(rotations.float(), gt_rotations[:, None]).min(-1).values.rad2deg()
 
 
 def best_of_top_k_errors(poses: list, gt_rotations: torch.Tensor) -> torch.Tensor:
@@ -168,6 +184,8 @@ def summarise(errors: dict[str, torch.Tensor]) -> dict[str, float]:
     row = {f"rot_acc@{k}": accuracy(errors["rotation"], k) for k in ROTATION_THRESHOLDS_DEG}
     row.update({f"cc_acc@{k}": accuracy(errors["centre"], k) for k in CENTRE_THRESHOLDS})
     row.update({f"top{TOP_K}_acc@{k}": accuracy(errors["top_k"], k) for k in ROTATION_THRESHOLDS_DEG})
+    row.update({f"prior_acc@{k}": accuracy(errors["prior"], k) for k in ROTATION_THRESHOLDS_DEG})
+    row.update({f"best_of_m_acc@{k}": accuracy(errors["best_of_m"], k) for k in ROTATION_THRESHOLDS_DEG})
     row["sets"] = int(errors["sets"])
     return row
 
@@ -182,6 +200,7 @@ def evaluate(
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
+    split: str = "test",
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing}.
 
@@ -201,6 +220,7 @@ def evaluate(
             source=source,
             max_sequences=max_sequences,
             preprocess=preprocess,
+            split=split,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}

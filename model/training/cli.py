@@ -11,12 +11,12 @@ from pathlib import Path
 
 import torch
 
-from model.aden import ADen
+from model.aden import ADen, fit_feature_norm
 from model.checkpoint import load_checkpoint
 from model.config import PRESETS, get_preset
 from model.criterion import ADenCriterion
 from model.data.co3d import CO3DDataset
-from model.training.feature_cache import StemCache, build_stem_cache
+from model.training.feature_cache import StemCache, build_stem_cache, cached_features, image_features
 from model.training.loop import TrainConfig, bf16_supported, is_main_process, train
 from model.training.sources import CachedStemSource, ImageSetSource
 
@@ -107,8 +107,12 @@ def run(args: argparse.Namespace) -> int:
         for parameter in model.backbone.net.features[: args.stem_blocks].parameters():
             parameter.requires_grad_(False)
         source = CachedStemSource(cache, args.batch_size, tuple(args.n_range), args.seed, rank)
+        if model_config.feature_norm and args.init is None:
+            fit_feature_norm(model, cached_features(model, cache))
     else:
         source = ImageSetSource(dataset, args.batch_size, tuple(args.n_range), args.seed, args.workers, rank)
+        if model_config.feature_norm and args.init is None:
+            fit_feature_norm(model, image_features(model, dataset))
     config = TrainConfig(
         steps=args.steps,
         lr=args.lr,

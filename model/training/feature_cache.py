@@ -137,3 +137,27 @@ def build_stem_cache(
         stem_blocks,
         dataset.image_size,
     )
+
+
+@torch.inference_mode()
+def cached_features(model: ADen, cache: StemCache, chunk: int = 256) -> torch.Tensor:
+    """(V * F, feature_dim) backbone features of every cached crop: the rest of the backbone run on the stem maps."""
+    was_training = model.training
+    model.eval()
+    maps = cache.maps.flatten(0, 1)
+    features = torch.cat([model.backbone(part.float(), cache.stem_blocks) for part in maps.split(chunk)])
+    model.train(was_training)
+    return features
+
+
+@torch.inference_mode()
+def image_features(model: ADen, dataset: CO3DDataset, max_sequences: int = 200) -> torch.Tensor:
+    """Backbone features of the frames of up to `max_sequences` sequences (training crops as they are drawn)."""
+    was_training = model.training
+    model.eval()
+    features = []
+    for s in range(min(max_sequences, len(dataset.sequences))):
+        item = dataset.get_set(s, list(range(len(dataset.sequences[s].frames))), rng=np.random.default_rng(s))
+        features.append(model.backbone(item["images"]))
+    model.train(was_training)
+    return torch.cat(features)

@@ -45,7 +45,9 @@ class TrainingStep(nn.Module):
         self.model, self.criterion = model, criterion
 
     def forward(self, batch: dict, start_block: int = 0) -> dict[str, torch.Tensor]:
-        outputs = self.model(batch["images"], batch["crop_params"], batch["mask"], start_block)
+        # ADen's own objective back-propagates through the few hypotheses it selects (ADenCriterion regenerates them).
+        sparse = self.criterion.config.objective == "aden"
+        outputs = self.model(batch["images"], batch["crop_params"], batch["mask"], start_block, not sparse)
         losses = self.criterion(self.model, outputs, batch)
         losses["top1_acc15"] = top1_accuracy(outputs, batch, 15.0)
         return losses
