@@ -18,7 +18,6 @@ are drawn from a seeded generator; `load_orders` reads RelPose++'s JSON files wh
 
 from __future__ import annotations
 
-import io
 import json
 import zlib
 from collections.abc import Sequence
@@ -33,6 +32,7 @@ from torch.utils.data import Dataset
 
 from model.data.cameras import normalize_cameras
 from model.data.co3d_format import list_categories, opencv_camera, read_category
+from model.photo_crop import crop_upright, load_upright
 from model.preprocess import EVAL_CROP_SCALE, crop_and_resize, crop_parameters, normalize_pixels, square_box
 
 MIN_QUALITY = 0.5
@@ -170,14 +170,11 @@ Preprocess = Literal["recipe", "service"]
 
 
 def served_crop(path: Path, box: Sequence[float], size: int) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
-    """The crop the service makes of this photo file and box (service/decoding.py: its decoding, draft mode,
+    """The crop the service makes of this photo file and box (model/photo_crop.py: its decoding, draft mode,
     snapped square and torch resize), normalised: what `aden evaluate --preprocess service` scores."""
-    from service.decoding import prepare_image  # only here: the data pipeline itself does not need the service
-
-    data = path.read_bytes()
-    with Image.open(io.BytesIO(data)) as img:
-        width, height = img.size
-    pixels, params = prepare_image(data, box, size, width * height, 0)
+    with Image.open(path) as image:
+        width, height = image.size
+        pixels, params = crop_upright(load_upright(image, box, size), size)
     return normalize_pixels(pixels), params, (width, height)
 
 

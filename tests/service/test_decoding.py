@@ -10,8 +10,9 @@ import torch
 from PIL import Image
 from skimage import data as skdata
 
+from model.photo_crop import to_rgb
 from model.preprocess import centre_square_box, crop_and_resize, normalize_pixels
-from service.decoding import prepare_image, sniff_format, to_rgb
+from service.decoding import prepare_image, sniff_format
 from service.errors import ErrorKind, ServiceError
 
 SIZE = 64
@@ -121,3 +122,19 @@ def test_crop_parameters_describe_the_snapped_square_the_model_is_shown(astronau
     assert torch.allclose(params, crop_parameters(exact, 1024, 768), atol=2 * 2 / scale / 768)
     reference = crop_and_resize(photo, exact, SIZE)
     assert (normalize_pixels(pixels) - reference).abs().mean() < 0.08
+
+
+@pytest.mark.parametrize("fmt", ["JPEG", "PNG"])
+def test_the_service_crops_with_the_models_own_preprocessing(astronaut, tmp_path, fmt):
+    """`aden evaluate --preprocess service` (model/data/co3d.py) and the service make the very same crop."""
+    from model.data.co3d import served_crop
+
+    photo = astronaut.resize((900, 600))
+    path = tmp_path / f"photo.{fmt.lower()}"
+    photo.save(path, format=fmt)
+    box = (301.3, 200.7, 617.9, 541.1)
+    pixels, params = prepare_image(path.read_bytes(), box, SIZE, 10**8, 0)
+    crop, served_params, size = served_crop(path, box, SIZE)
+    assert size == (900, 600)
+    assert torch.equal(normalize_pixels(pixels), crop)
+    assert torch.equal(params, served_params)
