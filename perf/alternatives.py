@@ -13,8 +13,8 @@ import torch
 
 from model.aden import ADen
 from model.inference import PosePredictor
+from perf.inputs import random_set
 from perf.stats import summarise_ms, time_calls
-from perf.suites import random_set
 
 
 def compiled_forward(

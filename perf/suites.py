@@ -18,18 +18,11 @@ from model.config import ModelConfig, get_preset
 from model.fast_path import set_threads
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
+from perf.alternatives import onnx_runtime_forward
+from perf.inputs import random_set
 from perf.stats import count_flops, summarise_ms, time_alternating, time_calls
 
 Timing = dict[str, float]
-
-
-def random_set(config: ModelConfig, views: int, sets: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """(sets, views, 3, S, S) crops and (sets, views, 3) crop parameters, seeded."""
-    generator = torch.Generator().manual_seed(views)
-    size = config.image_size
-    images = torch.randn(sets, views, 3, size, size, generator=generator)
-    params = torch.tensor([0.0, 0.0, 2.0]).expand(sets, views, 3).clone()
-    return images, params
 
 
 def sweep_model(config: ModelConfig) -> ADen:
@@ -313,8 +306,6 @@ def fast_path_ablation(
     if compile:
         measure("adopted + torch.compile, dynamic shapes (opt-in: ADEN_COMPILE)", lambda: _compiled(checkpoint_model()))
     if onnx:
-        from perf.alternatives import onnx_runtime_forward  # perf.alternatives imports this module
-
         measure_call(
             "ONNX Runtime, fp32, whole forward (opt-in: ADEN_RUNTIME=onnxruntime)",
             lambda: onnx_runtime_forward(checkpoint_model(), views),

@@ -1,4 +1,4 @@
-"""The FastAPI app: wiring only. Routers, the error format, and the request-id header."""
+"""The FastAPI app: wiring only. Routers, the error handlers (service/rest/errors.py), and the request-id header."""
 
 from __future__ import annotations
 
@@ -14,18 +14,11 @@ from service.engine import PoseEngine
 from service.errors import ErrorKind, ServiceError
 from service.observe import REQUEST_ID_HEADER, request_id
 from service.rest import health, page, poses
+from service.rest.errors import error_json, error_response
 from service.rest.guards import GuardMiddleware
 from service.security import ApiKeys
 
 log = logging.getLogger("aden.rest")
-
-
-def error_response(error: ServiceError, request_id: str = "") -> JSONResponse:
-    headers = {"X-Request-ID": request_id} if request_id else {}
-    if error.retry_after_s is not None:
-        headers["Retry-After"] = str(error.retry_after_s)
-    body = {"error": {"code": error.kind.code, "message": error.message, "request_id": request_id}}
-    return JSONResponse(body, status_code=error.kind.http_status, headers=headers)
 
 
 class RequestIdMiddleware:
@@ -86,13 +79,12 @@ def create_app(engine: PoseEngine) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, error: StarletteHTTPException) -> JSONResponse:
         codes = {404: "not_found", 405: "method_not_allowed"}
-        body = {
-            "error": {
-                "code": codes.get(error.status_code, "http_error"),
-                "message": f"{error.detail}: see /docs for the API",
-                "request_id": getattr(request.state, "request_id", ""),
-            }
-        }
-        return JSONResponse(body, status_code=error.status_code, headers=getattr(error, "headers", None))
+        return error_json(
+            error.status_code,
+            codes.get(error.status_code, "http_error"),
+            f"{error.detail}: see /docs for the API",
+            getattr(request.state, "request_id", ""),
+            getattr(error, "headers", None),
+        )
 
     return app

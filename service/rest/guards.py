@@ -18,6 +18,7 @@ from collections.abc import Callable
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.errors import ErrorKind, ServiceError, bad_request, too_large
+from service.rest.errors import error_response
 from service.security import ApiKeys
 
 Reject = Callable[[str], None]
@@ -104,8 +105,6 @@ class GuardMiddleware:
             self.on_reject(reason)
 
     async def _refuse(self, error: ServiceError, scope: Scope, receive: Receive, send: Send) -> None:
-        from service.rest.app import error_response
-
         self._rejected({401: "unauthenticated", 413: "body_too_large"}.get(error.kind.http_status, "bad_request"))
         rid = scope.get("state", {}).get("request_id", "")
         response = error_response(error, rid)
