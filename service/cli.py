@@ -32,6 +32,8 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("upload_timeout_s", float, "time a request body may take to arrive, else 408 (default 60)"),
     ("http_keep_alive_s", float, "idle HTTP keep-alive connections are closed after (default 5)"),
     ("http_header_timeout_s", float, "time a client has to send a request's headers (default 10)"),
+    ("http_linger_s", float, "after an early answer (413, 401...), seconds the body is still dropped (default 30)"),
+    ("http_linger_bytes", int, "after an early answer, the most bytes of the body dropped (default 128 MiB)"),
     ("grpc_idle_timeout_s", float, "idle gRPC connections are closed after (default 300)"),
     # API keys themselves only from ADEN_API_KEYS or a file: a flag would show them in `ps`.
     ("api_keys_file", Path, "file of API keys, one a line (ADEN_API_KEYS_FILE; or ADEN_API_KEYS=k1,k2)"),

@@ -23,7 +23,6 @@ from pathlib import Path
 import torch
 import uvicorn
 from PIL import Image
-from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from model.checkpoint import read_metadata
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
@@ -32,6 +31,7 @@ from service.engine import ModelInfo, PoseEngine
 from service.grpc_service import Health, build_grpc_server
 from service.metrics import Metrics
 from service.rest.app import create_app
+from service.rest.connection import http_protocol
 from service.security import grpc_server_credentials, uvicorn_ssl_options
 from service.settings import ServiceSettings
 
@@ -105,43 +105,6 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def _http_protocol(header_timeout_s: float) -> type[H11Protocol]:
-    """uvicorn's h11 protocol, plus a clock on each request's headers.
-
-    uvicorn's keep-alive timeout only runs between requests: a connection that never sends a
-    request, or sends half its headers (slowloris), would be kept forever. Here every connection
-    must complete a request's headers within `header_timeout_s` of opening, or of its last answer.
-    """
-
-    class TimedH11Protocol(H11Protocol):
-        _header_clock: asyncio.TimerHandle | None = None
-
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._start_header_clock()
-
-        def on_response_complete(self) -> None:
-            super().on_response_complete()
-            self._start_header_clock()
-
-        def connection_lost(self, exc: Exception | None) -> None:
-            if self._header_clock is not None:
-                self._header_clock.cancel()
-            super().connection_lost(exc)
-
-        def _start_header_clock(self) -> None:
-            if self._header_clock is not None:
-                self._header_clock.cancel()
-            waiting_for = self.cycle  # the cycle answered last (None: a new connection)
-            self._header_clock = self.loop.call_later(header_timeout_s, self._headers_overdue, waiting_for)
-
-        def _headers_overdue(self, waiting_for: object) -> None:
-            if self.cycle is waiting_for and not self.transport.is_closing():  # no new request began
-                self.transport.close()
-
-    return TimedH11Protocol
-
-
 class _Uvicorn(uvicorn.Server):
     """uvicorn without its own signal handling: the pose server drains both transports itself."""
 
@@ -192,7 +155,7 @@ class PoseServer:
             lifespan="off",
             timeout_graceful_shutdown=max(1, int(s.grace_period_s + 0.999)),
             timeout_keep_alive=max(1, round(s.http_keep_alive_s)),
-            http=_http_protocol(s.http_header_timeout_s),
+            http=http_protocol(s.http_header_timeout_s, s.http_linger_s, s.http_linger_bytes),
             log_level=s.log_level,
             **uvicorn_ssl_options(s),
         )

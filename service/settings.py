@@ -86,6 +86,16 @@ class ServiceSettings(BaseSettings):
     # Connections.
     http_keep_alive_s: float = Field(5.0, gt=0, description="an idle HTTP connection is closed after this long")
     http_header_timeout_s: float = Field(10.0, gt=0, description="time a client has to send a request's headers")
+    http_linger_s: float = Field(
+        30.0,
+        ge=0,
+        description="an answer sent before its request's body arrived (413, 401, 429...) closes the connection, "
+        "after reading and dropping the rest of the body for up to this long, so that clients which send their "
+        "whole body before reading (urllib, requests) read the answer instead of a reset (0: close at once)",
+    )
+    http_linger_bytes: int = Field(
+        128 * MiB, ge=0, description="the most bytes of such a body read and dropped before closing (0: close at once)"
+    )
     grpc_idle_timeout_s: float = Field(300.0, gt=0, description="an idle gRPC connection is closed (GOAWAY) after")
     # Security.
     api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = Field(

@@ -4,9 +4,10 @@ An ASGI middleware, so a request without a valid key is answered 401 before a by
 read, a declared Content-Length over the limit 413 before reading, and a chunked body (no
 Content-Length) 413 as soon as the bytes that arrived pass the limit. The body must arrive within
 `upload_timeout_s` (slow-upload clients get 408); the routes' own readers stream what passes.
-After such an early answer uvicorn reads and discards whatever still arrives, so the client gets to
-read the answer (a lingering close), until the server's header clock (`http_header_timeout_s`)
-closes the connection: the discarded remainder costs bandwidth for a bounded time, never memory.
+Any answer that starts before the request's body has arrived (these, and a 429 or 415 given before
+reading) says `Connection: close`: the connection then lingers, reading and dropping the rest of the
+body within bounds, so that a client which sends its whole body before reading gets to read the
+answer (service/rest/connection.py).
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ class GuardMiddleware:
             await self.app(scope, receive, send)
             return
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers") or []}
+        body = _Body(headers)
+        send = _closing_early(send, body)
         try:
             if not self.keys.path_exempt(scope["path"]):
                 self.keys.check(headers)
@@ -53,7 +56,7 @@ class GuardMiddleware:
         except ServiceError as error:
             await self._refuse(error, scope, receive, send)
             return
-        await self.app(scope, self._guarded(receive), send)
+        await self.app(scope, self._guarded(receive, body), send)
 
     def _check_declared_length(self, value: str | None) -> None:
         if value is None:
@@ -67,15 +70,14 @@ class GuardMiddleware:
                 f"the request body has {declared} bytes, over the limit of {self.max_body_bytes}: send smaller images"
             )
 
-    def _guarded(self, receive: Receive) -> Receive:
+    def _guarded(self, receive: Receive, body: _Body) -> Receive:
         """`receive` that counts body bytes and enforces the upload deadline, until the body is complete."""
         deadline = time.monotonic() + self.upload_timeout_s
         received = 0
-        complete = False
 
         async def guarded_receive() -> Message:
-            nonlocal received, complete
-            if complete:  # after the body only a disconnect can arrive: no clock, no count
+            nonlocal received
+            if body.complete:  # after the body only a disconnect can arrive: no clock, no count
                 return await receive()
             try:
                 message = await asyncio.wait_for(receive(), max(0.0, deadline - time.monotonic()))
@@ -93,9 +95,9 @@ class GuardMiddleware:
                     raise too_large(
                         f"the request body is over the limit of {self.max_body_bytes} bytes: send smaller images"
                     )
-                complete = not message.get("more_body", False)
+                body.complete = not message.get("more_body", False)
             else:
-                complete = True
+                body.complete = True
             return message
 
         return guarded_receive
@@ -111,3 +113,23 @@ class GuardMiddleware:
         if error.kind is ErrorKind.UNAUTHENTICATED:
             response.headers["WWW-Authenticate"] = 'Bearer realm="aden"'
         await response(scope, receive, send)
+
+
+class _Body:
+    """Whether the request's body has arrived whole (a request without one has)."""
+
+    def __init__(self, headers: dict[str, str]) -> None:
+        self.complete = headers.get("content-length", "0").strip() == "0" and "transfer-encoding" not in headers
+
+
+def _closing_early(send: Send, body: _Body) -> Send:
+    """`send` that adds `Connection: close` to an answer started before the body arrived whole."""
+
+    async def closing_send(message: Message) -> None:
+        if message["type"] == "http.response.start" and not body.complete:
+            headers = list(message.get("headers", []))
+            if not any(k.lower() == b"connection" for k, _ in headers):
+                message = {**message, "headers": [*headers, (b"connection", b"close")]}
+        await send(message)
+
+    return closing_send

@@ -26,6 +26,7 @@ def strict(tiny_checkpoint):
             upload_timeout_s=1.0,
             http_header_timeout_s=1.0,
             http_keep_alive_s=1.0,
+            http_linger_s=1.0,
             max_form_parts=6,
         )
     ).start()
@@ -82,8 +83,8 @@ def test_declared_content_length_over_the_limit_is_413_before_any_body(strict):
 def test_chunked_body_without_length_is_413_while_it_is_still_arriving(strict):
     """An endless chunked upload: the 413 arrives while the client still sends, and the connection is closed.
 
-    After an early answer uvicorn reads and discards what still comes (so the client gets to read the
-    answer: a lingering close), until the header clock (1 s here) closes the connection.
+    After the early answer the server reads and drops what still comes (so the client gets to read the
+    answer: a lingering close), until http_linger_s (1 s here) closes the connection.
     """
     answer = bytearray()
     sent, answered_at, closed_at = 0, None, None
