@@ -17,6 +17,7 @@ from grpc_reflection.v1alpha import reflection
 
 from service.engine import ModelInfo, PoseAnswer, PoseEngine, PoseQuery
 from service.errors import ErrorKind, ServiceError
+from service.grpc_limits import MessageClockInterceptor, cap_options
 from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.observe import REQUEST_ID_HEADER, record_request, request_id
@@ -121,8 +122,11 @@ def build_grpc_server(engine: PoseEngine, settings: ServiceSettings, health: Hea
         tolerant_methods={f"/{SERVICE_NAME}/EstimatePoses": pb.EstimatePosesRequest.DESCRIPTOR.full_name},
         on_reject=lambda method: engine.metrics.observe_rejected("grpc", "unauthenticated"),
     )
+    clock = MessageClockInterceptor(
+        settings.upload_timeout_s, on_timeout=lambda method: engine.metrics.observe_rejected("grpc", "upload_timeout")
+    )
     server = grpc.aio.server(
-        interceptors=[guard],
+        interceptors=[clock, guard],  # the clock outermost: it reads the message for whatever the guard returns
         options=[
             # gRPC's default of 4 MiB is too small for 10 photos: the request limit is deliberate.
             ("grpc.max_receive_message_length", settings.max_request_bytes),
@@ -131,6 +135,7 @@ def build_grpc_server(engine: PoseEngine, settings: ServiceSettings, health: Hea
             ("grpc.so_reuseport", 0),
             # Idle connections are closed (GOAWAY; clients reconnect on their next call).
             ("grpc.max_connection_idle_ms", int(settings.grpc_idle_timeout_s * 1000)),
+            *cap_options(settings),
         ],
     )
     pb_grpc.add_PoseServiceServicer_to_server(PoseServicer(engine), server)

@@ -82,7 +82,12 @@ class ServiceSettings(BaseSettings):
     max_request_bytes: int = Field(64 * MiB, ge=1024, description="bytes of one request body / gRPC message")
     max_image_pixels: int = Field(40_000_000, ge=1024, description="decoded pixels of one image (bombs)")
     max_form_parts: int = Field(32, ge=3, description="parts of one multipart form (10 images, boxes, top_k)")
-    upload_timeout_s: float = Field(60.0, gt=0, description="time a request body may take to arrive; beyond: 408")
+    upload_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="time a request body (REST) or a unary call's request message (gRPC, from the call's start) "
+        "may take to arrive; beyond: 408 / DEADLINE_EXCEEDED",
+    )
     # Connections.
     http_keep_alive_s: float = Field(5.0, gt=0, description="an idle HTTP connection is closed after this long")
     http_header_timeout_s: float = Field(10.0, gt=0, description="time a client has to send a request's headers")
@@ -97,6 +102,17 @@ class ServiceSettings(BaseSettings):
         128 * MiB, ge=0, description="the most bytes of such a body read and dropped before closing (0: close at once)"
     )
     grpc_idle_timeout_s: float = Field(300.0, gt=0, description="an idle gRPC connection is closed (GOAWAY) after")
+    grpc_max_connections: int = Field(
+        512,
+        ge=1,
+        description="open gRPC connections; one past the cap is closed as it is accepted (clients see UNAVAILABLE "
+        "and retry). A client needs one (a channel multiplexes its calls); keep it below the open-files limit",
+    )
+    grpc_max_streams_per_connection: int = Field(
+        100,
+        ge=1,
+        description="calls in flight on one gRPC connection (HTTP/2 max_concurrent_streams); a client queues more",
+    )
     # Security.
     api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = Field(
         (), description="comma-separated API keys; when any is set, every call needs one (401 / UNAUTHENTICATED)"

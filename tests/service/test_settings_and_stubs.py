@@ -46,3 +46,16 @@ def test_bad_settings_say_how_to_fix_them(monkeypatch):
 
 def test_committed_grpc_stubs_are_current():
     assert stale_stubs() == [], "run `make proto` and commit service/grpc_stubs/"
+
+
+def test_connection_bounds_from_the_environment_and_flags(monkeypatch):
+    defaults = ServiceSettings()
+    assert (defaults.http_linger_s, defaults.http_linger_bytes) == (30.0, 128 * 1024 * 1024)
+    assert (defaults.grpc_max_connections, defaults.grpc_max_streams_per_connection) == (512, 100)
+    monkeypatch.setenv("ADEN_GRPC_MAX_CONNECTIONS", "64")
+    monkeypatch.setenv("ADEN_HTTP_LINGER_S", "5")
+    settings = cli.settings_from_flags(["--grpc-max-streams-per-connection", "8", "--http-linger-bytes", "1000000"])
+    assert (settings.grpc_max_connections, settings.grpc_max_streams_per_connection) == (64, 8)
+    assert (settings.http_linger_s, settings.http_linger_bytes) == (5.0, 1_000_000)
+    with pytest.raises(ValidationError, match="grpc_max_connections"):
+        ServiceSettings(grpc_max_connections=0)
