@@ -70,12 +70,14 @@ test: install lint
 test-slow: install
 	$(BIN)/pytest -m slow
 
-# docs/reliability.md from the figures the corpus, fuzzing, overload, soak and SIGTERM tests measure (~6 min).
+# docs/reliability.md from the figures the corpus, fuzzing, overload, soak, SIGTERM, early-answer and gRPC-limit
+# tests measure (~6 min).
 RELIABILITY_JSON := runs/reliability/figures.json
 reliability: install
 	rm -f $(RELIABILITY_JSON)
 	ADEN_RELIABILITY_JSON=$(RELIABILITY_JSON) $(BIN)/pytest -m 'slow or not slow' -k 'not _long' \
-		tests/service/test_bad_inputs.py tests/service/test_fuzz.py tests/service/test_load.py
+		tests/service/test_bad_inputs.py tests/service/test_fuzz.py tests/service/test_load.py \
+		tests/service/test_lingering_close.py tests/service/test_grpc_limits.py
 	$(BIN)/python scripts/reliability_report.py $(RELIABILITY_JSON) --out docs/reliability.md
 	cp $(RELIABILITY_JSON) docs/reliability.json
 

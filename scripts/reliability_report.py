@@ -172,6 +172,67 @@ def _sigterm(run: dict[str, Any] | None) -> list[str]:
     return lines
 
 
+def _early_answers(runs: dict[str, Any]) -> list[str]:
+    lines = ["## Early answers: the lingering close", ""]
+    answers = {name.split("/", 1)[1]: run for name, run in runs.items() if name.startswith("early_answer/")}
+    if not answers:
+        return [*lines, "Not measured in this run.", ""]
+    lines += [
+        "An answer sent before its request's body arrived (413 from the image or body limit, 401 without a key) "
+        "closes the connection only after reading and dropping the rest of the body (at most `http_linger_bytes`, "
+        "`http_linger_s`), so clients that write their whole body before reading get the answer "
+        "(`tests/service/test_lingering_close.py`, the production limits: 10 MiB an image, 64 MiB a body):",
+        "",
+        "| scheme / client / case | body | answer | client's time |",
+        "|---|---|---|---|",
+    ]
+    for name, run in sorted(answers.items()):
+        lines.append(f"| {name} | {run['body_mb']:g} MB | {run['status']} | {run['seconds']} s |")
+    lines.append("")
+    control, bound = runs.get("early_answer_without_linger"), runs.get("linger_byte_bound")
+    if control is not None:
+        lines.append(
+            f"Without the lingering close (`http_linger_bytes=0`) the same {control['client']} request ended in "
+            f"{control['error']}."
+        )
+    if bound is not None:
+        lines.append(
+            f"A body past the bound (http_linger_bytes = {bound['linger_bytes']:,}, {bound['declared_bytes']:,} bytes "
+            f"declared): the 413 was readable, and the connection was cut after {bound['sent_before_cut']:,} bytes."
+        )
+    return [*lines, ""]
+
+
+def _grpc_limits(runs: dict[str, Any]) -> list[str]:
+    lines = ["## gRPC: slow messages and caps", ""]
+    clock, conns, streams = (runs.get(k) for k in ("grpc_message_clock", "grpc_connection_cap", "grpc_stream_cap"))
+    if clock is None and conns is None and streams is None:
+        return [*lines, "Not measured in this run.", ""]
+    lines.append("From `tests/service/test_grpc_limits.py`, on real servers:")
+    lines.append("")
+    if clock is not None:
+        lines.append(
+            f"- Message clock (`upload_timeout_s` = {clock['upload_timeout_s']:g} s from the call's start): a call "
+            f"whose request ({clock['bytes_declared']:,} bytes declared) arrived at {clock['bytes_per_s']:,} bytes/s "
+            f"was answered {clock['status']} after {clock['answered_after_s']} s, when {clock['bytes_sent']:,} bytes "
+            "had come; a message sent whole is untouched."
+        )
+    if conns is not None:
+        lines.append(
+            f"- Connection cap (`grpc_max_connections` = {conns['cap']}): {conns['accepted']} connections served, "
+            f"the next one refused ({conns['refused_code']} after {conns['refused_after_ms']} ms: closed as it is "
+            f"accepted); once one closed, a new connection was served {conns['slot_reused_after_ms']} ms later."
+        )
+    if streams is not None:
+        lines.append(
+            f"- Calls per connection (`grpc_max_streams_per_connection` = {streams['streams_per_connection']}, "
+            f"advertised as HTTP/2 SETTINGS_MAX_CONCURRENT_STREAMS = {streams['advertised']}): a call behind a "
+            f"stalled one on the same connection waited {streams['queued_behind_stalled_s']} s (until the clock cut "
+            f"the stalled call); on a connection of its own it took {streams['own_connection_s']} s."
+        )
+    return [*lines, ""]
+
+
 def render(document: dict[str, Any]) -> str:
     runs = document.get("runs", {})
     lines = _header(document)
@@ -180,6 +241,8 @@ def render(document: dict[str, Any]) -> str:
     lines += _overload(runs.get("overload"))
     lines += _soak(runs.get("soak"))
     lines += _sigterm(runs.get("sigterm_under_load"))
+    lines += _early_answers(runs)
+    lines += _grpc_limits(runs)
     lines += ["## Covered by tests without a figure", "", "| area | tests | what they assert |", "|---|---|---|"]
     lines += [f"| {area} | `{path}` | {what} |" for area, path, what in COVERAGE]
     return "\n".join(lines) + "\n"

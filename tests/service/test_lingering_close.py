@@ -112,10 +112,12 @@ def post_requests(url: str, body: tuple[str, bytes], headers: dict, cafile: str 
 
 @pytest.mark.parametrize("client", [post_urllib, post_requests], ids=["urllib", "requests"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_an_early_answer_reaches_a_client_that_reads_only_after_sending(served, bodies, client, case):
+def test_an_early_answer_reaches_a_client_that_reads_only_after_sending(served, bodies, client, case, figures):
     server, url, cafile = served
     make, headers, status, message = CASES[case]
+    started = time.monotonic()
     answered, answer = client(url, bodies[make], headers, cafile)
+    seconds = time.monotonic() - started
     assert answered == status, answer
     assert message in answer["error"]["message"]
     assert answer["error"]["request_id"]
@@ -123,20 +125,28 @@ def test_an_early_answer_reaches_a_client_that_reads_only_after_sending(served, 
     verify = ssl.create_default_context(cafile=cafile) if cafile else True
     assert httpx.get(url + "/readyz", verify=verify, timeout=10).status_code == 200
     assert server.engine.in_flight == 0
+    scheme = url.partition(":")[0]
+    figures.record(
+        f"early_answer/{scheme}/{client.__name__.removeprefix('post_')}/{case}",
+        status=answered,
+        body_mb=round(len(bodies[make][1]) / MB, 1),
+        seconds=round(seconds, 3),
+    )
 
 
-def test_without_lingering_the_same_client_gets_a_reset(tiny_checkpoint, bodies):
+def test_without_lingering_the_same_client_gets_a_reset(tiny_checkpoint, bodies, figures):
     """The control: closing at once (http_linger_bytes=0) resets the connection under urllib's writes."""
     running = ServerThread(settings_for(tiny_checkpoint, http_linger_bytes=0)).start()
     try:
         with pytest.raises(urllib.error.URLError) as raised:
             post_urllib(running.url, bodies[big_image], {}, None)
         assert isinstance(raised.value.reason, ConnectionError)
+        figures.record("early_answer_without_linger", client="urllib", error=type(raised.value.reason).__name__)
     finally:
         running.stop()
 
 
-def test_lingering_stops_after_its_byte_bound(tiny_checkpoint):
+def test_lingering_stops_after_its_byte_bound(tiny_checkpoint, figures):
     """A body far past http_linger_bytes: the answer is readable, then the connection is cut, not drained."""
     running = ServerThread(settings_for(tiny_checkpoint, http_linger_bytes=4 * MB)).start()
     answer, sent, cut = bytearray(), 0, False
@@ -173,3 +183,4 @@ def test_lingering_stops_after_its_byte_bound(tiny_checkpoint):
     assert bytes(answer).startswith(b"HTTP/1.1 413"), bytes(answer[:200])
     assert b"connection: close" in bytes(answer).lower()
     assert 4 * MB < sent < 100 * MB  # dropped past the bound only by what the socket buffers held
+    figures.record("linger_byte_bound", linger_bytes=4 * MB, declared_bytes=500 * MB, sent_before_cut=sent)
