@@ -52,13 +52,26 @@ def _header(document: dict[str, Any]) -> list[str]:
         f"- Commit: {', '.join(commits) or 'unknown'}",
         f"- Hardware: {hw.get('cpu', '?')}, {hw.get('cores', '?')} cores, {hw.get('memory_gib', '?')} GiB; "
         f"{hw.get('platform', '?')}; Python {hw.get('python', '?')}, torch {hw.get('torch', '?')}",
-        f"- Load average (1, 5, 15 min) at the start and the end of the run: {hw.get('load_average_at_start')} "
-        f"and {hw.get('load_average_at_end')}. The machine was shared with other work, so latencies are "
-        "upper bounds of what the service itself costs.",
+        *_load_lines(hw, runs),
         "- Servers under test: real `aden serve` processes on loopback with the tiny test model; for load, "
         "every model call sleeps a fixed extra time so that capacity is known whatever else the machine runs.",
         "",
     ]
+
+
+def _load_lines(hw: dict[str, Any], runs: dict[str, Any]) -> list[str]:
+    """The load average each pytest run was measured under (one line when all were measured under one)."""
+    loads = {}
+    for run in runs.values():
+        start = run.get("load_average_at_start", hw.get("load_average_at_start"))
+        loads.setdefault(run.get("command", ""), (start, run.get("load_average_at_end", hw.get("load_average_at_end"))))
+    shared = "The machine was shared with other work, so latencies are upper bounds of what the service itself costs."
+    if len(set(map(str, loads.values()))) <= 1:
+        start, end = next(iter(loads.values()), (hw.get("load_average_at_start"), hw.get("load_average_at_end")))
+        return [f"- Load average (1, 5, 15 min) at the start and the end of the run: {start} and {end}. {shared}"]
+    lines = [f"- Load average (1, 5, 15 min) at the start and the end of each run. {shared}"]
+    lines += [f"  - `{command}`: {start} and {end}" for command, (start, end) in sorted(loads.items())]
+    return lines
 
 
 def _corpus(run: dict[str, Any] | None) -> list[str]:

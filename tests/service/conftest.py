@@ -70,12 +70,18 @@ class Figures:
         existing = json.loads(path.read_text()) if path.exists() else {}
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
         runs = existing.get("runs", {})
+        earlier_load = {k: v for k, v in existing.get("hardware", {}).items() if k.startswith("load_average")}
+        for run in runs.values():  # figures of an earlier run keep the load they were measured under
+            for key, value in earlier_load.items():
+                run.setdefault(key, value)
         command = shlex.join(["pytest", *sys.argv[1:]])
-        runs.update({name: {**values, "commit": commit, "command": command} for name, values in self.records.items()})
         load = {
             "load_average_at_start": self.load_at_start,
             "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
         }
+        runs.update(
+            {name: {**values, "commit": commit, "command": command, **load} for name, values in self.records.items()}
+        )
         hardware = {**_hardware(), **load}
         document = {"hardware": hardware, "runs": runs}
         path.parent.mkdir(parents=True, exist_ok=True)
