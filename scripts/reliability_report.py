@@ -20,8 +20,9 @@ COVERAGE = [
      "X-API-Key, gRPC metadata), before the body is read; exemptions only as configured; every key compared"),
     ("TLS", "tests/service/test_security.py", "HTTPS and gRPC TLS with generated certificates; mutual TLS "
      "refuses clients without a certificate, or with one from another CA, on both transports"),
-    ("Limits", "tests/service/test_limits.py", "413 on a declared and on a chunked body while it arrives, "
-     "408 on a slow upload, idle and slowloris connections closed, gRPC receive limit = request limit"),
+    ("Limits", "tests/service/test_limits.py", "413 on a declared and on a chunked body while it arrives "
+     "(an endless one cut off by http_linger_s), 408 on a slow upload, idle and slowloris connections closed, "
+     "gRPC receive limit = request limit"),
     ("Disconnects", "tests/service/test_overload_and_deadlines.py", "clients that leave and cancelled gRPC "
      "calls: their work is never computed; no task, thread or socket is left"),
     ("Failing batch", "tests/service/test_overload_and_deadlines.py", "both requests of a failing batch get "
@@ -211,7 +212,8 @@ def _early_answers(runs: dict[str, Any]) -> list[str]:
     if bound is not None:
         lines.append(
             f"A body past the bound (http_linger_bytes = {bound['linger_bytes']:,}, {bound['declared_bytes']:,} bytes "
-            f"declared): the 413 was readable, and the connection was cut after {bound['sent_before_cut']:,} bytes."
+            f"declared): the 413 was readable, and the connection was cut when the client had sent "
+            f"{bound['sent_before_cut']:,} bytes (the bound plus what the socket buffers held)."
         )
     return [*lines, ""]
 
