@@ -16,12 +16,13 @@ connection (`grpc.max_concurrent_streams`, the HTTP/2 setting; a client queues c
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Any
 
 import grpc
 
 from service.errors import ErrorKind, ServiceError
+from service.grpc_interceptors import HandlerInterceptor
 from service.settings import ServiceSettings
 
 
@@ -62,20 +63,15 @@ def _clocked(handler: grpc.RpcMethodHandler, timeout_s: float, on_timeout: Calla
     )
 
 
-class MessageClockInterceptor(grpc.aio.ServerInterceptor):
+class MessageClockInterceptor(HandlerInterceptor):
     """Put first among the interceptors: it wraps the handler the others chose (their refusals included)."""
 
     def __init__(self, timeout_s: float, on_timeout: Callable[[str], None] | None = None) -> None:
         self.timeout_s = timeout_s
         self.on_timeout = on_timeout
 
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler]],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler:
-        handler = await continuation(handler_call_details)
-        if handler is None or handler.unary_unary is None:  # unknown methods; streams (reflection, Watch) keep theirs
+    def wrap(self, handler: grpc.RpcMethodHandler, details: grpc.HandlerCallDetails) -> grpc.RpcMethodHandler:
+        if handler.unary_unary is None:  # streams (reflection, health Watch) keep their own pace
             return handler
-        method: str = handler_call_details.method
+        method: str = details.method
         return _clocked(handler, self.timeout_s, lambda: self.on_timeout and self.on_timeout(method))

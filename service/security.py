@@ -12,13 +12,14 @@ import hashlib
 import hmac
 import logging
 import ssl
-from collections.abc import Awaitable, Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import grpc
 
 from service.errors import ErrorKind, ServiceError
+from service.grpc_interceptors import HandlerInterceptor
 from service.settings import ExemptGroup, ServiceSettings
 
 log = logging.getLogger("aden.security")
@@ -180,7 +181,7 @@ def _tolerant(handler: grpc.RpcMethodHandler, message_type: str) -> grpc.RpcMeth
     )
 
 
-class GuardInterceptor(grpc.aio.ServerInterceptor):
+class GuardInterceptor(HandlerInterceptor):
     """API keys from the call's metadata (authorization: Bearer / x-api-key), and malformed requests."""
 
     def __init__(
@@ -193,17 +194,10 @@ class GuardInterceptor(grpc.aio.ServerInterceptor):
         self.tolerant_methods = dict(tolerant_methods or {})  # "/pkg.Service/Method" -> its request type
         self.on_reject = on_reject
 
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler]],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler:
-        handler = await continuation(handler_call_details)
-        if handler is None:  # an unknown method: gRPC answers UNIMPLEMENTED itself
-            return handler
-        method: str = handler_call_details.method
+    def wrap(self, handler: grpc.RpcMethodHandler, details: grpc.HandlerCallDetails) -> grpc.RpcMethodHandler:
+        method: str = details.method
         if self.keys.enabled and not self.keys.method_exempt(method):
-            metadata = {k.lower(): v for k, v in (handler_call_details.invocation_metadata or ()) if isinstance(v, str)}
+            metadata = {k.lower(): v for k, v in (details.invocation_metadata or ()) if isinstance(v, str)}
             try:
                 self.keys.check(metadata)
             except ServiceError as error:
