@@ -184,3 +184,30 @@ def test_lingering_stops_after_its_byte_bound(tiny_checkpoint, figures):
     assert b"connection: close" in bytes(answer).lower()
     assert 4 * MB < sent < 100 * MB  # dropped past the bound only by what the socket buffers held
     figures.record("linger_byte_bound", linger_bytes=4 * MB, declared_bytes=500 * MB, sent_before_cut=sent)
+
+
+def test_a_lingering_connection_does_not_hold_up_the_drain(tiny_checkpoint):
+    """A client that got its 413 and keeps the connection open: stopping the server closes it at once."""
+    running = ServerThread(settings_for(tiny_checkpoint)).start()
+    with socket.create_connection(("127.0.0.1", running.server.http_port), timeout=10) as sock:
+        sock.sendall(
+            b"POST /v1/poses HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
+            + f"Content-Length: {500 * MB}\r\n\r\n".encode()
+            + b"\0" * 100_000
+        )
+        assert sock.recv(65536).startswith(b"HTTP/1.1 413")
+        started = time.monotonic()
+        running.stop()  # the connection lingers (30 s, 5 s idle) unless the drain closes it
+        stopped_s = time.monotonic() - started
+        sock.settimeout(5)
+        closed = False
+        try:
+            while sock.recv(65536):  # what is left of the answer, then the close
+                pass
+            closed = True
+        except ConnectionResetError:
+            closed = True
+        except TimeoutError:
+            pass
+    assert closed
+    assert stopped_s < 3
