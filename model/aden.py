@@ -39,9 +39,13 @@ class ADen(nn.Module):
         if config.pooling == "patches":
             self.fusion: nn.Module = PatchFusion(config, config.feature_dim, config.crop_encoding_dim)
         else:
-            self.fusion = FusionTransformer(config, config.feature_dim + config.crop_encoding_dim)
+            token_dim = config.feature_dim + config.crop_encoding_dim
+            self.fusion = FusionTransformer(config, 2 * token_dim if config.reference_concat else token_dim)
         self.generator = PoseGenerator(config)
         self.discriminator = PoseDiscriminator(config)
+        self.aux_generator = (
+            PoseGenerator(config.replace(num_hypotheses=config.aux_hypotheses)) if config.aux_hypotheses else None
+        )
 
     def encode(
         self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor, start_block: int = 0
@@ -70,7 +74,10 @@ class ADen(nn.Module):
         crops = self.crop_encoding(crop_params.to(image_features.dtype))
         if self.config.pooling == "patches":
             return self.fusion(image_features, crops, mask)
-        return self.fusion(torch.cat([image_features, crops], dim=-1), mask)
+        tokens = torch.cat([image_features, crops], dim=-1)
+        if self.config.reference_concat:
+            tokens = torch.cat([tokens, tokens[:, :1].expand_as(tokens)], dim=-1)
+        return self.fusion(tokens, mask)
 
     def score(self, features: torch.Tensor, hypotheses: Hypotheses) -> torch.Tensor:
         """Discriminator logits (B, N, K) for any K poses per image."""
@@ -86,7 +93,12 @@ class ADen(nn.Module):
             hypotheses = self.generator(features)
             # The discriminator ranks the generator's samples but never moves them: the two are not adversaries.
             logits = self.score(features, hypotheses.detach())
+        extra = {}
+        if self.aux_generator is not None and self.training:
+            auxiliary = self.aux_generator(features)
+            extra = {"aux_rotations": auxiliary.rotations, "aux_translations": auxiliary.translations}
         return {
+            **extra,
             "pred_quaternions": hypotheses.quaternions,
             "pred_rotations": hypotheses.rotations,
             "pred_translations": hypotheses.translations,

@@ -41,6 +41,10 @@ class ModelConfig:
     # the fusion sits on a long plateau (docs/learning.md).
     feature_norm: bool = False
     crop_frequencies: int = 8  # sin/cos frequencies 2^0..2^(k-1) of the 3 crop parameters (RelPose++)
+    # Each image's token also carries image 1's (concatenated before the fusion's input projection), so the relative
+    # pose to the reference, which is what is predicted, is computable in the first layer for any N instead of
+    # through an attention that must first find image 1 among N tokens (docs/learning.md).
+    reference_concat: bool = False
     # Fusion transformer over the N images of a set.
     d_model: int = 256  # width of the fused features G_i
     depth: int = 6  # the paper's "six layers of multi-head attention"
@@ -54,6 +58,11 @@ class ModelConfig:
     # Harmonic embedding of a hypothesis before the discriminator's MLP: an MLP on the raw 12 numbers
     # is too smooth to tell 5 degrees from 15 (spectral bias); RelPose scores a positional encoding too.
     pose_frequencies: int = 4
+    # A second, small generator of this many hypotheses trained by winner-takes-all regression (0: none). ADen's own
+    # generator can meet its best-of-M loss by covering the rotations without reading the images, so alone it gives
+    # the fusion little reason to encode the viewpoint; a few hypotheses cannot cover SO(3), so theirs must. Training
+    # only: inference ranks the main generator's M hypotheses as the paper does.
+    aux_hypotheses: int = 0
     # Extra generator output per hypothesis: a log kernel scale, used only by the mixture-model variant.
     predict_mixture_scale: bool = False
 
@@ -64,6 +73,10 @@ class ModelConfig:
             raise ValueError(f"d_model={self.d_model} must be divisible by heads={self.heads}")
         if self.num_hypotheses < 1:
             raise ValueError(f"num_hypotheses must be >= 1, got {self.num_hypotheses}")
+        if self.reference_concat and self.pooling == "patches":
+            raise ValueError("reference_concat is for one token per image; patch fusion compares views by attention")
+        if self.aux_hypotheses < 0:
+            raise ValueError(f"aux_hypotheses must be >= 0, got {self.aux_hypotheses}")
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size} is too small for the backbone; use >= 32")
         if self.pooling not in ("mean", "spatial", "patches"):
@@ -141,6 +154,8 @@ class LossConfig:
     kde_bandwidth: float = 0.13  # radians; the supplement's 2-sigma of 15 degrees
     # Image 1 is the canonical frame by definition; training on it teaches the reference encoding.
     include_reference_image: bool = True
+    # Weight of the auxiliary winner-takes-all regression (ModelConfig.aux_hypotheses), when the model has one.
+    aux_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.generator_topk is not None and self.generator_topk < 1:

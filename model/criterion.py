@@ -204,6 +204,10 @@ class ADenCriterion(nn.Module):
             losses = {"loss_generator": self.loss_generator(outputs, gt_r, gt_t, weights, topk=None)}
         else:
             raise ValueError(f"unknown objective {objective!r}")
+        if "aux_rotations" in outputs:
+            auxiliary = {"pred_rotations": outputs["aux_rotations"], "pred_translations": outputs["aux_translations"]}
+            loss = self.loss_generator(auxiliary, gt_r, gt_t, weights, topk=1)
+            losses["loss_aux"] = self.config.aux_weight * loss
         if objective in ("kde", "mm"):
             losses["loss_translation"] = self.loss_translation(outputs, gt_r, gt_t, weights)
         losses["loss"] = sum(losses.values())

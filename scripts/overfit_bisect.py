@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -46,6 +47,8 @@ class Arm:
     objective: str = "regression"
     hypotheses: int = 1
     negatives: str = "noisy"
+    reference_concat: bool = False  # ModelConfig.reference_concat
+    aux_hypotheses: int = 0
 
 
 BASE = Arm("base")
@@ -70,6 +73,29 @@ ARMS = {
         smooth=True,
         reference_loss=True,
         negatives="noisy+clean",
+    ),
+    "nmax8": replace(BASE, name="nmax8", n_max=8),
+    "nmax8-refcat": replace(BASE, name="nmax8-refcat", n_max=8, reference_concat=True),
+    "aden-nmax8-refcat": replace(
+        BASE,
+        name="aden-nmax8-refcat",
+        n_max=8,
+        reference_concat=True,
+        objective="aden",
+        hypotheses=500,
+        smooth=True,
+        batch_size=16,
+    ),
+    "aden-nmax8-refcat-aux": replace(
+        BASE,
+        name="aden-nmax8-refcat-aux",
+        n_max=8,
+        reference_concat=True,
+        objective="aden",
+        hypotheses=500,
+        smooth=True,
+        batch_size=16,
+        aux_hypotheses=4,
     ),
     "full": Arm("full", 10, True, True, True, 16, standardise=False, reference_loss=True),
     "full-std": Arm("full-std", 10, True, True, True, 16, reference_loss=True),
@@ -115,7 +141,10 @@ def sample(cache: StemCache, rng: np.random.Generator, batch_size: int, n: int, 
 
 def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: int) -> dict:
     torch.manual_seed(seed)
-    model = ADen(get_preset("cpu").model.replace(num_hypotheses=arm.hypotheses))
+    config = get_preset("cpu").model.replace(
+        num_hypotheses=arm.hypotheses, reference_concat=arm.reference_concat, aux_hypotheses=arm.aux_hypotheses
+    )
+    model = ADen(config)
     for p in model.backbone.parameters():
         p.requires_grad_(arm.trainable_blocks)
     for p in model.backbone.net.features[: cache.stem_blocks].parameters():
@@ -123,7 +152,10 @@ def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: 
     flat = pooled.flatten(0, 1)
     mean, std = flat.mean(0), flat.std(0) + 1e-3
     smoothing = {"smooth_below_deg": 5.0, "smooth_below_translation": 0.05} if arm.smooth else {}
-    loss = LossConfig(arm.objective, include_reference_image=arm.reference_loss, negatives=arm.negatives, **smoothing)
+    loss = LossConfig(
+        arm.objective, include_reference_image=arm.reference_loss, negatives=arm.negatives, num_negatives=256,
+        **smoothing,
+    )  # fmt: skip
     criterion = ADenCriterion(loss)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=arm.lr)
@@ -144,7 +176,7 @@ def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: 
         mask = torch.ones(frames.shape, dtype=torch.bool)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=arm.bf16):
             g = model.fuse(features(frames, variants, train), crops, mask)
-            return model.heads(g)
+            return model.heads(g, hypotheses_grad=not train or arm.objective != "aden")
 
     eval_sets = sample(cache, np.random.default_rng(1), 256, 2, jitter=False)
     history, started = [], time.time()
@@ -193,7 +225,9 @@ def main() -> None:
     results = [run_arm(ARMS[name], cache, pooled, args.steps, args.seed) for name in args.arms]
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"data": str(args.data), "steps": args.steps, "results": results}, indent=2))
+        command = "python " + " ".join(sys.argv)
+        summary = {"data": str(args.data), "steps": args.steps, "command": command, "results": results}
+        args.json.write_text(json.dumps(summary, indent=2))
 
 
 if __name__ == "__main__":

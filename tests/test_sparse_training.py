@@ -74,3 +74,18 @@ def test_feature_norm_standardises_and_survives_a_checkpoint(tmp_path):
     torch.testing.assert_close(loaded.feature_std, model.feature_std)
     with pytest.raises(ValueError, match="feature_norm"):
         fit_feature_norm(ADen(tiny().model), features)
+
+
+def test_reference_concat_gives_each_token_image_1s_and_keeps_padding_out():
+    from tests.test_padding import pad, random_set
+
+    config = tiny().model.replace(reference_concat=True)
+    model = ADen(config).eval()
+    assert model.fusion.input_proj.in_features == 2 * (config.feature_dim + config.crop_encoding_dim)
+    small, large = random_set(2, config.image_size, 1), random_set(4, config.image_size, 2)
+    with torch.no_grad():
+        batched = model(*pad([small, large], 4))
+        alone = model(small[0][None], small[1][None])
+    torch.testing.assert_close(batched["pred_logits"][0, :2], alone["pred_logits"][0], atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="reference_concat"):
+        tiny().model.replace(reference_concat=True, pooling="patches", backbone="mobilenet_v2")

@@ -142,7 +142,8 @@ def train(
                 writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], step)
                 writer.add_scalar("train/seconds", time.time() - started, step)
         if is_main_process() and (step % config.checkpoint_every == 0 or step == config.steps):
-            meta = {"train_steps": str(step), **(metadata or {})}
+            # Seconds of this process's training (a resumed run counts from its resume).
+            meta = {"train_steps": str(step), "train_seconds": f"{time.time() - started:.0f}", **(metadata or {})}
             save_checkpoint(out_dir / "checkpoint.safetensors", model, meta)
             torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step}, state_path)
     progress.close()

@@ -1,0 +1,129 @@
+"""Writes docs/learning.md: the staged proof of issue 16, from measured runs only.
+
+    python scripts/learning_report.py --bisect runs/bisect/duck24.json \
+        --stage "1. Overfit (duck, 19 train sequences)" runs/overfit/checkpoint.safetensors \
+            runs/overfit/eval-train.json runs/overfit/eval-test.json \
+        --out docs/learning.md
+
+Each stage row: the training split's and the test split's prior (the identity rotation), best-of-M (the
+generator's best hypothesis) and top-1 (the discriminator's pick) rotation Acc@15, averaged over N and over
+categories, with the commands that made the model and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+
+from model.checkpoint import read_metadata
+from model.hardware import describe_hardware
+
+THRESHOLD = 15
+
+
+def _mean_over_n(table: dict, key: str) -> float:
+    return sum(row[key] for row in table.values()) / len(table)
+
+
+def split_figures(results: dict) -> dict[str, float]:
+    """Category- and N-averaged Acc@15 of the seen categories (or unseen, when a split has only those)."""
+    table = results.get("seen") or results["unseen"]
+    return {
+        "prior": _mean_over_n(table, f"prior_acc@{THRESHOLD}"),
+        "best_of_m": _mean_over_n(table, f"best_of_m_acc@{THRESHOLD}"),
+        "top1": _mean_over_n(table, f"rot_acc@{THRESHOLD}"),
+        "top1_n": {int(n): row[f"rot_acc@{THRESHOLD}"] for n, row in table.items()},
+        "sets": sum(row["sets"] for row in table.values()),
+    }
+
+
+def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list[str]:
+    meta = read_metadata(checkpoint)
+    recipe = json.loads(meta.get("recipe", "{}"))
+    lines = [
+        f"## {title}",
+        "",
+        "| split | sets | prior Acc@15 | best-of-M Acc@15 | top-1 Acc@15 | top-1 Acc@15 by N |",
+        "|---|---|---|---|---|---|",
+    ]
+    commands = []
+    for path in evaluations:
+        results = json.loads(path.read_text())
+        figures = split_figures(results)
+        by_n = ", ".join(f"{n}: {v:.1f}" for n, v in sorted(figures["top1_n"].items()))
+        split = results["meta"].get("split", "test")
+        lines.append(
+            f"| {split} | {figures['sets']} | {figures['prior']:.1f} | {figures['best_of_m']:.1f} | "
+            f"**{figures['top1']:.1f}** | {by_n} |"
+        )
+        commands.append(f"`{results['meta']['command']}` ({results['meta']['seconds']} s)")
+    lines += [
+        "",
+        f"Model: `{recipe.get('command', '?')}`: {meta.get('train_steps', '?')} steps in "
+        f"{meta.get('train_seconds', '?')} s of training.",
+        "",
+        "Figures: " + "; ".join(commands) + ".",
+        "",
+    ]
+    return lines
+
+
+def bisect_section(path: Path) -> list[str]:
+    data = json.loads(path.read_text())
+    base = data["results"][0]["arm"]
+    lines = [
+        "## The bisection: which setting of the full recipe stops learning",
+        "",
+        "The project's fusion transformer and generator (M = 1, the pose-regression objective) on frozen cached "
+        f"MobileNetV2 features of `{data['data']}`, scored on training pairs (evaluation crops, 256 fixed pairs). "
+        "The base arm is the probe that learns; each other arm changes one setting.",
+        "",
+        "| arm | change from the base | "
+        + " | ".join(f"step {h['step']}" for h in data["results"][0]["history"])
+        + " |",
+        "|---|---|" + "---|" * len(data["results"][0]["history"]),
+    ]
+    for result in data["results"]:
+        arm = result["arm"]
+        changes = ", ".join(f"{k} = {v}" for k, v in arm.items() if k != "name" and v != base[k]) or "none"
+        cells = " | ".join(f"{h['acc15']:.1f} % ({h['median_deg']:.0f} deg)" for h in result["history"])
+        lines.append(f"| {arm['name']} | {changes} | {cells} |")
+    lines += ["", f"Each cell: train-pair Acc@15 (median error). Command: `{data.get('command', '?')}`.", ""]
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--bisect", type=Path, nargs="*", default=[])
+    parser.add_argument(
+        "--stage", nargs="+", action="append", default=[], metavar="TITLE CHECKPOINT EVAL_JSON",
+        help="a stage: its title, the checkpoint, then one or more `aden evaluate` JSON files",
+    )  # fmt: skip
+    parser.add_argument("--notes", type=Path, default=None, help="markdown appended as it is (what did not help)")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    lines = [
+        "# Learning: the staged proof that the model estimates pose",
+        "",
+        "Written by `scripts/learning_report.py` from measured runs; do not edit by hand. Acc@15: the share of "
+        "ordered image pairs whose relative rotation is within 15 degrees (the paper's metric), averaged over "
+        "N = 2..8 and categories. Prior: the identity rotation for every pair. Best-of-M: each image's best of "
+        "the generator's M hypotheses. Top-1: the discriminator's pick, what the service returns first.",
+        "",
+    ]
+    for stage in args.stage:
+        if len(stage) < 3:
+            raise SystemExit("--stage needs TITLE CHECKPOINT EVAL_JSON [EVAL_JSON ...]")
+        lines += stage_section(stage[0], Path(stage[1]), [Path(p) for p in stage[2:]])
+    for path in args.bisect:
+        lines += bisect_section(path)
+    if args.notes:
+        lines += [args.notes.read_text().rstrip(), ""]
+    lines.append(f"Report written {datetime.now(timezone.utc).isoformat(timespec='seconds')} on {describe_hardware()}.")
+    args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
