@@ -51,7 +51,7 @@ def test_memoised_evaluation_equals_sets_run_end_to_end(root, predictor):
 def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
-    assert set(results) == {"per_category", "seen", "hypotheses", "head_ms_per_set"}
+    assert set(results) == {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry"}
     assert results["hypotheses"] == "generator"
     assert results["head_ms_per_set"] > 0
     row = results["seen"][3]

@@ -55,3 +55,71 @@ def test_two_cameras_always_align():
     gt_r, pred_r = random_rotations(2), random_rotations(2)
     errors = camera_centre_errors(pred_r, torch.randn(2, 3), gt_r, torch.randn(2, 3))
     assert errors.max() < 1e-4
+
+
+def _symmetric_case(kind: str, order: int, seed: int = 0):
+    """Cameras, the world axis, and predictions turned per camera by an element of the symmetry group."""
+    g = torch.Generator().manual_seed(seed)
+    gt = random_rotations(5, generator=g).double()
+    axis = torch.nn.functional.normalize(torch.randn(3, generator=g, dtype=torch.float64), dim=0)
+    if kind == "continuous":
+        angles = torch.rand(5, generator=g, dtype=torch.float64) * 2 * math.pi
+    else:
+        angles = torch.randint(0, order, (5,), generator=g).double() * 2 * math.pi / order
+    import roma
+
+    turns = roma.rotvec_to_rotmat(axis[None] * angles[:, None])  # world-frame symmetry elements
+    if kind == "spherical":
+        turns = random_rotations(5, generator=g).double()  # any rotation at all
+    record = {"kind": kind, "order": order, "axis": axis.tolist()}
+    return gt, gt @ turns, record, gt @ axis  # axes in each camera: R_j a_world
+
+
+@pytest.mark.parametrize(("kind", "order"), [("k-fold", 4), ("k-fold", 2), ("continuous", 1), ("spherical", 1)])
+def test_a_rotation_by_the_symmetry_costs_nothing_in_the_symmetry_aware_error(kind, order):
+    from model.evaluation.metrics import pairwise_symmetric_rotation_errors
+
+    gt, predicted, record, axes = _symmetric_case(kind, order)
+    plain = pairwise_rotation_errors(predicted.float(), gt.float())
+    aware = pairwise_symmetric_rotation_errors(predicted.float(), gt.float(), record, axes.float())
+    assert aware.shape == plain.shape == (20,)
+    assert aware.max() < 0.05
+    assert plain.max() > 5.0  # the turns were not trivial
+
+
+def test_the_symmetry_aware_error_is_the_plain_one_without_symmetry_and_the_nearest_equivalent_otherwise():
+    import roma
+
+    from model.evaluation.metrics import pairwise_symmetric_rotation_errors
+
+    g = torch.Generator().manual_seed(4)
+    gt, predicted = random_rotations(4, generator=g), random_rotations(4, generator=g)
+    plain = pairwise_rotation_errors(predicted, gt)
+    for record in (None, {"kind": "none", "order": 1, "axis": [0.0, 0.0, 1.0]}):
+        assert torch.equal(pairwise_symmetric_rotation_errors(predicted, gt, record, None), plain)
+    # Continuous: the closed form equals a brute-force search over turns about the axis of camera j.
+    axis = torch.tensor([0.3, -0.5, 0.8], dtype=torch.float64)
+    axes = gt.double() @ (axis / axis.norm())
+    aware = pairwise_symmetric_rotation_errors(predicted, gt, {"kind": "continuous", "axis": axis.tolist()}, axes)
+    thetas = torch.linspace(0, 2 * math.pi, 3601, dtype=torch.float64)
+    brute = []
+    for i in range(4):
+        for j in range(4):
+            if i != j:
+                rel_gt = gt[j].double() @ gt[i].double().T
+                rel_pred = predicted[j].double() @ predicted[i].double().T
+                turns = roma.rotvec_to_rotmat(axes[j][None] * thetas[:, None])
+                brute.append(torch.rad2deg(roma.rotmat_geodesic_distance(rel_pred[None], turns @ rel_gt)).min())
+    assert torch.allclose(aware.double(), torch.stack(brute), atol=0.1)
+    assert (aware <= plain + 1e-3).all()
+    four_fold = {"kind": "k-fold", "order": 4, "axis": axis.tolist()}
+    four = pairwise_symmetric_rotation_errors(predicted, gt, four_fold, axes)
+    assert (aware <= four + 1e-3).all()
+    assert (four <= plain + 1e-3).all()
+
+
+def test_the_prior_is_the_identity_as_every_relative_rotation():
+    from model.evaluation.metrics import prior_rotation_errors
+
+    gt = torch.stack([torch.eye(3), rot_z(10), rot_z(-30)])
+    assert sorted(prior_rotation_errors(gt).tolist()) == pytest.approx([10, 10, 30, 30, 40, 40], abs=1e-3)

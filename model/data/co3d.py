@@ -62,6 +62,9 @@ class SequenceEntry:
     category: str
     name: str
     frames: tuple[Frame, ...]
+    # The object's symmetry record (model/data/symmetry.py, axis in the world frame of the annotations):
+    # written by `aden render` since data v2; None for older renders and real CO3D, which lack it.
+    symmetry: dict | None = None
 
 
 def load_mask(path: str | Path) -> np.ndarray:
@@ -110,6 +113,7 @@ def build_index(
     root = Path(root)
     frames, sequences, set_list = read_category(root / category)
     good = {s["sequence_name"] for s in sequences if (s.get("viewpoint_quality_score") or 0.0) > min_quality}
+    symmetry = {s["sequence_name"]: s.get("symmetry") for s in sequences}
     by_key = {(f["sequence_name"], int(f["frame_number"])): f for f in frames}
     cache: dict[str, list[int]] = {}
     cache_path = Path(bbox_cache) if bbox_cache is not None else None
@@ -143,7 +147,7 @@ def build_index(
         cache_path.parent.mkdir(parents=True, exist_ok=True)
         cache_path.write_text(json.dumps(cache))
     return [
-        SequenceEntry(category, name, tuple(fs))
+        SequenceEntry(category, name, tuple(fs), symmetry.get(name))
         for name, fs in kept.items()
         if name not in bad and len(fs) >= min_frames
     ]
@@ -267,7 +271,8 @@ class CO3DDataset(Dataset):
         if len(frame_indices) < 1:
             raise ValueError("a set needs at least one frame")
         rng = rng if rng is not None else np.random.default_rng(0)
-        images, crops, boxes, rotations, translations, intrinsics = [], [], [], [], [], []
+        images, crops, boxes, rotations, translations, intrinsics, axes = [], [], [], [], [], [], []
+        world_axis = torch.tensor(entry.symmetry["axis"], dtype=torch.float64) if entry.symmetry else None
         for i in frame_indices:
             frame = entry.frames[i]
             if self.jitter:
@@ -291,6 +296,7 @@ class CO3DDataset(Dataset):
             rotations.append(r)
             translations.append(t)
             intrinsics.append(k)
+            axes.append(r @ world_axis if world_axis is not None else torch.zeros(3, dtype=torch.float64))
         r_all, t_all = torch.stack(rotations), torch.stack(translations)
         if len(frame_indices) > 1:
             r_all, t_all, _, _ = normalize_cameras(r_all, t_all)
@@ -309,4 +315,6 @@ class CO3DDataset(Dataset):
             "sequence": entry.name,
             "order": order,
             "image_paths": [entry.frames[i].image_path for i in frame_indices],
+            "symmetry": entry.symmetry,
+            "symmetry_axes": torch.stack(axes).float(),
         }

@@ -45,6 +45,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "file: draft mode, snapped square, torch's resize): the served path's accuracy",
     )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
+    parser.add_argument(
+        "--split", choices=("test", "val"), default="test", help="test, or val (held-out objects for calibration)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
 
@@ -62,7 +65,16 @@ def run(args: argparse.Namespace) -> int:
     grid = RotationGrid(args.grid) if args.grid else None
     source = HypothesisSource(args.hypotheses, grid)
     results = evaluate(
-        predictor, args.data, categories, args.n, args.orders, True, source, args.max_sequences, args.preprocess
+        predictor,
+        args.data,
+        categories,
+        args.n,
+        args.orders,
+        True,
+        source,
+        args.max_sequences,
+        args.preprocess,
+        args.split,
     )
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
@@ -73,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         "preprocess": args.preprocess,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
+        "split": args.split,
         "orders": args.orders,
         "n": args.n,
         "data": str(args.data),

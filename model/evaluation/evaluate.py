@@ -16,12 +16,15 @@ from tqdm import tqdm
 
 from model.data.cameras import normalize_cameras
 from model.data.co3d import CO3DDataset, Preprocess
+from model.data.symmetry import symmetry_class
 from model.evaluation.metrics import (
     CENTRE_THRESHOLDS,
     ROTATION_THRESHOLDS_DEG,
     accuracy,
     camera_centre_errors,
     pairwise_rotation_errors,
+    pairwise_symmetric_rotation_errors,
+    prior_rotation_errors,
 )
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
@@ -29,6 +32,9 @@ from model.inference import PosePredictor
 from model.postprocess import rank_hypotheses
 
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
+# Per-pair errors kept for every set: the plain and symmetry-aware rotation errors, the prior's (the identity as
+# every relative rotation) plain and symmetry-aware, the camera centres' and the best of the top k.
+_PAIR_KEYS = ("rotation", "rotation_sym", "prior", "prior_sym", "centre", "top_k")
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -96,8 +102,10 @@ def evaluate_category(
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
-) -> dict[int, dict[str, torch.Tensor]]:
-    """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category.
+    split: str = "test",
+) -> dict[int, dict]:
+    """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category,
+    and the same per symmetry class of the objects ("by_class": well-posed, symmetric, unlabelled).
 
     The index is built once (at the largest N); a set of size N is the first N frames of each fixed order.
     A frame's backbone feature depends on that frame alone, so it is computed once per sequence and
@@ -109,13 +117,15 @@ def evaluate_category(
     dataset = CO3DDataset(
         root,
         [category],
-        "test",
+        split,
         predictor.config.image_size,
         max(n_values),
+        jitter=False,
+        fixed_orders=True,
         num_orders=num_orders,
         preprocess=preprocess,
     )
-    errors: dict[int, dict[str, list]] = {n: {"rotation": [], "centre": [], "top_k": []} for n in n_values}
+    errors: dict[int, dict[str, list]] = {n: {key: [] for key in (*_PAIR_KEYS, "class")} for n in n_values}
     for s, orders in enumerate(dataset.orders[:max_sequences]):
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
@@ -143,15 +153,30 @@ def evaluate_category(
                 )
                 r = torch.stack([p.best_rotation for p in poses])
                 t = torch.stack([p.best_translation for p in poses])
+                symmetry, axes = whole["symmetry"], whole["symmetry_axes"][ids]
+                identity = torch.eye(3).expand(n, 3, 3)
                 errors[n]["rotation"].append(pairwise_rotation_errors(r, gt_r.float()))
+                errors[n]["rotation_sym"].append(pairwise_symmetric_rotation_errors(r, gt_r.float(), symmetry, axes))
+                errors[n]["prior"].append(prior_rotation_errors(gt_r.float()))
+                errors[n]["prior_sym"].append(
+                    pairwise_symmetric_rotation_errors(identity, gt_r.float(), symmetry, axes)
+                )
                 errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
                 errors[n]["top_k"].append(best_of_top_k_errors(poses, gt_r.float()))
-    sets_per_n = len(dataset.orders[:max_sequences]) * num_orders
-    return {
-        n: {**{key: torch.cat(e[key]) for key in ("rotation", "centre", "top_k")}, "sets": sets_per_n}
-        for n, e in errors.items()
-        if e["rotation"]
-    }
+                errors[n]["class"].append(symmetry_class(symmetry))
+    return {n: _pooled(e) for n, e in errors.items() if e["rotation"]}
+
+
+def _pooled(errors: dict[str, list]) -> dict:
+    """Per-set error lists -> {key: all pairs, "sets": count, "by_class": {class: the same over its sets}}."""
+    classes = errors["class"]
+
+    def pool(keep: list[bool]) -> dict:
+        row = {key: torch.cat([e for e, k in zip(errors[key], keep, strict=True) if k]) for key in _PAIR_KEYS}
+        return {**row, "sets": sum(keep)}
+
+    by_class = {c: pool([x == c for x in classes]) for c in sorted(set(classes))}
+    return {**pool([True] * len(classes)), "by_class": by_class}
 
 
 def best_of_top_k_errors(poses: list, gt_rotations: torch.Tensor) -> torch.Tensor:
@@ -168,6 +193,10 @@ def summarise(errors: dict[str, torch.Tensor]) -> dict[str, float]:
     row = {f"rot_acc@{k}": accuracy(errors["rotation"], k) for k in ROTATION_THRESHOLDS_DEG}
     row.update({f"cc_acc@{k}": accuracy(errors["centre"], k) for k in CENTRE_THRESHOLDS})
     row.update({f"top{TOP_K}_acc@{k}": accuracy(errors["top_k"], k) for k in ROTATION_THRESHOLDS_DEG})
+    if "rotation_sym" in errors:
+        row.update({f"sym_rot_acc@{k}": accuracy(errors["rotation_sym"], k) for k in ROTATION_THRESHOLDS_DEG})
+        row.update({f"prior_rot_acc@{k}": accuracy(errors["prior"], k) for k in ROTATION_THRESHOLDS_DEG})
+        row.update({f"prior_sym_rot_acc@{k}": accuracy(errors["prior_sym"], k) for k in ROTATION_THRESHOLDS_DEG})
     row["sets"] = int(errors["sets"])
     return row
 
@@ -182,15 +211,19 @@ def evaluate(
     source: HypothesisSource | None = None,
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
+    split: str = "test",
 ) -> dict:
-    """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing}.
+    """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing,
+    "symmetry": {"seen"/"unseen": {class: {N: row pooled over the pairs of that class's sets}}}}.
 
     `max_sequences` keeps the first test sequences of each category (for the costly large grids).
     `preprocess="service"` crops the photo files as the service does (CO3DDataset, served_crop).
+    `split`: "test", or "val" (calibration and early stopping on held-out objects).
     """
     root = Path(root)
     source = source or HypothesisSource()
     per_category: dict[str, dict[int, dict[str, float]]] = {}
+    pooled: dict[str, dict] = {}
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
         errors = evaluate_category(
             predictor,
@@ -201,22 +234,41 @@ def evaluate(
             source=source,
             max_sequences=max_sequences,
             preprocess=preprocess,
+            split=split,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}
+            pooled[category] = errors
     results: dict = {
         "per_category": per_category,
         "hypotheses": source.describe(),
         "head_ms_per_set": 1000 * source.head_seconds / max(1, source.head_sets),
+        "split": split,
+        "symmetry": {},
     }
-    for split, members in category_splits(root, list(per_category)).items():
+    for group, members in category_splits(root, list(per_category)).items():
         if not members:
             continue
-        results[split] = {}
+        results[group] = {}
         for n in n_values:
             rows = [per_category[c][n] for c in members]
             averaged = {k: sum(r[k] for r in rows) / len(rows) for k in rows[0] if k != "sets"}
             averaged["sets"] = sum(r["sets"] for r in rows)
             averaged["categories"] = len(rows)
-            results[split][n] = averaged
+            results[group][n] = averaged
+        results["symmetry"][group] = _by_class(pooled, members, n_values)
     return results
+
+
+def _by_class(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
+    """{class: {N: row}}: pairs pooled over the sets of that symmetry class in the categories `members`."""
+    out: dict[str, dict] = {}
+    for n in n_values:
+        parts: dict[str, list[dict]] = {}
+        for category in members:
+            for cls, errors in pooled[category].get(n, {}).get("by_class", {}).items():
+                parts.setdefault(cls, []).append(errors)
+        for cls, rows in parts.items():
+            merged = {key: torch.cat([r[key] for r in rows]) for key in _PAIR_KEYS}
+            out.setdefault(cls, {})[n] = summarise({**merged, "sets": sum(r["sets"] for r in rows)})
+    return out

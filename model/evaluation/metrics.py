@@ -9,6 +9,9 @@ ground-truth centres to any of them. With N = 2 any two points align exactly (10
 
 from __future__ import annotations
 
+import math
+
+import roma
 import torch
 
 from model.geometry import apply_similarity, camera_centers, geodesic_distance, pairwise_relative_rotations
@@ -24,6 +27,47 @@ def pairwise_rotation_errors(predicted: torch.Tensor, ground_truth: torch.Tensor
     errors = geodesic_distance(pairwise_relative_rotations(predicted), pairwise_relative_rotations(ground_truth))
     off_diagonal = ~torch.eye(n, dtype=torch.bool)
     return errors[off_diagonal].rad2deg()
+
+
+def pairwise_symmetric_rotation_errors(
+    predicted: torch.Tensor, ground_truth: torch.Tensor, symmetry: dict | None, axes: torch.Tensor | None
+) -> torch.Tensor:
+    """`pairwise_rotation_errors` up to the object's symmetry: for pair (i, j), the distance from the predicted
+    R_ij to the nearest of the equivalent rotations Rot(a_j, g) R_ij, a_j the symmetry axis in camera j.
+
+    `symmetry`: a record of model/data/symmetry.py (None or kind "none": the plain errors); `axes` (N, 3): its
+    axis in each frame's camera coordinates (CO3DDataset's "symmetry_axes").
+    """
+    kind = (symmetry or {}).get("kind", "none")
+    if kind == "none":
+        return pairwise_rotation_errors(predicted, ground_truth)
+    n = predicted.shape[0]
+    off_diagonal = ~torch.eye(n, dtype=torch.bool)
+    if kind == "spherical":
+        return torch.zeros(n * (n - 1), dtype=predicted.dtype)
+    # D = P G^T in camera j's coordinates; the error is min over g of angle(Rot(a_j, g)^T D).
+    rel_pred = pairwise_relative_rotations(predicted.double())[off_diagonal]
+    rel_gt = pairwise_relative_rotations(ground_truth.double())[off_diagonal]
+    d = rel_pred @ rel_gt.transpose(-1, -2)
+    a = torch.nn.functional.normalize(axes.double(), dim=-1)[None, :, :].expand(n, n, 3)[off_diagonal]  # a_j
+    if kind == "continuous":
+        # With D's quaternion (v, w): the best twist about a leaves the angle 2 atan2(|v x a|, |(w, v . a)|).
+        q = roma.rotmat_to_unitquat(d)
+        along = (q[:, :3] * a).sum(-1)
+        across = (q[:, :3].square().sum(-1) - along.square()).clamp_min(0).sqrt()
+        return (2 * torch.atan2(across, torch.hypot(q[:, 3], along))).rad2deg().to(predicted.dtype)
+    k = int(symmetry["order"])  # type: ignore[index]
+    angles = torch.arange(k, dtype=torch.float64) * (2 * math.pi / k)
+    turns = roma.rotvec_to_rotmat(a[:, None, :] * angles[None, :, None])  # (P, k, 3, 3)
+    errors = geodesic_distance(turns, d[:, None]).min(dim=1).values
+    return errors.rad2deg().to(predicted.dtype)
+
+
+def prior_rotation_errors(ground_truth: torch.Tensor) -> torch.Tensor:
+    """The errors of the prior: the identity as every relative rotation (what a model that ignores the photos
+    gets right when the cameras barely move)."""
+    identity = torch.eye(3, dtype=ground_truth.dtype).expand_as(ground_truth)
+    return pairwise_rotation_errors(identity, ground_truth)
 
 
 def camera_centre_errors(

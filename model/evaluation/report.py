@@ -21,10 +21,29 @@ def markdown_table(results: dict) -> str:
         for metric in metrics:
             lines.append(_row(metric, [table[n][metric] for n in ns]))
         lines.append("")
+    lines += _symmetry_tables(results.get("symmetry", {}))
     meta = results.get("meta")
     if meta:
         lines.append(f"Command: `{meta['command']}`; {meta['hardware']}; torch {meta['torch']}; {meta['date']}.")
     return "\n".join(lines) + "\n"
+
+
+def _symmetry_tables(by_split: dict) -> list[str]:
+    """Well-posed objects apart from symmetric ones: plain and symmetry-aware Acc@15, and the prior's, per N."""
+    lines = []
+    for split, classes in by_split.items():
+        for cls, table in sorted(classes.items()):
+            ns = sorted(table, key=int)
+            if not ns or "sym_rot_acc@15" not in table[ns[0]]:
+                continue
+            sets = sum(table[n]["sets"] for n in ns)
+            header = "| metric | " + " | ".join(f"N={n}" for n in ns) + " |"
+            lines += [f"### {split} categories, {cls} objects ({sets} sets, pairs pooled)", "", header]
+            lines.append("|---" * (len(ns) + 1) + "|")
+            for metric in ("rot_acc@15", "sym_rot_acc@15", "prior_rot_acc@15", "prior_sym_rot_acc@15"):
+                lines.append(_row(metric, [table[n][metric] for n in ns]))
+            lines.append("")
+    return lines
 
 
 def _run_section(results: dict) -> list[str]:
