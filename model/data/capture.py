@@ -30,6 +30,12 @@ class CaptureConfig:
     aim_jitter: float = 0.12  # look-at point offset, in object radii (the object is never perfectly centred)
     roll: float = 6.0  # std of the camera's roll about its axis
     principal_jitter: float = 0.015  # principal point offset, as a fraction of the image size
+    min_elevation: float = -10.0  # lowest elevation after the wobble (scenes: above the support's plane)
+
+
+# Data v2's captures: the object stands on a support, so the camera stays above it, and fills a little more of
+# the frame (a scene around it shows in every photo).
+SCENE_CAPTURE = CaptureConfig(elevation=(8.0, 50.0), fill=(0.35, 0.7), min_elevation=4.0)
 
 
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -81,7 +87,11 @@ def sample_trajectory(
     )
     azimuth += rng.normal(0, np.radians(1.5), num_frames)  # uneven walking speed
     elevation = np.radians(
-        np.clip(rng.uniform(*config.elevation) + _smooth_noise(rng, num_frames, config.elevation_wobble), -10, 80)
+        np.clip(
+            rng.uniform(*config.elevation) + _smooth_noise(rng, num_frames, config.elevation_wobble),
+            config.min_elevation,
+            80,
+        )
     )
     distance = base_distance * (1 + _smooth_noise(rng, num_frames, config.distance_wobble))
     aim = rng.normal(0, config.aim_jitter, 3) + np.stack(

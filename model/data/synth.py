@@ -85,11 +85,7 @@ def render_sequence(job: SequenceJob, settings: RenderSettings, renderer: Render
     k, r_obj, t_obj = sample_trajectory(rng, n, width, height, settings.capture)
     light = sample_light(rng)
     background = Background(rng, width, height)
-    s, q, o = _random_similarity(rng)
-    # Object-frame cameras X_cam = R X_obj + t, in the world X_w = s Q X_obj + o, with camera units scaled
-    # by s too (projection is unchanged): R_w = R Q^T, t_w = s t - R_w o.
-    r_world = r_obj @ q.T
-    t_world = s * t_obj - (r_world @ o[:, None])[..., 0]
+    r_world, t_world, object_to_world = world_cameras(r_obj, t_obj, *_random_similarity(rng))
     category = job.entry.category
     seq_dir = settings.out / category / job.name
     (seq_dir / "images").mkdir(parents=True, exist_ok=True)
@@ -100,23 +96,11 @@ def render_sequence(job: SequenceJob, settings: RenderSettings, renderer: Render
         bg = background.frame(i / n)
         image = colour + (1.0 - coverage[..., None]) * bg
         image = image + settings.noise * rng.standard_normal(image.shape, dtype=np.float32)
-        number = i + 1
-        image_path = f"{category}/{job.name}/images/frame{number:06d}.jpg"
-        mask_path = f"{category}/{job.name}/masks/frame{number:06d}.png"
         rgb = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
-        Image.fromarray(rgb).save(settings.out / image_path, quality=settings.jpeg_quality)
-        Image.fromarray((coverage * 255 + 0.5).astype(np.uint8), mode="L").save(settings.out / mask_path)
-        viewpoint = co3d_viewpoint(
-            torch.from_numpy(r_world[i]), torch.from_numpy(t_world[i]), torch.from_numpy(k), (height, width)
-        )
-        frames.append(
-            frame_record(
-                job.name, number, i / 30.0, image_path, (height, width), mask_path, float(coverage.sum()), viewpoint,
-                meta={"object": job.entry.name, "synthetic": True},
-            )
-        )  # fmt: skip
-    object_to_world = np.eye(4)
-    object_to_world[:3, :3], object_to_world[:3, 3] = s * q, o
+        mask = (coverage * 255 + 0.5).astype(np.uint8)
+        cameras = (r_world[i], t_world[i], k)
+        mass = float(coverage.sum())
+        frames.append(write_frame(settings, category, job.name, i, rgb, mask, cameras, job.entry.name, mass))
     sidecar = {
         "object": job.entry.name,
         "category": category,
@@ -131,21 +115,68 @@ def render_sequence(job: SequenceJob, settings: RenderSettings, renderer: Render
         "seed": settings.seed,
     }
     (seq_dir / "render.json").write_text(json.dumps(sidecar, indent=1))
-    centres = -np.einsum("fji,fj->fi", r_obj, t_obj)  # object frame, radius-1 object
-    distance = np.linalg.norm(centres, axis=1)
     return {
         "category": category,
         "split": job.split,
         "name": job.name,
         "frames": frames,
         "sequence": sequence_record(job.name, category, quality=1.0),
-        "stats": {
-            "elevation_deg": np.degrees(np.arcsin(centres[:, 2] / distance)).tolist(),
-            "distance_radii": distance.tolist(),
-            "hfov_deg": float(np.degrees(2 * np.arctan(width / 2 / k[0, 0]))),
-            "size": [width, height],
-        },
+        "stats": camera_stats(r_obj, t_obj, k, width, height),
     }
+
+
+def write_frame(
+    settings: RenderSettings,
+    category: str,
+    sequence: str,
+    index: int,
+    rgb: np.ndarray,
+    mask: np.ndarray,
+    cameras: tuple[np.ndarray, np.ndarray, np.ndarray],
+    object_name: str,
+    mass: float | None = None,
+) -> dict:
+    """Saves frame `index` (0-based; CO3D numbers from 1) as JPEG + PNG mask; returns its annotation record.
+
+    `cameras`: the world (saved) OpenCV R, t and pixel K of the frame; `mass`: the mask's sum (default: of `mask`).
+    """
+    number = index + 1
+    height, width = mask.shape
+    image_path = f"{category}/{sequence}/images/frame{number:06d}.jpg"
+    mask_path = f"{category}/{sequence}/masks/frame{number:06d}.png"
+    Image.fromarray(rgb).save(settings.out / image_path, quality=settings.jpeg_quality)
+    Image.fromarray(mask, mode="L").save(settings.out / mask_path)
+    r, t, k = (torch.from_numpy(np.asarray(c)) for c in cameras)
+    viewpoint = co3d_viewpoint(r, t, k, (height, width))
+    mass = float(mask.sum(dtype=np.float64) / 255.0) if mass is None else mass
+    return frame_record(
+        sequence, number, index / 30.0, image_path, (height, width), mask_path, mass, viewpoint,
+        meta={"object": object_name, "synthetic": True},
+    )  # fmt: skip
+
+
+def camera_stats(r_obj: np.ndarray, t_obj: np.ndarray, k: np.ndarray, width: int, height: int) -> dict:
+    """Elevations, distances (object radii) and field of view of a sequence's cameras, for the dataset card."""
+    centres = -np.einsum("fji,fj->fi", r_obj, t_obj)  # object frame, radius-1 object
+    distance = np.linalg.norm(centres, axis=1)
+    return {
+        "elevation_deg": np.degrees(np.arcsin(centres[:, 2] / distance)).tolist(),
+        "distance_radii": distance.tolist(),
+        "hfov_deg": float(np.degrees(2 * np.arctan(width / 2 / k[0, 0]))),
+        "size": [width, height],
+    }
+
+
+def world_cameras(
+    r_obj: np.ndarray, t_obj: np.ndarray, s: float, q: np.ndarray, o: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Object-frame cameras X_cam = R X_obj + t re-expressed in the world X_w = s Q X_obj + o, camera units scaled
+    by s too (projection is unchanged): (R_w = R Q^T, t_w = s t - R_w o, the 4 x 4 object-to-world)."""
+    r_world = r_obj @ q.T
+    t_world = s * t_obj - (r_world @ o[:, None])[..., 0]
+    object_to_world = np.eye(4)
+    object_to_world[:3, :3], object_to_world[:3, 3] = s * q, o
+    return r_world, t_world, object_to_world
 
 
 class SequenceWorker:

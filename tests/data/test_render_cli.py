@@ -9,7 +9,7 @@ import pytest
 from model.cli import main
 from model.data.co3d_format import read_jgz
 
-TINY = ["--frames", "3", "--size", "48", "--sequences-per-object", "2", "--msaa", "0", "--no-progress"]
+TINY = ["--look", "v1", "--frames", "3", "--size", "48", "--sequences-per-object", "2", "--msaa", "0", "--no-progress"]
 
 
 def _render(out, *extra):

@@ -27,7 +27,7 @@ OBJECTS = ["textured_sphere_smooth", "soccerball", "white_yellow_mug"]
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     out = tmp_path_factory.mktemp("render") / "co3d"
-    argv = ["render", str(out), "--objects", *OBJECTS, "--sequences-per-object", "2", "--frames", "5"]
+    argv = ["render", str(out), "--look", "v1", "--objects", *OBJECTS, "--sequences-per-object", "2", "--frames", "5"]
     assert main([*argv, "--size", "128", "--workers", "1", "--seed", "3", "--no-progress"]) == 0
     return out
 
