@@ -81,7 +81,8 @@ EXTRA_SEEN: dict[str, list[tuple[str, str, str]]] = {
     + [(_LIBERO, "turbosquid_objects/dining_set_group", "z")],
     "decor": [(_LIBERO, "scenes/plant", "z"), (_LIBERO, "scenes/floor_lamp", "z"),
               (_LIBERO, "articulated_objects/basin_faucet", "z")],
-    "block": [(_PYBULLET, n, "z") for n in ("cube.obj", "domino/domino.obj", "lego/lego.obj", "tray/tray_textured.obj")],
+    "block": [(_PYBULLET, n, "z") for n in
+              ("cube.obj", "domino/domino.obj", "lego/lego.obj", "tray/tray_textured.obj")],
     "robot_part": [(_PYBULLET, n, "z") for n in _PB_ROBOT],
 }  # fmt: skip
 EXTRA_UNSEEN: dict[str, list[tuple[str, str, str]]] = {
@@ -94,7 +95,12 @@ EXTRA_UNSEEN: dict[str, list[tuple[str, str, str]]] = {
 # or a handle makes an object well-posed ("none", the default for every object not listed).
 _ROUND = Symmetry("continuous")
 DECLARED_SYMMETRY: dict[str, Symmetry] = {
-    **dict.fromkeys(("akita_black_bowl", "red_akita_black_bowl", "red_bowl", "white_bowl", "yellow_bowl", "black_bowl", "plate", "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin", "white_bottle", "wine_bottle", "torus_textured", "tmotor3"), _ROUND),
+    **dict.fromkeys(
+        ("akita_black_bowl", "red_akita_black_bowl", "red_bowl", "white_bowl", "yellow_bowl", "black_bowl", "plate",
+         "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin", "white_bottle", "wine_bottle",
+         "torus_textured"),
+        _ROUND,
+    ),
     "textured_sphere_smooth": Symmetry("spherical"),
     "cube": Symmetry("k-fold", order=4),
     "tray_textured": Symmetry("k-fold", order=4),
