@@ -97,12 +97,11 @@ _ROUND = Symmetry("continuous")
 DECLARED_SYMMETRY: dict[str, Symmetry] = {
     **dict.fromkeys(
         ("akita_black_bowl", "red_akita_black_bowl", "red_bowl", "white_bowl", "yellow_bowl", "black_bowl", "plate",
-         "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin", "white_bottle", "wine_bottle",
-         "torus_textured"),
+         "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin", "torus_textured"),
         _ROUND,
     ),
-    "textured_sphere_smooth": Symmetry("spherical"),
-    "cube": Symmetry("k-fold", order=4),
+    # Plain rectangular boxes and trays (a box's printed faces, the bottles' logos make them well-posed).
+    **dict.fromkeys(("white_storage_box", "wooden_tray", "basket", "red_basket"), Symmetry("k-fold", order=2)),
     "tray_textured": Symmetry("k-fold", order=4),
 }  # fmt: skip
 
@@ -243,6 +242,21 @@ def _texture_of(geometry, rng_colour: np.ndarray, sibling: Path | None) -> tuple
     return np.asarray(colour, dtype=np.uint8).reshape(1, 1, 3), None
 
 
+def _fallback_texture(obj: Path) -> Path | None:
+    """A PNG beside the .obj, else the .mtl's map_Kd resolved from the .obj's folder (robosuite's name
+    '../../textures/...', which trimesh does not resolve)."""
+    beside = obj.with_suffix(".png")
+    if beside.is_file():
+        return beside
+    mtl = obj.with_suffix(".mtl")
+    if mtl.is_file():
+        for line in mtl.read_text(errors="replace").splitlines():
+            if line.strip().startswith("map_Kd"):
+                candidate = (obj.parent / line.split(None, 1)[1].strip()).resolve()
+                return candidate if candidate.is_file() else None
+    return None
+
+
 def load_mesh(entry: CatalogueEntry) -> Mesh:
     """Loads all .obj files of an object with trimesh and normalises them jointly (see the module doc)."""
     import trimesh
@@ -254,7 +268,7 @@ def load_mesh(entry: CatalogueEntry) -> Mesh:
         for geometry in scene.dump():
             if len(geometry.faces) == 0:
                 continue
-            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3), path.with_suffix(".png"))
+            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3), _fallback_texture(path))
             vertices = _to_z_up(np.asarray(geometry.vertices, dtype=np.float64), entry.up)
             normals = _to_z_up(np.asarray(geometry.vertex_normals, dtype=np.float64), entry.up)
             if uv is None:
