@@ -78,7 +78,11 @@ vec3 albedo() {
         vec3 w = pow(abs(normalize(v_obj_normal)), vec3(4.0));
         w /= (w.x + w.y + w.z);
         vec3 p = v_obj * triplanar;
-        return texture(tex, p.yz).rgb * w.x + texture(tex, p.xz).rgb * w.y + texture(tex, p.xy).rgb * w.z;
+        vec3 c = vec3(0.0);  // skip the projections that hardly count: floors and walls then cost one sample
+        if (w.x > 0.02) c += texture(tex, p.yz).rgb * w.x;
+        if (w.y > 0.02) c += texture(tex, p.xz).rgb * w.y;
+        if (w.z > 0.02) c += texture(tex, p.xy).rgb * w.z;
+        return c / max(dot(w, vec3(greaterThan(w, vec3(0.02)))), 1e-3);
     }
     vec2 uv = v_uv;
     if (mirror_u > 0.0) uv.x = 1.0 - abs(mod(uv.x, 2.0) - 1.0);  // mirrored tiles: no seam
@@ -88,12 +92,12 @@ vec3 albedo() {
 float lit_fraction() {
     vec3 p = v_light.xyz / v_light.w * 0.5 + 0.5;
     if (p.x <= 0.0 || p.x >= 1.0 || p.y <= 0.0 || p.y >= 1.0 || p.z >= 1.0) return 1.0;
-    float sum = 0.0;  // 4 x 4 percentage-closer filtering: a soft edge
+    float sum = 0.0;  // 2 x 2 taps of bilinear percentage-closer filtering: a soft edge, at a quarter of 4 x 4's cost
     vec2 texel = 1.0 / vec2(textureSize(shadow_map, 0));
-    for (int i = -2; i < 2; i++)
-        for (int j = -2; j < 2; j++)
-            sum += texture(shadow_map, vec3(p.xy + (vec2(i, j) + 0.5) * 1.5 * texel, p.z - 0.002));
-    return sum / 16.0;
+    for (int i = 0; i < 2; i++)
+        for (int j = 0; j < 2; j++)
+            sum += texture(shadow_map, vec3(p.xy + (vec2(i, j) - 0.5) * 2.0 * texel, p.z - 0.002));
+    return sum / 4.0;
 }
 
 float hash(vec2 p) {
@@ -232,7 +236,6 @@ class SceneRenderer:
         texture.build_mipmaps()
         texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         texture.repeat_x = texture.repeat_y = True
-        texture.anisotropy = 4.0  # floors seen at a grazing angle stay sharp
         if key is not None:
             self._shared[key] = texture
         return texture
