@@ -221,3 +221,29 @@ def test_splits_are_by_object_and_hold_out_categories():
     seen_test = {o.category for o in objects if not o.unseen and splits[o.name] == "test"}
     assert {"bowl", "mug", "proc_box"} <= seen_test  # held-out instances of seen categories
     assert len({o.name for o in objects}) == len(objects)
+
+
+def test_evaluate_reports_well_posed_and_symmetric_objects_apart(tmp_path):
+    from model.aden import ADen
+    from model.config import cpu
+    from model.evaluation.evaluate import evaluate
+    from model.evaluation.report import markdown_table
+    from model.inference import PosePredictor
+
+    assert main(["render", str(tmp_path), *POOL, *TINY, "--workers", "1"]) == 0
+    torch.manual_seed(0)
+    predictor = PosePredictor(ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=20)))
+    # duck and white_bowl are the only objects of their categories here, so both are in train: score that split.
+    results = evaluate(predictor, tmp_path, ["toy", "bowl"], (2, 3), num_orders=2, progress=False, split="train")
+    classes = results["symmetry"]["seen"]
+    assert set(classes) == {"well-posed", "symmetric"}
+    for cls in classes.values():
+        row = cls[3]
+        assert row["sets"] == 2 * 2  # 2 sequences x 2 orders
+        assert {"rot_acc@15", "sym_rot_acc@15", "prior_rot_acc@15", "prior_sym_rot_acc@15"} <= set(row)
+    well, symmetric = classes["well-posed"][3], classes["symmetric"][3]
+    assert well["sym_rot_acc@15"] == well["rot_acc@15"]  # no symmetry: the two errors are one
+    assert symmetric["sym_rot_acc@15"] >= symmetric["rot_acc@15"]
+    table = markdown_table(json.loads(json.dumps(results)))
+    assert "symmetric objects" in table
+    assert "prior_rot_acc@15" in table
