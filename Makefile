@@ -88,7 +88,7 @@ STEM_CACHE := data/cache/stem_cpu_14x3_seed0.safetensors
 TRAIN_COMMON := --data $(DATA) --preset cpu --batch-size 16 --stem-blocks 14 --variants 3 --cache $(STEM_CACHE) \
 	--bf16 on --lr-schedule cosine
 shipped-model: install
-	$(BIN)/aden render $(DATA) --sequences-per-object 24 --frames 24 --workers 2 --seed 1 --no-progress
+	$(BIN)/aden render $(DATA) --look v1 --sequences-per-object 24 --frames 24 --workers 2 --seed 1 --no-progress
 	$(BIN)/aden train $(TRAIN_COMMON) --out $(RUN) --steps 2400 --lr 3e-4 --warmup-steps 150 \
 		--checkpoint-every 200 --seed 0
 	cp $(RUN)/checkpoint.safetensors model/weights/aden_cpu.safetensors
