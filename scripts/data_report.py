@@ -21,28 +21,20 @@ FULL_POOL_SEQUENCES = 20_000
 
 
 def _sample_sequences(root: Path, count: int) -> list[dict]:
-    """`count` sequences spread over styles, splits and categories, in a fixed order."""
-    sidecars = sorted(root.glob("*/*/render.json"))
+    """`count` sequences drawn at random (seeded) so that the sheet shows the styles in their proportions; a third
+    of them from the catalogue's meshes, which are a small share of the pool but the real scans."""
+    import numpy as np
+
     infos = []
-    for path in sidecars:
+    for path in sorted(root.glob("*/*/render.json")):
         info = json.loads(path.read_text())
         info["dir"] = path.parent
         infos.append(info)
-    # Round-robin over (style, source) groups, so the minorities (photo, flat, catalogue) show up too.
-    groups: dict[tuple, list[dict]] = {}
-    for info in infos:
-        key = (info.get("scene", {}).get("style", "v1"), "procedural" in info)
-        groups.setdefault(key, []).append(info)
-    order = sorted(groups)
-    picked: list[dict] = []
-    step = {key: max(1, len(groups[key]) // count) for key in order}
-    index = dict.fromkeys(order, 0)
-    while len(picked) < count and any(index[k] < len(groups[k]) for k in order):
-        for key in order:
-            if index[key] < len(groups[key]) and len(picked) < count:
-                picked.append(groups[key][index[key]])
-                index[key] += step[key]
-    return picked
+    order = np.random.default_rng(0).permutation(len(infos))
+    catalogue = [infos[i] for i in order if "procedural" not in infos[i]][: count // 3]
+    procedural = [infos[i] for i in order if "procedural" in infos[i]][: count - len(catalogue)]
+    picked = catalogue + procedural
+    return sorted(picked, key=lambda info: (info["category"], info["object"]))
 
 
 def _thumb(path: Path) -> Image.Image:
@@ -101,6 +93,16 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
     train = pool["train"]
     frames_per_seq = card["frames_per_sequence"]
     minutes = FULL_POOL_SEQUENCES / render["sequences_per_second"] / 60
+    idle = render.get("idle_sequences_per_second")
+    idle_note = (
+        f"The render's processes used {render['cpu_seconds']} CPU seconds ({render['cpu_ms_per_frame']} ms a "
+        f"frame): with a core each, as on an idle machine, {render['workers']} workers make **{idle} sequences/s** "
+        f"({idle * frames_per_seq:.0f} frames/s), and the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about "
+        f"**{FULL_POOL_SEQUENCES / idle / 60:.0f} minutes**; at the shared machine's wall-clock rate above, about "
+        f"{minutes:.0f} minutes."
+        if idle
+        else f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about {minutes:.0f} minutes."
+    )
     unseen = card["categories"]["unseen (test split only)"]
     lines = [
         "# Data v2: scenes where the pose can be seen, from thousands of distinct objects",
@@ -130,8 +132,7 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
         f"start and {render['load_average_1min_start_end'][1]} at the end: the 2 cores were shared with another "
         "engineer's training (the render ran at `nice -n 15`), so an idle machine renders faster.",
         "",
-        f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences ({frames_per_seq} frames) takes about "
-        f"{minutes:.0f} minutes. Its command (`make data-v2`):",
+        idle_note + f" Its command ({frames_per_seq} frames a sequence, as here):",
         "",
         f"    {full_command}",
         "",

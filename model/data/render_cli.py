@@ -19,6 +19,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import resource
 import sys
 import time
 from collections import Counter, defaultdict
@@ -184,6 +185,7 @@ def render_dataset(args: argparse.Namespace) -> dict:
     workers = min(args.workers, len(jobs))
     threads = 1 if workers > 1 else max(1, os.cpu_count() or 1)
     load_start = os.getloadavg()[0]
+    cpu_start = _cpu_seconds()
     start = time.perf_counter()
     results = []
     progress = None
@@ -213,8 +215,9 @@ def render_dataset(args: argparse.Namespace) -> dict:
         if progress is not None:
             progress.close()
     seconds = time.perf_counter() - start
+    cpu = _cpu_seconds() - cpu_start  # the workers' time counts once they are joined
     _write_annotations(args.out, results)
-    card = _card(args, entries, results, seconds, workers, (load_start, os.getloadavg()[0]))
+    card = _card(args, entries, results, (seconds, cpu), workers, (load_start, os.getloadavg()[0]))
     _write_card(args.out, card)
     return card
 
@@ -259,7 +262,14 @@ def _pool_summary(results: list[dict]) -> dict:
     return out
 
 
-def _card(args, entries, results: list[dict], seconds: float, workers: int, load: tuple) -> dict:
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its joined children: what a render costs whatever else runs."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _card(args, entries, results: list[dict], timing: tuple[float, float], workers: int, load: tuple) -> dict:
+    seconds, cpu = timing
     splits: dict[str, dict] = {"train": defaultdict(int), "val": defaultdict(int), "test": defaultdict(int)}
     for r in results:
         splits[r["split"]][r["category"]] += 1
@@ -304,6 +314,10 @@ def _card(args, entries, results: list[dict], seconds: float, workers: int, load
             "ms_per_frame_wall": round(1000 * seconds / max(frames, 1), 2),
             "sequences_per_second": round(len(results) / max(seconds, 1e-9), 3),
             "frames_per_second": round(frames / max(seconds, 1e-9), 2),
+            "cpu_seconds": round(cpu, 1),
+            "cpu_ms_per_frame": round(1000 * cpu / max(frames, 1), 2),
+            # On an idle machine the workers would have a core each: sequences/s = cores / CPU seconds per sequence.
+            "idle_sequences_per_second": round(min(workers, os.cpu_count() or 1) * len(results) / max(cpu, 1e-9), 2),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores",
             "load_average_1min_start_end": [round(v, 2) for v in load],
         },
@@ -342,7 +356,8 @@ def _write_card(out: Path, card: dict) -> None:
         "",
         f"Rendered in {render['seconds']} s with {render['workers']} workers ({render['ms_per_frame_wall']} ms per "
         f"frame, {render['sequences_per_second']} sequences/s, wall clock) on {render['machine']}, 1-min load "
-        f"average {render['load_average_1min_start_end']} at start / end.",
+        f"average {render['load_average_1min_start_end']} at start / end; {render['cpu_seconds']} CPU seconds "
+        f"({render['cpu_ms_per_frame']} ms a frame).",
         "",
         f"Sources: {card['sources']}.",
         "",

@@ -16,14 +16,21 @@ import numpy as np
 
 from model.data.meshes import Mesh
 
-_VERTEX_SHADER = """
+# The vertex attributes of every mesh part (interleaved position, normal, uv), shared with scene_renderer.py.
+VERTEX_INPUTS = """in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+"""
+VERTEX_LAYOUT = ("3f 3f 2f", "in_position", "in_normal", "in_uv")
+
+_VERTEX_SHADER = (
+    """
 #version 330
 uniform mat4 mvp;
 uniform mat4 model_view;
-in vec3 in_position;
-in vec3 in_normal;
-in vec2 in_uv;
-out vec3 v_normal;
+"""
+    + VERTEX_INPUTS
+    + """out vec3 v_normal;
 out vec3 v_position;
 out vec2 v_uv;
 void main() {
@@ -34,6 +41,7 @@ void main() {
     gl_Position = mvp * vec4(in_position, 1.0);
 }
 """
+)
 
 # Lambert + Blinn-Phong with one directional light, in eye space; back faces lit with a flipped normal
 # (scanned meshes are not always closed or consistently oriented). Output premultiplied by coverage.
@@ -93,20 +101,38 @@ def opengl_view(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return np.diag([1.0, -1.0, -1.0, 1.0]) @ view
 
 
+def egl_context():
+    """A standalone moderngl context on EGL with depth testing on, or a RuntimeError that says what to install."""
+    import moderngl
+
+    try:
+        ctx = moderngl.create_context(standalone=True, backend="egl")
+    except Exception as exc:  # moderngl raises bare Exceptions from the EGL loader
+        raise RuntimeError(
+            f"no headless OpenGL (EGL) context: {exc}. Install Mesa's EGL driver "
+            "(Debian: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri; or `make system-deps`)"
+        ) from exc
+    ctx.enable(moderngl.DEPTH_TEST)
+    return ctx
+
+
+def upload_texture(ctx, image: np.ndarray):
+    """An RGB uint8 image as a mipmapped, repeating texture; rows uploaded bottom-up, as OBJ uvs count them."""
+    import moderngl
+
+    h, w = image.shape[:2]
+    texture = ctx.texture((w, h), 3, np.ascontiguousarray(image[::-1]).tobytes())
+    texture.build_mipmaps()
+    texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+    texture.repeat_x = texture.repeat_y = True
+    return texture
+
+
 class Renderer:
     """Renders `Mesh`es headlessly. One per process: an EGL context is not shared across fork."""
 
     def __init__(self, samples: int = 4) -> None:
-        import moderngl
-
-        try:
-            self.ctx = moderngl.create_context(standalone=True, backend="egl")
-        except Exception as exc:  # moderngl raises bare Exceptions from the EGL loader
-            raise RuntimeError(
-                f"no headless OpenGL (EGL) context: {exc}. Install Mesa's EGL driver "
-                "(Debian: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri; or `make system-deps`)"
-            ) from exc
-        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx = egl_context()
         self.program = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         self.samples = samples
         self._targets: dict[tuple[int, int], tuple] = {}
@@ -125,8 +151,6 @@ class Renderer:
 
     def upload(self, mesh: Mesh) -> None:
         """Sends a mesh's buffers and textures to the context once; later renders of the same name reuse them."""
-        import moderngl
-
         if mesh.name in self._meshes:
             return
         parts = []
@@ -134,15 +158,8 @@ class Renderer:
             data = np.concatenate([part.vertices, part.normals, part.uvs], axis=1).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(part.faces.astype("u4").tobytes())
-            vao = self.ctx.vertex_array(
-                self.program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], index_buffer=ibo
-            )
-            h, w = part.texture.shape[:2]
-            texture = self.ctx.texture((w, h), 3, np.ascontiguousarray(part.texture[::-1]).tobytes())
-            texture.build_mipmaps()
-            texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-            texture.repeat_x = texture.repeat_y = True
-            parts.append((vao, texture, (vbo, ibo)))
+            vao = self.ctx.vertex_array(self.program, [(vbo, *VERTEX_LAYOUT)], index_buffer=ibo)
+            parts.append((vao, upload_texture(self.ctx, part.texture), (vbo, ibo)))
         self._meshes[mesh.name] = parts
 
     def release(self, name: str) -> None:

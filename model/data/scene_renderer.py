@@ -18,17 +18,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.data.meshes import Mesh
-from model.data.renderer import opengl_projection, opengl_view
+from model.data.renderer import (
+    VERTEX_INPUTS,
+    VERTEX_LAYOUT,
+    egl_context,
+    opengl_projection,
+    opengl_view,
+    upload_texture,
+)
 
-_VERTEX = """
+_VERTEX = (
+    """
 #version 330
 uniform mat4 mvp;
 uniform mat4 model;
 uniform mat4 light_mvp;
-in vec3 in_position;
-in vec3 in_normal;
-in vec2 in_uv;
-out vec3 v_world;
+"""
+    + VERTEX_INPUTS
+    + """out vec3 v_world;
 out vec3 v_normal;
 out vec3 v_obj;
 out vec3 v_obj_normal;
@@ -44,6 +51,7 @@ void main() {
     gl_Position = mvp * vec4(in_position, 1.0);
 }
 """
+)
 
 _FRAGMENT = """
 #version 330
@@ -194,14 +202,7 @@ class SceneRenderer:
     def __init__(self) -> None:
         import moderngl
 
-        try:
-            self.ctx = moderngl.create_context(standalone=True, backend="egl")
-        except Exception as exc:  # moderngl raises bare Exceptions from the EGL loader
-            raise RuntimeError(
-                f"no headless OpenGL (EGL) context: {exc}. Install Mesa's EGL driver "
-                "(Debian: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri; or `make system-deps`)"
-            ) from exc
-        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx = egl_context()
         self.program = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
         self.shadow_program = self.ctx.program(vertex_shader=_SHADOW_VERTEX, fragment_shader=_SHADOW_FRAGMENT)
         self.program["tex"].value = 0
@@ -227,15 +228,9 @@ class SceneRenderer:
         return self._targets[(width, height)]
 
     def _texture(self, image: np.ndarray, key: str | None):
-        import moderngl
-
         if key is not None and key in self._shared:
             return self._shared[key]
-        h, w = image.shape[:2]
-        texture = self.ctx.texture((w, h), 3, np.ascontiguousarray(image[::-1]).tobytes())
-        texture.build_mipmaps()
-        texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-        texture.repeat_x = texture.repeat_y = True
+        texture = upload_texture(self.ctx, image)
         if key is not None:
             self._shared[key] = texture
         return texture
@@ -249,8 +244,7 @@ class SceneRenderer:
             data = np.concatenate([part.vertices, part.normals, part.uvs], axis=1).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(part.faces.astype("u4").tobytes())
-            layout = [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")]
-            vao = self.ctx.vertex_array(self.program, layout, index_buffer=ibo)
+            vao = self.ctx.vertex_array(self.program, [(vbo, *VERTEX_LAYOUT)], index_buffer=ibo)
             shadow_vao = self.ctx.vertex_array(self.shadow_program, [(vbo, "3f 20x", "in_position")], index_buffer=ibo)
             texture = self._texture(part.texture, part.texture_key)
             owned = [] if part.texture_key is not None else [texture]
