@@ -190,7 +190,7 @@ data-v2: robosuite-assets
 	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)
 	$(BIN)/python scripts/data_report.py $(DATA_V2) --out $(DATA_V2)/data.md --sheet $(DATA_V2)/data_contact_sheet.png
 data-v2-sample: robosuite-assets
-	$(BIN)/aden render data/render-v2-sample --procedural 1300 --sequences-per-object 2 $(DATA_V2_ARGS)
+	$(BIN)/aden render data/render-v2-sample --procedural 1450 --sequences-per-object 2 $(DATA_V2_ARGS)
 	$(BIN)/python scripts/data_report.py data/render-v2-sample --out docs/data.md --sheet docs/data_contact_sheet.png \
 		--full-command "make data-v2  # = aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)"
 

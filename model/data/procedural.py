@@ -32,10 +32,14 @@ DETAIL_PROBABILITY = 0.65  # share of objects that get off-axis details (and so 
 CONTINUOUS = 0  # the "order" of a continuous symmetry in gcd arithmetic: gcd(0, k) = k
 
 
+# Held-out kinds are drawn half as often as the others: enough test objects, most of the pool left to train.
+_CATEGORY_WEIGHTS = np.array([1.0] * len(SEEN_CATEGORIES) + [0.5] * len(UNSEEN_CATEGORIES))
+
+
 def procedural_category(seed: int, index: int) -> str:
     """The category of object `index`, drawn apart from its shape so that planning never builds a mesh."""
     rng = np.random.default_rng([seed, _CATEGORY_STREAM, index])
-    return CATEGORIES[int(rng.integers(len(CATEGORIES)))]
+    return CATEGORIES[int(rng.choice(len(CATEGORIES), p=_CATEGORY_WEIGHTS / _CATEGORY_WEIGHTS.sum()))]
 
 
 def procedural_name(index: int) -> str:
