@@ -147,7 +147,7 @@ def sample_world_light(rng: np.random.Generator) -> WorldLight:
         ground=tuple(float(fill * 0.6 * (1 + s * 0.08)) for s in (1.0, 0.0, -1.0)),  # type: ignore[arg-type]
         specular=float(rng.uniform(0.0, 0.3)),
         shininess=float(rng.uniform(8, 64)),
-        exposure=float(rng.uniform(0.9, 1.2)),
+        exposure=float(rng.uniform(0.85, 1.15)),
     )
 
 

@@ -127,6 +127,8 @@ void main() {
         c = a * (ambient + diffuse * light_colour) + spec * light_colour;
     }
     c *= exposure;
+    // A soft shoulder above 0.8: white floors under a bright key keep their texture instead of clipping flat.
+    c = mix(c, 0.8 + 0.2 * (1.0 - exp(-(c - 0.8) / 0.2)), step(0.8, c));
     c += noise * 3.46 * (hash(gl_FragCoord.xy) - 0.5);  // uniform noise of standard deviation `noise`
     f_colour = vec4(clamp(c, 0.0, 1.0), 1.0);
     f_mask = vec4(is_object, 0.0, 0.0, 1.0);
