@@ -96,10 +96,12 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
     idle = render.get("idle_sequences_per_second")
     idle_note = (
         f"The render's processes used {render['cpu_seconds']} CPU seconds ({render['cpu_ms_per_frame']} ms a "
-        f"frame): with a core each, as on an idle machine, {render['workers']} workers make **{idle} sequences/s** "
+        f"frame). An estimate from that, not a measurement: with a core each, as on an idle machine, "
+        f"{render['workers']} workers make **{idle} sequences/s** "
         f"({idle * frames_per_seq:.0f} frames/s), and the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about "
         f"**{FULL_POOL_SEQUENCES / idle / 60:.0f} minutes**; at the shared machine's wall-clock rate above, about "
-        f"{minutes:.0f} minutes."
+        f"{minutes:.0f} minutes. (The full pool has 8 sequences of each catalogue mesh, not 2: a catalogue sequence "
+        "costs more than a procedural one, a mesh load shared by fewer sequences, so expect a little more.)"
         if idle
         else f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about {minutes:.0f} minutes."
     )
