@@ -100,8 +100,9 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
         f"{render['workers']} workers make **{idle} sequences/s** "
         f"({idle * frames_per_seq:.0f} frames/s), and the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about "
         f"**{FULL_POOL_SEQUENCES / idle / 60:.0f} minutes**; at the shared machine's wall-clock rate above, about "
-        f"{minutes:.0f} minutes. (The full pool has 8 sequences of each catalogue mesh, not 2: a catalogue sequence "
-        "costs more than a procedural one, a mesh load shared by fewer sequences, so expect a little more.)"
+        f"{minutes:.0f} minutes. (The full pool renders 8 sequences of each catalogue mesh where this render has "
+        "2: more sequences of the bigger scanned meshes, each mesh loaded once for 8 of them; the estimate "
+        "scales this render's mix.)"
         if idle
         else f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about {minutes:.0f} minutes."
     )
