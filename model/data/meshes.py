@@ -97,7 +97,7 @@ _ROUND = Symmetry("continuous")
 DECLARED_SYMMETRY: dict[str, Symmetry] = {
     **dict.fromkeys(
         ("akita_black_bowl", "red_akita_black_bowl", "red_bowl", "white_bowl", "yellow_bowl", "black_bowl", "plate",
-         "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin", "torus_textured"),
+         "yellow_plate", "glazed_rim_porcelain_ramekin", "red_ramekin"),
         _ROUND,
     ),
     # Plain rectangular boxes and trays (a box's printed faces, the bottles' logos make them well-posed).
@@ -242,11 +242,12 @@ def _texture_of(geometry, rng_colour: np.ndarray, sibling: Path | None) -> tuple
     return np.asarray(colour, dtype=np.uint8).reshape(1, 1, 3), None
 
 
-def _fallback_texture(obj: Path) -> Path | None:
-    """A PNG beside the .obj, else the .mtl's map_Kd resolved from the .obj's folder (robosuite's name
-    '../../textures/...', which trimesh does not resolve)."""
+def _fallback_texture(obj: Path, mtl_textures: bool) -> Path | None:
+    """A PNG beside the .obj, else (`mtl_textures`) the .mtl's map_Kd resolved from the .obj's folder: robosuite's
+    '../../textures/...' and a few LIBERO / pybullet names that trimesh does not resolve (renderer v1 drew those
+    objects, a red ramekin among them, in a plain colour; it keeps doing so, so that its renders stay as they were)."""
     beside = obj.with_suffix(".png")
-    if beside.is_file():
+    if beside.is_file() or not mtl_textures:
         return beside
     mtl = obj.with_suffix(".mtl")
     if mtl.is_file():
@@ -257,8 +258,11 @@ def _fallback_texture(obj: Path) -> Path | None:
     return None
 
 
-def load_mesh(entry: CatalogueEntry) -> Mesh:
-    """Loads all .obj files of an object with trimesh and normalises them jointly (see the module doc)."""
+def load_mesh(entry: CatalogueEntry, mtl_textures: bool = False) -> Mesh:
+    """Loads all .obj files of an object with trimesh and normalises them jointly (see the module doc).
+
+    `mtl_textures`: find the textures trimesh misses through the .mtl (data v2; see _fallback_texture).
+    """
     import trimesh
 
     rng = np.random.default_rng(zlib.crc32(entry.name.encode()))  # a stable colour per untextured object
@@ -268,7 +272,7 @@ def load_mesh(entry: CatalogueEntry) -> Mesh:
         for geometry in scene.dump():
             if len(geometry.faces) == 0:
                 continue
-            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3), _fallback_texture(path))
+            texture, uv = _texture_of(geometry, rng.integers(60, 220, size=3), _fallback_texture(path, mtl_textures))
             vertices = _to_z_up(np.asarray(geometry.vertices, dtype=np.float64), entry.up)
             normals = _to_z_up(np.asarray(geometry.vertex_normals, dtype=np.float64), entry.up)
             if uv is None:

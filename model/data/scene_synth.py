@@ -133,7 +133,7 @@ class SceneWorker:
             self.mesh, self.symmetry, _ = procedural_object(self.settings.seed, job.obj.procedural)
         else:
             entry = job.obj.entry
-            self.mesh, self.symmetry = load_mesh(entry), entry.symmetry  # type: ignore[union-attr]
+            self.mesh, self.symmetry = load_mesh(entry, mtl_textures=True), entry.symmetry  # type: ignore[union-attr]
         self.object = job.obj.name
 
     def __call__(self, job: SceneJob) -> dict:
