@@ -29,7 +29,10 @@ def test_train_evaluate_report(tmp_path):
     results = json.loads(results_path.read_text())
     assert set(results["seen"]) == {"2", "3"}
     assert results["meta"]["checkpoint"] == str(checkpoint)
-    assert results_path.with_suffix(".md").read_text().count("| rot_acc@") == 4
+    table = results_path.with_suffix(".md").read_text()
+    main_table, by_symmetry = table.split("### seen categories, unlabelled objects", 1)  # the fixture has no labels
+    assert main_table.count("| rot_acc@") == 4
+    assert "| prior_rot_acc@15 |" in by_symmetry  # the prior, reported for each split
     assert "| top5_acc@15 |" in results_path.with_suffix(".md").read_text()
     report = tmp_path / "benchmark.md"
     aden("report", results_path, "--out", report)
