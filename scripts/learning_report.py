@@ -31,7 +31,7 @@ def split_figures(results: dict) -> dict[str, float]:
     """Category- and N-averaged Acc@15 of the seen categories (or unseen, when a split has only those)."""
     table = results.get("seen") or results["unseen"]
     return {
-        "prior": _mean_over_n(table, f"prior_acc@{THRESHOLD}"),
+        "prior": _mean_over_n(table, f"prior_rot_acc@{THRESHOLD}"),
         "best_of_m": _mean_over_n(table, f"best_of_m_acc@{THRESHOLD}"),
         "top1": _mean_over_n(table, f"rot_acc@{THRESHOLD}"),
         "top1_n": {int(n): row[f"rot_acc@{THRESHOLD}"] for n, row in table.items()},

@@ -44,10 +44,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="crop with the recipe (Pillow, as in training) or as the service does (its decoding of the photo "
         "file: draft mode, snapped square, torch's resize): the served path's accuracy",
     )
-    parser.add_argument(
-        "--split", choices=("test", "train", "val"), default="test", help="train: the overfitting check (same protocol)"
-    )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
+    parser.add_argument(
+        "--split",
+        choices=("test", "val", "train"),
+        default="test",
+        help="test; val (held-out objects for calibration); train (the overfitting check, same protocol)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
 
@@ -74,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         source,
         args.max_sequences,
         args.preprocess,
-        split=args.split,
+        args.split,
     )
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
