@@ -63,6 +63,12 @@ class ModelConfig:
     # the fusion little reason to encode the viewpoint; a few hypotheses cannot cover SO(3), so theirs must. Training
     # only: inference ranks the main generator's M hypotheses as the paper does.
     aux_hypotheses: int = 0
+    # Standardise G per channel at the discriminator's input (batch statistics in training, their running averages at
+    # inference; training batches hold one N and no padding). What tells one image from another can be a small part
+    # of G beside what all images share, and an MLP on G + MLP(pose) then barely reads it: on fixed features whose
+    # per-image part is a tenth of the shared one, the discriminator ranked 19 % right after 500 steps unstandardised
+    # and 100 % after 200 standardised (docs/learning.md).
+    discriminator_standardize: bool = False
     # Extra generator output per hypothesis: a log kernel scale, used only by the mixture-model variant.
     predict_mixture_scale: bool = False
 
@@ -151,6 +157,15 @@ class LossConfig:
     # Generated negatives per image: a random subset of this many queries (noisy, and clean with "noisy+clean");
     # None: all M (the paper). The discriminator's training cost scales with it.
     num_negatives: int | None = None
+    # Extra negatives per image: the ground truth turned by 5 to `near_negative_max_deg` degrees (0: none, the paper).
+    # Far negatives teach the prior over rotations; these can only be told from the truth by reading the photos,
+    # and they teach the peak at the truth that ranking the generator's hypotheses needs.
+    near_negatives: int = 0
+    # Generated negatives closer than this to the truth are left out of the discriminator's softmax (0: none are, the
+    # paper). A clean hypothesis 2 degrees from the truth is a right answer: scored as a negative, it teaches the
+    # discriminator to rank the generator's best hypotheses low, the opposite of what inference needs.
+    negative_exclusion_deg: float = 0.0
+    near_negative_max_deg: float = 45.0
     kde_bandwidth: float = 0.13  # radians; the supplement's 2-sigma of 15 degrees
     # Image 1 is the canonical frame by definition; training on it teaches the reference encoding.
     include_reference_image: bool = True
@@ -164,6 +179,8 @@ class LossConfig:
             raise ValueError("query_noise_std must be >= 0")
         if self.num_negatives is not None and self.num_negatives < 1:
             raise ValueError("num_negatives must be >= 1, or None for all M")
+        if self.near_negatives < 0 or not 5.0 < self.near_negative_max_deg <= 180.0:
+            raise ValueError("near_negatives must be >= 0 and near_negative_max_deg in (5, 180]")
         if self.kde_bandwidth <= 0:
             raise ValueError("kde_bandwidth must be > 0")
 

@@ -18,7 +18,13 @@ from torch import nn
 from model.config import LossConfig
 from model.density import kde_log_density, mixture_log_density
 from model.generator import Hypotheses
-from model.geometry import geodesic_distance, geodesic_loss, matrix_to_quaternion, random_rotations
+from model.geometry import (
+    geodesic_distance,
+    geodesic_loss,
+    matrix_to_quaternion,
+    perturbed_rotations,
+    random_rotations,
+)
 
 
 def translation_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -168,9 +174,24 @@ class ADenCriterion(nn.Module):
         translations = _gather(generated.translations.detach(), pick)
         return Hypotheses(matrix_to_quaternion(rotations), rotations, translations)
 
+    def near_negatives(self, gt_rotations: torch.Tensor, gt_translations: torch.Tensor) -> Hypotheses:
+        """The ground truth turned by 5 to near_negative_max_deg degrees, at its own translation (B, N, K, ...)."""
+        cfg = self.config
+        rotations = perturbed_rotations(gt_rotations, 5.0, cfg.near_negative_max_deg, cfg.near_negatives)
+        translations = gt_translations.unsqueeze(2).expand(*rotations.shape[:3], 3)
+        return Hypotheses(matrix_to_quaternion(rotations), rotations, translations)
+
     def loss_discriminator(self, model: nn.Module, outputs: dict, gt_rotations, gt_translations, weights):
         features = outputs["features"]
-        negative_logits = model.score(features, self.negatives(model, outputs))  # (B, N, K)
+        negatives = self.negatives(model, outputs)
+        if self.config.near_negatives:
+            negatives = concatenate_hypotheses(negatives, self.near_negatives(gt_rotations, gt_translations))
+        negative_logits = model.score(features, negatives)  # (B, N, K)
+        if self.config.negative_exclusion_deg > 0:
+            with torch.no_grad():
+                too_close = geodesic_distance(negatives.rotations, gt_rotations.unsqueeze(2)).rad2deg()
+                too_close = too_close < self.config.negative_exclusion_deg
+            negative_logits = negative_logits.masked_fill(too_close, float("-inf"))
         gt_logits = model.discriminator(features, gt_rotations.unsqueeze(2), gt_translations.unsqueeze(2))
         all_logits = torch.cat([gt_logits, negative_logits], dim=-1)  # ground truth at index 0
         nll = torch.logsumexp(all_logits, dim=-1) - gt_logits.squeeze(-1)  # -log p^(P*)

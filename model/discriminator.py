@@ -23,10 +23,13 @@ class PoseDiscriminator(nn.Module):
         super().__init__()
         self.pose_encoding = HarmonicEmbedding(config.pose_frequencies, include_input=True)
         self.pose_mlp = mlp([self.pose_encoding.output_dim(12), config.d_model, config.d_model])
+        self.feature_norm = nn.BatchNorm1d(config.d_model, affine=False) if config.discriminator_standardize else None
         hidden = config.head_hidden
         self.score_mlp = mlp([config.d_model, hidden, hidden, 1], activation=nn.LeakyReLU)
 
     def forward(self, features: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor) -> torch.Tensor:
+        if self.feature_norm is not None:
+            features = self.feature_norm(features.flatten(0, -2)).view_as(features)
         encoded = self.pose_encoding(pose_to_vector(rotations, translations))  # (B, N, K, 12 * 9)
         if self.folded and not torch.is_grad_enabled():
             return self._folded(features, encoded).squeeze(-1).float()

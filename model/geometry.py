@@ -85,6 +85,16 @@ def random_rotations(
     return roma.random_rotmat(size, dtype=dtype, generator=generator)
 
 
+def perturbed_rotations(rotations: torch.Tensor, min_deg: float, max_deg: float, count: int) -> torch.Tensor:
+    """(..., 3, 3) rotations -> (..., count, 3, 3): each turned about a uniformly random axis by an angle drawn
+    uniformly from [min_deg, max_deg] (so its geodesic distance to the original is that angle)."""
+    shape = (*rotations.shape[:-2], count)
+    axes = torch.nn.functional.normalize(torch.randn(*shape, 3, device=rotations.device), dim=-1)
+    angles = torch.empty(shape, device=rotations.device).uniform_(min_deg, max_deg).deg2rad()
+    turns = roma.rotvec_to_rotmat((axes * angles[..., None]).to(rotations.dtype))
+    return rotations.unsqueeze(-3) @ turns
+
+
 def camera_centers(rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
     """World positions c = -R^T t of world-to-camera poses: (..., 3, 3), (..., 3) -> (..., 3)."""
     return -(rotation.transpose(-1, -2) @ translation.unsqueeze(-1)).squeeze(-1)

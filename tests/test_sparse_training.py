@@ -89,3 +89,36 @@ def test_reference_concat_gives_each_token_image_1s_and_keeps_padding_out():
     torch.testing.assert_close(batched["pred_logits"][0, :2], alone["pred_logits"][0], atol=1e-4, rtol=1e-4)
     with pytest.raises(ValueError, match="reference_concat"):
         tiny().model.replace(reference_concat=True, pooling="patches", backbone="mobilenet_v2")
+
+
+def test_near_negatives_lie_at_the_drawn_angles_from_the_truth():
+    from model.geometry import geodesic_distance, perturbed_rotations, random_rotations
+
+    truth = random_rotations((2, 3))
+    turned = perturbed_rotations(truth, 5.0, 45.0, 50)
+    angles = geodesic_distance(turned, truth.unsqueeze(2)).rad2deg()
+    assert turned.shape == (2, 3, 50, 3, 3)
+    assert angles.min() >= 5.0 - 1e-3
+    assert angles.max() <= 45.0 + 1e-3
+    criterion = ADenCriterion(LossConfig(near_negatives=7))
+    model, batch = tiny_model_and_batch()
+    outputs = model(batch["images"], batch["crop_params"], batch["mask"], hypotheses_grad=False)
+    assert torch.isfinite(criterion(model, outputs, batch)["loss_discriminator"])
+
+
+def test_negatives_near_the_truth_leave_the_softmax():
+    from model.generator import Hypotheses
+    from model.geometry import matrix_to_quaternion
+
+    model, batch = tiny_model_and_batch()
+    outputs = model(batch["images"], batch["crop_params"], batch["mask"], hypotheses_grad=False)
+    # Every generated hypothesis replaced by the truth itself: with the exclusion, only the truth is left.
+    truth = batch["rotations"].unsqueeze(2).expand(*outputs["pred_rotations"].shape).contiguous()
+    outputs = {**outputs, "pred_rotations": truth, "pred_quaternions": matrix_to_quaternion(truth)}
+    weights = torch.ones(batch["mask"].shape)
+    plain = ADenCriterion(LossConfig(negatives="clean"))
+    excluding = ADenCriterion(LossConfig(negatives="clean", negative_exclusion_deg=10.0))
+    args = (model, outputs, batch["rotations"], batch["translations"], weights)
+    assert plain.loss_discriminator(*args) > 0.1
+    assert excluding.loss_discriminator(*args).abs() < 1e-6
+    assert isinstance(plain.negatives(model, outputs), Hypotheses)
