@@ -197,31 +197,40 @@ data-v2-sample: robosuite-assets
 		--full-command "make data-v2  # = aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)"
 
 # Issue 16, stage 1 (docs/learning.md): the pipeline's own test. Overfit the 19 training sequences of one asymmetric
-# textured object (the pybullet duck, renderer v1) with the learning recipe: the whole ImageNet MobileNetV2 frozen and
-# cached, its features standardised, image 1's token beside each image's (reference_concat), the generator's
-# distances smoothed, image 1 left out of the losses, and noisy + clean negatives with those within 10 degrees of the
-# truth left out; scored on the training sequences (fixed orders, evaluation crops) and on the 5 held-out ones.
+# textured object (the pybullet duck, renderer v1). The whole ImageNet MobileNetV2 frozen and cached, its features
+# standardised, image 1's token beside each image's (reference_concat), the generator's distances smoothed and image
+# 1 left out of the losses. Two phases: the trunk warmed up by pose regression (M = 1, 64 sets a step: cheap), then
+# ADen (M = 500) from it, with noisy + clean negatives and those within 10 degrees of the truth left out. Scored on
+# the training sequences (fixed orders, evaluation crops) and on the 5 held-out ones.
 OVERFIT_DATA := data/overfit-duck
 OVERFIT_RUN := runs/overfit
-LEARN_MODEL := {"feature_norm": true, "reference_concat": true}
-LEARN_LOSS := {"include_reference_image": false, "smooth_below_deg": 5.0, "smooth_below_translation": 0.05, \
-	"num_negatives": 256, "negatives": "noisy+clean", "negative_exclusion_deg": 10.0}
-LEARN_RECIPE := --preset cpu --model '$(LEARN_MODEL)' --loss '$(LEARN_LOSS)' --stem-blocks 19 --variants 3 \
-	--batch-size 16 --n-range 2 8 --lr 3e-4 --warmup-steps 100 --lr-schedule cosine --bf16 on
-OVERFIT_STEPS ?= 2000
+LEARN_MODEL := "feature_norm": true, "reference_concat": true
+LEARN_SMOOTH := "include_reference_image": false, "smooth_below_deg": 5.0, "smooth_below_translation": 0.05
+LEARN_COMMON := --preset cpu --stem-blocks 19 --variants 3 --n-range 2 8 --lr 3e-4 --bf16 on --checkpoint-every 200
+WARMUP_RECIPE := $(LEARN_COMMON) --model '{$(LEARN_MODEL), "num_hypotheses": 1}' \
+	--loss '{"objective": "regression", $(LEARN_SMOOTH)}' --batch-size 64 --warmup-steps 50
+ADEN_RECIPE := $(LEARN_COMMON) --model '{$(LEARN_MODEL)}' --batch-size 16 --warmup-steps 50 --lr-schedule cosine \
+	--loss '{$(LEARN_SMOOTH), "num_negatives": 256, "negatives": "noisy+clean", "negative_exclusion_deg": 10.0}'
+OVERFIT_WARMUP_STEPS ?= 800
+OVERFIT_STEPS ?= 1200
 overfit: install
 	test -d $(OVERFIT_DATA) || $(BIN)/aden render $(OVERFIT_DATA) --look v1 --objects duck --sequences-per-object 24 \
 		--frames 10 --seed 0 --workers 2 --no-progress
-	$(BIN)/aden train --data $(OVERFIT_DATA) --out $(OVERFIT_RUN) $(LEARN_RECIPE) --steps $(OVERFIT_STEPS) \
-		--checkpoint-every 250 --cache $(OVERFIT_RUN)/stem_cache.safetensors
+	$(BIN)/aden train --data $(OVERFIT_DATA) --out $(OVERFIT_RUN)-warmup $(WARMUP_RECIPE) --steps $(OVERFIT_WARMUP_STEPS) \
+		--cache $(OVERFIT_RUN)-stem_cache.safetensors
+	$(BIN)/aden train --data $(OVERFIT_DATA) --out $(OVERFIT_RUN) $(ADEN_RECIPE) --steps $(OVERFIT_STEPS) \
+		--cache $(OVERFIT_RUN)-stem_cache.safetensors --init $(OVERFIT_RUN)-warmup/checkpoint.safetensors
 	for split in train test; do $(BIN)/aden evaluate --data $(OVERFIT_DATA) --split $$split \
 		--checkpoint $(OVERFIT_RUN)/checkpoint.safetensors --out $(OVERFIT_RUN)/eval-$$split.json || exit 1; done
 
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.
+# LEARNING_RUNS: the recipe search's runs (LABEL=RUN_DIR), tabulated from their TensorBoard logs.
+LEARNING_RUNS ?=
 learning: install
 	$(BIN)/python scripts/learning_report.py --bisect runs/bisect/stage1.json \
 		--stage "Stage 1: overfit one object (duck, 19 training sequences)" $(OVERFIT_RUN)/checkpoint.safetensors \
-		$(OVERFIT_RUN)/eval-train.json $(OVERFIT_RUN)/eval-test.json --notes docs/learning_notes.md --out docs/learning.md
+		$(OVERFIT_RUN)/eval-train.json $(OVERFIT_RUN)/eval-test.json --runs $(LEARNING_RUNS) \
+		--notes docs/learning_notes.md --out docs/learning.md
 
 # docs/performance.md from one run of the benchmark, the load test (a loopback `aden serve` of the shipped model,
 # REST then gRPC) and the fp32-vs-bf16 accuracy check on a bounded subset of data/render-v1 (~15 min on 2 cores).

@@ -27,13 +27,17 @@ def _mean_over_n(table: dict, key: str) -> float:
     return sum(row[key] for row in table.values()) / len(table)
 
 
-def split_figures(results: dict) -> dict[str, float]:
-    """Category- and N-averaged Acc@15 of the seen categories (or unseen, when a split has only those)."""
-    table = results.get("seen") or results["unseen"]
+def split_figures(results: dict, group: str | None = None, symmetry_class: str | None = None) -> dict:
+    """N-averaged Acc@15: category-averaged over a group's categories (seen, else unseen), or, with a symmetry class
+    ("well-posed", "symmetric"), pooled over that class's sets in the group."""
+    group = group or ("seen" if "seen" in results else "unseen")
+    table = results["symmetry"][group][symmetry_class] if symmetry_class else results[group]
+    first = next(iter(table.values()))
     return {
         "prior": _mean_over_n(table, f"prior_rot_acc@{THRESHOLD}"),
         "best_of_m": _mean_over_n(table, f"best_of_m_acc@{THRESHOLD}"),
         "top1": _mean_over_n(table, f"rot_acc@{THRESHOLD}"),
+        "top1_sym": _mean_over_n(table, f"sym_rot_acc@{THRESHOLD}") if f"sym_rot_acc@{THRESHOLD}" in first else None,
         "top1_n": {int(n): row[f"rot_acc@{THRESHOLD}"] for n, row in table.items()},
         "sets": sum(row["sets"] for row in table.values()),
     }
@@ -45,19 +49,25 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
     lines = [
         f"## {title}",
         "",
-        "| split | sets | prior Acc@15 | best-of-M Acc@15 | top-1 Acc@15 | top-1 Acc@15 by N |",
-        "|---|---|---|---|---|---|",
+        "| split | sets | prior Acc@15 | best-of-M Acc@15 | top-1 Acc@15 | symmetry-aware top-1 | top-1 Acc@15 by N |",
+        "|---|---|---|---|---|---|---|",
     ]
     commands = []
     for path in evaluations:
         results = json.loads(path.read_text())
-        figures = split_figures(results)
-        by_n = ", ".join(f"{n}: {v:.1f}" for n, v in sorted(figures["top1_n"].items()))
         split = results["meta"].get("split", "test")
-        lines.append(
-            f"| {split} | {figures['sets']} | {figures['prior']:.1f} | {figures['best_of_m']:.1f} | "
-            f"**{figures['top1']:.1f}** | {by_n} |"
-        )
+        rows = [(f"{group} categories", group, None) for group in ("seen", "unseen") if group in results]
+        for group in ("seen", "unseen"):
+            classes = results.get("symmetry", {}).get(group, {})
+            rows += [(f"{group}, {cls} objects", group, cls) for cls in ("well-posed", "symmetric") if cls in classes]
+        for label, group, cls in rows:
+            figures = split_figures(results, group, cls)
+            by_n = ", ".join(f"{n}: {v:.1f}" for n, v in sorted(figures["top1_n"].items()))
+            symmetric = "-" if figures["top1_sym"] is None else f"{figures['top1_sym']:.1f}"
+            lines.append(
+                f"| {split}: {label} | {figures['sets']} | {figures['prior']:.1f} | {figures['best_of_m']:.1f} | "
+                f"**{figures['top1']:.1f}** | {symmetric} | {by_n} |"
+            )
         commands.append(f"`{results['meta']['command']}` ({results['meta']['seconds']} s)")
     lines += [
         "",
@@ -94,6 +104,57 @@ def bisect_section(path: Path) -> list[str]:
     return lines
 
 
+def _flag_value(command: str, flag: str) -> str:
+    """The JSON after `flag` in a recorded command line (its quotes were lost when it was recorded)."""
+    if f"{flag} " not in command:
+        return "{}"
+    rest = command.split(f"{flag} ", 1)[1]
+    depth = 0
+    for i, char in enumerate(rest):
+        depth += {"{": 1, "}": -1}.get(char, 0)
+        if depth == 0:
+            return rest[: i + 1]
+    return rest
+
+
+def training_curves(runs: list[str]) -> list[str]:
+    """Training-batch top-1 Acc@15 and best-of-M error (running means of 8 logged points) of each run, from its
+    TensorBoard log: the arms of the recipe search, including those that did not help."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    rows, steps = [], (250, 500, 1000, 1500, 2000)
+    for spec in runs:
+        label, path = spec.split("=", 1)
+        events = EventAccumulator(str(Path(path) / "tensorboard"))
+        events.Reload()
+        accuracy = events.Scalars("train/top1_acc15")
+        best = {e.step: e.value for e in events.Scalars("train/best_of_m_error_deg")}
+
+        def around(step: int, accuracy=accuracy, best=best) -> str:
+            window = [e for e in accuracy if step - 200 < e.step <= step]
+            if not window or window[-1].step < step - 25:
+                return "-"
+            acc = 100 * sum(e.value for e in window) / len(window)
+            return f"{acc:.0f} % ({best[window[-1].step]:.1f} deg)"
+
+        recipe = json.loads(read_metadata(Path(path) / "checkpoint.safetensors").get("recipe", "{}"))
+        command = recipe.get("command", "")
+        overrides = " ".join(f"`{flag} {_flag_value(command, flag)}`" for flag in ("--model", "--loss"))
+        rows.append(f"| {label} | " + " | ".join(around(s) for s in steps) + f" | {overrides} |")
+    return [
+        "## The recipe search on the stage-1 data",
+        "",
+        "Each run is `aden train` on the duck's 19 training sequences. Cells: top-1 Acc@15 of the training batches "
+        "(jittered crops, N = 2..8, running mean over the last 200 steps) and best-of-M error at that step. Runs "
+        "cut short show '-'.",
+        "",
+        "| run | " + " | ".join(f"step {s}" for s in steps) + " | recipe (model and loss overrides) |",
+        "|---|" + "---|" * len(steps) + "---|",
+        *rows,
+        "",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--bisect", type=Path, nargs="*", default=[])
@@ -101,6 +162,7 @@ def main() -> None:
         "--stage", nargs="+", action="append", default=[], metavar="TITLE CHECKPOINT EVAL_JSON",
         help="a stage: its title, the checkpoint, then one or more `aden evaluate` JSON files",
     )  # fmt: skip
+    parser.add_argument("--runs", nargs="*", default=[], metavar="LABEL=RUN_DIR", help="training runs to tabulate")
     parser.add_argument("--notes", type=Path, default=None, help="markdown appended as it is (what did not help)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -117,6 +179,8 @@ def main() -> None:
         if len(stage) < 3:
             raise SystemExit("--stage needs TITLE CHECKPOINT EVAL_JSON [EVAL_JSON ...]")
         lines += stage_section(stage[0], Path(stage[1]), [Path(p) for p in stage[2:]])
+    if args.runs:
+        lines += training_curves(args.runs)
     for path in args.bisect:
         lines += bisect_section(path)
     if args.notes:

@@ -97,8 +97,16 @@ ARMS = {
         batch_size=16,
         aux_hypotheses=4,
     ),
-    "aden-refcat-aux1": replace(BASE, name="aden-refcat-aux1", reference_concat=True, objective="aden",
-                                hypotheses=500, smooth=True, batch_size=32, aux_hypotheses=1),
+    "aden-refcat-aux1": replace(
+        BASE,
+        name="aden-refcat-aux1",
+        reference_concat=True,
+        objective="aden",
+        hypotheses=500,
+        smooth=True,
+        batch_size=32,
+        aux_hypotheses=1,
+    ),
     "full": Arm("full", 10, True, True, True, 16, standardise=False, reference_loss=True),
     "full-std": Arm("full-std", 10, True, True, True, 16, reference_loss=True),
 }

@@ -91,7 +91,9 @@ class CachedStemSource:
             yield self.sample(int(self.rng.integers(self.n_range[0], self.n_range[1] + 1)))
 
     def sample(self, n: int) -> dict:
-        sequences = self.rng.choice(self.eligible, size=self.batch_size, replace=False)
+        # Distinct sequences in a batch where there are enough of them; a split smaller than the batch repeats some.
+        repeat = len(self.eligible) < self.batch_size
+        sequences = self.rng.choice(self.eligible, size=self.batch_size, replace=repeat)
         maps, crops, rotations, translations = [], [], [], []
         for s in sequences:
             lo, hi = self.cache.sequence_ranges[s]

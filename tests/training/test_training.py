@@ -77,6 +77,13 @@ def test_cached_batches_have_one_n_and_cameras_normalised_like_the_loader(model_
     assert torch.allclose(batch["translations"][0], reference["translations"], atol=1e-5)
 
 
+def test_cached_batches_larger_than_the_split_repeat_sequences(model_and_cache):
+    _, _, cache = model_and_cache
+    source = CachedStemSource(cache, batch_size=3 * len(cache.sequence_ranges), n_range=(2, 2), seed=0)
+    batch = source.sample(2)
+    assert batch["images"].shape[0] == 3 * len(cache.sequence_ranges)
+
+
 def test_batch_sampler_draws_one_n_per_batch():
     batches = list(SetSizeBatchSampler(40, 4, (2, 10), seed=1))
     assert len(batches) == 10
