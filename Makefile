@@ -225,7 +225,7 @@ overfit: install
 
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.
 # LEARNING_RUNS: the recipe search's runs (LABEL=RUN_DIR), tabulated from their TensorBoard logs.
-LEARNING_RUNS ?=
+LEARNING_RUNS ?= "warm start (regression, M = 1)=$(OVERFIT_RUN)-warmup" "ADen from the warm start=$(OVERFIT_RUN)"
 learning: install
 	$(BIN)/python scripts/learning_report.py --bisect runs/bisect/stage1.json \
 		--stage "Stage 1: overfit one object (duck, 19 training sequences)" $(OVERFIT_RUN)/checkpoint.safetensors \

@@ -65,9 +65,7 @@ class ModelConfig:
     aux_hypotheses: int = 0
     # Standardise G per channel at the discriminator's input (batch statistics in training, their running averages at
     # inference; training batches hold one N and no padding). What tells one image from another can be a small part
-    # of G beside what all images share, and an MLP on G + MLP(pose) then barely reads it: on fixed features whose
-    # per-image part is a tenth of the shared one, the discriminator ranked 19 % right after 500 steps unstandardised
-    # and 100 % after 200 standardised (docs/learning.md).
+    # of G beside what all images share, and an MLP on G + MLP(pose) then barely reads it (docs/learning.md).
     discriminator_standardize: bool = False
     # Extra generator output per hypothesis: a log kernel scale, used only by the mixture-model variant.
     predict_mixture_scale: bool = False

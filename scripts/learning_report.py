@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -44,8 +46,6 @@ def split_figures(results: dict, group: str | None = None, symmetry_class: str |
 
 
 def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list[str]:
-    meta = read_metadata(checkpoint)
-    recipe = json.loads(meta.get("recipe", "{}"))
     lines = [
         f"## {title}",
         "",
@@ -69,14 +69,23 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
                 f"**{figures['top1']:.1f}** | {symmetric} | {by_n} |"
             )
         commands.append(f"`{results['meta']['command']}` ({results['meta']['seconds']} s)")
+    lines += ["", *_model_lines(checkpoint), ""]
     lines += [
-        "",
-        f"Model: `{recipe.get('command', '?')}`: {meta.get('train_steps', '?')} steps in "
-        f"{meta.get('train_seconds', '?')} s of training.",
-        "",
         "Figures: " + "; ".join(commands) + ".",
         "",
     ]
+    return lines
+
+
+def _model_lines(checkpoint: Path) -> list[str]:
+    """How the checkpoint was made, and, when it was fine-tuned from another (`--init`), how that one was."""
+    meta = read_metadata(checkpoint)
+    command = json.loads(meta.get("recipe", "{}")).get("command", "?")
+    lines = [f"Model: `{command}`: {meta.get('train_steps', '?')} steps in {meta.get('train_seconds', '?')} s."]
+    if " --init " in command:
+        initial = Path(command.split(" --init ", 1)[1].split(" ", 1)[0])
+        if initial.is_file():
+            lines = ["Warm start: " + _model_lines(initial)[0].removeprefix("Model: "), ""] + lines
     return lines
 
 
@@ -124,7 +133,7 @@ def training_curves(runs: list[str]) -> list[str]:
 
     rows, steps = [], (250, 500, 1000, 1500, 2000)
     for spec in runs:
-        label, path = spec.split("=", 1)
+        label, path = spec.rsplit("=", 1)
         events = EventAccumulator(str(Path(path) / "tensorboard"))
         events.Reload()
         accuracy = events.Scalars("train/top1_acc15")
@@ -144,9 +153,11 @@ def training_curves(runs: list[str]) -> list[str]:
     return [
         "## The recipe search on the stage-1 data",
         "",
-        "Each run is `aden train` on the duck's 19 training sequences. Cells: top-1 Acc@15 of the training batches "
-        "(jittered crops, N = 2..8, running mean over the last 200 steps) and best-of-M error at that step. Runs "
-        "cut short show '-'.",
+        "Each run is `aden train --data data/duck24 --preset cpu --stem-blocks 19 --variants 3 --batch-size 16 "
+        "--n-range 2 8 --lr 3e-4 --warmup-steps 100 --lr-schedule cosine --bf16 on` with the overrides shown (the "
+        "warm-start rows: the commands in the stage section) on the duck's 19 training sequences. Cells: top-1 "
+        "Acc@15 of the training batches (jittered crops, N = 2..8, running mean over the last 200 steps) and "
+        "best-of-M error at that step. Runs cut short show '-'.",
         "",
         "| run | " + " | ".join(f"step {s}" for s in steps) + " | recipe (model and loss overrides) |",
         "|---|" + "---|" * len(steps) + "---|",
@@ -185,7 +196,9 @@ def main() -> None:
         lines += bisect_section(path)
     if args.notes:
         lines += [args.notes.read_text().rstrip(), ""]
-    lines.append(f"Report written {datetime.now(timezone.utc).isoformat(timespec='seconds')} on {describe_hardware()}.")
+    command = "python scripts/learning_report.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    lines.append(f"Written by `{command}`")
+    lines += ["", f"at {datetime.now(timezone.utc).isoformat(timespec='seconds')} on {describe_hardware()}."]
     args.out.write_text("\n".join(lines) + "\n")
 
 
