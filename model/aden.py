@@ -122,10 +122,11 @@ class ADen(nn.Module):
 
 @torch.no_grad()
 def fit_feature_norm(model: ADen, features: torch.Tensor) -> None:
-    """Sets the per-channel statistics of `ModelConfig.feature_norm` from backbone features (V, feature_dim)."""
+    """Sets the per-channel statistics of `ModelConfig.feature_norm` from backbone features (V, feature_dim), or
+    patches (V, T, feature_dim): every patch is a sample of the same channels."""
     if not model.config.feature_norm:
         raise ValueError("this model has no feature normalisation (ModelConfig.feature_norm is False)")
-    features = features.float()
+    features = features.reshape(-1, features.shape[-1]).float()
     model.feature_mean.copy_(features.mean(0))
     model.feature_std.copy_(features.std(0) + 1e-3)  # the floor keeps dead channels (all zeros) finite
 

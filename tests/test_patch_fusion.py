@@ -59,3 +59,12 @@ def test_training_step_reaches_every_part_of_the_patch_fusion():
     parameters = dict(model.fusion.named_parameters())
     for name in ("input_proj.weight", "position", "camera_token", "crop_proj.weight", "reference_encoding"):
         assert parameters[name].grad.abs().sum() > 0, name
+
+
+def test_feature_norm_statistics_come_from_every_patch():
+    from model.aden import fit_feature_norm
+
+    model = ADen(patch_config())
+    patches = torch.randn(6, 4, 1280) * 2 + 5
+    fit_feature_norm(model, patches)
+    torch.testing.assert_close(model.feature_mean, patches.reshape(-1, 1280).mean(0))

@@ -140,11 +140,13 @@ def build_stem_cache(
 
 
 @torch.inference_mode()
-def cached_features(model: ADen, cache: StemCache, chunk: int = 256) -> torch.Tensor:
-    """(V * F, feature_dim) backbone features of every cached crop: the rest of the backbone run on the stem maps."""
+def cached_features(model: ADen, cache: StemCache, chunk: int = 256, max_crops: int = 8192) -> torch.Tensor:
+    """Backbone features of up to `max_crops` cached crops spread evenly over the cache (enough for per-channel
+    statistics; all of a large cache's patches would not fit in memory): the rest of the backbone on the stem maps."""
     was_training = model.training
     model.eval()
     maps = cache.maps.flatten(0, 1)
+    maps = maps[torch.linspace(0, len(maps) - 1, min(max_crops, len(maps))).long()]
     features = torch.cat([model.backbone(part.float(), cache.stem_blocks) for part in maps.split(chunk)])
     model.train(was_training)
     return features
