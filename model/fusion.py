@@ -8,6 +8,19 @@ from torch import nn
 from model.config import ModelConfig
 
 
+def encoder_layer(config: ModelConfig) -> nn.TransformerEncoderLayer:
+    """One pre-norm (as RelPose++'s transformer) GELU layer of the fusion's width."""
+    return nn.TransformerEncoderLayer(
+        config.d_model,
+        config.heads,
+        config.ffn_dim,
+        config.dropout,
+        activation="gelu",
+        batch_first=True,
+        norm_first=True,
+    )
+
+
 class FusionTransformer(nn.Module):
     """Per-image tokens (B, N, in_dim) + valid mask (B, N) -> fused features G (B, N, d_model).
 
@@ -20,16 +33,7 @@ class FusionTransformer(nn.Module):
         super().__init__()
         self.input_proj = nn.Linear(in_dim, config.d_model)
         self.reference_encoding = nn.Parameter(torch.randn(config.d_model) * 0.02)
-        layer = nn.TransformerEncoderLayer(
-            config.d_model,
-            config.heads,
-            config.ffn_dim,
-            config.dropout,
-            activation="gelu",
-            batch_first=True,
-            norm_first=True,  # pre-norm, as RelPose++'s transformer
-        )
-        self.encoder = nn.TransformerEncoder(layer, config.depth, enable_nested_tensor=False)
+        self.encoder = nn.TransformerEncoder(encoder_layer(config), config.depth, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(config.d_model)
 
     def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

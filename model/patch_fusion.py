@@ -14,18 +14,7 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-
-
-def _layer(config: ModelConfig) -> nn.TransformerEncoderLayer:
-    return nn.TransformerEncoderLayer(
-        config.d_model,
-        config.heads,
-        config.ffn_dim,
-        config.dropout,
-        activation="gelu",
-        batch_first=True,
-        norm_first=True,
-    )
+from model.fusion import encoder_layer
 
 
 class PatchFusion(nn.Module):
@@ -44,8 +33,8 @@ class PatchFusion(nn.Module):
         self.camera_token = nn.Parameter(torch.randn(config.d_model) * 0.02)
         self.crop_proj = nn.Linear(crop_dim, config.d_model)
         self.reference_encoding = nn.Parameter(torch.randn(config.d_model) * 0.02)
-        self.frame_layers = nn.ModuleList([_layer(config) for _ in range(config.depth)])
-        self.set_layers = nn.ModuleList([_layer(config) for _ in range(config.depth)])
+        self.frame_layers = nn.ModuleList([encoder_layer(config) for _ in range(config.depth)])
+        self.set_layers = nn.ModuleList([encoder_layer(config) for _ in range(config.depth)])
         self.norm = nn.LayerNorm(config.d_model)
 
     def forward(self, patches: torch.Tensor, crop_encoding: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

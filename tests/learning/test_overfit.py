@@ -1,5 +1,6 @@
 """Issue 16's stage 1 in small: the learning recipe must memorise a few sequences of one object (`make overfit`
-is the full version). Slow: renders, caches the frozen backbone and trains two phases (a few minutes on 2 cores)."""
+is the full version). Slow: renders, caches the frozen backbone and trains two phases (about 10 minutes on 2 cores).
+The first try, with half the sets of each phase, reached 19 % (the warm start had not left its plateau)."""
 
 import json
 import subprocess
@@ -26,11 +27,11 @@ def test_the_recipe_memorises_five_sequences_of_the_duck(tmp_path):
     data, cache = tmp_path / "duck", tmp_path / "stem.safetensors"
     aden("render", data, "--look", "v1", "--objects", "duck", "--sequences-per-object", 6, "--frames", 8,
          "--seed", 0, "--workers", 2, "--no-progress")  # fmt: skip
-    aden("train", "--data", data, "--out", tmp_path / "warmup", *COMMON, "--cache", cache, "--steps", 400,
-         "--batch-size", 32, "--warmup-steps", 50, "--model", "{" + MODEL + ', "num_hypotheses": 1}',
+    aden("train", "--data", data, "--out", tmp_path / "warmup", *COMMON, "--cache", cache, "--steps", 800,
+         "--batch-size", 64, "--warmup-steps", 50, "--model", "{" + MODEL + ', "num_hypotheses": 1}',
          "--loss", '{"objective": "regression", ' + SMOOTH + "}")  # fmt: skip
-    aden("train", "--data", data, "--out", tmp_path / "aden", *COMMON, "--cache", cache, "--steps", 400,
-         "--batch-size", 8, "--warmup-steps", 50, "--lr-schedule", "cosine", "--model", "{" + MODEL + "}",
+    aden("train", "--data", data, "--out", tmp_path / "aden", *COMMON, "--cache", cache, "--steps", 800,
+         "--batch-size", 16, "--warmup-steps", 50, "--lr-schedule", "cosine", "--model", "{" + MODEL + "}",
          "--init", tmp_path / "warmup" / "checkpoint.safetensors",
          "--loss", "{" + SMOOTH + ", " + NEGATIVES + "}")  # fmt: skip
     out = tmp_path / "eval-train.json"
