@@ -227,6 +227,8 @@ overfit: install
 # LEARNING_RUNS: the recipe search's runs (LABEL=RUN_DIR), tabulated from their TensorBoard logs.
 LEARNING_RUNS ?= "warm start (regression, M = 1)=$(OVERFIT_RUN)-warmup" "ADen from the warm start=$(OVERFIT_RUN)"
 learning: install
+	$(BIN)/python scripts/overfit_bisect.py --data $(OVERFIT_DATA) --cache $(OVERFIT_RUN)-stem14_cache.safetensors \
+		--arms base reference reference-smooth raw nmax8 nmax8-refcat --steps 600 --json runs/bisect/stage1.json
 	$(BIN)/python scripts/learning_report.py --bisect runs/bisect/stage1.json \
 		--stage "Stage 1: overfit one object (duck, 19 training sequences)" $(OVERFIT_RUN)/checkpoint.safetensors \
 		$(OVERFIT_RUN)/eval-train.json $(OVERFIT_RUN)/eval-test.json --runs $(LEARNING_RUNS) \

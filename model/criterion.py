@@ -76,7 +76,7 @@ def concatenate_hypotheses(first: Hypotheses, second: Hypotheses) -> Hypotheses:
 
 
 def huber(distance: torch.Tensor, delta: float) -> torch.Tensor:
-    """A distance made smooth below `delta`: delta/2 + ... quadratic there, the distance itself (minus delta/2) above.
+    """A distance made smooth below `delta` (Huber): x^2 / (2 delta) there, x - delta / 2 above, 0 disables it.
 
     A plain distance |x| has a unit gradient that flips sign at 0. Image 1's target is the identity in every set,
     so with a plain geodesic loss its term never leaves that kink: its gradient keeps a constant norm, dominates the

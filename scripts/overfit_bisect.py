@@ -7,7 +7,7 @@ issue 16 (frozen pooled features, standardised, evaluation crops, N = 2, batch 6
 setting towards the full recipe, so the table shows which change breaks learning.
 
     python scripts/overfit_bisect.py --data data/duck24 --cache data/cache/duck24_stem14x3.safetensors \
-        --arms base nmax10 jitter trainable bf16 batch16 raw --steps 600 --json runs/bisect/duck24.json
+        --arms base reference reference-smooth raw nmax8 nmax8-refcat --steps 600 --json runs/bisect/stage1.json
 """
 
 from __future__ import annotations
@@ -43,12 +43,7 @@ class Arm:
     lr: float = 3e-4
     reference_loss: bool = False  # image 1's (identity) pose in the loss too, as LossConfig's default
     smooth: bool = False  # the generator's distances Huber-smoothed below 5 deg / 0.05 (LossConfig.smooth_below_*)
-    # "regression": one hypothesis regressed (the probe); "aden": M hypotheses and the discriminator, scored top-1.
-    objective: str = "regression"
-    hypotheses: int = 1
-    negatives: str = "noisy"
     reference_concat: bool = False  # ModelConfig.reference_concat
-    aux_hypotheses: int = 0
 
 
 BASE = Arm("base")
@@ -64,51 +59,8 @@ ARMS = {
     "reference": replace(BASE, name="reference", reference_loss=True),
     "reference-smooth": replace(BASE, name="reference-smooth", reference_loss=True, smooth=True),
     "smooth": replace(BASE, name="smooth", smooth=True),
-    "aden": replace(BASE, name="aden", objective="aden", hypotheses=500, smooth=True, reference_loss=True),
-    "aden-clean": replace(
-        BASE,
-        name="aden-clean",
-        objective="aden",
-        hypotheses=500,
-        smooth=True,
-        reference_loss=True,
-        negatives="noisy+clean",
-    ),
     "nmax8": replace(BASE, name="nmax8", n_max=8),
     "nmax8-refcat": replace(BASE, name="nmax8-refcat", n_max=8, reference_concat=True),
-    "aden-nmax8-refcat": replace(
-        BASE,
-        name="aden-nmax8-refcat",
-        n_max=8,
-        reference_concat=True,
-        objective="aden",
-        hypotheses=500,
-        smooth=True,
-        batch_size=16,
-    ),
-    "aden-nmax8-refcat-aux": replace(
-        BASE,
-        name="aden-nmax8-refcat-aux",
-        n_max=8,
-        reference_concat=True,
-        objective="aden",
-        hypotheses=500,
-        smooth=True,
-        batch_size=16,
-        aux_hypotheses=4,
-    ),
-    "aden-refcat-aux1": replace(
-        BASE,
-        name="aden-refcat-aux1",
-        reference_concat=True,
-        objective="aden",
-        hypotheses=500,
-        smooth=True,
-        batch_size=32,
-        aux_hypotheses=1,
-    ),
-    "full": Arm("full", 10, True, True, True, 16, standardise=False, reference_loss=True),
-    "full-std": Arm("full-std", 10, True, True, True, 16, reference_loss=True),
 }
 
 
@@ -151,10 +103,7 @@ def sample(cache: StemCache, rng: np.random.Generator, batch_size: int, n: int, 
 
 def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: int) -> dict:
     torch.manual_seed(seed)
-    config = get_preset("cpu").model.replace(
-        num_hypotheses=arm.hypotheses, reference_concat=arm.reference_concat, aux_hypotheses=arm.aux_hypotheses
-    )
-    model = ADen(config)
+    model = ADen(get_preset("cpu").model.replace(num_hypotheses=1, reference_concat=arm.reference_concat))
     for p in model.backbone.parameters():
         p.requires_grad_(arm.trainable_blocks)
     for p in model.backbone.net.features[: cache.stem_blocks].parameters():
@@ -162,11 +111,7 @@ def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: 
     flat = pooled.flatten(0, 1)
     mean, std = flat.mean(0), flat.std(0) + 1e-3
     smoothing = {"smooth_below_deg": 5.0, "smooth_below_translation": 0.05} if arm.smooth else {}
-    loss = LossConfig(
-        arm.objective, include_reference_image=arm.reference_loss, negatives=arm.negatives, num_negatives=256,
-        **smoothing,
-    )  # fmt: skip
-    criterion = ADenCriterion(loss)
+    criterion = ADenCriterion(LossConfig("regression", include_reference_image=arm.reference_loss, **smoothing))
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=arm.lr)
     rng = np.random.default_rng(seed)
@@ -186,7 +131,7 @@ def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: 
         mask = torch.ones(frames.shape, dtype=torch.bool)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=arm.bf16):
             g = model.fuse(features(frames, variants, train), crops, mask)
-            return model.heads(g, hypotheses_grad=not train or arm.objective != "aden")
+            return model.heads(g)
 
     eval_sets = sample(cache, np.random.default_rng(1), 256, 2, jitter=False)
     history, started = [], time.time()
@@ -207,14 +152,12 @@ def run_arm(arm: Arm, cache: StemCache, pooled: torch.Tensor, steps: int, seed: 
             with torch.no_grad():
                 out = forward(eval_sets[0], eval_sets[1], train=False)
             model.train()
-            all_err = geodesic_distance(out["pred_rotations"][:, 1].float(), eval_sets[2][:, 1, None]).rad2deg()
-            err = all_err.gather(-1, out["pred_logits"][:, 1].argmax(-1, keepdim=True)).squeeze(-1)  # top-1
-            history.append({"step": step, "acc15": float((err < 15).float().mean() * 100),
-                            "median_deg": float(err.median()), "best_of_m_deg": float(all_err.min(-1).values.median()),
-                            "seconds": round(time.time() - started, 1)})  # fmt: skip
-            print(f"{arm.name:10s} step {step:5d}: train-pair top-1 Acc@15 {history[-1]['acc15']:5.1f} % "
-                  f"median {history[-1]['median_deg']:6.1f} deg, best-of-M {history[-1]['best_of_m_deg']:5.1f} deg "
-                  f"({history[-1]['seconds']:.0f} s)", flush=True)  # fmt: skip
+            err = geodesic_distance(out["pred_rotations"][:, 1, 0].float(), eval_sets[2][:, 1]).rad2deg()
+            row = {"step": step, "acc15": float((err < 15).float().mean() * 100), "median_deg": float(err.median()),
+                   "seconds": round(time.time() - started, 1)}  # fmt: skip
+            history.append(row)
+            print(f"{arm.name:12s} step {step:5d}: train-pair Acc@15 {row['acc15']:5.1f} % "
+                  f"median {row['median_deg']:6.1f} deg ({row['seconds']:.0f} s)", flush=True)  # fmt: skip
     return {"arm": arm.__dict__, "history": history}
 
 
