@@ -14,6 +14,8 @@ from pathlib import Path
 
 from PIL import Image, ImageDraw
 
+from model.data.co3d_format import SPLITS
+
 THUMB = 112  # pixels, the long side of a thumbnail
 PER_ROW = 2  # sequences side by side
 MAX_BYTES = 1_000_000
@@ -120,7 +122,8 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
         f"**{100 * (train['well_posed_share'] or 0):.1f}% of the training sequences well-posed** (symmetry label "
         '"none": the relative azimuth can be seen).',
         f"- Held-out categories (test only): {', '.join(unseen)}. Held-out instances of seen categories are in "
-        "test and val; no val or test object is ever in train (splits are by object, model/data/pool.py).",
+        "test and val; no val or test object is ever in train (splits are by object, model/data/pool.py). "
+        "test_seen, where present, holds new sequences of training objects (never trained on).",
         "",
         "## Splits",
         "",
@@ -170,11 +173,13 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
 
 def card_table(card: dict) -> str:
     unseen = set(card["categories"]["unseen (test split only)"])
-    lines = ["| category | split of category | objects | train | val | test |", "|---|---|---|---|---|---|"]
+    splits = [s for s in SPLITS if s in card["sequences"]]  # a card written before test_seen has three
+    lines = ["| category | split of category | objects | " + " | ".join(splits) + " |"]
+    lines.append("|---|---|---|" + "---|" * len(splits))
     for category, objects in sorted(card["objects"].items()):
         count = card["procedural_objects_per_category"].get(category)
         shown = f"{count} procedural" if count else f"{len(objects)}: " + ", ".join(objects)
-        counts = " | ".join(str(card["sequences"][s].get(category, 0)) for s in ("train", "val", "test"))
+        counts = " | ".join(str(card["sequences"][s].get(category, 0)) for s in splits)
         lines.append(f"| {category} | {'unseen' if category in unseen else 'seen'} | {shown} | {counts} |")
     return "\n".join(lines)
 

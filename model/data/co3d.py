@@ -31,7 +31,7 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from model.data.cameras import normalize_cameras
-from model.data.co3d_format import list_categories, opencv_camera, read_category
+from model.data.co3d_format import SPLITS, list_categories, opencv_camera, read_category
 from model.photo_crop import crop_upright, load_upright
 from model.preprocess import EVAL_CROP_SCALE, crop_and_resize, crop_parameters, normalize_pixels, square_box
 
@@ -41,7 +41,6 @@ MAX_ABS_TRANSLATION = 1e5
 TRAIN_SCALE_RANGE = (1.1, 1.2)
 TRAIN_SHIFT_RANGE = (-0.07, 0.07)
 NUM_TEST_ORDERS = 5
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,8 @@ FRAME_ANNOTATIONS = "frame_annotations.jgz"
 SEQUENCE_ANNOTATIONS = "sequence_annotations.jgz"
 SET_LIST_DIR = "set_lists"
 FEWVIEW_DEV_SET_LIST = "set_lists_fewview_dev.json"
+# The set lists' splits; test_seen: new sequences of training objects (data v2, model/data/pool.py).
+SPLITS = ("train", "val", "test", "test_seen")
 # CO3D v2 writes intrinsics normalised by half the shorter image side.
 ISOTROPIC = "ndc_isotropic"
 NORM_IMAGE_BOUNDS = "ndc_norm_image_bounds"

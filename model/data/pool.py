@@ -7,7 +7,10 @@ Splits are by object, never by sequence, so no test or val object is ever traine
 - of the seen categories, held-out instances go to "test" and others to "val" (calibration, early stopping):
   for the catalogue, per category, round(test_fraction * n) objects (at least one where a category has three
   or more) and round(val_fraction * n) (at least one where it has five or more), chosen by the seed; each
-  procedural object draws its split with those probabilities.
+  procedural object draws its split with those probabilities;
+- "test_seen" holds new sequences of training objects (issue 16's stage 2: seen objects, new sequences): the
+  last of a training catalogue mesh's K >= 2 sequences, and a second sequence of a `seen_fraction` share of the
+  training procedural objects. Their objects are trained on; these sequences never are.
 """
 
 from __future__ import annotations
@@ -79,11 +82,27 @@ def assign_splits(
     return splits
 
 
-def plan_scene_jobs(objects: list[PoolObject], splits: dict[str, str], sequences_per_object: int) -> list[SceneJob]:
-    """K sequences of each catalogue object (named NAME_0000...), one of each procedural object, in pool order
-    (a worker given consecutive jobs keeps one catalogue mesh loaded)."""
+def plan_scene_jobs(
+    objects: list[PoolObject],
+    splits: dict[str, str],
+    sequences_per_object: int,
+    seen_fraction: float = 0.0,
+    seed: int = 0,
+) -> list[SceneJob]:
+    """K sequences of each catalogue object (named NAME_0000...), one of each procedural object (two for the
+    `seen_fraction` share of training ones), in pool order (a worker given consecutive jobs keeps one catalogue
+    mesh loaded). With `seen_fraction` > 0, training objects' extra sequences go to "test_seen" (module doc)."""
     jobs = []
     for obj in objects:
-        count = 1 if obj.procedural is not None else sequences_per_object
-        jobs += [SceneJob(obj, f"{obj.name}_{k:04d}", splits[obj.name]) for k in range(count)]
+        split = splits[obj.name]
+        if obj.procedural is None:
+            count = sequences_per_object
+            seen = count >= 2 and split == "train" and seen_fraction > 0
+        else:
+            u = np.random.default_rng([seed, zlib.crc32(obj.name.encode()), 29]).uniform()
+            seen = split == "train" and u < seen_fraction
+            count = 2 if seen else 1
+        for k in range(count):
+            job_split = "test_seen" if seen and k == count - 1 else split
+            jobs.append(SceneJob(obj, f"{obj.name}_{k:04d}", job_split))
     return jobs

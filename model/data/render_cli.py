@@ -32,6 +32,7 @@ from model.data.co3d_format import (
     FRAME_ANNOTATIONS,
     SEQUENCE_ANNOTATIONS,
     SET_LIST_DIR,
+    SPLITS,
     write_jgz,
 )
 
@@ -68,6 +69,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--val-fraction", type=float, default=0.05, help="scene: share of seen objects in val")
     parser.add_argument(
+        "--seen-fraction",
+        type=float,
+        default=0.1,
+        help="scene: share of training procedural objects given a second sequence in split test_seen (new "
+        "sequences of trained objects; training catalogue meshes give their last sequence to it)",
+    )
+    parser.add_argument(
         "--scene-shares",
         type=float,
         nargs=3,
@@ -99,6 +107,8 @@ def _check(args: argparse.Namespace) -> None:
         problems.append("--procedural must be >= 0")
     if not 0.0 <= args.val_fraction <= 1.0 or args.val_fraction + args.test_fraction > 1.0:
         problems.append("--val-fraction must be in [0, 1] and leave some objects to train")
+    if not 0.0 <= args.seen_fraction <= 1.0:
+        problems.append("--seen-fraction must be in [0, 1]")
     if min(args.scene_shares) < 0 or sum(args.scene_shares) <= 0:
         problems.append("--scene-shares must be >= 0 and not all 0")
     if args.sequences_per_object < 1:
@@ -170,7 +180,7 @@ def _plan(args: argparse.Namespace):
     objects = catalogue_objects(catalogue(extra=True)) + procedural_objects(args.seed, args.procedural)
     objects = _filter(objects, args)
     splits = assign_splits(objects, args.seed, args.val_fraction, args.test_fraction)
-    jobs = plan_scene_jobs(objects, splits, args.sequences_per_object)
+    jobs = plan_scene_jobs(objects, splits, args.sequences_per_object, args.seen_fraction, args.seed)
     settings = RenderSettings(args.out, args.seed, args.frames, args.size, capture=SCENE_CAPTURE)
     entries = [o.entry for o in objects if o.entry is not None]
     return entries, jobs, settings, SceneConfig(style_shares=tuple(args.scene_shares))
@@ -233,7 +243,7 @@ def _write_annotations(out: Path, results: list[dict]) -> None:
         frames = [f for r in items for f in r["frames"]]
         write_jgz(cat_dir / FRAME_ANNOTATIONS, frames)
         write_jgz(cat_dir / SEQUENCE_ANNOTATIONS, [r["sequence"] for r in items])
-        set_list: dict[str, list] = {"train": [], "val": [], "test": []}
+        set_list: dict[str, list] = {split: [] for split in SPLITS}
         for r in items:
             set_list[r["split"]] += [[r["name"], f["frame_number"], f["image"]["path"]] for f in r["frames"]]
         (cat_dir / SET_LIST_DIR).mkdir(exist_ok=True)
@@ -247,7 +257,7 @@ def _range(values: list[float]) -> list[float]:
 def _pool_summary(results: list[dict]) -> dict:
     """Per split: sequences, distinct objects, well-posed sequences and their share, scene styles, symmetries."""
     out: dict[str, dict] = {}
-    for split in ("train", "val", "test"):
+    for split in SPLITS:
         mine = [r for r in results if r["split"] == split]
         well = sum(r.get("symmetry") == "none" for r in mine)
         out[split] = {
@@ -270,7 +280,7 @@ def _cpu_seconds() -> float:
 
 def _card(args, entries, results: list[dict], timing: tuple[float, float], workers: int, load: tuple) -> dict:
     seconds, cpu = timing
-    splits: dict[str, dict] = {"train": defaultdict(int), "val": defaultdict(int), "test": defaultdict(int)}
+    splits: dict[str, dict] = {split: defaultdict(int) for split in SPLITS}
     for r in results:
         splits[r["split"]][r["category"]] += 1
     stats = [r["stats"] for r in results]
@@ -335,8 +345,9 @@ def _write_card(out: Path, card: dict) -> None:
         f"Format: {card['format']}. Look {card['look']}, seed {card['seed']}; {card['num_sequences']} sequences, "
         f"{card['num_frames']} frames ({card['frames_per_sequence']} per sequence).",
         "",
-        "| category | split of category | objects | train sequences | val sequences | test sequences |",
-        "|---|---|---|---|---|---|",
+        "| category | split of category | objects | train sequences | val sequences | test sequences "
+        "| test_seen sequences |",
+        "|---|---|---|---|---|---|---|",
     ]
     unseen = set(card["categories"]["unseen (test split only)"])
     for category, objects in sorted(card["objects"].items()):
@@ -344,7 +355,7 @@ def _write_card(out: Path, card: dict) -> None:
         shown = f"{count} procedural objects" if count else ", ".join(objects)
         lines.append(
             f"| {category} | {'unseen' if category in unseen else 'seen'} | {shown} | "
-            + " | ".join(str(card["sequences"][s].get(category, 0)) for s in ("train", "val", "test"))
+            + " | ".join(str(card["sequences"][s].get(category, 0)) for s in SPLITS)
             + " |"
         )
     cams = card["cameras"]

@@ -47,9 +47,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument(
         "--split",
-        choices=("test", "val", "train"),
+        choices=("test", "val", "train", "test_seen"),
         default="test",
-        help="test; val (held-out objects for calibration); train (the overfitting check, same protocol)",
+        help="test; val (held-out objects for calibration); train (the overfitting check, same protocol); "
+        "test_seen (new sequences of training objects, data v2)",
     )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 

@@ -146,8 +146,11 @@ def test_same_seed_same_bytes_other_seed_other_scene(tmp_path):
     assert a[0]["viewpoint"]["R"] != c[0]["viewpoint"]["R"]
     card = json.loads((tmp_path / "a" / "dataset_card.json").read_text())
     assert card["look"] == "scene"
-    assert card["num_sequences"] == 2 + 2 + 3
-    assert sum(card["pool"][s]["sequences"] for s in ("train", "val", "test")) == 7
+    # 2 sequences of each catalogue mesh (their second in test_seen), one of each procedural object, a second one
+    # (in test_seen) for those training procedural objects that drew it.
+    seen_procedural = card["pool"]["test_seen"]["sequences"] - 2
+    assert card["num_sequences"] == 2 + 2 + 3 + seen_procedural
+    assert sum(card["pool"][s]["sequences"] for s in ("train", "val", "test", "test_seen")) == card["num_sequences"]
 
 
 def test_symmetry_labels_reach_the_loader_in_world_and_camera_frames(tmp_path):
@@ -233,13 +236,16 @@ def test_evaluate_reports_well_posed_and_symmetric_objects_apart(tmp_path):
     assert main(["render", str(tmp_path), *POOL, *TINY, "--workers", "1"]) == 0
     torch.manual_seed(0)
     predictor = PosePredictor(ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=20)))
-    # duck and white_bowl are the only objects of their categories here, so both are in train: score that split.
-    results = evaluate(predictor, tmp_path, ["toy", "bowl"], (2, 3), num_orders=2, progress=False, split="train")
-    classes = results["symmetry"]["seen"]
-    assert set(classes) == {"well-posed", "symmetric"}
+    # duck and white_bowl are the only objects of their categories here, so both are in train (their first
+    # sequence) and test_seen (their second, a new sequence of a trained object).
+    for split in ("train", "test_seen"):
+        results = evaluate(predictor, tmp_path, ["toy", "bowl"], (2, 3), num_orders=2, progress=False, split=split)
+        classes = results["symmetry"]["seen"]
+        assert set(classes) == {"well-posed", "symmetric"}
+        for cls in classes.values():
+            assert cls[3]["sets"] == 1 * 2  # 1 sequence x 2 orders
     for cls in classes.values():
         row = cls[3]
-        assert row["sets"] == 2 * 2  # 2 sequences x 2 orders
         assert {"rot_acc@15", "sym_rot_acc@15", "prior_rot_acc@15", "prior_sym_rot_acc@15"} <= set(row)
     well, symmetric = classes["well-posed"][3], classes["symmetric"][3]
     assert well["sym_rot_acc@15"] == well["rot_acc@15"]  # no symmetry: the two errors are one
@@ -247,3 +253,24 @@ def test_evaluate_reports_well_posed_and_symmetric_objects_apart(tmp_path):
     table = markdown_table(json.loads(json.dumps(results)))
     assert "symmetric objects" in table
     assert "prior_rot_acc@15" in table
+
+
+def test_test_seen_holds_new_sequences_of_training_objects_only():
+    from model.data.meshes import catalogue
+    from model.data.pool import assign_splits, catalogue_objects, plan_scene_jobs, procedural_objects
+
+    objects = catalogue_objects(catalogue(extra=True)) + procedural_objects(0, 600)
+    splits = assign_splits(objects, 0)
+    jobs = plan_scene_jobs(objects, splits, 3, seen_fraction=0.2, seed=0)
+    seen = [job for job in jobs if job.split == "test_seen"]
+    assert seen, "no test_seen sequences"
+    assert {splits[job.obj.name] for job in seen} == {"train"}  # only objects that are trained on
+    trained = {job.name for job in jobs if job.split == "train"}
+    for job in seen:  # a new sequence: another name, and its object has a training sequence
+        assert job.name not in trained
+        assert any(name.startswith(job.obj.name + "_") for name in trained)
+    procedural_train = [o for o in objects if o.procedural is not None and splits[o.name] == "train"]
+    share = sum(job.obj.procedural is not None for job in seen) / len(procedural_train)
+    assert 0.12 < share < 0.28
+    # Without it, the plan is what it was: one split per object.
+    assert all(job.split != "test_seen" for job in plan_scene_jobs(objects, splits, 3))
