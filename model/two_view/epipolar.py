@@ -1,0 +1,98 @@
+"""A pair's relative pose from its matches, and the Sampson error of a rotation hypothesis against them.
+
+Points enter as normalised image coordinates (K^-1 [u, v, 1]); a pose (R, t) maps the first view's camera
+coordinates to the second's, X_b = R X_a + t, so the essential matrix is E = [t]x R and x_b^T E x_a = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from model.two_view.features import ImageFeatures
+from model.two_view.matching import ratio_matches
+
+MIN_MATCHES = 12  # fewer: no essential matrix is fitted
+MIN_INLIERS = 15  # fewer inliers: the pair is not trusted (its geometric term stays flat)
+THRESHOLD_PX = 1.5  # MAGSAC's inlier threshold, pixels
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    """What two photos' matches say: the normalised coordinates of the essential matrix's inliers in each view
+    (I, 3), the essential matrix's pose (R, unit t; None when it could not be fitted or too few inliers support
+    it) and the inlier count."""
+
+    rays_a: np.ndarray
+    rays_b: np.ndarray
+    rotation: np.ndarray | None
+    translation: np.ndarray | None
+    inliers: int
+
+    @property
+    def trusted(self) -> bool:
+        return self.rotation is not None
+
+
+def normalised(points: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """(M, 2) pixels -> (M, 3) homogeneous normalised image coordinates."""
+    homogeneous = np.concatenate([points, np.ones((len(points), 1))], axis=1)
+    return homogeneous @ np.linalg.inv(intrinsics).T
+
+
+def pair_geometry(a: ImageFeatures, b: ImageFeatures, threshold_px: float = THRESHOLD_PX) -> PairGeometry:
+    """Matches a to b and fits the essential matrix (MAGSAC++), then the pose it implies (cheirality)."""
+    empty = PairGeometry(np.zeros((0, 3)), np.zeros((0, 3)), None, None, 0)
+    pairs = ratio_matches(a, b)
+    if len(pairs) < MIN_MATCHES:
+        return empty
+    xa = normalised(a.points[pairs[:, 0]], a.intrinsics)
+    xb = normalised(b.points[pairs[:, 1]], b.intrinsics)
+    focal = 0.5 * (a.intrinsics[0, 0] + b.intrinsics[0, 0])
+    essential, mask = cv2.findEssentialMat(
+        xa[:, :2], xb[:, :2], np.eye(3), method=cv2.USAC_MAGSAC, prob=0.9999, threshold=threshold_px / focal
+    )
+    if essential is None or essential.shape != (3, 3):
+        return empty
+    count, rotation, translation, pose_mask = cv2.recoverPose(essential, xa[:, :2], xb[:, :2], np.eye(3), mask=mask)
+    keep = pose_mask.ravel() > 0
+    if count < MIN_INLIERS:
+        return PairGeometry(xa[keep], xb[keep], None, None, int(count))
+    return PairGeometry(xa[keep], xb[keep], rotation, translation.ravel() / np.linalg.norm(translation), int(count))
+
+
+def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
+    """(H, 3, 3) rotations -> (H, 3) unit translations minimising the algebraic epipolar error
+    sum_m (t . ((R x_a) x x_b))^2, the smallest eigenvector of each hypothesis's 3x3 scatter matrix."""
+    rotated = np.einsum("hij,mj->hmi", rotations, rays_a)
+    rows = np.cross(rotated, rays_b[None])  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
+    scatter = np.einsum("hmi,hmj->hij", rows, rows)
+    _, vectors = np.linalg.eigh(scatter)
+    return vectors[:, :, 0]
+
+
+def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
+    """(H, M) squared Sampson distances (normalised-coordinate units) of the M matches under E = [t]x R."""
+    tx = np.zeros((len(translations), 3, 3))
+    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -translations[:, 2], translations[:, 1], -translations[:, 0]
+    tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = translations[:, 2], -translations[:, 1], translations[:, 0]
+    essential = tx @ rotations
+    ex_a = np.einsum("hij,mj->hmi", essential, rays_a)  # E x_a
+    etx_b = np.einsum("hji,mj->hmi", essential, rays_b)  # E^T x_b
+    residual = np.einsum("mi,hmi->hm", rays_b, ex_a)
+    denominator = ex_a[..., 0] ** 2 + ex_a[..., 1] ** 2 + etx_b[..., 0] ** 2 + etx_b[..., 1] ** 2
+    return residual**2 / np.maximum(denominator, 1e-18)
+
+
+def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: float, cap: float = 9.0):
+    """(H,) how well each rotation hypothesis explains the pair's inlier matches, translation chosen per
+    hypothesis: -(1/2) sum_m min(sampson_m / sigma^2, cap), a truncated Gaussian log-likelihood (the cap keeps
+    one mismatch from vetoing a hypothesis). `sigma` is in normalised units (pixels / focal). Zeros when the
+    pair is not trusted: then the geometric term is flat and leaves a ranking unchanged."""
+    if not pair.trusted:
+        return np.zeros(len(rotations))
+    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
+    errors = sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
+    return -0.5 * np.minimum(errors / sigma**2, cap).sum(axis=1)

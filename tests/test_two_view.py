@@ -1,0 +1,110 @@
+"""Two-view geometry (model/two_view): real overlapping photos, a synthetic scene with a known pose, and pairs
+that share nothing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from model.two_view.epipolar import pair_geometry, rotation_log_likelihood  # noqa: E402
+from model.two_view.features import sift_features  # noqa: E402
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(np.clip((np.trace(a.T @ b) - 1) / 2, -1, 1)))
+
+
+def _rotation(axis, degrees: float) -> np.ndarray:
+    vector, _ = cv2.Rodrigues(np.asarray(axis, np.float64) / np.linalg.norm(axis) * math.radians(degrees))
+    return vector
+
+
+def _intrinsics(width: int, height: int, fov_deg: float = 60.0) -> np.ndarray:
+    f = max(width, height) / (2 * math.tan(math.radians(fov_deg) / 2))
+    return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+
+
+def test_a_real_stereo_pair_gives_a_near_zero_rotation():
+    from skimage import data
+
+    left, right = data.stereo_motorcycle()[:2]
+    k = _intrinsics(left.shape[1], left.shape[0])
+    pair = pair_geometry(sift_features(left, k), sift_features(right, k))
+    assert pair.trusted and pair.inliers > 100
+    assert _angle_deg(pair.rotation, np.eye(3)) < 5.0  # a rectified pair: the cameras are parallel
+    # The identity explains the matches better than rotations 10 and 30 degrees away.
+    hypotheses = np.stack([np.eye(3), _rotation([0, 1, 0], 10), _rotation([1, 0.3, 0], 30)])
+    score = rotation_log_likelihood(hypotheses, pair, sigma=2.0 / k[0, 0])
+    assert score[0] > score[1] > score[2]
+
+
+def _two_plane_views(rotation: np.ndarray, translation: np.ndarray, size=(480, 360)):
+    """Camera a (identity) and camera b (X_b = R X_a + t) looking at two photos, one on the plane Z = 4 (the
+    left half of the view) in front of another on Z = 7 (one plane alone would be degenerate for E)."""
+    from skimage import data
+
+    w, h = size
+    k = _intrinsics(w, h)
+    # A texture pixel (u, v) of a plane at depth d sits at X = d * P [u, v, 1], P mapping 1024 px to 4 units.
+    plane = np.array([[1 / 256, 0, -2], [0, 1 / 256, -2], [0, 0, 1]])
+    layers = [(7.0, cv2.resize(data.coffee(), (1024, 1024))), (4.0, cv2.resize(data.astronaut(), (1024, 1024)))]
+    views = []
+    for r, t in ((np.eye(3), np.zeros(3)), (rotation, translation)):
+        view = np.zeros((h, w, 3), np.uint8)
+        for depth, texture in layers:
+            texture = texture.copy()
+            if depth == 4.0:
+                texture[:, 512:] = 0  # the near photo covers the left half only
+            # The camera sees x ~ K (R X + t) = K (d R P + t e3^T) [u, v, 1].
+            homography = k @ (depth * r @ plane + np.outer(t, [0, 0, 1]))
+            warped = cv2.warpPerspective(texture, homography, (w, h))
+            covered = cv2.warpPerspective(np.full(texture.shape[:2], 255, np.uint8), homography, (w, h))
+            if depth == 4.0:
+                covered[cv2.warpPerspective((texture.sum(-1) > 0).astype(np.uint8), homography, (w, h)) == 0] = 0
+            view[covered > 0] = warped[covered > 0]
+        views.append(view)
+    return views, k
+
+
+def test_a_known_relative_pose_is_recovered_and_ranked_first():
+    truth = _rotation([0.2, 1, 0.1], 12)
+    (a, b), k = _two_plane_views(truth, np.array([-0.6, 0.1, 0.05]))
+    pair = pair_geometry(sift_features(a, k), sift_features(b, k))
+    assert pair.trusted
+    assert _angle_deg(pair.rotation, truth) < 2.0
+    rng = np.random.default_rng(0)
+    others = [_rotation(rng.normal(size=3), d) @ truth for d in (5, 10, 20, 40, 90)]
+    score = rotation_log_likelihood(np.stack([truth, *others]), pair, sigma=2.0 / k[0, 0])
+    assert int(np.argmax(score)) == 0
+
+
+def test_photos_that_share_nothing_give_a_flat_term():
+    rng = np.random.default_rng(1)
+    noise_a = rng.integers(0, 255, (240, 320), dtype=np.uint8)
+    noise_b = rng.integers(0, 255, (240, 320), dtype=np.uint8)
+    k = _intrinsics(320, 240)
+    pair = pair_geometry(sift_features(noise_a, k), sift_features(noise_b, k))
+    assert not pair.trusted
+    hypotheses = np.stack([np.eye(3), _rotation([0, 1, 0], 45)])
+    assert np.array_equal(rotation_log_likelihood(hypotheses, pair, sigma=0.01), np.zeros(2))
+    blank = np.full((240, 320), 128, np.uint8)
+    assert len(sift_features(blank, k)) == 0
+    assert not pair_geometry(sift_features(blank, k), sift_features(noise_a, k)).trusted
+
+
+def test_features_are_found_at_full_photo_coordinates_when_the_photo_is_shrunk():
+    from skimage import data
+
+    photo = data.astronaut()  # 512 x 512
+    k = _intrinsics(512, 512)
+    full = sift_features(photo, k, max_side=512)
+    half = sift_features(photo, k, max_side=256)
+    assert len(half) > 50
+    # Every point found on the shrunk photo lies within a few full-size pixels of one found at full size.
+    nearest = np.min(np.linalg.norm(half.points[:, None] - full.points[None], axis=-1), axis=1)
+    assert np.median(nearest) < 2.0
+    assert half.points.max() > 400  # in the full photo's pixels, not the shrunk one's
