@@ -34,7 +34,8 @@ def test_a_real_stereo_pair_gives_a_near_zero_rotation():
     left, right = data.stereo_motorcycle()[:2]
     k = _intrinsics(left.shape[1], left.shape[0])
     pair = pair_geometry(sift_features(left, k), sift_features(right, k))
-    assert pair.trusted and pair.inliers > 100
+    assert pair.trusted
+    assert pair.inliers > 100
     assert _angle_deg(pair.rotation, np.eye(3)) < 5.0  # a rectified pair: the cameras are parallel
     # The identity explains the matches better than rotations 10 and 30 degrees away.
     hypotheses = np.stack([np.eye(3), _rotation([0, 1, 0], 10), _rotation([1, 0.3, 0], 30)])
