@@ -181,19 +181,24 @@ clean:
 
 # Data v2 (issue 17, docs/data.md): objects on supports inside surrounds, split by object into train / val / test,
 # with symmetry labels. The full pool: the 102 catalogue meshes x 8 sequences + 19,184 procedural objects (one
-# sequence each) = 20,000 sequences of 12 frames at 224 px. robosuite is installed without its dependencies: only its
+# sequence each) = 20,000 sequences of 12 frames at 224 px, plus a second sequence of 10 % of the training procedural
+# objects (split test_seen, with the last of each training mesh's 8: new sequences of trained objects), 21,330 in all. robosuite is installed without its dependencies: only its
 # asset files are read (its 6 objects and 25 material textures; without it the pool has 96 catalogue meshes).
-# Seeded: the same command makes the same bytes. data-v2-sample is the bounded render docs/data.md was written from.
+# Seeded: the same command makes the same bytes. data-v2 writes docs/data.md; data-v2-sample is a bounded render
+# (1,654 sequences, about 3 minutes) for quick experiments.
 DATA_V2 := data/render-v2
 DATA_V2_ARGS := --frames 12 --size 224 --seed 0 --workers 2 --no-progress
 robosuite-assets: install
 	$(BIN)/pip install --no-deps "robosuite==1.5.2"
+# DATA_CONDITIONS: what else ran on the machine during the render (quoted beside its speed in docs/data.md).
 data-v2: robosuite-assets
 	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)
-	$(BIN)/python scripts/data_report.py $(DATA_V2) --out $(DATA_V2)/data.md --sheet $(DATA_V2)/data_contact_sheet.png
+	$(BIN)/python scripts/data_report.py $(DATA_V2) --out docs/data.md --sheet docs/data_contact_sheet.png \
+		--full-command "make data-v2" --conditions "$(DATA_CONDITIONS)"
 data-v2-sample: robosuite-assets
 	$(BIN)/aden render data/render-v2-sample --procedural 1450 --sequences-per-object 2 $(DATA_V2_ARGS)
-	$(BIN)/python scripts/data_report.py data/render-v2-sample --out docs/data.md --sheet docs/data_contact_sheet.png \
+	$(BIN)/python scripts/data_report.py data/render-v2-sample --out data/render-v2-sample/data.md \
+		--sheet data/render-v2-sample/data_contact_sheet.png \
 		--full-command "make data-v2  # = aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)"
 
 # Issue 16, stage 1 (docs/learning.md): the pipeline's own test. Overfit the 19 training sequences of one asymmetric

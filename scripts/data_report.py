@@ -90,24 +90,33 @@ def _split_rows(card: dict) -> list[str]:
     return lines
 
 
-def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: str) -> str:
+def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: str, conditions: str = "") -> str:
     render, pool = card["render"], card["pool"]
     train = pool["train"]
     frames_per_seq = card["frames_per_sequence"]
     minutes = FULL_POOL_SEQUENCES / render["sequences_per_second"] / 60
     idle = render.get("idle_sequences_per_second")
-    idle_note = (
-        f"The render's processes used {render['cpu_seconds']} CPU seconds ({render['cpu_ms_per_frame']} ms a "
-        f"frame). An estimate from that, not a measurement: with a core each, as on an idle machine, "
-        f"{render['workers']} workers make **{idle} sequences/s** "
-        f"({idle * frames_per_seq:.0f} frames/s), and the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about "
-        f"**{FULL_POOL_SEQUENCES / idle / 60:.0f} minutes**; at the shared machine's wall-clock rate above, about "
-        f"{minutes:.0f} minutes. (The full pool renders 8 sequences of each catalogue mesh where this render has "
-        "2: more sequences of the bigger scanned meshes, each mesh loaded once for 8 of them; the estimate "
-        "scales this render's mix.)"
-        if idle
-        else f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about {minutes:.0f} minutes."
+    cpu_note = (
+        f"The render's processes used {render['cpu_seconds']} CPU seconds ({render['cpu_ms_per_frame']} ms a frame)."
     )
+    if card["num_sequences"] >= FULL_POOL_SEQUENCES:
+        idle_note = (
+            f"{cpu_note} This render is the full pool (at least {FULL_POOL_SEQUENCES:,} sequences): it took "
+            f"**{render['seconds'] / 60:.1f} minutes**, measured."
+        )
+    elif idle:
+        idle_note = (
+            f"{cpu_note} An estimate from that, not a measurement: with a core each, as on an idle machine, "
+            f"{render['workers']} workers make **{idle} sequences/s** ({idle * frames_per_seq:.0f} frames/s), and the "
+            f"full pool of {FULL_POOL_SEQUENCES:,} sequences takes about **{FULL_POOL_SEQUENCES / idle / 60:.0f} "
+            f"minutes**; at this render's wall-clock rate, about {minutes:.0f} minutes. (The full pool renders 8 "
+            "sequences of each catalogue mesh where this render has 2: more sequences of the bigger scanned meshes, "
+            "each mesh loaded once for 8 of them; the estimate scales this render's mix.)"
+        )
+    else:
+        idle_note = (
+            f"At this rate the full pool of {FULL_POOL_SEQUENCES:,} sequences takes about {minutes:.0f} minutes."
+        )
     unseen = card["categories"]["unseen (test split only)"]
     lines = [
         "# Data v2: scenes where the pose can be seen, from thousands of distinct objects",
@@ -135,8 +144,7 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
         f"**{render['sequences_per_second']} sequences/s, {render['frames_per_second']} frames/s** "
         f"({render['ms_per_frame_wall']} ms a frame, everything included: meshes, scenes, shadows, JPEG and PNG "
         f"files, annotations). The 1-minute load average was {render['load_average_1min_start_end'][0]} at the "
-        f"start and {render['load_average_1min_start_end'][1]} at the end: the 2 cores were shared with another "
-        "engineer's training (the render ran at `nice -n 15`), so an idle machine renders faster.",
+        f"start and {render['load_average_1min_start_end'][1]} at the end." + (f" {conditions}" if conditions else ""),
         "",
         idle_note + f" Its command ({frames_per_seq} frames a sequence, as here):",
         "",
@@ -190,12 +198,15 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/data.md"))
     parser.add_argument("--sheet", type=Path, default=Path("docs/data_contact_sheet.png"))
     parser.add_argument("--full-command", default="make data-v2", help="the full pool's command, quoted in the page")
+    parser.add_argument(
+        "--conditions", default="", help="what else ran on the machine during the render, quoted beside its speed"
+    )
     parser.add_argument("--sequences", type=int, default=20, help="sequences on the contact sheet")
     args = parser.parse_args()
     card = json.loads((args.root / "dataset_card.json").read_text())
     shown = contact_sheet(args.root, args.sheet, args.sequences)
     sheet = Path(args.sheet).resolve().relative_to(Path(args.out).resolve().parent)
-    args.out.write_text(report(args.root, card, str(sheet), shown, args.full_command))
+    args.out.write_text(report(args.root, card, str(sheet), shown, args.full_command, args.conditions))
     print(f"wrote {args.out} and {args.sheet} ({args.sheet.stat().st_size // 1024} KB)")
     return 0
 
