@@ -14,6 +14,9 @@ predicts the anchor; the predicted rotation is the anchor's. Two inputs, one cha
 - spatial: each crop's 5x5 map, its channels reduced by PCA (fitted on training patches) to 64, flattened, so
   the layout (left from right) survives.
 
+Caches of scripts/reduced_cache.py (whole data-v2 splits, maps already projected onto the same basis) are read
+as they are; their pooled input is then the mean of the 64 projected channels.
+
 Scored on held-out objects (the test split, evaluation crops), well-posed and symmetric apart, against the
 identity prior, the best constant rotation (the anchor most often right on training pairs) and the oracle (the
 anchor nearest the truth: the ceiling of this probe).
@@ -30,8 +33,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from model.data.co3d import build_index
-from model.data.co3d_format import list_categories
+from model.data.co3d_format import list_categories, read_category
 from model.training.feature_cache import StemCache
 
 PCA_CHANNELS = 64
@@ -71,11 +73,18 @@ def nearest_anchor(rotations: torch.Tensor, anchors: torch.Tensor) -> tuple[torc
     return d.argmin(dim=1), d
 
 
+def is_reduced(cache: StemCache) -> bool:
+    """A cache of scripts/reduced_cache.py: maps already projected onto the PCA basis."""
+    return cache.maps.shape[2] == PCA_CHANNELS
+
+
 def features(cache: StemCache, kind: str, pca: torch.Tensor | None, variant: int) -> torch.Tensor:
-    """(F, D) per-frame inputs of one crop variant."""
+    """(F, D) per-frame inputs of one crop variant (a reduced cache's pooled input: its 64 channels' mean)."""
     maps = cache.maps[variant]
     if kind == "pooled":
         return torch.cat([m.float().mean(dim=(2, 3)) for m in maps.split(1024)])
+    if is_reduced(cache):
+        return maps.float().flatten(1)
     mean, basis = pca
     out = []
     for m in maps.split(1024):
@@ -113,9 +122,8 @@ def sequence_classes(data: Path, cache: StemCache) -> list[str]:
     """Per sequence of the cache: "well-posed", "symmetric" or "unlabelled" (from the annotations)."""
     kinds = {}
     for category in list_categories(data):
-        for split in ("train", "test"):
-            for entry in build_index(data, category, split):
-                kinds[entry.name] = (entry.symmetry or {}).get("kind", "unlabelled")
+        for sequence in read_category(data / category)[1]:
+            kinds[sequence["sequence_name"]] = (sequence.get("symmetry") or {}).get("kind", "unlabelled")
     classes = []
     for name in cache.sequence_names:
         kind = kinds.get(name, "unlabelled")
@@ -125,7 +133,7 @@ def sequence_classes(data: Path, cache: StemCache) -> list[str]:
 
 def run_arm(kind, train, test, anchors, labels, steps, seed) -> tuple[torch.Tensor, float]:
     torch.manual_seed(seed)
-    pca = fit_pca(train["cache"], seed) if kind == "spatial" else None
+    pca = fit_pca(train["cache"], seed) if kind == "spatial" and not is_reduced(train["cache"]) else None
     variants = [features(train["cache"], kind, pca, v) for v in range(train["cache"].num_variants)]
     mean = torch.cat(variants).mean(0)
     std = torch.cat(variants).std(0).clamp_min(1e-4)

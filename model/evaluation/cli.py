@@ -19,6 +19,7 @@ from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
+from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GeometrySettings
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +53,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="test; val (held-out objects for calibration); train (the overfitting check, same protocol); "
         "test_seen (new sequences of training objects, data v2)",
     )
+    parser.add_argument(
+        "--geometry",
+        choices=GEOMETRY_MODES,
+        default="off",
+        help="off: the model alone; on: its hypotheses guided by the photos' SIFT matches (model/two_view); only: "
+        "the matches alone (each image's essential-matrix rotation to image 1)",
+    )
+    parser.add_argument(
+        "--geometry-weight", type=float, default=DEFAULT_WEIGHT, help="logit bonus per unit of log-likelihood"
+    )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
 
 
@@ -79,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         args.max_sequences,
         args.preprocess,
         args.split,
+        args.geometry,
+        GeometrySettings(weight=args.geometry_weight),
     )
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
@@ -90,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
         "split": args.split,
+        "geometry": args.geometry,
+        "geometry_weight": args.geometry_weight,
         "orders": args.orders,
         "n": args.n,
         "data": str(args.data),

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from model.data.cameras import normalize_cameras
 from model.data.co3d import CO3DDataset, Preprocess
 from model.data.symmetry import symmetry_class
+from model.evaluation.geometry_eval import by_gap
 from model.evaluation.metrics import (
     CENTRE_THRESHOLDS,
     ROTATION_THRESHOLDS_DEG,
@@ -30,6 +31,7 @@ from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
 from model.postprocess import rank_hypotheses
+from model.two_view.settings import GeometrySettings
 
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
 # Per-pair errors kept for every set: the plain and symmetry-aware rotation errors, the prior's (the identity as
@@ -104,6 +106,8 @@ def evaluate_category(
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
     split: str = "test",
+    geometry: str = "off",
+    geometry_settings: GeometrySettings | None = None,
 ) -> dict[int, dict]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category,
     and the same per symmetry class of the objects ("by_class": well-posed, symmetric, unlabelled).
@@ -112,6 +116,9 @@ def evaluate_category(
     A frame's backbone feature depends on that frame alone, so it is computed once per sequence and
     reused by every set that holds the frame (35 sets per sequence for N = 2..8): the same numbers as
     running each set end to end, several times faster.
+
+    `geometry`: "off" (the model alone), "on" (its hypotheses guided by the photos' matches, model/two_view) or
+    "only" (the matches alone: each image's essential-matrix rotation to image 1, the identity when untrusted).
     """
     model = predictor.model
     source = source or HypothesisSource()
@@ -131,6 +138,12 @@ def evaluate_category(
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
         slot = {frame: k for k, frame in enumerate(frames)}
+        matches = None
+        if geometry != "off":  # OpenCV only when asked for
+            from model.evaluation.geometry_eval import SequenceMatches
+            from model.two_view.guidance import guide, matches_alone
+
+            matches = SequenceMatches(Path(root), whole)
         with predictor.compute():  # fp32, or bf16 autocast (`aden evaluate --precision`)
             features = model.backbone(whole["images"].to(predictor.device)).float()  # (F, D_backbone)
         sets = [(n, [slot[i] for i in order[:n]]) for n in n_values for order in orders]
@@ -147,12 +160,17 @@ def evaluate_category(
             with predictor.heads_compute():
                 outputs = source(model, fused.float())
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
+            pairs = [matches.to_reference(ids, n_max) for _, ids in chunk] if matches is not None else None
+            if geometry == "on":
+                outputs = guide(model, outputs, pairs, geometry_settings or GeometrySettings())
             answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
             for b, ((n, ids), poses) in enumerate(zip(chunk, answers, strict=True)):
                 gt_r, gt_t, _, _ = normalize_cameras(
                     whole["rotations"][ids].double(), whole["translations"][ids].double()
                 )
                 r = torch.stack([p.best_rotation for p in poses])
+                if geometry == "only":
+                    r = torch.from_numpy(matches_alone(pairs[b][:n])).float()
                 t = torch.stack([p.best_translation for p in poses])
                 symmetry, axes = whole["symmetry"], whole["symmetry_axes"][ids]
                 identity = torch.eye(3).expand(n, 3, 3)
@@ -222,6 +240,8 @@ def evaluate(
     max_sequences: int | None = None,
     preprocess: Preprocess = "recipe",
     split: str = "test",
+    geometry: str = "off",
+    geometry_settings: GeometrySettings | None = None,
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing,
     "symmetry": {"seen"/"unseen": {class: {N: row pooled over the pairs of that class's sets}}}}.
@@ -245,6 +265,8 @@ def evaluate(
             max_sequences=max_sequences,
             preprocess=preprocess,
             split=split,
+            geometry=geometry,
+            geometry_settings=geometry_settings,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}
@@ -254,7 +276,9 @@ def evaluate(
         "hypotheses": source.describe(),
         "head_ms_per_set": 1000 * source.head_seconds / max(1, source.head_sets),
         "split": split,
+        "geometry": geometry,
         "symmetry": {},
+        "by_gap": {},
     }
     for group, members in category_splits(root, list(per_category)).items():
         if not members:
@@ -267,7 +291,24 @@ def evaluate(
             averaged["categories"] = len(rows)
             results[group][n] = averaged
         results["symmetry"][group] = _by_class(pooled, members, n_values)
+        results["by_gap"][group] = _by_gap(pooled, members, n_values)
     return results
+
+
+def _by_gap(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
+    """{class: {bucket: row}}: top-1 accuracy by the true angle between the views (the prior's error is that
+    angle), pairs pooled over N and the categories `members`."""
+    out: dict[str, dict] = {}
+    classes = {c for category in members for n in n_values for c in pooled[category].get(n, {}).get("by_class", {})}
+    for cls in sorted(classes):
+        rows = [
+            pooled[c][n]["by_class"][cls]
+            for c in members
+            for n in n_values
+            if cls in pooled[c].get(n, {}).get("by_class", {})
+        ]
+        out[cls] = by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
+    return out
 
 
 def _by_class(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:

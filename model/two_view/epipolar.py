@@ -30,6 +30,7 @@ class PairGeometry:
     rotation: np.ndarray | None
     translation: np.ndarray | None
     inliers: int
+    focal: float = 1.0  # pixels (the two photos' mean): turns pixel thresholds into normalised ones
 
     @property
     def trusted(self) -> bool:
@@ -44,13 +45,13 @@ def normalised(points: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
 
 def pair_geometry(a: ImageFeatures, b: ImageFeatures, threshold_px: float = THRESHOLD_PX) -> PairGeometry:
     """Matches a to b and fits the essential matrix (MAGSAC++), then the pose it implies (cheirality)."""
-    empty = PairGeometry(np.zeros((0, 3)), np.zeros((0, 3)), None, None, 0)
+    focal = 0.5 * (a.intrinsics[0, 0] + b.intrinsics[0, 0])
+    empty = PairGeometry(np.zeros((0, 3)), np.zeros((0, 3)), None, None, 0, focal)
     pairs = ratio_matches(a, b)
     if len(pairs) < MIN_MATCHES:
         return empty
     xa = normalised(a.points[pairs[:, 0]], a.intrinsics)
     xb = normalised(b.points[pairs[:, 1]], b.intrinsics)
-    focal = 0.5 * (a.intrinsics[0, 0] + b.intrinsics[0, 0])
     essential, mask = cv2.findEssentialMat(
         xa[:, :2], xb[:, :2], np.eye(3), method=cv2.USAC_MAGSAC, prob=0.9999, threshold=threshold_px / focal
     )
@@ -59,8 +60,9 @@ def pair_geometry(a: ImageFeatures, b: ImageFeatures, threshold_px: float = THRE
     count, rotation, translation, pose_mask = cv2.recoverPose(essential, xa[:, :2], xb[:, :2], np.eye(3), mask=mask)
     keep = pose_mask.ravel() > 0
     if count < MIN_INLIERS:
-        return PairGeometry(xa[keep], xb[keep], None, None, int(count))
-    return PairGeometry(xa[keep], xb[keep], rotation, translation.ravel() / np.linalg.norm(translation), int(count))
+        return PairGeometry(xa[keep], xb[keep], None, None, int(count), focal)
+    unit_t = translation.ravel() / np.linalg.norm(translation)
+    return PairGeometry(xa[keep], xb[keep], rotation, unit_t, int(count), focal)
 
 
 def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
@@ -96,3 +98,14 @@ def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: fl
     translations = best_translations(rotations, pair.rays_a, pair.rays_b)
     errors = sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
     return -0.5 * np.minimum(errors / sigma**2, cap).sum(axis=1)
+
+
+def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: float = 2 * THRESHOLD_PX) -> int:
+    """How many of the pair's inlier matches a rotation explains within `threshold_px` (Sampson distance, its
+    best translation): what the answer reports as the geometric support of a top hypothesis."""
+    if not pair.trusted:
+        return 0
+    rotations = rotation[None]
+    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
+    errors = sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)[0]
+    return int((errors < (threshold_px / pair.focal) ** 2).sum())

@@ -1,0 +1,79 @@
+"""Geometry-guided ranking (issue 18): ADen's hypotheses checked against the photos' matches.
+
+For image i of a set (i >= 2; image 1 is the reference) and the pair (image 1, image i):
+- every hypothesis's logit gains `weight` times its truncated Sampson log-likelihood under the pair's inlier
+  matches (model/two_view/epipolar.py), so hypotheses the matches refute sink;
+- the pair's essential-matrix rotation joins the hypotheses as a proposal, with the top hypothesis's translation
+  (the matches fix a translation's direction only, not the service's object-centric scale), scored by the
+  discriminator like the others.
+A pair with too few inliers is untrusted: its term is zero and its proposal gets probability 0, so the model's
+ranking stands unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from model.geometry import matrix_to_quaternion
+from model.two_view.epipolar import PairGeometry, rotation_log_likelihood
+from model.two_view.settings import GeometrySettings
+
+
+@torch.no_grad()
+def guide(
+    model,
+    outputs: dict,
+    pairs: Sequence[Sequence[PairGeometry | None]],
+    settings: GeometrySettings | None = None,
+) -> dict:
+    """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: the pair (image 1, image i) of set
+    b, None for image 1 and padding. Returns new outputs with M + 1 hypotheses an image (the proposal last) and the
+    guided logits; the other keys unchanged."""
+    settings = settings or GeometrySettings()
+    rotations = outputs["pred_rotations"].float()
+    translations = outputs["pred_translations"].float()
+    logits = outputs["pred_logits"].float()
+    b_size, n_size, m = logits.shape
+    proposal_r = rotations[:, :, :1].clone()  # placeholder where untrusted: hypothesis 0, probability 0
+    proposal_t = translations.gather(
+        2, logits.argmax(-1)[..., None, None].expand(b_size, n_size, 1, 3)
+    )  # the top hypothesis's translation
+    trusted = torch.zeros(b_size, n_size, dtype=torch.bool)
+    for b, row in enumerate(pairs):
+        for i, pair in enumerate(row):
+            if pair is not None and pair.trusted:
+                proposal_r[b, i, 0] = torch.as_tensor(pair.rotation, dtype=proposal_r.dtype)
+                trusted[b, i] = True
+    proposal_logit = model.discriminator(outputs["features"].float(), proposal_r, proposal_t)  # (B, N, 1)
+    all_r = torch.cat([rotations, proposal_r], dim=2)
+    all_t = torch.cat([translations, proposal_t], dim=2)
+    all_logits = torch.cat([logits, proposal_logit.masked_fill(~trusted[..., None], float("-inf"))], dim=2)
+    bonus = torch.zeros_like(all_logits)
+    for b, row in enumerate(pairs):
+        for i, pair in enumerate(row):
+            if pair is not None and pair.trusted:
+                ll = rotation_log_likelihood(all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal)
+                bonus[b, i] = torch.from_numpy(ll).to(bonus.dtype)
+    guided = dict(outputs)
+    guided.update(
+        pred_rotations=all_r,
+        pred_translations=all_t,
+        pred_quaternions=matrix_to_quaternion(all_r),
+        pred_logits=all_logits + settings.weight * bonus,
+        pred_log_scales=None,
+        geometry_trusted=trusted,
+    )
+    return guided
+
+
+def matches_alone(pairs: Sequence[PairGeometry | None]) -> np.ndarray:
+    """(N, 3, 3) rotations relative to image 1 from the matches only: the essential matrix's rotation of each
+    trusted pair, the identity elsewhere (the baseline of a COLMAP-like two-view solver)."""
+    out = np.tile(np.eye(3), (len(pairs), 1, 1))
+    for i, pair in enumerate(pairs):
+        if pair is not None and pair.trusted:
+            out[i] = pair.rotation
+    return out

@@ -1,0 +1,17 @@
+"""How strongly the matches guide the ranking (no OpenCV import: the CLI and the service read these)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# The logit bonus per unit of log-likelihood; `aden evaluate --geometry on --geometry-weight W` on the validation
+# split is how it is chosen.
+DEFAULT_WEIGHT = 0.05
+DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
+GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matches alone
+
+
+@dataclass(frozen=True)
+class GeometrySettings:
+    weight: float = DEFAULT_WEIGHT
+    sigma_px: float = DEFAULT_SIGMA_PX

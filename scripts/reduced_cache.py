@@ -1,0 +1,91 @@
+"""A stem cache of a whole data-v2 split at a size that fits: the frozen MobileNetV2's final 5x5 maps with their
+1280 channels projected by PCA onto 64 (fitted on another cache's training patches), evaluation crops only.
+
+    python scripts/reduced_cache.py --data data/render-v2 --split train \
+        --basis-from data/cache/v2sample_stem19x3.safetensors --out data/cache/v2_train_pca64.safetensors
+
+The full pool's training split (173k crops) would take 11 GB as fp16 maps of 1280 channels; projected, 0.55 GB.
+Used by scripts/observability_probe.py (whose spatial arm projects the same way) to ask whether more data helps.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from model.aden import ADen
+from model.config import cpu
+from model.data.co3d import CO3DDataset
+from model.training.feature_cache import StemCache, _SequenceVariants
+
+
+def fit_basis(cache: StemCache, channels: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean (C,), basis (C, channels)): PCA of the patches of 2,000 frames of `cache`'s evaluation crops."""
+    gen = torch.Generator().manual_seed(seed)
+    frames = cache.maps[0][torch.randperm(cache.maps.shape[1], generator=gen)[:2000]].float()
+    patches = frames.permute(0, 2, 3, 1).reshape(-1, frames.shape[1])
+    mean = patches.mean(0)
+    _, _, v = torch.linalg.svd(patches - mean, full_matrices=False)
+    return mean, v[:channels].T
+
+
+@torch.inference_mode()
+def build(data: Path, split: str, image_size: int, mean: torch.Tensor, basis: torch.Tensor) -> StemCache:
+    model = ADen(cpu().model.replace(image_size=image_size)).eval()
+    model.backbone.to(memory_format=torch.channels_last)
+    dataset = CO3DDataset(data, None, split, image_size, (2, 2), jitter=False)
+    loader = DataLoader(_SequenceVariants(dataset, 1, 0), batch_size=None, num_workers=1, shuffle=False)
+    maps, crops, ranges, names, categories, rotations, translations = [], [], [], [], [], [], []
+    start = 0
+    for _, _, item in tqdm(loader, desc=f"{split} features", unit="seq", mininterval=30):
+        full = model.backbone.stem(item["images"].contiguous(memory_format=torch.channels_last), 19).float()
+        maps.append(((full.permute(0, 2, 3, 1) - mean) @ basis).permute(0, 3, 1, 2).half().contiguous())
+        crops.append(item["crop_params"])
+        n = len(item["images"])
+        ranges.append((start, start + n))
+        start += n
+        names.append(item["sequence"])
+        categories.append(item["category"])
+        rotations.append(item["rotations"].double())
+        translations.append(item["translations"].double())
+    return StemCache(
+        torch.cat(maps)[None],
+        torch.cat(crops)[None],
+        torch.cat(rotations),
+        torch.cat(translations),
+        ranges,
+        names,
+        categories,
+        19,
+        image_size,
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--split", required=True)
+    parser.add_argument("--basis-from", type=Path, required=True, help="a full stem cache (19 blocks) to fit PCA on")
+    parser.add_argument("--channels", type=int, default=64)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    source = StemCache.load(args.basis_from)
+    mean, basis = fit_basis(source, args.channels, 0)
+    image_size = source.image_size
+    del source
+    cache = build(args.data, args.split, image_size, mean, basis)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    cache.save(args.out)
+    torch.save({"mean": mean, "basis": basis}, args.out.with_suffix(".basis.pt"))
+    print(f"wrote {args.out}: {cache.maps.shape[1]} crops, {len(cache.sequence_names)} sequences")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
