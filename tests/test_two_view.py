@@ -109,3 +109,43 @@ def test_features_are_found_at_full_photo_coordinates_when_the_photo_is_shrunk()
     nearest = np.min(np.linalg.norm(half.points[:, None] - full.points[None], axis=-1), axis=1)
     assert np.median(nearest) < 2.0
     assert half.points.max() > 400  # in the full photo's pixels, not the shrunk one's
+
+
+def _tiny_model_outputs(batch: int, images: int):
+    import torch
+
+    from model.aden import ADen
+    from model.config import cpu
+
+    torch.manual_seed(0)
+    model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=50)).eval()
+    with torch.no_grad():
+        outputs = model(torch.rand(batch, images, 3, 64, 64), torch.zeros(batch, images, 3))
+    return model, outputs
+
+
+def test_guided_ranking_follows_real_matches_and_leaves_unmatched_sets_alone():
+    import torch
+    from skimage import data
+
+    from model.postprocess import rank_hypotheses
+    from model.two_view.guidance import guide
+
+    left, right = data.stereo_motorcycle()[:2]
+    k = _intrinsics(left.shape[1], left.shape[0])
+    stereo = pair_geometry(sift_features(left, k), sift_features(right, k))
+    rng = np.random.default_rng(2)
+    nothing = pair_geometry(
+        sift_features(rng.integers(0, 255, (240, 320), dtype=np.uint8), k),
+        sift_features(rng.integers(0, 255, (240, 320), dtype=np.uint8), k),
+    )
+    model, outputs = _tiny_model_outputs(2, 2)
+    guided = guide(model, outputs, [[None, stereo], [None, nothing]])
+    plain, steered = rank_hypotheses(outputs), rank_hypotheses(guided)
+    # An untrained model's top hypothesis is anywhere; with the matches it is the stereo pair's near-identity.
+    assert _angle_deg(steered[0][1].best_rotation.double().numpy(), np.eye(3)) < 5.0
+    assert _angle_deg(plain[0][1].best_rotation.double().numpy(), np.eye(3)) > 5.0
+    # No matches: the same answer as without geometry (the proposal has probability 0, every bonus is 0).
+    assert torch.equal(steered[1][1].rotations, plain[1][1].rotations)
+    assert torch.allclose(steered[1][1].probabilities, plain[1][1].probabilities, atol=1e-6)
+    assert guided["geometry_trusted"].tolist() == [[False, True], [False, False]]
