@@ -40,6 +40,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", type=Path, default=None, help="stem cache file (built when missing)")
     parser.add_argument("--workers", type=int, default=1, help="data-loading processes")
     parser.add_argument("--checkpoint-every", type=int, default=500)
+    parser.add_argument("--device", default="cpu", help="where the model trains: cpu, cuda, cuda:1 ...")
+    parser.add_argument(
+        "--max-minutes", type=float, default=0.0, help="stop (and save) once this much wall clock is spent; 0: none"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", action="store_true", help="continue from --out/state.pt")
     parser.add_argument(
@@ -121,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         bf16=bf16,
         checkpoint_every=args.checkpoint_every,
         seed=args.seed,
+        max_seconds=60.0 * args.max_minutes,
     )
     recipe = {"command": "aden train " + " ".join(sys.argv[2:]), "data": str(args.data), "seed": args.seed}
     final = train(
@@ -132,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         source.start_block,
         args.resume,
         {"recipe": json.dumps(recipe), "loss_config": json.dumps(loss_config.__dict__)},
+        device=args.device,
     )
     if is_main_process():
         print(json.dumps({"final_running": final, "out": str(args.out)}, indent=2))

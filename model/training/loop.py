@@ -35,6 +35,9 @@ class TrainConfig:
     log_every: int = 25
     checkpoint_every: int = 500
     seed: int = 0
+    # A wall-clock budget (0: none): the run stops after the step that crosses it and saves its checkpoint (a lent
+    # GPU's minutes are counted; the schedule is by steps, so a run stopped early ends before its schedule does).
+    max_seconds: float = 0.0
 
 
 class TrainingStep(nn.Module):
@@ -118,7 +121,8 @@ def train(
     progress = tqdm(total=config.steps, initial=step, desc="train", disable=not is_main_process(), dynamic_ncols=True)
     started = time.time()
     iterator = iter(batches)
-    while step < config.steps:
+    out_of_time = False
+    while step < config.steps and not out_of_time:
         batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in next(iterator).items()}
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)
@@ -134,14 +138,17 @@ def train(
         for key, value in scalars.items():
             running[key] = 0.95 * running.get(key, value) + 0.05 * value
         progress.update(1)
-        if step % config.log_every == 0 or step == config.steps:
+        out_of_time = config.max_seconds > 0 and time.time() - started >= config.max_seconds
+        if out_of_time:
+            log.info("stopping at step %d: the %.0f s budget is spent", step, config.max_seconds)
+        if step % config.log_every == 0 or step == config.steps or out_of_time:
             progress.set_postfix(loss=f"{running['loss']:.3f}", acc15=f"{running['top1_acc15']:.2f}")
             if writer:
                 for key, value in scalars.items():
                     writer.add_scalar(f"train/{key}", value, step)
                 writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], step)
                 writer.add_scalar("train/seconds", time.time() - started, step)
-        if is_main_process() and (step % config.checkpoint_every == 0 or step == config.steps):
+        if is_main_process() and (step % config.checkpoint_every == 0 or step == config.steps or out_of_time):
             # Seconds of this process's training (a resumed run counts from its resume).
             meta = {"train_steps": str(step), "train_seconds": f"{time.time() - started:.0f}", **(metadata or {})}
             save_checkpoint(out_dir / "checkpoint.safetensors", model, meta)

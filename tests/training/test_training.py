@@ -114,6 +114,18 @@ def test_loop_trains_saves_a_checkpoint_and_resumes(tmp_path):
     assert not torch.equal(resumed.generator.queries.weight, model.generator.queries.weight)
 
 
+def test_a_time_budget_stops_the_run_and_saves_where_it_stopped(tmp_path):
+    torch.manual_seed(0)
+    model = ADen(tiny().model)
+    config = TrainConfig(steps=100_000, lr=1e-3, checkpoint_every=100_000, max_seconds=1.0)
+    train(model, ADenCriterion(LossConfig()), toy_batches(), config, tmp_path)
+    steps = int(read_metadata(tmp_path / "checkpoint.safetensors")["train_steps"])
+    assert 1 <= steps < 100_000  # stopped by the budget, not the schedule, and saved (not a checkpoint_every)
+    assert torch.equal(
+        load_checkpoint(tmp_path / "checkpoint.safetensors").generator.queries.weight, model.generator.queries.weight
+    )
+
+
 def test_cosine_schedule_warms_up_and_decays_to_a_tenth():
     config = TrainConfig(steps=100, lr=1.0, lr_schedule="cosine", warmup_steps=10)
     assert learning_rate(config, 0) == pytest.approx(0.1)
