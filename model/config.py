@@ -12,7 +12,7 @@ from typing import Literal
 
 BackboneName = Literal["resnet50_aa", "mobilenet_v2", "tiny_cnn"]
 BACKBONE_FEATURE_DIMS: dict[str, int] = {"resnet50_aa": 2048, "mobilenet_v2": 1280, "tiny_cnn": 128}
-Pooling = Literal["mean", "spatial", "patches"]
+Pooling = Literal["mean", "spatial", "patches", "flatten"]
 MOBILENET_TRUNK_CHANNELS = 320  # MobileNetV2's last inverted-residual block, before its 1x1 conv to 1280
 
 
@@ -33,9 +33,15 @@ class ModelConfig:
     # its images), so a view from the left and one from the right look alike; the flattened map keeps where
     # things are (docs/pooling_probe.md). An ablation so far: at the shipped budget it did not beat "mean"
     # (docs/benchmark.md). "patches" (MobileNetV2 only): no pooling at all; every position of the stride-32 map is a
-    # token of the fusion, which compares views patch by patch (model/patch_fusion.py).
+    # token of the fusion, which compares views patch by patch (model/patch_fusion.py). "flatten" (MobileNetV2
+    # only): the whole final map, flattened, is the image's one token (best with pca_channels, below).
     pooling: Pooling = "mean"
     spatial_channels: int = 64
+    # MobileNetV2 only: a 20th backbone block, a 1x1 conv from the 1280 channels onto this many (0: none), set to
+    # the PCA of training patches (`fit_pca_projection`) and frozen with the stem. The whole data-v2 training split's
+    # maps then fit in memory as a stem cache of 20 blocks (0.55 GB at 64 channels instead of 11 GB). Pooling
+    # "flatten" makes the whole projected map one token (64 x 5 x 5 at 160 px): the probe of docs/data.md.
+    pca_channels: int = 0
     # Standardise each backbone channel (statistics of the training crops, kept in the checkpoint) before the fusion.
     # Post-ReLU6 ImageNet features share a large mean that dwarfs what tells one view from another; unnormalised,
     # the fusion sits on a long plateau (docs/learning.md).
@@ -83,12 +89,16 @@ class ModelConfig:
             raise ValueError(f"aux_hypotheses must be >= 0, got {self.aux_hypotheses}")
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size} is too small for the backbone; use >= 32")
-        if self.pooling not in ("mean", "spatial", "patches"):
-            raise ValueError(f"pooling {self.pooling!r} unknown; choose 'mean', 'spatial' or 'patches'")
-        if self.pooling in ("spatial", "patches") and self.backbone != "mobilenet_v2":
+        if self.pooling not in ("mean", "spatial", "patches", "flatten"):
+            raise ValueError(f"pooling {self.pooling!r} unknown; choose 'mean', 'spatial', 'patches' or 'flatten'")
+        if self.pooling in ("spatial", "patches", "flatten") and self.backbone != "mobilenet_v2":
             raise ValueError(f"{self.pooling} pooling is built for mobilenet_v2 only, not {self.backbone!r}")
         if self.spatial_channels < 1:
             raise ValueError(f"spatial_channels must be >= 1, got {self.spatial_channels}")
+        if self.pca_channels < 0 or (self.pca_channels and self.backbone != "mobilenet_v2"):
+            raise ValueError(f"pca_channels={self.pca_channels}: >= 0, and for mobilenet_v2 only")
+        if self.pca_channels and self.pooling == "spatial":
+            raise ValueError("spatial pooling reads the 320-channel trunk, before the PCA block: use flatten")
 
     @property
     def feature_map_side(self) -> int:
@@ -103,7 +113,8 @@ class ModelConfig:
         """Width of one backbone token: the whole image's vector, or one patch's with pooling "patches"."""
         if self.pooling == "spatial":
             return self.spatial_channels * self.feature_map_side**2
-        return BACKBONE_FEATURE_DIMS[self.backbone]
+        channels = self.pca_channels or BACKBONE_FEATURE_DIMS[self.backbone]
+        return channels * self.feature_map_side**2 if self.pooling == "flatten" else channels
 
     @property
     def crop_encoding_dim(self) -> int:

@@ -90,7 +90,32 @@ def _split_rows(card: dict) -> list[str]:
     return lines
 
 
-def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: str, conditions: str = "") -> str:
+def probe_section(probes: list[Path]) -> list[str]:
+    """The probes' own tables (written by scripts/observability_probe.py and scripts/two_view_probe.py)."""
+    if not probes:
+        return []
+    lines = [
+        "## Is the pose observable?",
+        "",
+        "Probes that read the renders' pixels, each against priors that ignore them (the identity, and the best "
+        "constant rotation: with cameras walking a loop, most pairs are a similar azimuth step apart). Each table "
+        "is its script's own output, with the command that made it.",
+        "",
+    ]
+    for path in probes:
+        lines += [path.read_text().strip(), ""]
+    return lines
+
+
+def report(
+    root: Path,
+    card: dict,
+    sheet: str,
+    shown: list[dict],
+    full_command: str,
+    conditions: str = "",
+    probes: list[Path] | None = None,
+) -> str:
     render, pool = card["render"], card["pool"]
     train = pool["train"]
     frames_per_seq = card["frames_per_sequence"]
@@ -172,6 +197,7 @@ def report(root: Path, card: dict, sheet: str, shown: list[dict], full_command: 
         "",
         "Rows of the sheet: " + "; ".join(f"{s['object']} ({s['category']})" for s in shown) + ".",
         "",
+        *probe_section(probes or []),
         "## Categories",
         "",
         card_table(card),
@@ -201,12 +227,13 @@ def main() -> int:
     parser.add_argument(
         "--conditions", default="", help="what else ran on the machine during the render, quoted beside its speed"
     )
+    parser.add_argument("--probes", type=Path, nargs="*", default=[], help="probe tables (.md) to include")
     parser.add_argument("--sequences", type=int, default=20, help="sequences on the contact sheet")
     args = parser.parse_args()
     card = json.loads((args.root / "dataset_card.json").read_text())
     shown = contact_sheet(args.root, args.sheet, args.sequences)
     sheet = Path(args.sheet).resolve().relative_to(Path(args.out).resolve().parent)
-    args.out.write_text(report(args.root, card, str(sheet), shown, args.full_command, args.conditions))
+    args.out.write_text(report(args.root, card, str(sheet), shown, args.full_command, args.conditions, args.probes))
     print(f"wrote {args.out} and {args.sheet} ({args.sheet.stat().st_size // 1024} KB)")
     return 0
 

@@ -1,5 +1,7 @@
 """A stem cache of a whole data-v2 split at a size that fits: the frozen MobileNetV2's final 5x5 maps with their
-1280 channels projected by PCA onto 64 (fitted on another cache's training patches), evaluation crops only.
+1280 channels projected by PCA onto 64 (fitted on another cache's training patches), evaluation crops only. It is
+the stem of 20 blocks of a model with ModelConfig.pca_channels = 64 (block 19: the projection), so `aden train
+--stem-blocks 20 --cache FILE --pca-basis FILE.basis.safetensors` trains on it.
 
     python scripts/reduced_cache.py --data data/render-v2 --split train \
         --basis-from data/cache/v2sample_stem19x3.safetensors --out data/cache/v2_train_pca64.safetensors
@@ -14,36 +16,38 @@ import argparse
 from pathlib import Path
 
 import torch
+from safetensors.torch import save_file
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from model.aden import ADen
+from model.backbones import fit_pca_projection, pca_basis
 from model.config import cpu
 from model.data.co3d import CO3DDataset
 from model.training.feature_cache import StemCache, _SequenceVariants
+
+STEM_BLOCKS = 20  # MobileNetV2's 19 feature blocks and the projection
 
 
 def fit_basis(cache: StemCache, channels: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(mean (C,), basis (C, channels)): PCA of the patches of 2,000 frames of `cache`'s evaluation crops."""
     gen = torch.Generator().manual_seed(seed)
     frames = cache.maps[0][torch.randperm(cache.maps.shape[1], generator=gen)[:2000]].float()
-    patches = frames.permute(0, 2, 3, 1).reshape(-1, frames.shape[1])
-    mean = patches.mean(0)
-    _, _, v = torch.linalg.svd(patches - mean, full_matrices=False)
-    return mean, v[:channels].T
+    return pca_basis(frames.permute(0, 2, 3, 1).reshape(-1, frames.shape[1]), channels)
 
 
 @torch.inference_mode()
 def build(data: Path, split: str, image_size: int, mean: torch.Tensor, basis: torch.Tensor) -> StemCache:
-    model = ADen(cpu().model.replace(image_size=image_size)).eval()
+    model = ADen(cpu().model.replace(image_size=image_size, pca_channels=basis.shape[1])).eval()
+    fit_pca_projection(model.backbone, mean, basis)
     model.backbone.to(memory_format=torch.channels_last)
     dataset = CO3DDataset(data, None, split, image_size, (2, 2), jitter=False)
     loader = DataLoader(_SequenceVariants(dataset, 1, 0), batch_size=None, num_workers=1, shuffle=False)
     maps, crops, ranges, names, categories, rotations, translations = [], [], [], [], [], [], []
     start = 0
     for _, _, item in tqdm(loader, desc=f"{split} features", unit="seq", mininterval=30):
-        full = model.backbone.stem(item["images"].contiguous(memory_format=torch.channels_last), 19).float()
-        maps.append(((full.permute(0, 2, 3, 1) - mean) @ basis).permute(0, 3, 1, 2).half().contiguous())
+        crops_cl = item["images"].contiguous(memory_format=torch.channels_last)
+        maps.append(model.backbone.stem(crops_cl, STEM_BLOCKS).half().contiguous())
         crops.append(item["crop_params"])
         n = len(item["images"])
         ranges.append((start, start + n))
@@ -82,7 +86,7 @@ def main() -> int:
     cache = build(args.data, args.split, image_size, mean, basis)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cache.save(args.out)
-    torch.save({"mean": mean, "basis": basis}, args.out.with_suffix(".basis.pt"))
+    save_file({"mean": mean.contiguous(), "basis": basis.contiguous()}, str(args.out.with_suffix(".basis.safetensors")))
     print(f"wrote {args.out}: {cache.maps.shape[1]} crops, {len(cache.sequence_names)} sequences")
     return 0
 

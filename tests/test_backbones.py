@@ -5,6 +5,7 @@ import torch
 from PIL import Image
 from skimage import data as skdata
 
+from model.aden import ADen
 from model.backbones import MobileNetV2Backbone, build_backbone, load_matching_weights, read_state_dict
 from model.backbones.mobilenet_v2 import MobileNetV2, shipped_weights_path
 from model.backbones.resnet_aa import AntiAliasedResNet50, BlurPool
@@ -118,3 +119,25 @@ def test_paper_backbone_refuses_weights_of_another_architecture(tmp_path):
 def test_missing_weights_file_says_which_path():
     with pytest.raises(FileNotFoundError, match="nowhere.pth"):
         read_state_dict("/nowhere.pth")
+
+
+def test_the_pca_block_projects_the_final_map_and_flatten_keeps_its_layout():
+    from model.backbones import fit_pca_projection, pca_basis
+    from model.config import ModelConfig
+
+    torch.manual_seed(0)
+    plain = ADen(ModelConfig(pretrained_backbone=False, image_size=64)).backbone.eval()
+    config = ModelConfig(pretrained_backbone=False, image_size=64, pca_channels=8, pooling="flatten")
+    projected = ADen(config).backbone.eval()
+    projected.net.load_state_dict(plain.net.state_dict(), strict=False)  # the same 19 blocks; block 19 is new
+    images = torch.rand(3, 3, 64, 64)
+    with torch.no_grad():
+        maps = plain.stem(images, 19)  # (3, 1280, 2, 2)
+        patches = maps.permute(0, 2, 3, 1).reshape(-1, maps.shape[1])
+        mean, basis = pca_basis(patches, 8)
+        fit_pca_projection(projected, mean, basis)
+        expected = ((maps.permute(0, 2, 3, 1) - mean) @ basis).permute(0, 3, 1, 2)
+        assert torch.allclose(projected.stem(images, 20), expected, atol=1e-4)
+        tokens = projected(images)
+    assert tokens.shape == (3, config.feature_dim) == (3, 8 * 2 * 2)
+    assert torch.allclose(tokens, expected.flatten(1), atol=1e-4)  # flattened, not pooled: left and right differ

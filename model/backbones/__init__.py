@@ -57,6 +57,10 @@ class MobileNetV2Backbone(nn.Module):
         self.net.classifier = nn.Identity()
         self.pool: nn.Module | None = None
         self.keep_patches = config.pooling == "patches"
+        if config.pca_channels:
+            # Block 19: the PCA projection (identity-free until fit_pca_projection sets it).
+            self.net.features.append(nn.Conv2d(self.net.features[-1][0].out_channels, config.pca_channels, 1))
+        self.flatten = config.pooling == "flatten"
         if config.pooling == "spatial":
             # The 1x1 conv to 1280 channels is replaced by a narrower trainable one whose map is kept whole.
             self.net.features[-1] = nn.Identity()
@@ -75,6 +79,8 @@ class MobileNetV2Backbone(nn.Module):
         x = self.net.features[start_block:](images)
         if self.pool is not None:
             return self.pool(x).flatten(1)
+        if self.flatten:
+            return x.flatten(1)
         if self.keep_patches:
             return x.flatten(2).transpose(1, 2)
         return x.mean(dim=(2, 3))
@@ -83,6 +89,21 @@ class MobileNetV2Backbone(nn.Module):
         """The feature map after the first `blocks` blocks. With those blocks frozen it can be computed once
         and cached, and training runs only the rest (the CPU training recipe, model/training/)."""
         return self.net.features[:blocks](images)
+
+
+@torch.no_grad()
+def fit_pca_projection(backbone: MobileNetV2Backbone, mean: torch.Tensor, basis: torch.Tensor) -> None:
+    """Sets block 19 (ModelConfig.pca_channels) to x -> (x - mean) @ basis per position: mean (C,), basis (C, k)."""
+    conv = backbone.net.features[-1]
+    conv.weight.copy_(basis.T[:, :, None, None])
+    conv.bias.copy_(-(mean @ basis))
+
+
+def pca_basis(patches: torch.Tensor, channels: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean (C,), basis (C, channels)) of patches (P, C): their principal directions, largest first."""
+    mean = patches.mean(0)
+    _, _, v = torch.linalg.svd(patches - mean, full_matrices=False)
+    return mean, v[:channels].T
 
 
 def load_matching_weights(module: nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:

@@ -40,6 +40,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", type=Path, default=None, help="stem cache file (built when missing)")
     parser.add_argument("--workers", type=int, default=1, help="data-loading processes")
     parser.add_argument("--checkpoint-every", type=int, default=500)
+    parser.add_argument(
+        "--pca-basis",
+        type=Path,
+        default=None,
+        help="ModelConfig.pca_channels: the projection's PCA (safetensors: mean, basis), as scripts/reduced_cache.py "
+        "writes beside its cache; needed unless --init gives the weights",
+    )
     parser.add_argument("--device", default="cpu", help="where the model trains: cpu, cuda, cuda:1 ...")
     parser.add_argument(
         "--max-minutes", type=float, default=0.0, help="stop (and save) once this much wall clock is spent; 0: none"
@@ -95,6 +102,15 @@ def run(args: argparse.Namespace) -> int:
         if initial.config.replace(**same, backbone_weights=None) != model_config.replace(backbone_weights=None):
             raise SystemExit(f"error: --init {args.init} has a different architecture ({initial.config.name})")
         model.load_state_dict(with_queries_of(initial.state_dict(), model.state_dict()))
+    elif model_config.pca_channels:
+        if args.pca_basis is None:
+            raise SystemExit("error: pca_channels needs --pca-basis (or --init): the projection of the cache")
+        from safetensors.torch import load_file
+
+        from model.backbones import fit_pca_projection
+
+        pca = load_file(str(args.pca_basis))
+        fit_pca_projection(model.backbone, pca["mean"], pca["basis"])
     dataset = CO3DDataset(
         args.data, args.categories, "train", model_config.image_size, tuple(args.n_range), jitter=True
     )
