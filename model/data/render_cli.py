@@ -84,6 +84,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="scene: shares of sequences in a room, over a panned photo, over a flat colour",
     )
     parser.add_argument("--categories", nargs="+", default=None, help="render only these categories")
+    parser.add_argument(
+        "--no-catalogue",
+        action="store_true",
+        help="scene: procedural objects only (no packaged meshes: where LIBERO's wheels are absent)",
+    )
     parser.add_argument("--objects", nargs="+", default=None, help="render only these objects (catalogue names)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel render processes")
     parser.add_argument("--seed", type=int, default=0, help="everything rendered is a function of this seed")
@@ -177,7 +182,8 @@ def _plan(args: argparse.Namespace):
 
     if args.msaa:
         raise SystemExit("aden render: --msaa is for --look v1 (the scene renderer's mask needs single samples)")
-    objects = catalogue_objects(catalogue(extra=True)) + procedural_objects(args.seed, args.procedural)
+    meshes = [] if args.no_catalogue else catalogue_objects(catalogue(extra=True))
+    objects = meshes + procedural_objects(args.seed, args.procedural)
     objects = _filter(objects, args)
     splits = assign_splits(objects, args.seed, args.val_fraction, args.test_fraction)
     jobs = plan_scene_jobs(objects, splits, args.sequences_per_object, args.seen_fraction, args.seed)
