@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 from PIL import Image
@@ -37,6 +37,14 @@ from model.preprocess import (
     normalize_pixels,
     square_box,
 )
+from model.two_view.settings import GeometrySettings
+
+if TYPE_CHECKING:  # OpenCV is imported only when a request asks for geometry
+    from model.two_view.epipolar import PairGeometry
+
+# Per set, the pairs (image 1, image i) of its images (index 0, image 1 itself, None), or None for a set
+# without geometry.
+SetPairs = Sequence["PairGeometry | None"] | None
 
 MIN_IMAGES, MAX_IMAGES = 2, 10
 Runtime = Literal["torch", "onnxruntime"]
@@ -53,6 +61,8 @@ class PosePredictor:
     of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
     runtime: "torch", or "onnxruntime": the fp32 forward exported at construction and run by ONNX Runtime on
     the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are folded.
+    geometry_settings: how strongly the photos' matches guide the ranking when a set comes with its pairs
+    (predict_prepared's `geometry`; model/two_view/guidance.py).
     """
 
     def __init__(
@@ -65,8 +75,10 @@ class PosePredictor:
         fold_norms: bool = False,
         compile: bool = False,
         runtime: Runtime = "torch",
+        geometry_settings: GeometrySettings | None = None,
     ) -> None:
         self.device = torch.device(device)
+        self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
             raise ValueError(f"unknown runtime {runtime!r}; choose one of {RUNTIMES}")
         if runtime == "onnxruntime":
@@ -159,14 +171,22 @@ class PosePredictor:
 
     @torch.inference_mode()
     def predict_prepared(
-        self, sets: Sequence[tuple[torch.Tensor, torch.Tensor]], top_k: int = 5
+        self,
+        sets: Sequence[tuple[torch.Tensor, torch.Tensor]],
+        top_k: int = 5,
+        geometry: Sequence[SetPairs] | None = None,
     ) -> list[list[ImagePoses]]:
         """Sets of prepared crops (N_b, 3, S, S) and crop parameters (N_b, 3) -> per set, per image poses.
 
-        Crops are normalised floats, or uint8 pixels (the service's), normalised here."""
+        Crops are normalised floats, or uint8 pixels (the service's), normalised here.
+        geometry: None, or per set None or its N_b pairs (index 0 None, then the PairGeometry of (image 1,
+        image i)): those sets' hypotheses are guided by their matches (model/two_view/guidance.py) and each
+        image i >= 1 reports `geometry_inliers`; the other sets are ranked exactly as without geometry."""
         for crops, _ in sets:
             if not MIN_IMAGES <= len(crops) <= MAX_IMAGES:
                 raise ValueError(f"a set needs {MIN_IMAGES}-{MAX_IMAGES} images, got {len(crops)}")
+        if geometry is not None and len(geometry) != len(sets):
+            raise ValueError(f"geometry has {len(geometry)} entries for {len(sets)} sets: give one (or None) per set")
         n_max = max(len(crops) for crops, _ in sets)
         size = self.config.image_size
         images = torch.zeros(len(sets), n_max, 3, size, size)
@@ -178,7 +198,54 @@ class PosePredictor:
             images[b, : len(crops)], crop_params[b, : len(crops)], mask[b, : len(crops)] = crops, params, True
         outputs = self.forward(images, crop_params, mask)
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
-        return rank_hypotheses(outputs, mask, top_k, self.ranking)
+        guided_sets = [] if geometry is None else [b for b, pairs in enumerate(geometry) if pairs is not None]
+        if not guided_sets:
+            return rank_hypotheses(outputs, mask, top_k, self.ranking)
+        return self._rank_guided(outputs, mask, top_k, geometry, sets)
+
+    def _rank_guided(
+        self,
+        outputs: dict,
+        mask: torch.Tensor,
+        top_k: int,
+        geometry: Sequence[SetPairs],
+        sets: Sequence[tuple[torch.Tensor, torch.Tensor]],
+    ) -> list[list[ImagePoses]]:
+        """predict_prepared's ranking when some set has pairs: those sets guided, the others as they were."""
+        from model.two_view.epipolar import supporting_matches  # OpenCV: only when geometry is asked for
+        from model.two_view.guidance import guide
+
+        if "features" not in outputs:
+            raise ValueError("geometry needs the fused features G, which this runtime's forward does not return")
+        n_max = mask.shape[1]
+        padded = []
+        for b, (crops, _) in enumerate(sets):
+            pairs = [] if geometry[b] is None else list(geometry[b])
+            if geometry[b] is not None and len(pairs) != len(crops):
+                raise ValueError(
+                    f"set {b} has {len(crops)} images but {len(pairs)} geometry pairs: "
+                    "give one per image (None for the first)"
+                )
+            padded.append(pairs + [None] * (n_max - len(pairs)))
+        guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings)
+        ranked = rank_hypotheses(guided, mask, top_k, self.ranking)
+        plain = None
+        if any(pairs is None for pairs in geometry):  # the sets without geometry: exactly as without it
+            plain = rank_hypotheses(outputs, mask, top_k, self.ranking)
+        results = []
+        for b, pairs in enumerate(geometry):
+            if pairs is None:
+                assert plain is not None
+                results.append(plain[b])
+                continue
+            images = ranked[b]
+            for i in range(1, len(images)):
+                pair = pairs[i]
+                if pair is not None:
+                    best = images[i].best_rotation.double().numpy()
+                    images[i].geometry_inliers = supporting_matches(best, pair)
+            results.append(images)
+        return results
 
     def predict(
         self, images: Sequence[Image.Image], boxes: Sequence[BoxXYXY | None] | None = None, top_k: int = 5
@@ -191,3 +258,20 @@ class PosePredictor:
         crops = torch.stack([c for c, _ in prepared])
         params = torch.stack([p for _, p in prepared])
         return self.predict_prepared([(crops, params)], top_k)[0]
+
+
+class _HeadsOn:
+    """What guide() calls of a model (its discriminator) for a predictor: guide works on CPU tensors; the
+    discriminator runs on the predictor's device and in its heads' precision, its logits come back to the CPU."""
+
+    def __init__(self, predictor: PosePredictor) -> None:
+        self._predictor = predictor
+
+    def discriminator(
+        self, features: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor
+    ) -> torch.Tensor:
+        predictor = self._predictor
+        device = predictor.device
+        with predictor.heads_compute():
+            logits = predictor.model.discriminator(features.to(device), rotations.to(device), translations.to(device))
+        return logits.float().cpu()

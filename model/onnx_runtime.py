@@ -26,7 +26,8 @@ from torch import nn
 
 from model.aden import ADen
 
-OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits")
+# The fused features G too: geometry-guided ranking (model/two_view/guidance.py) scores its proposal with them.
+OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits", "features")
 
 
 class _ExportedForward(nn.Module):

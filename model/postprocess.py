@@ -26,6 +26,9 @@ class ImagePoses:
     quaternions: torch.Tensor  # (K, 4) xyzw
     translations: torch.Tensor  # (K, 3)
     probabilities: torch.Tensor  # (K,) in [0, 1], descending
+    # With geometry (model/two_view): how many inlier matches of the pair (image 1, this image) the top
+    # hypothesis explains (0 when the pair had too few to be trusted); None without geometry, and for image 1.
+    geometry_inliers: int | None = None
 
     @property
     def best_rotation(self) -> torch.Tensor:

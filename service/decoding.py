@@ -8,12 +8,15 @@ ServiceError naming the image. Runs in the preprocessing thread pool, never on t
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageOps, UnidentifiedImageError
 
-from model.photo_crop import BoxError, crop_upright, load_upright
+from model.photo_crop import BoxError, crop_upright, load_upright, to_rgb
+from model.two_view.intrinsics import exif_focal_35mm
 from service.errors import ServiceError, invalid, too_large, unsupported
 
 # Magic numbers of the accepted formats; nothing else is ever handed to Pillow.
@@ -34,6 +37,46 @@ def sniff_format(data: bytes) -> str | None:
     return None
 
 
+def _open(data: bytes, max_pixels: int, index: int, what_is_seen: str) -> Image.Image:
+    """The opened, not yet decoded photo after the format, animation and pixel-count checks (ServiceErrors);
+    `what_is_seen`, what the photo is shrunk to, for the too-many-pixels message."""
+    fmt = sniff_format(data)
+    if fmt is None:
+        raise unsupported(
+            f"image {index} is not JPEG, PNG or WebP (its first bytes are {data[:8]!r}); "
+            "the format is read from the bytes, not from the file name"
+        )
+    image = Image.open(io.BytesIO(data), formats=[fmt])
+    frames = getattr(image, "n_frames", 1)
+    if frames > 1:  # APNG, animated WebP: which frame is the photo would be a guess
+        raise unsupported(f"image {index} is animated ({frames} frames): send one still photo per view")
+    raw_width, raw_height = image.size
+    if raw_width * raw_height > max_pixels:
+        raise too_large(
+            f"image {index} has {raw_width} x {raw_height} = {raw_width * raw_height} pixels, over the limit of "
+            f"{max_pixels}: downscale it ({what_is_seen})"
+        )
+    return image
+
+
+def _decoding_error(error: Exception, data: bytes, max_pixels: int, index: int) -> ServiceError:
+    """Pillow's failure on image `index` as the ServiceError a caller is told."""
+    if isinstance(error, Image.DecompressionBombError | Image.DecompressionBombWarning):
+        return too_large(f"image {index} has too many pixels (limit {max_pixels}): {error}")
+    fmt = sniff_format(data)
+    return invalid(f"image {index} could not be decoded as {fmt} ({error}): send the complete file")
+
+
+_PILLOW_ERRORS = (
+    Image.DecompressionBombError,
+    Image.DecompressionBombWarning,
+    UnidentifiedImageError,
+    OSError,
+    ValueError,
+    SyntaxError,
+)
+
+
 def prepare_image(
     data: bytes, box: Sequence[float] | None, image_size: int, max_pixels: int, index: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -42,30 +85,36 @@ def prepare_image(
     The crop stays uint8: the predictor normalises a request's crops in the model's thread (normalize_pixels).
     Call it from a decode thread (service/decode_threads.py): the resize is a torch op.
     """
-    fmt = sniff_format(data)
-    if fmt is None:
-        raise unsupported(
-            f"image {index} is not JPEG, PNG or WebP (its first bytes are {data[:8]!r}); "
-            "the format is read from the bytes, not from the file name"
-        )
     try:
-        image = Image.open(io.BytesIO(data), formats=[fmt])
-        frames = getattr(image, "n_frames", 1)
-        if frames > 1:  # APNG, animated WebP: which frame is the photo would be a guess
-            raise unsupported(f"image {index} is animated ({frames} frames): send one still photo per view")
-        raw_width, raw_height = image.size
-        if raw_width * raw_height > max_pixels:
-            raise too_large(
-                f"image {index} has {raw_width} x {raw_height} = {raw_width * raw_height} pixels, over the limit of "
-                f"{max_pixels}: downscale it (the model sees a {image_size} x {image_size} crop)"
-            )
+        image = _open(data, max_pixels, index, f"the model sees a {image_size} x {image_size} crop")
         upright = load_upright(image, box, image_size)
     except ServiceError:
         raise
     except BoxError as error:
         raise invalid(f"box of image {index} {error.detail}") from None
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as error:
-        raise too_large(f"image {index} has too many pixels (limit {max_pixels}): {error}") from error
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as error:
-        raise invalid(f"image {index} could not be decoded as {fmt} ({error}): send the complete file") from error
+    except _PILLOW_ERRORS as error:
+        raise _decoding_error(error, data, max_pixels, index) from error
     return crop_upright(upright, image_size)
+
+
+def decode_grey(data: bytes, max_side: int, max_pixels: int, index: int) -> tuple[np.ndarray, float | None]:
+    """Encoded bytes -> (the whole photo upright (EXIF orientation) in 8-bit grey, its long side at most
+    `max_side` pixels where the decoder can shrink it (a JPEG's draft mode: 1/2 .. 1/8 in the DCT), and its EXIF
+    35 mm-equivalent focal length or None): what the geometry's SIFT features are found on
+    (service/geometry.py). The same checks and errors as prepare_image (which reports them first)."""
+    try:
+        image = _open(data, max_pixels, index, f"the geometry sees at most {max_side} pixels across")
+        focal_35mm = exif_focal_35mm(image)
+        if image.format == "JPEG":
+            width, height = image.size
+            scale = max_side / max(width, height)
+            if scale < 1:  # Pillow picks the largest reduction that keeps at least this size
+                image.draft("L", (math.ceil(width * scale), math.ceil(height * scale)))
+        image.load()
+        ImageOps.exif_transpose(image, in_place=True)
+        grey = np.asarray(to_rgb(image).convert("L") if image.mode != "L" else image, dtype=np.uint8)
+    except ServiceError:
+        raise
+    except _PILLOW_ERRORS as error:
+        raise _decoding_error(error, data, max_pixels, index) from error
+    return grey, focal_35mm

@@ -7,6 +7,7 @@ Transports build a `PoseQuery` from what they decoded and encode the `PoseAnswer
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import enum
 import logging
 import time
@@ -24,10 +25,13 @@ from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.decode_threads import init_decode_thread
 from service.decoding import prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
+from service.geometry import available as geometry_available
+from service.geometry import match_pair, photo_features
 from service.metrics import Metrics
 from service.settings import ServiceSettings
 
 log = logging.getLogger("aden.engine")
+GEOMETRY_VALUES = ("off", "on")  # the REST form field's values (gRPC: a bool); off is the default
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,9 @@ class PoseQuery:
     request_id: str = ""
     timeout_s: float | None = None  # None: the server's default
     received: float = field(default_factory=time.monotonic)
+    # The photos' matches guide the ranking (service/geometry.py); each photo after the first reports
+    # geometry_inliers.
+    geometry: bool = False
 
 
 @dataclass
@@ -86,6 +93,7 @@ class _Prepared:
     crops: torch.Tensor  # (N, 3, S, S)
     params: torch.Tensor  # (N, 3)
     top_k: int
+    pairs: list | None = None  # with geometry: [None, then the PairGeometry of (first photo, photo i) for i >= 1]
 
 
 class PoseEngine:
@@ -95,6 +103,7 @@ class PoseEngine:
         self.metrics = metrics
         self.info = info
         self.state = State.STARTING
+        self.geometry_available = geometry_available()  # OpenCV installed
         self._admitted = 0  # requests admitted and not yet answered
         self._idle = asyncio.Event()
         self._idle.set()
@@ -157,7 +166,9 @@ class PoseEngine:
     # The model call, in the batcher's worker thread.
     def _run_batch(self, items: Sequence[_Prepared]) -> list[list[ImagePoses]]:
         top_k = max(item.top_k for item in items)
-        results = self.predictor.predict_prepared([(item.crops, item.params) for item in items], top_k)
+        pairs = [item.pairs for item in items]
+        geometry = pairs if any(p is not None for p in pairs) else None
+        results = self.predictor.predict_prepared([(item.crops, item.params) for item in items], top_k, geometry)
         return [[_first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
 
     # One request.
@@ -172,6 +183,8 @@ class PoseEngine:
         m = self.info.num_hypotheses
         if not 1 <= top_k <= m:
             raise invalid(f"top_k must be between 1 and M = {m} (the model's hypotheses per image), got {top_k}")
+        if query.geometry and not self.geometry_available:
+            raise invalid("this server cannot compute geometry (OpenCV is not installed): send geometry off")
         limit = self.settings.max_image_bytes
         for index, data in enumerate(query.images):
             if len(data) > limit:
@@ -223,19 +236,30 @@ class PoseEngine:
         boxes = query.boxes or [None] * len(query.images)
         size, max_pixels = self.info.image_size, self.settings.max_image_pixels
         started = time.monotonic()
+        features: list[asyncio.Future] = []
         with self.batcher.incoming():  # a batch about to be dispatched waits for these images (batch_window)
             jobs = [
                 loop.run_in_executor(self._pool, prepare_image, data, box, size, max_pixels, index)
                 for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
             ]
+            if query.geometry:  # queued after the crops, so the pool's threads take the crops first
+                features = [
+                    loop.run_in_executor(self._pool, photo_features, data, max_pixels, index)
+                    for index, data in enumerate(query.images)
+                ]
             try:
                 prepared = await asyncio.wait_for(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
             except asyncio.TimeoutError as error:
+                _drop(features)
                 raise _deadline_error(query, "while its images were decoded") from error
+            except BaseException:  # a bad photo: reported by its crop, not again by its features
+                _drop(features)
+                raise
         preprocess_s = time.monotonic() - started
         self.metrics.observe_preprocess(preprocess_s)
+        pairs = await self._pairs(query, features, started, deadline) if query.geometry else None
         # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
-        item = _Prepared(stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared]), top_k)
+        item = _Prepared(stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared]), top_k, pairs)
         queued = time.monotonic()
         try:
             images, stats = await self.batcher.submit(item, len(query.images), deadline)
@@ -249,6 +273,25 @@ class PoseEngine:
         self.metrics.observe_queue_wait(queue_s)
         timing = Timing(queue_s, preprocess_s, stats.inference_s, time.monotonic() - query.received)
         return PoseAnswer(query.request_id, images, timing, stats.requests, stats.images)
+
+    async def _pairs(
+        self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
+    ) -> list[Any]:
+        """The photos' features (already queued), then the pairs (image 1, image i), one job a pair, in the pool.
+        Their time, from the features' queueing to the last pair, is the geometry histogram's."""
+        loop = asyncio.get_running_loop()
+        matched: list[asyncio.Future] = []
+        try:
+            found = await asyncio.wait_for(asyncio.gather(*features), max(0.0, deadline - time.monotonic()))
+            matched = [loop.run_in_executor(self._pool, match_pair, found[0], other) for other in found[1:]]
+            pairs = await asyncio.wait_for(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
+        except BaseException as error:
+            _drop([*features, *matched])
+            if isinstance(error, asyncio.TimeoutError):
+                raise _deadline_error(query, "while its photos were matched (geometry)") from error
+            raise
+        self.metrics.observe_geometry(time.monotonic() - started)
+        return [None, *pairs]
 
     def describe(self) -> dict[str, Any]:
         """GET /v1/model: the model, its conventions and the limits a client must respect."""
@@ -278,6 +321,12 @@ class PoseEngine:
                 "max_form_parts": s.max_form_parts,
                 "upload_timeout_s": s.upload_timeout_s,
             },
+            "geometry": {
+                "available": self.geometry_available,
+                "values": list(GEOMETRY_VALUES if self.geometry_available else GEOMETRY_VALUES[:1]),
+                "default": GEOMETRY_VALUES[0],
+                "weight": self.predictor.geometry_settings.weight,
+            },
             "api_key_required": bool(s.keys()),
             "batching": {
                 "max_batch_images": s.max_batch_images,
@@ -289,7 +338,23 @@ class PoseEngine:
 
 
 def _first_k(image: ImagePoses, k: int) -> ImagePoses:
-    return ImagePoses(image.rotations[:k], image.quaternions[:k], image.translations[:k], image.probabilities[:k])
+    return dataclasses.replace(
+        image,
+        rotations=image.rotations[:k],
+        quaternions=image.quaternions[:k],
+        translations=image.translations[:k],
+        probabilities=image.probabilities[:k],
+    )
+
+
+def _drop(jobs: Sequence[asyncio.Future]) -> None:
+    """Gives up on a failed request's other jobs: those not started never run, those running finish in the pool
+    and their results (or errors: a bad photo is reported once, by its crop) are discarded."""
+    for job in jobs:
+        if not job.done():
+            job.cancel()
+        elif not job.cancelled():
+            job.exception()  # read, so asyncio does not log it as never retrieved
 
 
 def _deadline_error(query: PoseQuery, when: str) -> ServiceError:

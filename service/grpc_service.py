@@ -40,7 +40,7 @@ def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesRespon
             )
             for k in range(len(image.probabilities))
         ]
-        images.append(pb.ImagePoses(index=index, hypotheses=hypotheses))
+        images.append(pb.ImagePoses(index=index, hypotheses=hypotheses, geometry_inliers=image.geometry_inliers))
     t = answer.timing
     return pb.EstimatePosesResponse(
         request_id=answer.request_id,
@@ -63,6 +63,7 @@ def decode_request(request: pb.EstimatePosesRequest, rid: str, timeout_s: float 
         images=[image.data for image in request.images],
         boxes=boxes if any(box is not None for box in boxes) else None,
         top_k=request.top_k or None,
+        geometry=request.geometry,
         request_id=rid,
         timeout_s=timeout_s,
         received=started,

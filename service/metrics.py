@@ -25,6 +25,7 @@ FAMILIES = (
     "aden_request_duration_seconds",
     "aden_queue_wait_seconds",
     "aden_preprocess_duration_seconds",
+    "aden_geometry_duration_seconds",
     "aden_inference_duration_seconds",
     "aden_batch_images",
     "aden_batch_requests",
@@ -62,6 +63,12 @@ class Metrics:
         self.preprocess = Histogram(
             "aden_preprocess_duration_seconds", "Decode, crop, resize of a request", buckets=LATENCY_BUCKETS, registry=r
         )
+        self.geometry = Histogram(
+            "aden_geometry_duration_seconds",
+            "SIFT features and pair matching of a request with geometry on (from queueing to the last pair)",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
         self.inference = Histogram(
             "aden_inference_duration_seconds", "One model call (per batch)", buckets=LATENCY_BUCKETS, registry=r
         )
@@ -87,6 +94,10 @@ class Metrics:
     @guarded
     def observe_preprocess(self, seconds: float) -> None:
         self.preprocess.observe(seconds)
+
+    @guarded
+    def observe_geometry(self, seconds: float) -> None:
+        self.geometry.observe(seconds)
 
     @guarded
     def observe_queue_wait(self, seconds: float) -> None:

@@ -17,6 +17,13 @@ class Hypothesis(BaseModel):
 class ImageResult(BaseModel):
     index: int = Field(description="position of the photo in the request, from 0")
     hypotheses: list[Hypothesis] = Field(description="sorted by probability, descending")
+    geometry_inliers: int | None = Field(
+        None,
+        ge=0,
+        description="with geometry=on: how many inlier matches of the pair (first photo, this photo) the top "
+        "hypothesis explains (0 when the photos share too few matches for the geometry to be trusted; then the "
+        "model's ranking stands). null with geometry off, and for the first photo",
+    )
 
 
 class ModelRef(BaseModel):
@@ -63,7 +70,7 @@ def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
                 strict=True,
             )
         ]
-        images.append(ImageResult(index=index, hypotheses=hypotheses))
+        images.append(ImageResult(index=index, hypotheses=hypotheses, geometry_inliers=image.geometry_inliers))
     t = answer.timing
     return PosesResponse(
         request_id=answer.request_id,

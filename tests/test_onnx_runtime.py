@@ -4,8 +4,10 @@ the predictor and behind a real loopback server."""
 from __future__ import annotations
 
 import copy
+import importlib.util
 
 import httpx
+import numpy as np
 import pytest
 import torch
 
@@ -15,6 +17,7 @@ from model.config import cpu
 from model.inference import PosePredictor
 from perf.photos import jpeg_views
 from tests.service.conftest import ServerThread, settings_for
+from tests.two_view_pairs import synthetic_pair, untrusted_pair
 
 pytest.importorskip("onnxruntime", reason="the onnxruntime runtime comes with `pip install -e .[serve]`")
 
@@ -40,6 +43,17 @@ def test_onnx_runtime_gives_the_torch_poses_on_sets_of_different_sizes():
     want = torch_predictor.predict_prepared(sets, top_k=4)
     for got_set, want_set in zip(got, want, strict=True):
         assert len(got_set) == len(want_set)
+        for a, b in zip(got_set, want_set, strict=True):
+            torch.testing.assert_close(a.probabilities, b.probabilities, atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(a.rotations, b.rotations, atol=1e-4, rtol=1e-4)
+    if importlib.util.find_spec("cv2") is None:
+        return
+    # Geometry-guided ranking scores its proposal with the fused features, which the graph also returns.
+    pairs = [[None, synthetic_pair(np.eye(3), [0.3, 0.0, 0.0])], None, [None, *[untrusted_pair()] * 2]]
+    got = onnx_predictor.predict_prepared(sets, top_k=4, geometry=pairs)
+    want = torch_predictor.predict_prepared(sets, top_k=4, geometry=pairs)
+    assert got[0][1].geometry_inliers == want[0][1].geometry_inliers == 200
+    for got_set, want_set in zip(got, want, strict=True):
         for a, b in zip(got_set, want_set, strict=True):
             torch.testing.assert_close(a.probabilities, b.probabilities, atol=1e-4, rtol=1e-4)
             torch.testing.assert_close(a.rotations, b.rotations, atol=1e-4, rtol=1e-4)

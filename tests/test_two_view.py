@@ -149,3 +149,61 @@ def test_guided_ranking_follows_real_matches_and_leaves_unmatched_sets_alone():
     assert torch.equal(steered[1][1].rotations, plain[1][1].rotations)
     assert torch.allclose(steered[1][1].probabilities, plain[1][1].probabilities, atol=1e-6)
     assert guided["geometry_trusted"].tolist() == [[False, True], [False, False]]
+
+
+def _small_predictor():
+    import torch
+
+    from model.aden import ADen
+    from model.config import cpu
+    from model.inference import PosePredictor
+
+    torch.manual_seed(0)
+    model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=50)).eval()
+    generator = torch.Generator().manual_seed(4)
+    sets = [
+        (torch.randint(0, 256, (n, 3, 64, 64), dtype=torch.uint8, generator=generator), torch.rand(n, 3))
+        for n in (2, 3)
+    ]
+    return PosePredictor(model), sets
+
+
+def _same_answer(got, want) -> None:
+    import torch
+
+    assert len(got) == len(want)
+    for a, b in zip(got, want, strict=True):
+        assert torch.equal(a.rotations, b.rotations)
+        assert torch.equal(a.quaternions, b.quaternions)
+        assert torch.equal(a.translations, b.translations)
+        assert torch.allclose(a.probabilities, b.probabilities, atol=1e-6)
+
+
+def test_the_predictor_guides_the_sets_that_bring_pairs_and_no_others():
+    from tests.two_view_pairs import synthetic_pair
+
+    predictor, sets = _small_predictor()
+    plain = predictor.predict_prepared(sets, top_k=3)
+    truth = _rotation([0.3, 1, 0.1], 25)
+    guided = predictor.predict_prepared(sets, top_k=3, geometry=[[None, synthetic_pair(truth, [0.5, 0, 0.1])], None])
+    assert _angle_deg(guided[0][1].best_rotation.double().numpy(), truth) < 0.1  # the pair's rotation won
+    assert _angle_deg(plain[0][1].best_rotation.double().numpy(), truth) > 5.0
+    assert guided[0][1].geometry_inliers == 200  # every match explained
+    assert guided[0][0].geometry_inliers is None  # image 1, the reference
+    _same_answer(guided[1], plain[1])  # a set without geometry in the same batch: as it was
+    assert [image.geometry_inliers for image in guided[1]] == [None, None, None]
+    assert [image.geometry_inliers for image in plain[0]] == [None, None]
+
+
+def test_pairs_without_enough_matches_leave_the_answer_exactly_as_it_was():
+    from tests.two_view_pairs import untrusted_pair
+
+    predictor, sets = _small_predictor()
+    plain = predictor.predict_prepared(sets, top_k=4)
+    pairs = [[None, untrusted_pair()], [None, untrusted_pair(), untrusted_pair()]]
+    guided = predictor.predict_prepared(sets, top_k=4, geometry=pairs)
+    for got, want in zip(guided, plain, strict=True):
+        _same_answer(got, want)
+        assert [image.geometry_inliers for image in got] == [None] + [0] * (len(got) - 1)
+    with pytest.raises(ValueError, match="one \\(or None\\) per set"):
+        predictor.predict_prepared(sets, geometry=[None])

@@ -61,7 +61,8 @@ def guide(
     guided.update(
         pred_rotations=all_r,
         pred_translations=all_t,
-        pred_quaternions=matrix_to_quaternion(all_r),
+        # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).
+        pred_quaternions=torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2),
         pred_logits=all_logits + settings.weight * bonus,
         pred_log_scales=None,
         geometry_trusted=trusted,

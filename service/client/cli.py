@@ -1,7 +1,8 @@
 """`aden estimate photo1.jpg photo2.jpg ...`: ask a running pose service, print the ranked hypotheses.
 
-REST by default (--url, or ADEN_URL), gRPC with --grpc (--target, or ADEN_TARGET). --json prints the
-answer as JSON; --plot draws the cameras and hypotheses; --export writes COLMAP or nerfstudio files.
+REST by default (--url, or ADEN_URL), gRPC with --grpc (--target, or ADEN_TARGET). --geometry has the
+photos' matches guide the ranking (and reports each photo's inlier matches); --json prints the answer as
+JSON; --plot draws the cameras and hypotheses; --export writes COLMAP or nerfstudio files.
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--timeout", type=_positive(float), default=None, help="deadline of the request, seconds")
     parser.add_argument(
+        "--geometry",
+        action="store_true",
+        help="the photos' SIFT matches guide the ranking (the server's geometry switch; extra latency); the table "
+        "then gives each photo's inlier matches with the first that its best hypothesis explains",
+    )
+    parser.add_argument(
         "--header", type=_header, action="append", default=[], metavar="NAME=VALUE", help="extra header / metadata"
     )
     parser.add_argument(
@@ -75,20 +82,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def format_table(estimate: PoseEstimate) -> str:
+    geometry = any(image.geometry_inliers is not None for image in estimate.images)
     lines = [
         f"model {estimate.model.name} ({estimate.model.preset}, {estimate.model.version}) over {estimate.transport}; "
         f"request {estimate.request_id}; {estimate.timing.total_s * 1000:.0f} ms on the server "
         f"(queue {estimate.timing.queue_s * 1000:.0f}, inference {estimate.timing.inference_s * 1000:.0f})",
         f"convention: {estimate.camera_convention}",
         "",
-        f"{'image':<24} {'rank':>4} {'prob':>7} {'angle':>7}  {'quaternion xyzw':<31}  {'camera centre':<24}",
+        f"{'image':<24} {'rank':>4} {'prob':>7} {'angle':>7}  {'quaternion xyzw':<31}  {'camera centre':<24}"
+        + ("  inliers" if geometry else ""),
     ]
     for image in estimate.images:
         for rank, h in enumerate(image.hypotheses, start=1):
             name = f"{image.index}: {image.name}" if rank == 1 else ""
             q = " ".join(f"{v:+.3f}" for v in h.quaternion_xyzw)
             c = " ".join(f"{v:+.3f}" for v in h.camera_center)
-            lines.append(f"{name[:24]:<24} {rank:>4} {h.probability:7.4f} {h.angle_deg:6.1f}°  {q:<31}  {c:<24}")
+            line = f"{name[:24]:<24} {rank:>4} {h.probability:7.4f} {h.angle_deg:6.1f}°  {q:<31}  {c:<24}"
+            if geometry and rank == 1 and image.geometry_inliers is not None:
+                line += f"  {image.geometry_inliers:>7}"
+            lines.append(line)
     return "\n".join(lines)
 
 
@@ -125,7 +137,7 @@ def _estimate(args: argparse.Namespace) -> PoseEstimate:
     key = args.api_key or os.environ.get("ADEN_API_KEY")
     if key:
         headers["X-API-Key"] = key
-    request = {"boxes": boxes, "top_k": args.top_k, "timeout_s": args.timeout}
+    request = {"boxes": boxes, "top_k": args.top_k, "timeout_s": args.timeout, "geometry": args.geometry}
     if args.grpc:
         if args.url:
             raise PoseServiceError("bad_input", "--url is for REST; with --grpc give --target HOST:PORT")

@@ -7,7 +7,8 @@ Conventions converted here (ours: model/geometry.py, OpenCV world-to-camera X_ca
   z backward): c2w_gl = [R^T | -R^T t] @ diag(1, -1, -1, 1).
 The service does not estimate intrinsics: the focal length comes from the photo's EXIF 35 mm-equivalent
 focal length when present, else from an assumed field of view (`DEFAULT_FOV_DEG` across the longer side);
-the principal point is the image centre, with no distortion. Translations carry the service's scale
+the principal point is the image centre, with no distortion (model/two_view/intrinsics.py, the rule the
+service's `geometry` switch uses too). Translations carry the service's scale
 (the first camera at unit distance from the object), so the scene is defined up to that scale.
 """
 
@@ -23,12 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from model.two_view.intrinsics import DEFAULT_FOV_DEG, exif_focal_35mm, focal_length_px
 from service.client.results import PoseEstimate, PoseServiceError
 
-DEFAULT_FOV_DEG = 60.0
 FORMATS = ("colmap", "nerfstudio")
 OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])  # flips camera y and z (its own inverse)
-_EXIF_FOCAL_35MM = 0xA405
 
 
 @dataclass(frozen=True)
@@ -103,14 +103,11 @@ def intrinsics_of(data: bytes, fov_deg: float = DEFAULT_FOV_DEG) -> Intrinsics:
 
     try:
         with Image.open(io.BytesIO(data)) as image:
-            exif = image.getexif()
-            focal_35 = exif.get_ifd(0x8769).get(_EXIF_FOCAL_35MM) if exif else None
+            focal_35 = exif_focal_35mm(image)
             width, height = ImageOps.exif_transpose(image).size
     except (UnidentifiedImageError, OSError) as error:
         raise PoseServiceError("bad_input", f"cannot read the image's size for the export: {error}") from error
-    longer = max(width, height)
-    # 35 mm film is 36 mm across its longer side.
-    focal = float(focal_35) * longer / 36.0 if focal_35 else longer / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    focal = focal_length_px(width, height, focal_35, fov_deg)  # the rule the service's geometry uses too
     return Intrinsics(width, height, focal, focal, width / 2.0, height / 2.0)
 
 

@@ -45,7 +45,7 @@ def _message(request: Request) -> pb.EstimatePosesRequest:
         else pb.InputImage(data=data, box=pb.Box(x0=box[0], y0=box[1], x1=box[2], y1=box[3]))
         for data, box in zip(request.images, boxes, strict=True)
     ]
-    return pb.EstimatePosesRequest(images=items, top_k=request.top_k or 0)
+    return pb.EstimatePosesRequest(images=items, top_k=request.top_k or 0, geometry=request.geometry)
 
 
 def _metadata(base: Mapping[str, str], request_id: str | None) -> list[tuple[str, str]]:
@@ -110,8 +110,9 @@ class GrpcClient:
         top_k: int | None = None,
         timeout_s: float | None = None,
         request_id: str | None = None,
+        geometry: bool = False,
     ) -> PoseEstimate:
-        request = build_request(images, boxes, top_k)
+        request = build_request(images, boxes, top_k, geometry)
         _check_timeout(timeout_s)
         try:
             answer = self._stub.EstimatePoses(
@@ -169,8 +170,9 @@ class AsyncGrpcClient:
         top_k: int | None = None,
         timeout_s: float | None = None,
         request_id: str | None = None,
+        geometry: bool = False,
     ) -> PoseEstimate:
-        request = build_request(images, boxes, top_k)
+        request = build_request(images, boxes, top_k, geometry)
         _check_timeout(timeout_s)
         try:
             answer = await self._stub.EstimatePoses(

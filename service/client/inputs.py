@@ -1,4 +1,5 @@
-"""What a client sends, checked before it is sent: 2-10 readable images, one box (or None) per image, top_k."""
+"""What a client sends, checked before it is sent: 2-10 readable images, one box (or None) per image, top_k, and
+the geometry switch."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ class Request:
     names: list[str]
     boxes: list[list[float] | None] | None
     top_k: int | None
+    geometry: bool = False  # the photos' matches guide the ranking (the server's `geometry` switch)
 
 
 def _read(image: ImageInput, index: int) -> tuple[bytes, str]:
@@ -91,7 +93,9 @@ def check_boxes(boxes: Any, count: int) -> list[list[float] | None] | None:
     return out if any(b is not None for b in out) else None
 
 
-def build_request(images: Sequence[ImageInput], boxes: Any = None, top_k: int | None = None) -> Request:
+def build_request(
+    images: Sequence[ImageInput], boxes: Any = None, top_k: int | None = None, geometry: bool = False
+) -> Request:
     if isinstance(images, str | Path | bytes):
         raise bad_input("images must be a list of 2-10 photos, not a single one")
     images = list(images)
@@ -99,6 +103,8 @@ def build_request(images: Sequence[ImageInput], boxes: Any = None, top_k: int | 
         raise bad_input(f"give {MIN_IMAGES}-{MAX_IMAGES} photos of one object, got {len(images)}")
     if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1):
         raise bad_input(f"top_k must be a positive integer, got {top_k!r}")
+    if not isinstance(geometry, bool):
+        raise bad_input(f"geometry must be True or False, got {geometry!r}")
     read = [_read(image, index) for index, image in enumerate(images)]
     for index, (data, name) in enumerate(read):
         if not data:
@@ -108,4 +114,5 @@ def build_request(images: Sequence[ImageInput], boxes: Any = None, top_k: int | 
         names=[name for _, name in read],
         boxes=check_boxes(boxes, len(images)),
         top_k=top_k,
+        geometry=geometry,
     )

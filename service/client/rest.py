@@ -33,6 +33,8 @@ def _multipart(request: Request) -> tuple[list[tuple[str, tuple[Any, ...]]], dic
         fields["boxes"] = json.dumps(request.boxes)
     if request.top_k is not None:
         fields["top_k"] = str(request.top_k)
+    if request.geometry:  # only when on: a server from before the switch refuses unknown fields
+        fields["geometry"] = "on"
     return files, fields
 
 
@@ -96,8 +98,9 @@ class RestClient:
         top_k: int | None = None,
         timeout_s: float | None = None,
         request_id: str | None = None,
+        geometry: bool = False,
     ) -> PoseEstimate:
-        request = build_request(images, boxes, top_k)
+        request = build_request(images, boxes, top_k, geometry)
         files, fields = _multipart(request)
         headers = _headers(self._headers, timeout_s, request_id)
         wait = self.timeout_s if timeout_s is None else timeout_s + _DEADLINE_MARGIN_S
@@ -153,8 +156,9 @@ class AsyncRestClient:
         top_k: int | None = None,
         timeout_s: float | None = None,
         request_id: str | None = None,
+        geometry: bool = False,
     ) -> PoseEstimate:
-        request = build_request(images, boxes, top_k)
+        request = build_request(images, boxes, top_k, geometry)
         files, fields = _multipart(request)
         headers = _headers(self._headers, timeout_s, request_id)
         wait = self.timeout_s if timeout_s is None else timeout_s + _DEADLINE_MARGIN_S

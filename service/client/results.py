@@ -103,6 +103,9 @@ class ImageEstimate:
     index: int
     name: str
     hypotheses: list[Hypothesis]
+    # With geometry on: the inlier matches of the pair (first photo, this photo) that the best hypothesis explains
+    # (0: too few matches to trust). None with geometry off, and for the first photo.
+    geometry_inliers: int | None = None
 
     @property
     def best(self) -> Hypothesis:
@@ -155,7 +158,12 @@ class PoseEstimate:
                 "total_seconds": self.timing.total_s,
             },
             "images": [
-                {"index": i.index, "name": i.name, "hypotheses": [h.to_dict() for h in i.hypotheses]}
+                {
+                    "index": i.index,
+                    "name": i.name,
+                    "hypotheses": [h.to_dict() for h in i.hypotheses],
+                    "geometry_inliers": i.geometry_inliers,
+                }
                 for i in self.images
             ],
         }
@@ -165,6 +173,15 @@ def _names(names: list[str] | None, count: int) -> list[str]:
     if names is not None and len(names) == count:
         return list(names)
     return [f"image{i}" for i in range(count)]
+
+
+def _count(value: Any) -> int | None:
+    """A JSON count that may be null (or absent, from a server before the geometry switch)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"geometry_inliers must be an integer or null, got {value!r}")
+    return value
 
 
 def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEstimate:
@@ -179,6 +196,7 @@ def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEst
                     make_hypothesis(h["rotation"], h["quaternion_xyzw"], h["translation"], h["probability"])
                     for h in image["hypotheses"]
                 ],
+                geometry_inliers=_count(image.get("geometry_inliers")),
             )
             for n, image in enumerate(answer["images"])
         ]
@@ -206,6 +224,7 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
             hypotheses=[
                 make_hypothesis(h.rotation, h.quaternion_xyzw, h.translation, h.probability) for h in image.hypotheses
             ],
+            geometry_inliers=int(image.geometry_inliers) if image.HasField("geometry_inliers") else None,
         )
         for n, image in enumerate(answer.images)
     ]

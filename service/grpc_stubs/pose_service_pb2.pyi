@@ -27,12 +27,14 @@ class InputImage(_message.Message):
     def __init__(self, data: _Optional[bytes] = ..., box: _Optional[_Union[Box, _Mapping]] = ...) -> None: ...
 
 class EstimatePosesRequest(_message.Message):
-    __slots__ = ("images", "top_k")
+    __slots__ = ("images", "top_k", "geometry")
     IMAGES_FIELD_NUMBER: _ClassVar[int]
     TOP_K_FIELD_NUMBER: _ClassVar[int]
+    GEOMETRY_FIELD_NUMBER: _ClassVar[int]
     images: _containers.RepeatedCompositeFieldContainer[InputImage]
     top_k: int
-    def __init__(self, images: _Optional[_Iterable[_Union[InputImage, _Mapping]]] = ..., top_k: _Optional[int] = ...) -> None: ...
+    geometry: bool
+    def __init__(self, images: _Optional[_Iterable[_Union[InputImage, _Mapping]]] = ..., top_k: _Optional[int] = ..., geometry: _Optional[bool] = ...) -> None: ...
 
 class Hypothesis(_message.Message):
     __slots__ = ("rotation", "quaternion_xyzw", "translation", "probability")
@@ -47,12 +49,14 @@ class Hypothesis(_message.Message):
     def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ...) -> None: ...
 
 class ImagePoses(_message.Message):
-    __slots__ = ("index", "hypotheses")
+    __slots__ = ("index", "hypotheses", "geometry_inliers")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     HYPOTHESES_FIELD_NUMBER: _ClassVar[int]
+    GEOMETRY_INLIERS_FIELD_NUMBER: _ClassVar[int]
     index: int
     hypotheses: _containers.RepeatedCompositeFieldContainer[Hypothesis]
-    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ...) -> None: ...
+    geometry_inliers: int
+    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "preset", "camera_convention")

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Request
 from starlette.requests import ClientDisconnect
 
-from service.engine import PoseEngine, PoseQuery
+from service.engine import GEOMETRY_VALUES, PoseEngine, PoseQuery
 from service.errors import ErrorKind, ServiceError, bad_request, invalid
 from service.multipart import FILE_FIELD, Form, read_form
 from service.observe import record_request
@@ -50,6 +50,16 @@ _FORM_SCHEMA: dict[str, Any] = {
                             "example": "[null, [120, 40, 380, 300]]",
                         },
                         "top_k": {"type": "integer", "minimum": 1, "description": "hypotheses per image (default 5)"},
+                        "geometry": {
+                            "type": "string",
+                            "enum": list(GEOMETRY_VALUES),
+                            "default": GEOMETRY_VALUES[0],
+                            "description": "on: the photos' SIFT matches guide the ranking (each pair (first photo, "
+                            "photo i) is checked against every hypothesis of photo i, and its essential-matrix "
+                            "rotation joins them); each photo after the first then reports geometry_inliers. Costs "
+                            "extra latency (features of every photo at up to 1024 px, a match per pair). off "
+                            "(default): the model alone. Anything else is refused (422)",
+                        },
                     },
                 }
             }
@@ -72,7 +82,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         400: "malformed request",
         413: "image or body too large",
         415: "not multipart, or an image that is not JPEG, PNG or WebP",
-        422: "invalid images, boxes or top_k",
+        422: "invalid images, boxes, top_k or geometry",
         429: "overloaded: retry after Retry-After seconds",
         500: "the model failed on this request's batch",
         503: "warming up or shutting down",
@@ -113,6 +123,17 @@ def parse_top_k(text: str | None) -> int | None:
         return int(text)
     except ValueError as error:
         raise invalid(f"top_k must be an integer, got {text!r}") from error
+
+
+def parse_geometry(text: str | None) -> bool:
+    """The form field `geometry`: off (the default, also when absent or empty) or on."""
+    if text is None or not text.strip():
+        return False
+    value = text.strip().lower()
+    if value not in GEOMETRY_VALUES:
+        allowed = " or ".join(repr(v) for v in GEOMETRY_VALUES)
+        raise invalid(f"geometry must be {allowed} (default {GEOMETRY_VALUES[0]!r}), got {text!r}")
+    return value == "on"
 
 
 def parse_timeout(headers: Any) -> float | None:
@@ -191,14 +212,15 @@ async def _read_query(request: Request, engine: PoseEngine, rid: str, started: f
         settings.max_request_bytes,
         settings.max_form_parts,
     )
-    unknown = set(form.fields) - {"boxes", "top_k"} | set(form.files) - {FILE_FIELD}
+    unknown = set(form.fields) - {"boxes", "top_k", "geometry"} | set(form.files) - {FILE_FIELD}
     if unknown:
-        raise bad_request(f"unknown form fields {sorted(unknown)}: send images, boxes and top_k")
+        raise bad_request(f"unknown form fields {sorted(unknown)}: send images, boxes, top_k and geometry")
     images = [bytes(part.data) for part in form.files.get(FILE_FIELD, [])]
     return PoseQuery(
         images=images,
         boxes=parse_boxes(_single(form, "boxes")),
         top_k=parse_top_k(_single(form, "top_k")),
+        geometry=parse_geometry(_single(form, "geometry")),
         request_id=rid,
         timeout_s=parse_timeout(request.headers),
         received=started,

@@ -138,3 +138,43 @@ def test_the_service_crops_with_the_models_own_preprocessing(astronaut, tmp_path
     assert size == (900, 600)
     assert torch.equal(normalize_pixels(pixels), crop)
     assert torch.equal(params, served_params)
+
+
+def test_the_geometrys_photo_is_upright_grey_bounded_and_has_its_exif_focal_length(astronaut):
+    """decode_grey (service/geometry.py's input): EXIF orientation applied, a big JPEG drafted by the decoder to no
+    less than the 1024 px SIFT looks at, and the 35 mm-equivalent focal length read from EXIF."""
+    from service.decoding import decode_grey
+
+    exif = Image.Exif()
+    exif[0x0112] = 6  # stored 3000 x 2000 sideways: displayed 2000 x 3000
+    exif.get_ifd(0x8769)[0xA405] = 28  # FocalLengthIn35mmFilm
+    data = save(astronaut.resize((3000, 2000)), "JPEG", quality=90, exif=exif.tobytes())
+    grey, focal_35mm = decode_grey(data, 1024, 10**8, 0)
+    assert grey.dtype == np.uint8
+    assert grey.shape == (1500, 1000)  # upright; drafted at 1/2, the largest reduction still >= 1024 px across
+    assert focal_35mm == 28
+    plain, none = decode_grey(save(astronaut, "PNG"), 1024, 10**8, 0)
+    assert plain.shape == (512, 512)
+    assert none is None
+    expected = np.asarray(to_rgb(astronaut).convert("L"))
+    assert np.array_equal(plain, expected)
+    with pytest.raises(ServiceError) as caught:
+        decode_grey(data[:300], 1024, 10**8, 4)
+    assert caught.value.kind is ErrorKind.INVALID_ARGUMENT
+    assert "image 4" in caught.value.message
+
+
+def test_the_geometrys_intrinsics_follow_the_exports_rule(astronaut):
+    pytest.importorskip("cv2")
+    from model.two_view import features
+    from service import geometry
+    from service.client.export import intrinsics_of
+
+    assert geometry.MAX_SIDE == features.MAX_SIDE
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[0xA405] = 50
+    for data in (save(astronaut.resize((900, 600)), "JPEG", exif=exif.tobytes()), save(astronaut, "PNG")):
+        found = geometry.photo_features(data, 10**8, 0)
+        k = intrinsics_of(data)  # what `aden estimate --export` writes for the same photo
+        assert np.allclose(found.intrinsics, [[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]])
+        assert len(found) > 50

@@ -160,3 +160,26 @@ def test_the_page_shows_the_services_refusal(server, browser, photo_files):
     assert wait_for(lambda: "refused" in status.text, timeout=30), status.text
     assert "unsupported_media_type" in status.text or "invalid_argument" in status.text
     assert "error" in status.get_attribute("class")
+
+
+def test_the_geometry_switch_is_sent_and_each_photos_inliers_shown(server, browser, photo_files):
+    from selenium.webdriver.common.by import By
+
+    pytest.importorskip("cv2")
+    folder, names = photo_files
+    browser.get(server.url + "/")
+    _choose(browser, [folder / "left.png", folder / "right.webp"])  # the motorcycle stereo pair
+    switch = browser.find_element(By.ID, "geometry")
+    assert not switch.is_selected()  # off by default
+    switch.click()
+    browser.find_element(By.ID, "estimate").click()
+    status = browser.find_element(By.ID, "status")
+    assert wait_for(lambda: status.text.startswith("Done"), timeout=60), status.text
+    cards = browser.find_elements(By.CSS_SELECTOR, ".image-card")
+    assert cards[0].find_elements(By.CSS_SELECTOR, ".inliers") == []  # the reference has no pair
+    shown = cards[1].find_element(By.CSS_SELECTOR, ".inliers").text
+    assert "inlier matches with photo 0" in shown
+    assert int(shown.split()[0]) > 50
+    switch.click()  # off again: no counts
+    browser.find_element(By.ID, "estimate").click()
+    assert wait_for(lambda: status.text.startswith("Done") and not browser.find_elements(By.CSS_SELECTOR, ".inliers"))

@@ -52,8 +52,10 @@ async function estimate() {
   const form = new FormData();
   state.files.forEach((file) => form.append("images", file, file.name));
   form.append("top_k", String(topK));
+  const geometry = $("geometry").checked;
+  form.append("geometry", geometry ? "on" : "off");
   $("estimate").disabled = true;
-  setStatus(`Estimating the poses of ${state.files.length} photos…`);
+  setStatus(`Estimating the poses of ${state.files.length} photos${geometry ? " with their matches" : ""}…`);
   let response, body;
   try {
     const key = $("apikey").value.trim();
@@ -113,6 +115,13 @@ function renderResults() {
     const body = document.createElement("div");
     const title = index === 0 ? "reference (identity by definition)" : `${image.hypotheses.length} hypotheses`;
     body.append(cell("h3", `${index}: ${state.files[index].name} — ${title}`));
+    // With geometry on: the inlier matches with photo 0 that the best hypothesis explains (0: too few to trust).
+    if (Number.isInteger(image.geometry_inliers)) {
+      const count = image.geometry_inliers;
+      const text = count > 0 ? `${count} inlier matches with photo 0 explained by the best hypothesis`
+        : "no inlier matches with photo 0 explained (too few matches to guide the ranking)";
+      body.append(cell("p", text, count > 0 ? "inliers" : "inliers none"));
+    }
     const table = document.createElement("table");
     const head = document.createElement("tr");
     ["rank", "probability", "", "angle", "camera centre (x, y, z)"].forEach((t) => head.append(cell("th", t)));
