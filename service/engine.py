@@ -166,9 +166,12 @@ class PoseEngine:
     # The model call, in the batcher's worker thread.
     def _run_batch(self, items: Sequence[_Prepared]) -> list[list[ImagePoses]]:
         top_k = max(item.top_k for item in items)
+        sets = [(item.crops, item.params) for item in items]
         pairs = [item.pairs for item in items]
-        geometry = pairs if any(p is not None for p in pairs) else None
-        results = self.predictor.predict_prepared([(item.crops, item.params) for item in items], top_k, geometry)
+        if any(p is not None for p in pairs):
+            results = self.predictor.predict_prepared(sets, top_k, geometry=pairs)
+        else:  # the call as it was before the geometry switch
+            results = self.predictor.predict_prepared(sets, top_k)
         return [[_first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
 
     # One request.

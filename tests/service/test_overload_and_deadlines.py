@@ -145,11 +145,11 @@ def test_a_model_error_fails_only_its_batch(slow, photos):
     real = predictor.predict_prepared
     calls = []
 
-    def fail_once(sets, top_k=5):
+    def fail_once(sets, top_k=5, geometry=None):
         calls.append(len(sets))
         if len(calls) == 1:
             raise RuntimeError("simulated CUDA out of memory")
-        return real(sets, top_k)
+        return real(sets, top_k, geometry)
 
     async def together():
         async with (
