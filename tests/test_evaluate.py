@@ -51,8 +51,14 @@ def test_memoised_evaluation_equals_sets_run_end_to_end(root, predictor):
 def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
-    assert set(results) == {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry"}
+    keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
+    assert set(results) == keys
     assert results["hypotheses"] == "generator"
+    assert results["geometry"] == "off"
+    # The angle buckets partition the pairs of each class (pooled over N = 2, 3).
+    for cls, buckets in results["by_gap"]["seen"].items():
+        pairs = sum(b["pairs"] for b in buckets.values())
+        assert pairs == sum(results["symmetry"]["seen"][cls][n]["sets"] * n * (n - 1) for n in (2, 3))
     assert results["head_ms_per_set"] > 0
     row = results["seen"][3]
     assert row["categories"] == 1
@@ -61,6 +67,18 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     table = markdown_table(json.loads(json.dumps(results)))
     assert "| rot_acc@15 |" in table
     assert "N=3" in table
+
+
+def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, predictor):
+    pytest.importorskip("cv2")
+    results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False, geometry="only")
+    assert results["geometry"] == "only"
+    row = results["seen"][3]
+    # The toy renders are smooth blobs: SIFT finds no trusted pair, so every answer is the identity, the prior.
+    assert row["rot_acc@15"] == row["prior_rot_acc@15"]
+    guided = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False, geometry="on")
+    plain = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
+    assert guided["seen"][3]["rot_acc@15"] == plain["seen"][3]["rot_acc@15"]  # nothing to guide by: unchanged
 
 
 def test_splits_come_from_the_dataset_card_when_there_is_one(tmp_path):
