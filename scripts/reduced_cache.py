@@ -13,6 +13,7 @@ Used by scripts/observability_probe.py (whose spatial arm projects the same way)
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 from pathlib import Path
 
 import torch
@@ -37,11 +38,21 @@ def fit_basis(cache: StemCache, channels: int, seed: int) -> tuple[torch.Tensor,
 
 
 @torch.inference_mode()
-def build(data: Path, split: str, image_size: int, mean: torch.Tensor, basis: torch.Tensor) -> StemCache:
+def build(
+    data: Path, split: str, image_size: int, mean: torch.Tensor, basis: torch.Tensor, per_category: int | None = None
+) -> StemCache:
     model = ADen(cpu().model.replace(image_size=image_size, pca_channels=basis.shape[1])).eval()
     fit_pca_projection(model.backbone, mean, basis)
     model.backbone.to(memory_format=torch.channels_last)
     dataset = CO3DDataset(data, None, split, image_size, (2, 2), jitter=False)
+    if per_category is not None:  # the first sequences of each category (a bounded test set)
+        counts: Counter[str] = Counter()
+        kept = []
+        for entry in dataset.sequences:
+            counts[entry.category] += 1
+            if counts[entry.category] <= per_category:
+                kept.append(entry)
+        dataset.sequences = kept
     loader = DataLoader(_SequenceVariants(dataset, 1, 0), batch_size=None, num_workers=1, shuffle=False)
     maps, crops, ranges, names, categories, rotations, translations = [], [], [], [], [], [], []
     start = 0
@@ -76,6 +87,7 @@ def main() -> int:
     parser.add_argument("--basis-from", type=Path, required=True, help="a full stem cache (19 blocks) to fit PCA on")
     parser.add_argument("--channels", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--per-category", type=int, default=None, help="only the first K sequences of each category")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -83,7 +95,7 @@ def main() -> int:
     mean, basis = fit_basis(source, args.channels, 0)
     image_size = source.image_size
     del source
-    cache = build(args.data, args.split, image_size, mean, basis)
+    cache = build(args.data, args.split, image_size, mean, basis, args.per_category)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cache.save(args.out)
     save_file({"mean": mean.contiguous(), "basis": basis.contiguous()}, str(args.out.with_suffix(".basis.safetensors")))
