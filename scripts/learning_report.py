@@ -40,6 +40,9 @@ def split_figures(results: dict, group: str | None = None, symmetry_class: str |
         "best_of_m": _mean_over_n(table, f"best_of_m_acc@{THRESHOLD}"),
         "top1": _mean_over_n(table, f"rot_acc@{THRESHOLD}"),
         "top1_sym": _mean_over_n(table, f"sym_rot_acc@{THRESHOLD}") if f"sym_rot_acc@{THRESHOLD}" in first else None,
+        "prior_sym": _mean_over_n(table, f"prior_sym_rot_acc@{THRESHOLD}")
+        if f"prior_sym_rot_acc@{THRESHOLD}" in first
+        else None,
         "top1_n": {int(n): row[f"rot_acc@{THRESHOLD}"] for n, row in table.items()},
         "sets": sum(row["sets"] for row in table.values()),
     }
@@ -49,8 +52,9 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
     lines = [
         f"## {title}",
         "",
-        "| split | sets | prior Acc@15 | best-of-M Acc@15 | top-1 Acc@15 | symmetry-aware top-1 | top-1 Acc@15 by N |",
-        "|---|---|---|---|---|---|---|",
+        "| split | sets | prior Acc@15 | best-of-M Acc@15 | top-1 Acc@15 | symmetry-aware prior | symmetry-aware top-1 "
+        "| top-1 Acc@15 by N |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     commands = []
     for path in evaluations:
@@ -64,9 +68,10 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
             figures = split_figures(results, group, cls)
             by_n = ", ".join(f"{n}: {v:.1f}" for n, v in sorted(figures["top1_n"].items()))
             symmetric = "-" if figures["top1_sym"] is None else f"{figures['top1_sym']:.1f}"
+            prior_sym = "-" if figures["prior_sym"] is None else f"{figures['prior_sym']:.1f}"
             lines.append(
                 f"| {split}: {label} | {figures['sets']} | {figures['prior']:.1f} | {figures['best_of_m']:.1f} | "
-                f"**{figures['top1']:.1f}** | {symmetric} | {by_n} |"
+                f"**{figures['top1']:.1f}** | {prior_sym} | {symmetric} | {by_n} |"
             )
         commands.append(f"`{results['meta']['command']}` ({results['meta']['seconds']} s)")
     lines += ["", *_model_lines(checkpoint), ""]

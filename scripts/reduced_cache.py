@@ -18,14 +18,12 @@ from pathlib import Path
 
 import torch
 from safetensors.torch import save_file
-from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from model.aden import ADen
 from model.backbones import fit_pca_projection, pca_basis
 from model.config import cpu
 from model.data.co3d import CO3DDataset
-from model.training.feature_cache import StemCache, _SequenceVariants
+from model.training.feature_cache import StemCache, build_stem_cache
 
 STEM_BLOCKS = 20  # MobileNetV2's 19 feature blocks and the projection
 
@@ -43,7 +41,6 @@ def build(
 ) -> StemCache:
     model = ADen(cpu().model.replace(image_size=image_size, pca_channels=basis.shape[1])).eval()
     fit_pca_projection(model.backbone, mean, basis)
-    model.backbone.to(memory_format=torch.channels_last)
     dataset = CO3DDataset(data, None, split, image_size, (2, 2), jitter=False)
     if per_category is not None:  # the first sequences of each category (a bounded test set)
         counts: Counter[str] = Counter()
@@ -53,31 +50,7 @@ def build(
             if counts[entry.category] <= per_category:
                 kept.append(entry)
         dataset.sequences = kept
-    loader = DataLoader(_SequenceVariants(dataset, 1, 0), batch_size=None, num_workers=1, shuffle=False)
-    maps, crops, ranges, names, categories, rotations, translations = [], [], [], [], [], [], []
-    start = 0
-    for _, _, item in tqdm(loader, desc=f"{split} features", unit="seq", mininterval=30):
-        crops_cl = item["images"].contiguous(memory_format=torch.channels_last)
-        maps.append(model.backbone.stem(crops_cl, STEM_BLOCKS).half().contiguous())
-        crops.append(item["crop_params"])
-        n = len(item["images"])
-        ranges.append((start, start + n))
-        start += n
-        names.append(item["sequence"])
-        categories.append(item["category"])
-        rotations.append(item["rotations"].double())
-        translations.append(item["translations"].double())
-    return StemCache(
-        torch.cat(maps)[None],
-        torch.cat(crops)[None],
-        torch.cat(rotations),
-        torch.cat(translations),
-        ranges,
-        names,
-        categories,
-        19,
-        image_size,
-    )
+    return build_stem_cache(dataset, model, STEM_BLOCKS, num_variants=1, seed=0, workers=1)
 
 
 def main() -> int:
