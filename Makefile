@@ -301,8 +301,12 @@ GEOMETRY_EVAL := $(BIN)/aden evaluate --data $(DATA_V2) --split test --checkpoin
 	--max-sequences 3
 geometry-benchmark: install
 	for g in off only on; do $(GEOMETRY_EVAL) --geometry $$g --out $(V2_RUN)/geometry-$$g.json || exit 1; done
+	for w in 0.01 0.05 0.2; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry on \
+		--checkpoint $(V2_RUN)/checkpoint.safetensors --geometry-weight $$w --out $(V2_RUN)/geometry-val-w$$w.json \
+		|| exit 1; done
 	$(BIN)/python scripts/geometry_report.py --off $(V2_RUN)/geometry-off.json --only $(V2_RUN)/geometry-only.json \
-		--on $(V2_RUN)/geometry-on.json --out docs/geometry.md
+		--on $(V2_RUN)/geometry-on.json --val $(V2_RUN)/geometry-val-w0.01.json $(V2_RUN)/geometry-val-w0.05.json \
+		$(V2_RUN)/geometry-val-w0.2.json --out docs/geometry.md
 
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.
 # LEARNING_RUNS: the recipe search's runs (LABEL=RUN_DIR), tabulated from their TensorBoard logs.

@@ -30,6 +30,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for mode in ("off", "only", "on"):
         parser.add_argument(f"--{mode}", type=Path, required=True)
+    parser.add_argument(
+        "--val", type=Path, nargs="*", default=[], metavar="FILE", help="--geometry on runs on val, one a weight"
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     results = {m: json.loads(getattr(args, m).read_text()) for m in ("off", "only", "on")}
@@ -42,7 +45,7 @@ def main() -> int:
         "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
         "rotation, ranked by the discriminator's logit plus the weighted Sampson log-likelihood "
-        f"(weight {meta.get('geometry_weight')}, not yet fitted on the validation split).",
+        f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end).",
         "",
         f"Model `{meta['checkpoint']}` on `{meta['data']}`, split {meta['split']}, first {meta['max_sequences']} "
         f"sequences of each category; {meta['hardware']}. Commands:",
@@ -54,6 +57,20 @@ def main() -> int:
         for cls in ("well-posed", "symmetric"):
             if cls in results["off"]["by_gap"][group]:
                 lines += table(results, group, cls)
+    if args.val:
+        lines += [
+            "## The weight on the validation split",
+            "",
+            "| weight | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg | command |",
+            "|---|---|---|---|",
+        ]
+        for path in args.val:
+            run = json.loads(path.read_text())
+            mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
+            close = run["by_gap"]["seen"]["well-posed"]["0-30"]["rot_acc@15"]
+            weight, command = run["meta"]["geometry_weight"], run["meta"]["command"]
+            lines.append(f"| {weight} | {mean:.1f} | {close:.1f} | `{command}` |")
+        lines.append("")
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
