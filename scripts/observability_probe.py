@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from model.data.co3d_format import list_categories, read_category
-from model.training.feature_cache import StemCache
+from model.training.feature_cache import StemCache, cache_pca
 
 PCA_CHANNELS = 64
 
@@ -93,15 +93,6 @@ def features(cache: StemCache, kind: str, pca: torch.Tensor | None, variant: int
     return torch.cat(out)
 
 
-def fit_pca(cache: StemCache, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    gen = torch.Generator().manual_seed(seed)
-    frames = cache.maps[0][torch.randperm(cache.maps.shape[1], generator=gen)[:2000]].float()
-    patches = frames.permute(0, 2, 3, 1).reshape(-1, frames.shape[1])
-    mean = patches.mean(0)
-    _, _, v = torch.linalg.svd(patches - mean, full_matrices=False)
-    return mean, v[:PCA_CHANNELS].T
-
-
 class PairClassifier(nn.Module):
     def __init__(self, dim: int, anchors: int, hidden: int = 512) -> None:
         super().__init__()
@@ -133,7 +124,9 @@ def sequence_classes(data: Path, cache: StemCache) -> list[str]:
 
 def run_arm(kind, train, test, anchors, labels, steps, seed) -> tuple[torch.Tensor, float]:
     torch.manual_seed(seed)
-    pca = fit_pca(train["cache"], seed) if kind == "spatial" and not is_reduced(train["cache"]) else None
+    pca = (
+        cache_pca(train["cache"], PCA_CHANNELS, seed) if kind == "spatial" and not is_reduced(train["cache"]) else None
+    )
     variants = [features(train["cache"], kind, pca, v) for v in range(train["cache"].num_variants)]
     mean = torch.cat(variants).mean(0)
     std = torch.cat(variants).std(0).clamp_min(1e-4)

@@ -20,19 +20,12 @@ import torch
 from safetensors.torch import save_file
 
 from model.aden import ADen
-from model.backbones import fit_pca_projection, pca_basis
+from model.backbones import fit_pca_projection
 from model.config import cpu
 from model.data.co3d import CO3DDataset
-from model.training.feature_cache import StemCache, build_stem_cache
+from model.training.feature_cache import StemCache, build_stem_cache, cache_pca
 
 STEM_BLOCKS = 20  # MobileNetV2's 19 feature blocks and the projection
-
-
-def fit_basis(cache: StemCache, channels: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean (C,), basis (C, channels)): PCA of the patches of 2,000 frames of `cache`'s evaluation crops."""
-    gen = torch.Generator().manual_seed(seed)
-    frames = cache.maps[0][torch.randperm(cache.maps.shape[1], generator=gen)[:2000]].float()
-    return pca_basis(frames.permute(0, 2, 3, 1).reshape(-1, frames.shape[1]), channels)
 
 
 @torch.inference_mode()
@@ -65,7 +58,7 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     source = StemCache.load(args.basis_from)
-    mean, basis = fit_basis(source, args.channels, 0)
+    mean, basis = cache_pca(source, args.channels, 0)
     image_size = source.image_size
     del source
     cache = build(args.data, args.split, image_size, mean, basis, args.per_category)

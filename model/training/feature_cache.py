@@ -163,3 +163,13 @@ def image_features(model: ADen, dataset: CO3DDataset, max_sequences: int = 200) 
         features.append(model.backbone(item["images"]))
     model.train(was_training)
     return torch.cat(features)
+
+
+def cache_pca(cache: StemCache, channels: int, seed: int = 0, frames: int = 2000) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean (C,), basis (C, channels)): the PCA of the patches of `frames` random evaluation crops of `cache`
+    (ModelConfig.pca_channels' projection, model/backbones: fit_pca_projection)."""
+    from model.backbones import pca_basis
+
+    gen = torch.Generator().manual_seed(seed)
+    chosen = cache.maps[0][torch.randperm(cache.maps.shape[1], generator=gen)[:frames]].float()
+    return pca_basis(chosen.permute(0, 2, 3, 1).reshape(-1, chosen.shape[1]), channels)

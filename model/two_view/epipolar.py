@@ -88,6 +88,13 @@ def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.n
     return residual**2 / np.maximum(denominator, 1e-18)
 
 
+def hypothesis_errors(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:
+    """(H, M) squared Sampson distances of the pair's inlier matches under each rotation, its translation the
+    best for it (`best_translations`)."""
+    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
+    return sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
+
+
 def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: float, cap: float = 9.0):
     """(H,) how well each rotation hypothesis explains the pair's inlier matches, translation chosen per
     hypothesis: -(1/2) sum_m min(sampson_m / sigma^2, cap), a truncated Gaussian log-likelihood (the cap keeps
@@ -95,9 +102,7 @@ def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: fl
     pair is not trusted: then the geometric term is flat and leaves a ranking unchanged."""
     if not pair.trusted:
         return np.zeros(len(rotations))
-    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
-    errors = sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
-    return -0.5 * np.minimum(errors / sigma**2, cap).sum(axis=1)
+    return -0.5 * np.minimum(hypothesis_errors(rotations, pair) / sigma**2, cap).sum(axis=1)
 
 
 def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: float = 2 * THRESHOLD_PX) -> int:
@@ -105,7 +110,4 @@ def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: f
     best translation): what the answer reports as the geometric support of a top hypothesis."""
     if not pair.trusted:
         return 0
-    rotations = rotation[None]
-    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
-    errors = sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)[0]
-    return int((errors < (threshold_px / pair.focal) ** 2).sum())
+    return int((hypothesis_errors(rotation[None], pair)[0] < (threshold_px / pair.focal) ** 2).sum())
