@@ -30,6 +30,7 @@ import httpx
 
 from model.hardware import describe_hardware
 from perf import load, server_metrics
+from perf.peer import PEERS
 from service.client import AsyncGrpcClient, AsyncRestClient
 
 
@@ -42,6 +43,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     target.add_argument("--api-key", default=os.environ.get("ADEN_LOADTEST_API_KEY"), help="or ADEN_LOADTEST_API_KEY")
     target.add_argument("--serve", action="store_true", help="start `aden serve` on loopback for the run")
     target.add_argument("--serve-args", default="", help="extra `aden serve` flags with --serve, e.g. '--threads 2'")
+    target.add_argument(
+        "--peer",
+        choices=PEERS,
+        default=None,
+        help="with --serve: also the same model served by this peer, alternated with `aden serve` (perf/peer.py)",
+    )
+    target.add_argument("--rounds", type=int, default=1, help="with --peer: rounds of (aden serve, peer)")
     levels = parser.add_argument_group("levels")
     levels.add_argument("--concurrency", type=int, nargs="*", default=[1, 2, 4, 8, 16, 32], help="closed-loop levels")
     levels.add_argument("--rates", type=float, nargs="*", default=[], help="open-loop levels, requests (sets) per s")
@@ -100,10 +108,16 @@ def _free_port() -> int:
 class LocalServer:
     """`aden serve` in a child process on loopback (its log to a temporary file), stopped with SIGTERM."""
 
+    name = "aden serve"
+    ready_path = "/readyz"
+
     def __init__(self, extra: Sequence[str]) -> None:
         self.http_port, self.grpc_port = _free_port(), _free_port()
         self.command = [sys.executable, "-m", "model.cli", "serve", "--host", "127.0.0.1"]
         self.command += ["--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port), *extra]
+        self._start()
+
+    def _start(self) -> None:
         self.log = tempfile.NamedTemporaryFile("w+", prefix="aden-loadtest-serve-", suffix=".log")  # noqa: SIM115
         self.process = subprocess.Popen(self.command, stdout=subprocess.DEVNULL, stderr=self.log)
 
@@ -116,16 +130,16 @@ class LocalServer:
         while time.monotonic() < end:
             if self.process.poll() is not None:
                 raise SystemExit(
-                    f"error: aden serve exited {self.process.returncode}: {Path(self.log.name).read_text()}"
+                    f"error: {self.name} exited {self.process.returncode}: {Path(self.log.name).read_text()}"
                 )
             try:
-                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
+                if httpx.get(self.url + self.ready_path, timeout=1).status_code == 200:
                     return
             except httpx.HTTPError:
                 pass
             time.sleep(0.2)
         self.stop()
-        raise SystemExit("error: aden serve did not become ready")
+        raise SystemExit(f"error: {self.name} did not become ready")
 
     def stop(self) -> None:
         if self.process.poll() is None:
@@ -136,6 +150,17 @@ class LocalServer:
                 self.process.kill()
                 self.process.wait()
         self.log.close()
+
+
+class PeerServer(LocalServer):
+    """The same model served by a peer (perf/litserve_peer.py) on loopback; REST only."""
+
+    ready_path = "/health"
+
+    def __init__(self, peer: str) -> None:
+        self.name, self.http_port, self.grpc_port = peer, _free_port(), 0
+        self.command = [sys.executable, "-m", f"perf.{peer}_peer", "--port", str(self.http_port)]
+        self._start()
 
 
 def _client(transport: str, url: str | None, target: str | None, args: argparse.Namespace, concurrency: int):
@@ -267,6 +292,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.concurrency and not args.rates:
         raise SystemExit("error: give --concurrency levels, --rates, or both")
     payloads = build_payloads(args)
+    if args.peer and (not args.serve or args.reference_at or args.transport != "rest"):
+        raise SystemExit("error: --peer needs --serve and --transport rest, without --reference-at")
     if args.reference_at and not args.serve:
         raise SystemExit("error: --reference-at needs --serve (the reference is the model the started server runs)")
     from perf.bench import heavy_processes
@@ -274,6 +301,12 @@ def run(args: argparse.Namespace) -> int:
     heavy_at_start, load_at_start = heavy_processes(), [round(x, 2) for x in os.getloadavg()]
     server = None
     url, target = args.url, args.grpc
+    if args.peer:
+        from perf.peer import run_rounds
+
+        started = datetime.now(timezone.utc)
+        rows = run_rounds(args, payloads, shlex.split(args.serve_args))
+        return _write(args, rows, started, heavy_at_start, load_at_start, payloads, None, None, {})
     if args.serve:
         server = LocalServer(shlex.split(args.serve_args))
         server.wait_ready()
@@ -300,6 +333,12 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if server is not None:
             server.stop()
+    return _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, target, model_info)
+
+
+def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, target, model_info) -> int:
+    from perf.bench import heavy_processes
+
     document = {
         "meta": {
             "command": "aden " + " ".join(sys.argv[1:]),
@@ -321,6 +360,8 @@ def run(args: argparse.Namespace) -> int:
             "seconds_per_level": args.duration,
             "warmup": args.warmup,
             "arrivals": args.arrivals,
+            "peer": args.peer,
+            "rounds": args.rounds if args.peer else None,
             "model": model_info,
         },
         "levels": rows,

@@ -23,6 +23,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
+from service.model_thread import model_thread
+
 log = logging.getLogger("aden.batcher")
 
 Item = TypeVar("Item")
@@ -70,6 +72,8 @@ class DynamicBatcher(Generic[Item, Output]):
         on_batch: Callable[[BatchStats], None] | None = None,
         on_depth: Callable[[int], None] | None = None,
         wait_for_incoming: bool = False,
+        incoming_wait_s: float | None = None,
+        executor: ThreadPoolExecutor | None = None,
     ) -> None:
         if max_batch_images < 1:
             raise ValueError(f"max_batch_images must be >= 1, got {max_batch_images}")
@@ -82,11 +86,16 @@ class DynamicBatcher(Generic[Item, Output]):
         self._on_depth = on_depth
         self._queue: collections.deque[_Waiting[Item, Output]] = collections.deque()
         self._arrived = asyncio.Event()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="aden-model")
+        # The model's one thread (service/model_thread.py); the batcher shuts it down on close.
+        self.executor = executor or model_thread()
         self._worker: asyncio.Task[None] | None = None
         self.busy = False  # a model call is running
         self.wait_for_incoming = wait_for_incoming
-        self._incoming = 0  # requests announced by incoming() and not yet submitted
+        # With wait_for_incoming, a window waits at least this long for requests on their way that fit (None:
+        # max_queue_delay_s only). Their decodes run while the model rests (service/cpu_gate.py), so a batch
+        # dispatched before they finish would compute fewer sets and make the next batch wait for the CPU.
+        self.incoming_wait_s = incoming_wait_s
+        self._incoming: collections.Counter[int] = collections.Counter()  # images of each request on its way
 
     @property
     def depth(self) -> int:
@@ -107,16 +116,18 @@ class DynamicBatcher(Generic[Item, Output]):
             waiting = self._queue.popleft()
             if not waiting.future.done():
                 waiting.future.set_exception(BatchFailed("the server shut down before this request was computed"))
-        self._executor.shutdown(wait=True)
+        self.executor.shutdown(wait=True)
 
     @contextlib.contextmanager
-    def incoming(self) -> Iterator[None]:
-        """Announces a request that will be submitted when its images are decoded: the window waits for it."""
-        self._incoming += 1
+    def incoming(self, images: int = 1) -> Iterator[None]:
+        """Announces a request of `images` that will be submitted when they are decoded: the window waits for it."""
+        self._incoming[images] += 1
         try:
             yield
         finally:
-            self._incoming -= 1
+            self._incoming[images] -= 1
+            if not self._incoming[images]:
+                del self._incoming[images]
             self._arrived.set()  # the loop re-checks: the last one on its way may have failed
 
     async def submit(self, item: Item, images: int, deadline: float | None = None) -> tuple[Output, BatchStats]:
@@ -178,10 +189,14 @@ class DynamicBatcher(Generic[Item, Output]):
                 await self._arrived.wait()
                 continue
             waiting_images = sum(w.images for w in self._queue)
-            remaining = self._queue[0].enqueued + self.max_queue_delay_s - time.monotonic()
+            window = self.max_queue_delay_s
+            if self.wait_for_incoming:
+                fitting = [n for n in self._incoming if waiting_images + n <= self.max_batch_images]
+                if not fitting:  # nothing on its way, or nothing that would fit this batch
+                    return
+                window = max(window, self.incoming_wait_s or 0.0)
+            remaining = self._queue[0].enqueued + window - time.monotonic()
             if waiting_images >= self.max_batch_images or remaining <= 0:
-                return
-            if self.wait_for_incoming and self._incoming == 0:
                 return
             self._arrived.clear()
             with contextlib.suppress(asyncio.TimeoutError):
@@ -197,7 +212,7 @@ class DynamicBatcher(Generic[Item, Output]):
             self.busy = True
             started = time.monotonic()
             try:
-                outputs = await loop.run_in_executor(self._executor, self._run_batch, [w.item for w in batch])
+                outputs = await loop.run_in_executor(self.executor, self._run_batch, [w.item for w in batch])
                 if len(outputs) != len(batch):
                     raise RuntimeError(f"the model returned {len(outputs)} outputs for {len(batch)} requests")
             except Exception as error:

@@ -19,6 +19,8 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
     ("preprocess_nice", int, "nice value of the decode threads, 0-19 (ADEN_PREPROCESS_NICE; default 19)"),
+    ("incoming_wait_ms", float, "with the CPU gate: a batch's wait for requests being decoded (default 100)"),
+    ("loop", str, "event loop: asyncio or uvloop (ADEN_LOOP; default asyncio)"),
     ("max_batch_images", int, "images per model call (ADEN_MAX_BATCH_IMAGES; default 32)"),
     ("max_queue_delay_ms", float, "batching window after the first waiting request (default 5)"),
     ("batch_window", str, "incoming (wait only for requests being decoded) or fixed (ADEN_BATCH_WINDOW)"),
@@ -52,6 +54,14 @@ _FLAGS: list[tuple[str, type, str]] = [
 def configure(parser: argparse.ArgumentParser) -> None:
     for name, kind, help_text in _FLAGS:
         parser.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None, help=help_text)
+    parser.add_argument(
+        "--no-cpu-gate",
+        dest="cpu_gate",
+        action="store_const",
+        const=False,
+        default=None,
+        help="decode beside the model call instead of between calls (ADEN_CPU_GATE=false; service/cpu_gate.py)",
+    )
     parser.add_argument(
         "--no-warmup", dest="warmup", action="store_const", const=False, default=None, help="skip the warm-up batch"
     )

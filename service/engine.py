@@ -7,11 +7,12 @@ Transports build a `PoseQuery` from what they decoded and encode the `PoseAnswer
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import enum
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +23,7 @@ from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
+from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
 from service.decoding import prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
@@ -97,7 +99,15 @@ class _Prepared:
 
 
 class PoseEngine:
-    def __init__(self, predictor: PosePredictor, settings: ServiceSettings, metrics: Metrics, info: ModelInfo) -> None:
+    def __init__(
+        self,
+        predictor: PosePredictor,
+        settings: ServiceSettings,
+        metrics: Metrics,
+        info: ModelInfo,
+        model_executor: ThreadPoolExecutor | None = None,
+    ) -> None:
+        """`model_executor`: the thread that loaded the model (service/model_thread.py), which then runs it."""
         self.predictor = predictor
         self.settings = settings
         self.metrics = metrics
@@ -107,6 +117,7 @@ class PoseEngine:
         self._admitted = 0  # requests admitted and not yet answered
         self._idle = asyncio.Event()
         self._idle.set()
+        self.gate = CpuGate() if settings.cpu_gate else None
         self._pool = ThreadPoolExecutor(
             settings.resolved_preprocess_workers(),
             thread_name_prefix="aden-preprocess",
@@ -120,6 +131,8 @@ class PoseEngine:
             on_batch=lambda s: metrics.observe_batch(s.requests, s.images, s.inference_s),
             on_depth=metrics.set_queue_depth,
             wait_for_incoming=settings.batch_window == "incoming",
+            incoming_wait_s=settings.incoming_wait_ms / 1000 if settings.cpu_gate else None,
+            executor=model_executor,
         )
 
     # Lifecycle.
@@ -136,13 +149,13 @@ class PoseEngine:
         self.batcher.start()
         if self.settings.warmup:
             started = time.monotonic()
-            await asyncio.get_running_loop().run_in_executor(self._pool, self._warm_up)
+            await asyncio.get_running_loop().run_in_executor(self.batcher.executor, self._warm_up)
             log.info("warm-up done", extra={"fields": {"seconds": round(time.monotonic() - started, 3)}})
         self.state = State.READY
 
     def _warm_up(self) -> None:
-        """One set, then two: a compiled model (ADEN_COMPILE) makes its graph for batches of one set and the one
-        for every larger batch here, not under the first requests."""
+        """One set, then two, on the model's thread: a compiled model (ADEN_COMPILE) makes its graph for batches
+        of one set and the one for every larger batch here, not under the first requests."""
         size = self.info.image_size
         crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
         for sets in (1, 2):
@@ -168,11 +181,22 @@ class PoseEngine:
         top_k = max(item.top_k for item in items)
         sets = [(item.crops, item.params) for item in items]
         pairs = [item.pairs for item in items]
+        with self.gate.model() if self.gate else contextlib.nullcontext():
+            return self._call_model(items, sets, pairs, top_k)
+
+    def _call_model(self, items: Sequence[_Prepared], sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]]:
         if any(p is not None for p in pairs):
             results = self.predictor.predict_prepared(sets, top_k, geometry=pairs)
         else:  # the call as it was before the geometry switch
             results = self.predictor.predict_prepared(sets, top_k)
-        return [[_first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
+        return [[first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
+
+    def _gated(self, job: Callable[..., Any], *args: Any) -> Any:
+        """A decode-pool job, run between model calls (service/cpu_gate.py)."""
+        if self.gate is None:
+            return job(*args)
+        with self.gate.decode():
+            return job(*args)
 
     # One request.
     def check(self, query: PoseQuery) -> int:
@@ -240,14 +264,15 @@ class PoseEngine:
         size, max_pixels = self.info.image_size, self.settings.max_image_pixels
         started = time.monotonic()
         features: list[asyncio.Future] = []
-        with self.batcher.incoming():  # a batch about to be dispatched waits for these images (batch_window)
+        # A batch about to be dispatched waits for these images (batch_window).
+        with self.batcher.incoming(len(query.images)):
             jobs = [
-                loop.run_in_executor(self._pool, prepare_image, data, box, size, max_pixels, index)
+                loop.run_in_executor(self._pool, self._gated, prepare_image, data, box, size, max_pixels, index)
                 for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
             ]
             if query.geometry:  # queued after the crops, so the pool's threads take the crops first
                 features = [
-                    loop.run_in_executor(self._pool, photo_features, data, max_pixels, index)
+                    loop.run_in_executor(self._pool, self._gated, photo_features, data, max_pixels, index)
                     for index, data in enumerate(query.images)
                 ]
             try:
@@ -286,7 +311,9 @@ class PoseEngine:
         matched: list[asyncio.Future] = []
         try:
             found = await asyncio.wait_for(asyncio.gather(*features), max(0.0, deadline - time.monotonic()))
-            matched = [loop.run_in_executor(self._pool, match_pair, found[0], other) for other in found[1:]]
+            matched = [
+                loop.run_in_executor(self._pool, self._gated, match_pair, found[0], other) for other in found[1:]
+            ]
             pairs = await asyncio.wait_for(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
         except BaseException as error:
             _drop([*features, *matched])
@@ -340,7 +367,7 @@ class PoseEngine:
         }
 
 
-def _first_k(image: ImagePoses, k: int) -> ImagePoses:
+def first_k(image: ImagePoses, k: int) -> ImagePoses:
     return dataclasses.replace(
         image,
         rotations=image.rotations[:k],

@@ -30,6 +30,7 @@ from model.inference import PosePredictor
 from service.engine import ModelInfo, PoseEngine
 from service.grpc_service import Health, build_grpc_server
 from service.metrics import Metrics
+from service.model_thread import model_thread
 from service.rest.app import create_app
 from service.rest.connection import http_protocol
 from service.security import grpc_server_credentials, uvicorn_ssl_options
@@ -126,9 +127,14 @@ class PoseServer:
     async def start(self) -> None:
         s = self.settings
         torch.set_num_threads(s.resolved_threads())
-        predictor, info = await asyncio.to_thread(load_model, s)
+        executor = model_thread()  # loads the model, then runs it: its one team of OpenMP threads
+        try:
+            predictor, info = await asyncio.get_running_loop().run_in_executor(executor, load_model, s)
+        except BaseException:
+            executor.shutdown(wait=False)
+            raise
         self.metrics = Metrics(s.max_batch_images)
-        self.engine = PoseEngine(predictor, s, self.metrics, info)
+        self.engine = PoseEngine(predictor, s, self.metrics, info, model_executor=executor)
         self.health = Health()
         await self.health.set_serving(False)
         self.grpc = build_grpc_server(self.engine, s, self.health)
@@ -239,11 +245,23 @@ async def serve(settings: ServiceSettings) -> int:
     return 0
 
 
+def _loop_factory(name: str):  # noqa: ANN202 - asyncio.Runner's loop_factory
+    """asyncio's own event loop (the default), or uvloop's (ADEN_LOOP=uvloop; docs/performance.md measures both)."""
+    if name == "asyncio":
+        return None
+    try:
+        import uvloop
+    except ImportError as error:
+        raise StartupError("ADEN_LOOP=uvloop needs uvloop: pip install uvloop, or use the asyncio loop") from error
+    return uvloop.new_event_loop
+
+
 def run(settings: ServiceSettings) -> int:
     # Our own pixel limit (settings.max_image_pixels) refuses large images; Pillow's warning is noise.
     warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
     try:
-        return asyncio.run(serve(settings))
+        with asyncio.Runner(loop_factory=_loop_factory(settings.loop)) as runner:
+            return runner.run(serve(settings))
     except StartupError as error:
         log.error("cannot start", extra={"fields": {"reason": str(error)}})
         print(f"aden serve: error: {error}", flush=True, file=sys.stderr)

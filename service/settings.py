@@ -66,6 +66,21 @@ class ServiceSettings(BaseSettings):
         "at start, CPU only; measured against torch in docs/performance.md)",
     )
     # Batcher.
+    loop: Literal["asyncio", "uvloop"] = Field(
+        "asyncio",
+        description="the event loop: asyncio's own, or uvloop (measured against each other in docs/performance.md)",
+    )
+    cpu_gate: bool = Field(
+        True,
+        description="decode between model calls, not during them (service/cpu_gate.py); off: decode beside the "
+        "model at the decode threads' nice value",
+    )
+    incoming_wait_ms: float = Field(
+        100.0,
+        ge=0,
+        description="with the CPU gate and the incoming window: how long a batch may wait for requests whose images "
+        "are being decoded and would fit it",
+    )
     max_batch_images: int = Field(32, ge=MAX_IMAGES, description="images per model call (a request is never split)")
     max_queue_delay_ms: float = Field(5.0, ge=0, description="wait after the first queued request for more")
     batch_window: Literal["incoming", "fixed"] = Field(

@@ -24,7 +24,8 @@ router = APIRouter(prefix="/v1", tags=["poses"])
 TIMEOUT_HEADER = "x-request-timeout-ms"
 
 
-def get_engine(request: Request) -> PoseEngine:
+async def get_engine(request: Request) -> PoseEngine:
+    """Async: FastAPI runs a plain-def dependency in a worker thread, a thread hop on every request."""
     return request.app.state.engine
 
 

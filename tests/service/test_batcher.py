@@ -179,3 +179,37 @@ def test_refuses_bad_limits_and_oversized_requests():
         await batcher.close()
 
     asyncio.run(scenario())
+
+
+def test_with_incoming_wait_the_window_outlasts_the_delay_for_a_request_being_decoded():
+    # The CPU gate's window: "b" takes 0.3 s to decode, longer than the 0.05 s delay, and is still batched with "a".
+    model = Recorder()
+    batcher = DynamicBatcher(
+        model, max_batch_images=32, max_queue_delay_s=0.05, wait_for_incoming=True, incoming_wait_s=3.0
+    )
+
+    async def scenario():
+        with batcher.incoming(3):
+            first = asyncio.create_task(batcher.submit("a", 2))
+            await asyncio.sleep(0.3)
+            assert model.batches == []
+        await batcher.submit("b", 3)
+        await first
+
+    asyncio.run(run(batcher, scenario()))
+    assert model.batches == [["a", "b"]]
+
+
+def test_the_window_does_not_wait_for_a_request_that_would_not_fit():
+    # 8 images queued, 4 on their way, at most 10 a batch: "b" could never join this batch, so "a" goes at once.
+    model = Recorder()
+    batcher = DynamicBatcher(model, max_batch_images=10, max_queue_delay_s=3.0, wait_for_incoming=True)
+
+    async def scenario():
+        with batcher.incoming(4):
+            started = time.monotonic()
+            await batcher.submit("a", 8)
+            return time.monotonic() - started
+
+    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert model.batches == [["a"]]
