@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import csv
 import json
 import os
 import shlex
+import signal
 import socket
 import subprocess
 import sys
@@ -119,7 +121,10 @@ class LocalServer:
 
     def _start(self) -> None:
         self.log = tempfile.NamedTemporaryFile("w+", prefix="aden-loadtest-serve-", suffix=".log")  # noqa: SIM115
-        self.process = subprocess.Popen(self.command, stdout=subprocess.DEVNULL, stderr=self.log)
+        # Its own process group: a server's children (LitServe's worker and manager processes) are stopped with it.
+        self.process = subprocess.Popen(
+            self.command, stdout=subprocess.DEVNULL, stderr=self.log, start_new_session=True
+        )
 
     @property
     def url(self) -> str:
@@ -142,14 +147,27 @@ class LocalServer:
         raise SystemExit(f"error: {self.name} did not become ready")
 
     def stop(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        """SIGTERM to the server's process group (a drain for `aden serve`), SIGKILL to what is left after 60 s."""
+        group = self.process.pid
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(group, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=60)
+        end = time.monotonic() + 10
+        while _group_alive(group) and time.monotonic() < end:  # children that outlive their parent's exit
+            time.sleep(0.1)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(group, signal.SIGKILL)
+        self.process.wait()
         self.log.close()
+
+
+def _group_alive(group: int) -> bool:
+    try:
+        os.killpg(group, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 class PeerServer(LocalServer):

@@ -11,6 +11,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+from perf import peer_report
+
 GOAL_FORWARD_MS = 50.0
 GOAL_E2E_RATIO = 1.25
 GOAL_THROUGHPUT_SHARE = 0.85
@@ -23,6 +25,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bench", type=Path, required=True, help="`aden bench` JSON")
     parser.add_argument("--loadtest", type=Path, nargs="*", default=[], help="`aden loadtest` JSON files")
     parser.add_argument("--eval", type=Path, nargs="*", default=[], help="`aden evaluate` JSON of fp32, bf16, ...")
+    parser.add_argument("--peer", type=Path, nargs="*", default=[], help="`aden loadtest --peer` JSON (issue 20)")
     parser.add_argument("--out", type=Path, default=Path("docs/performance.md"))
 
 
@@ -292,7 +295,7 @@ def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
     return rows, worst
 
 
-def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str:
+def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict], peers: Sequence[dict] = ()) -> str:
     meta = bench["meta"]
     ref = bench.get("service_reference", {})
     served = ref.get("precision", "bf16")
@@ -714,6 +717,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict]) -> str
             ["precision", "split", "Acc@5", "Δ Acc@5", "largest abs Δ at one N", "Acc@15", "Acc@30", "sets (all N)"],
             acc_rows,
         )
+    out += peer_report.section(peers, table, fmt)
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -721,7 +725,8 @@ def run(args: argparse.Namespace) -> int:
     bench = json.loads(args.bench.read_text())
     loadtests = [json.loads(p.read_text()) for p in args.loadtest]
     evals = [json.loads(p.read_text()) for p in args.eval]
+    peers = [json.loads(p.read_text()) for p in args.peer]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(bench, loadtests, evals))
+    args.out.write_text(render(bench, loadtests, evals, peers))
     print(f"wrote {args.out}")
     return 0

@@ -207,3 +207,26 @@ def test_pairs_without_enough_matches_leave_the_answer_exactly_as_it_was():
         assert [image.geometry_inliers for image in got] == [None] + [0] * (len(got) - 1)
     with pytest.raises(ValueError, match="one \\(or None\\) per set"):
         predictor.predict_prepared(sets, geometry=[None])
+
+
+def test_refinement_moves_a_nearby_rotation_onto_the_matches_and_never_makes_it_worse():
+    from model.two_view.refine import _cauchy_cost, _signed_sampson, refine_rotation
+
+    truth = _rotation([0.2, 1, 0.1], 12)
+    (a, b), k = _two_plane_views(truth, np.array([-0.6, 0.1, 0.05]))
+    pair = pair_geometry(sift_features(a, k), sift_features(b, k))
+    assert pair.trusted
+    start = _rotation([1, 0.4, -0.2], 4) @ truth  # a hypothesis 4 degrees off
+    refined = refine_rotation(start, pair, sigma_px=2.0)
+    assert _angle_deg(refined, truth) < 1.0 < _angle_deg(start, truth)
+    assert np.allclose(refined.T @ refined, np.eye(3), atol=1e-9)  # still a rotation
+    cost = [_cauchy_cost(_signed_sampson(r, pair), 2.0) for r in (start, refined)]
+    assert cost[1] < cost[0]
+    # The truth itself is (nearly) a fixed point: refining cannot raise its cost.
+    again = refine_rotation(truth, pair, sigma_px=2.0)
+    assert _cauchy_cost(_signed_sampson(again, pair), 2.0) <= _cauchy_cost(_signed_sampson(truth, pair), 2.0)
+    # An untrusted pair leaves a rotation as it was.
+    rng = np.random.default_rng(1)
+    noise = [rng.integers(0, 255, (240, 320), dtype=np.uint8) for _ in range(2)]
+    flat = pair_geometry(*(sift_features(n, _intrinsics(320, 240)) for n in noise))
+    assert refine_rotation(start, flat, sigma_px=2.0) is start

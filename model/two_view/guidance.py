@@ -6,6 +6,8 @@ For image i of a set (i >= 2; image 1 is the reference) and the pair (image 1, i
 - the pair's essential-matrix rotation joins the hypotheses as a proposal, with the top hypothesis's translation
   (the matches fix a translation's direction only, not the service's object-centric scale), scored by the
   discriminator like the others.
+- then the top hypothesis is refined on the pair's inliers by a few robust Gauss-Newton steps
+  (model/two_view/refine.py).
 A pair with too few inliers is untrusted: its term is zero and its proposal gets probability 0, so the model's
 ranking stands unchanged.
 """
@@ -19,6 +21,7 @@ import torch
 
 from model.geometry import matrix_to_quaternion
 from model.two_view.epipolar import PairGeometry, rotation_log_likelihood
+from model.two_view.refine import refine_rotation
 from model.two_view.settings import GeometrySettings
 
 
@@ -57,17 +60,37 @@ def guide(
             if pair is not None and pair.trusted:
                 ll = rotation_log_likelihood(all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal)
                 bonus[b, i] = torch.from_numpy(ll).to(bonus.dtype)
+    guided_logits = all_logits + settings.weight * bonus
+    # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).
+    all_q = torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2)
+    if settings.refine:
+        all_r, all_q = _refine_top(all_r, all_q, guided_logits, pairs, settings)
     guided = dict(outputs)
     guided.update(
         pred_rotations=all_r,
         pred_translations=all_t,
-        # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).
-        pred_quaternions=torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2),
-        pred_logits=all_logits + settings.weight * bonus,
+        pred_quaternions=all_q,
+        pred_logits=guided_logits,
         pred_log_scales=None,
         geometry_trusted=trusted,
     )
     return guided
+
+
+def _refine_top(rotations, quaternions, logits, pairs, settings: GeometrySettings):
+    """The top hypothesis of every trusted image moved to fit its pair's inliers (refine_rotation)."""
+    rotations, quaternions = rotations.clone(), quaternions.clone()
+    top = logits.argmax(-1)
+    for b, row in enumerate(pairs):
+        for i, pair in enumerate(row):
+            if pair is not None and pair.trusted:
+                k = int(top[b, i])
+                start = rotations[b, i, k].double().numpy()
+                refined = refine_rotation(start, pair, settings.sigma_px)
+                if refined is not start:
+                    rotations[b, i, k] = torch.from_numpy(refined).to(rotations.dtype)
+                    quaternions[b, i, k] = matrix_to_quaternion(rotations[b, i, k][None])[0]
+    return rotations, quaternions
 
 
 def matches_alone(pairs: Sequence[PairGeometry | None]) -> np.ndarray:

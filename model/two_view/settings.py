@@ -15,3 +15,4 @@ GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matc
 class GeometrySettings:
     weight: float = DEFAULT_WEIGHT
     sigma_px: float = DEFAULT_SIGMA_PX
+    refine: bool = True  # the top hypothesis refined on the matches (model/two_view/refine.py)

@@ -1,0 +1,65 @@
+"""The top hypothesis refined on the matches: a few Gauss-Newton steps on its robust Sampson error.
+
+The rotation is updated on the manifold (R <- exp([w]x) R, w from the normal equations; its Jacobian by central
+differences, 3 parameters); the translation is re-solved in closed form for each rotation (epipolar.py:
+best_translations), since the matches fix only its direction. Residuals are the signed Sampson distances in
+pixels, weighted by Cauchy's robust weights (iteratively reweighted), so a few wrong matches do not pull the
+pose. A step that does not lower the robust cost is refused: the refinement never makes a hypothesis fit worse.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from model.two_view.epipolar import PairGeometry, best_translations
+
+STEPS = 5
+_DELTA = 1e-4  # radians, the central differences' step
+
+
+def _signed_sampson(rotation: np.ndarray, pair: PairGeometry) -> np.ndarray:
+    """(M,) signed Sampson distances in pixels of the pair's inliers under `rotation` and its best translation."""
+    t = best_translations(rotation[None], pair.rays_a, pair.rays_b)[0]
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    essential = tx @ rotation
+    ex_a = pair.rays_a @ essential.T
+    etx_b = pair.rays_b @ essential
+    residual = np.einsum("mi,mi->m", pair.rays_b, ex_a)
+    scale = np.sqrt(np.maximum(ex_a[:, 0] ** 2 + ex_a[:, 1] ** 2 + etx_b[:, 0] ** 2 + etx_b[:, 1] ** 2, 1e-18))
+    return pair.focal * residual / scale
+
+
+def _cauchy_cost(residuals: np.ndarray, sigma_px: float) -> float:
+    return float(np.log1p((residuals / sigma_px) ** 2).sum())
+
+
+def _rotate(rotation: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(omega.reshape(3, 1))[0] @ rotation
+
+
+def refine_rotation(rotation: np.ndarray, pair: PairGeometry, sigma_px: float, steps: int = STEPS) -> np.ndarray:
+    """`rotation` (3, 3) moved to fit the trusted pair's inlier matches better; unchanged when it cannot."""
+    if not pair.trusted or len(pair.rays_a) < 6:
+        return rotation
+    current = np.asarray(rotation, dtype=np.float64)
+    residuals = _signed_sampson(current, pair)
+    cost = _cauchy_cost(residuals, sigma_px)
+    for _ in range(steps):
+        columns = [_signed_sampson(_rotate(current, d), pair) - _signed_sampson(_rotate(current, -d), pair) for d in
+                   np.eye(3) * _DELTA]  # fmt: skip
+        jacobian = np.stack(columns, axis=1) / (2 * _DELTA)  # (M, 3)
+        weights = 1.0 / (1.0 + (residuals / sigma_px) ** 2)  # Cauchy's IRLS weights
+        normal = jacobian.T @ (weights[:, None] * jacobian)
+        gradient = jacobian.T @ (weights * residuals)
+        try:
+            omega = -np.linalg.solve(normal + 1e-9 * np.eye(3), gradient)
+        except np.linalg.LinAlgError:
+            break
+        candidate = _rotate(current, omega)
+        candidate_residuals = _signed_sampson(candidate, pair)
+        candidate_cost = _cauchy_cost(candidate_residuals, sigma_px)
+        if candidate_cost >= cost:
+            break
+        current, residuals, cost = candidate, candidate_residuals, candidate_cost
+    return current
