@@ -73,6 +73,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     payload.add_argument("--views", default="9", help="images per request: N, or a range A-B (e.g. 2-10)")
     payload.add_argument("--size", default="640x480", help="generated photos' WIDTHxHEIGHT")
     payload.add_argument("--top-k", type=int, default=5)
+    payload.add_argument("--geometry", choices=("off", "on"), default="off", help="the requests' geometry switch")
+    parser.add_argument(
+        "--alternate-geometry",
+        action="store_true",
+        help="with --rounds: each round runs the levels with geometry off, then on, against the same server",
+    )
     payload.add_argument("--timeout", type=float, default=30.0, help="each request's deadline, seconds")
     parser.add_argument("--out", type=Path, default=Path("runs/loadtest/loadtest.json"), help="JSON (CSV beside it)")
     parser.add_argument("--seed", type=int, default=0)
@@ -204,7 +210,8 @@ async def run_transport(
     async with client, httpx.AsyncClient() as scraper:
 
         async def send(images):
-            return await client.estimate(list(images), top_k=args.top_k, timeout_s=args.timeout)
+            geometry = args.geometry == "on"
+            return await client.estimate(list(images), top_k=args.top_k, timeout_s=args.timeout, geometry=geometry)
 
         for mode, value in levels:
             if args.warmup:
@@ -346,8 +353,15 @@ def run(args: argparse.Namespace) -> int:
             from perf.reference import ServedReference
 
             reference = ServedReference(shlex.split(args.serve_args), payloads[0])
-        for transport in transports:
-            rows += asyncio.run(run_transport(transport, url, target, metrics_url, args, payloads, reference))
+        plan = [(r, g) for r in range(args.rounds) for g in ("off", "on")] if args.alternate_geometry else [(0, None)]
+        for round_index, geometry in plan:
+            if geometry is not None:
+                args.geometry = geometry
+            for transport in transports:
+                levels = asyncio.run(run_transport(transport, url, target, metrics_url, args, payloads, reference))
+                for row in levels:
+                    row.update(round=round_index, geometry=args.geometry)
+                rows += levels
     finally:
         if server is not None:
             server.stop()
@@ -379,7 +393,8 @@ def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, ta
             "warmup": args.warmup,
             "arrivals": args.arrivals,
             "peer": args.peer,
-            "rounds": args.rounds if args.peer else None,
+            "alternate_geometry": args.alternate_geometry,
+            "rounds": args.rounds if args.peer or args.alternate_geometry else None,
             "model": model_info,
         },
         "levels": rows,

@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from perf import peer_report
+from perf import geometry_cost_report, peer_report
 
 GOAL_FORWARD_MS = 50.0
 GOAL_E2E_RATIO = 1.25
@@ -26,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loadtest", type=Path, nargs="*", default=[], help="`aden loadtest` JSON files")
     parser.add_argument("--eval", type=Path, nargs="*", default=[], help="`aden evaluate` JSON of fp32, bf16, ...")
     parser.add_argument("--peer", type=Path, nargs="*", default=[], help="`aden loadtest --peer` JSON (issue 20)")
+    parser.add_argument(
+        "--geometry-cost", type=Path, nargs="*", default=[], help="`aden loadtest --alternate-geometry` JSON (issue 18)"
+    )
     parser.add_argument("--out", type=Path, default=Path("docs/performance.md"))
 
 
@@ -295,7 +298,13 @@ def accuracy_rows(evals: Sequence[dict]) -> tuple[list[list], dict[str, float]]:
     return rows, worst
 
 
-def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict], peers: Sequence[dict] = ()) -> str:
+def render(
+    bench: dict,
+    loadtests: Sequence[dict],
+    evals: Sequence[dict],
+    peers: Sequence[dict] = (),
+    geometry_costs: Sequence[dict] = (),
+) -> str:
     meta = bench["meta"]
     ref = bench.get("service_reference", {})
     served = ref.get("precision", "bf16")
@@ -718,6 +727,7 @@ def render(bench: dict, loadtests: Sequence[dict], evals: Sequence[dict], peers:
             acc_rows,
         )
     out += peer_report.section(peers, table, fmt)
+    out += geometry_cost_report.section(geometry_costs, table, fmt)
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -726,7 +736,8 @@ def run(args: argparse.Namespace) -> int:
     loadtests = [json.loads(p.read_text()) for p in args.loadtest]
     evals = [json.loads(p.read_text()) for p in args.eval]
     peers = [json.loads(p.read_text()) for p in args.peer]
+    geometry_costs = [json.loads(p.read_text()) for p in args.geometry_cost]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(bench, loadtests, evals, peers))
+    args.out.write_text(render(bench, loadtests, evals, peers, geometry_costs))
     print(f"wrote {args.out}")
     return 0

@@ -160,3 +160,24 @@ def test_loadtest_times_its_own_reference_next_to_the_levels_it_is_asked_for(che
 def test_loadtest_reference_needs_a_server_it_started(tmp_path):
     with pytest.raises(SystemExit, match="--reference-at needs --serve"):
         main(["loadtest", "--url", "http://127.0.0.1:9", "--reference-at", "1", "--out", str(tmp_path / "x.json")])
+
+
+def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_cost(checkpoint, tmp_path):
+    out = tmp_path / "geometry-cost.json"
+    serve_args = f"--checkpoint {checkpoint} --threads 1 --preprocess-workers 1"
+    code = main(
+        ["loadtest", "--serve", "--serve-args", serve_args, "--alternate-geometry", "--rounds", "2",
+         "--concurrency", "1", "--requests", "3", "--duration", "20", "--warmup", "1", "--views", "9",
+         "--size", "320x240", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    document = json.loads(out.read_text())
+    rows = document["levels"]
+    assert [(r["round"], r["geometry"]) for r in rows] == [(0, "off"), (0, "on"), (1, "off"), (1, "on")]
+    for row in rows:
+        assert row["requests"] == row["ok"] == 3, row["errors"]
+    from perf import geometry_cost_report, report
+
+    text = "\n".join(geometry_cost_report.section([document], report.table, report.fmt))
+    assert "REST c=1, 9 photos of 640x480: median latency with geometry on minus off" in text
+    assert "**met**" in text or "**not met**" in text
