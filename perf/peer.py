@@ -18,6 +18,8 @@ import sys
 import time
 from collections.abc import Sequence
 
+from perf.local_servers import LocalServer, PeerServer
+
 PEERS = ("litserve",)
 
 
@@ -54,9 +56,11 @@ def measure_bare_call(views: int, size: str, seed: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def run_rounds(args: argparse.Namespace, payloads: Sequence[Sequence[bytes]], serve_flags: Sequence[str]) -> list:
-    from perf.loadtest import LocalServer, PeerServer, run_transport
-
+def run_rounds(
+    args: argparse.Namespace, payloads: Sequence[Sequence[bytes]], serve_flags: Sequence[str], drive
+) -> list:
+    """`drive(transport, url, grpc_target, metrics_url, args, payloads)`: the load test's levels against one server
+    (perf/loadtest.py: run_transport), passed in so that this module does not import the load test."""
     rows: list[dict] = []
     for round_index in range(args.rounds):
         bare = measure_bare_call(len(payloads[0]), args.size, args.seed) if not args.images else None
@@ -65,7 +69,7 @@ def run_rounds(args: argparse.Namespace, payloads: Sequence[Sequence[bytes]], se
             try:
                 server.wait_ready()
                 metrics_url = server.url if name == "aden" else None
-                levels = asyncio.run(run_transport("rest", server.url, None, metrics_url, args, payloads))
+                levels = asyncio.run(drive("rest", server.url, None, metrics_url, args, payloads))
             finally:
                 server.stop()
             for row in levels:

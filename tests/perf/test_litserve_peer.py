@@ -13,7 +13,7 @@ from model.aden import ADen
 from model.checkpoint import save_checkpoint
 from model.cli import main
 from model.config import tiny
-from perf.loadtest import PeerServer, _group_alive
+from perf.local_servers import PeerServer, group_alive
 from tests.service.conftest import ServerThread, post_poses, settings_for
 from tests.service.conftest import photos as photos  # noqa: PLC0414 - the fixture, here too
 
@@ -48,7 +48,7 @@ def test_the_peer_answers_as_aden_serve_does(checkpoint, peer_env, photos):
         theirs = post_poses(peer.url, images, top_k=3)
     finally:
         peer.stop()
-    assert not _group_alive(peer.process.pid)  # LitServe's worker processes stopped with it
+    assert not group_alive(peer.process.pid)  # LitServe's worker processes stopped with it
     assert ours.status_code == theirs.status_code == 200, theirs.text
     ours_json, theirs_json = ours.json(), theirs.json()
     assert set(ours_json) == set(theirs_json)  # the same schema

@@ -170,11 +170,14 @@ def test_the_geometrys_intrinsics_follow_the_exports_rule(astronaut):
     from service import geometry
     from service.client.export import intrinsics_of
 
-    assert geometry.MAX_SIDE == features.MAX_SIDE
+    assert geometry.MAX_SIDE <= features.MAX_SIDE  # the served bound is the tighter one
     exif = Image.Exif()
     exif.get_ifd(0x8769)[0xA405] = 50
-    for data in (save(astronaut.resize((900, 600)), "JPEG", exif=exif.tobytes()), save(astronaut, "PNG")):
+    photos = [(save(astronaut.resize((900, 600)), "JPEG", exif=exif.tobytes()), 900), (save(astronaut, "PNG"), 512)]
+    for data, width in photos:
         found = geometry.photo_features(data, 10**8, 0)
         k = intrinsics_of(data)  # what `aden estimate --export` writes for the same photo
         assert np.allclose(found.intrinsics, [[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]])
         assert len(found) > 50
+        # SIFT saw the photo shrunk to at most MAX_SIDE; its points come back in the photo's own pixels.
+        assert 0.8 * width < found.points[:, 0].max() < width
