@@ -42,9 +42,7 @@ class ServiceSettings(BaseSettings):
     checkpoint: Path = Field(SHIPPED_CHECKPOINT, description="safetensors checkpoint to serve")
     device: str = Field("auto", description="torch device: auto (CUDA when present, else CPU), cpu, cuda, cuda:1")
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
-    preprocess_workers: int | None = Field(
-        None, ge=1, description="decode/crop threads (default: the CPU quota plus one)"
-    )
+    preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")
     preprocess_nice: int = Field(
         19,
         ge=0,
@@ -204,6 +202,4 @@ class ServiceSettings(BaseSettings):
         return self.threads or available_cpus()
 
     def resolved_preprocess_workers(self) -> int:
-        """One more thread than cores: a set of 3 (or 5) photos decodes at once rather than in 2 (or 3) rounds,
-        the cores shared; under load the CPU gate (service/cpu_gate.py) keeps the decodes off the model's time."""
-        return self.preprocess_workers or available_cpus() + 1
+        return self.preprocess_workers or available_cpus()
