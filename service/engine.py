@@ -117,7 +117,8 @@ class PoseEngine:
         self._admitted = 0  # requests admitted and not yet answered
         self._idle = asyncio.Event()
         self._idle.set()
-        self.gate = CpuGate() if settings.cpu_gate else None
+        gated = info.device == "cpu" if settings.cpu_gate is None else settings.cpu_gate
+        self.gate = CpuGate() if gated else None
         self._pool = ThreadPoolExecutor(
             settings.resolved_preprocess_workers(),
             thread_name_prefix="aden-preprocess",
@@ -131,7 +132,7 @@ class PoseEngine:
             on_batch=lambda s: metrics.observe_batch(s.requests, s.images, s.inference_s),
             on_depth=metrics.set_queue_depth,
             wait_for_incoming=settings.batch_window == "incoming",
-            incoming_wait_s=settings.incoming_wait_ms / 1000 if settings.cpu_gate else None,
+            incoming_wait_s=settings.incoming_wait_ms / 1000 if gated else None,
             executor=model_executor,
         )
 

@@ -70,9 +70,10 @@ class ServiceSettings(BaseSettings):
         "asyncio",
         description="the event loop: asyncio's own, or uvloop (measured against each other in docs/performance.md)",
     )
-    cpu_gate: bool = Field(
-        True,
-        description="decode between model calls, not during them (service/cpu_gate.py); off: decode beside the "
+    cpu_gate: bool | None = Field(
+        None,
+        description="decode between model calls, not during them (service/cpu_gate.py); default: on when the "
+        "model runs on the CPU, off on a GPU (there the decodes overlap the GPU's work); off: decode beside the "
         "model at the decode threads' nice value",
     )
     incoming_wait_ms: float = Field(

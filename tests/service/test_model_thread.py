@@ -41,9 +41,10 @@ def test_the_model_is_loaded_warmed_up_and_run_on_one_thread(tiny_checkpoint, ph
 def test_without_the_gate_the_server_answers_alike(tiny_checkpoint, photos):
     images = [("a", photos["chelsea.jpg"]), ("b", photos["left.png"])]
     answers = []
-    for gate in (True, False):
+    for gate in (None, False):  # None: the default, on for a model on the CPU
         running = ServerThread(settings_for(tiny_checkpoint, cpu_gate=gate)).start()
         try:
+            assert (running.engine.gate is not None) == (gate is None)
             response = post_poses(running.url, images)
             assert response.status_code == 200, response.text
             answers.append([image["hypotheses"][0]["rotation"] for image in response.json()["images"]])
