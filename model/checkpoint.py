@@ -1,18 +1,24 @@
-"""Checkpoints as safetensors: the weights plus the `ModelConfig` that built them, in the file's metadata."""
+"""Checkpoints as safetensors: the weights plus the `ModelConfig` that built them, in the file's metadata.
+
+A calibrated checkpoint also carries `temperature` (the discriminator's softmax temperature, model/calibration.py)
+and `calibration` (JSON: how it was fitted); without them the temperature is 1, the raw softmax.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
+from safetensors.torch import load_file, save_file
 
 from model.aden import ADen
 from model.config import ModelConfig
 
 FORMAT = "aden-checkpoint/1"
+TEMPERATURE_KEY, CALIBRATION_KEY = "temperature", "calibration"
 
 
 def save_checkpoint(path: str | Path, model: ADen, metadata: dict[str, str] | None = None) -> Path:
@@ -45,10 +51,43 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> ADe
     config = ModelConfig.from_dict(json.loads(meta["config"]))
     # The weights come from the checkpoint: do not read (or require) the ImageNet initialisation.
     model = ADen(config.replace(pretrained_backbone=False, backbone_weights=None))
-    from safetensors.torch import load_file
-
     model.load_state_dict(load_file(str(path), device=str(device)), strict=True)
     return model.to(device).eval()
+
+
+def temperature_of(meta: dict[str, str]) -> float:
+    """The stored softmax temperature of a checkpoint's metadata (1.0 when it was never calibrated)."""
+    text = meta.get(TEMPERATURE_KEY)
+    if text is None:
+        return 1.0
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"checkpoint metadata {TEMPERATURE_KEY}={text!r} is not a finite number > 0")
+    return value
+
+
+def read_temperature(path: str | Path) -> float:
+    return temperature_of(read_metadata(path))
+
+
+def write_calibrated(source: str | Path, out: str | Path, temperature: float, calibration: dict) -> Path:
+    """A copy of `source` with `temperature` and its `calibration` record in the metadata; the weights unchanged.
+
+    `out` may be `source` itself: the new file is written beside it and then renamed over it."""
+    if not (math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+    meta = read_metadata(source)
+    tensors = load_file(str(source))
+    meta.update({TEMPERATURE_KEY: repr(float(temperature)), CALIBRATION_KEY: json.dumps(calibration, sort_keys=True)})
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    save_file(tensors, str(partial), metadata=meta)
+    partial.replace(out)  # atomic: a reader never sees half a checkpoint
+    return out
 
 
 # Where the shipped model lives once trained (issue 4); the server and the demo load it by default.

@@ -16,6 +16,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("model.info", "print a preset's or checkpoint's configuration and parameter counts"),
     "train": ("model.training.cli", "train a preset on a CO3D v2 root (real or rendered)"),
     "evaluate": ("model.evaluation.cli", "the paper's metrics for a checkpoint on a CO3D v2 root"),
+    "calibrate": (
+        "model.evaluation.calibrate_cli",
+        "fit the softmax temperature on held-out sets, store it in a checkpoint",
+    ),
     "report": ("model.evaluation.report_cli", "write docs/benchmark.md from `aden evaluate` results"),
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),

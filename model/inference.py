@@ -8,6 +8,7 @@ has it) and the backbone's memory layout.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -16,7 +17,7 @@ import torch
 from PIL import Image
 
 from model.aden import ADen
-from model.checkpoint import load_checkpoint
+from model.checkpoint import load_checkpoint, read_temperature
 from model.config import get_preset
 from model.fast_path import (
     Precision,
@@ -63,6 +64,8 @@ class PosePredictor:
     the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are folded.
     geometry_settings: how strongly the photos' matches guide the ranking when a set comes with its pairs
     (predict_prepared's `geometry`; model/two_view/guidance.py).
+    temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
+    logits / temperature; from_checkpoint takes the checkpoint's (1, the raw softmax, when it has none).
     """
 
     def __init__(
@@ -76,7 +79,11 @@ class PosePredictor:
         compile: bool = False,
         runtime: Runtime = "torch",
         geometry_settings: GeometrySettings | None = None,
+        temperature: float = 1.0,
     ) -> None:
+        if not (math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+        self.temperature = float(temperature)
         self.device = torch.device(device)
         self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
@@ -121,6 +128,7 @@ class PosePredictor:
     ) -> PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
+        temperature = read_temperature(path)
         return cls(
             model,
             device,
@@ -129,6 +137,7 @@ class PosePredictor:
             fold_norms=fold_norms,
             compile=compile,
             runtime=runtime,
+            temperature=temperature,
         )
 
     @classmethod
@@ -162,6 +171,10 @@ class PosePredictor:
             features = self.model.encode(images, crop_params.to(self.device), mask.to(self.device))
         with self.heads_compute():
             return self.model.heads(features.float())
+
+    def rank(self, outputs: dict, mask: torch.Tensor, top_k: int) -> list[list[ImagePoses]]:
+        """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking and temperature."""
+        return rank_hypotheses(outputs, mask, top_k, self.ranking, temperature=self.temperature)
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""
@@ -200,7 +213,7 @@ class PosePredictor:
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
         guided_sets = [] if geometry is None else [b for b, pairs in enumerate(geometry) if pairs is not None]
         if not guided_sets:
-            return rank_hypotheses(outputs, mask, top_k, self.ranking)
+            return self.rank(outputs, mask, top_k)
         return self._rank_guided(outputs, mask, top_k, geometry, sets)
 
     def _rank_guided(
@@ -228,10 +241,10 @@ class PosePredictor:
                 )
             padded.append(pairs + [None] * (n_max - len(pairs)))
         guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings)
-        ranked = rank_hypotheses(guided, mask, top_k, self.ranking)
+        ranked = self.rank(guided, mask, top_k)
         plain = None
         if any(pairs is None for pairs in geometry):  # the sets without geometry: exactly as without it
-            plain = rank_hypotheses(outputs, mask, top_k, self.ranking)
+            plain = self.rank(outputs, mask, top_k)
         results = []
         for b, pairs in enumerate(geometry):
             if pairs is None:

@@ -1,7 +1,9 @@
-"""From network outputs to what a user reads: per image, hypotheses ranked by probability.
+"""From network outputs to what a user reads: per image, hypotheses ranked by probability, and their modes.
 
 Image 1 is the canonical frame by definition: its answer is the identity rotation and translation
-[0, 0, 1] with probability 1, whatever the network said about it.
+[0, 0, 1] with probability 1 (one mode, all the mass), whatever the network said about it.
+Probabilities are the softmax of the discriminator's logits divided by a temperature (1: the raw softmax; a
+checkpoint calibrated by `aden calibrate` stores its own, model/calibration.py).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import torch
 
 from model.density import kde_log_density, mixture_log_density
 from model.geometry import canonical_pose, matrix_to_quaternion, pairwise_quaternion_distance
+from model.modes import Modes, image_modes, looks_symmetric, mass_within
 
 Ranking = Literal["discriminator", "kde", "mm"]
 
@@ -26,6 +29,11 @@ class ImagePoses:
     quaternions: torch.Tensor  # (K, 4) xyzw
     translations: torch.Tensor  # (K, 3)
     probabilities: torch.Tensor  # (K,) in [0, 1], descending
+    # The image's modes over all M hypotheses (model/modes.py), most probable first.
+    modes: Modes | None = None
+    # The probability of the hypotheses within 15 degrees of the top-1, and whether the modes look symmetric.
+    mass_within_15deg: float = 1.0
+    symmetric: bool = False
     # With geometry (model/two_view): how many inlier matches of the pair (image 1, this image) the top
     # hypothesis explains (0 when the pair had too few to be trusted); None without geometry, and for image 1.
     geometry_inliers: int | None = None
@@ -41,19 +49,24 @@ class ImagePoses:
 
 def reference_poses(dtype: torch.dtype = torch.float32) -> ImagePoses:
     rotation, translation = canonical_pose(dtype)
-    return ImagePoses(
-        rotation[None], matrix_to_quaternion(rotation)[None], translation[None], torch.ones(1, dtype=dtype)
-    )
+    quaternion, one = matrix_to_quaternion(rotation)[None], torch.ones(1, dtype=dtype)
+    mode = Modes(rotation[None], quaternion, translation[None], one, torch.zeros(1, dtype=dtype), torch.ones(1).long())
+    return ImagePoses(rotation[None], quaternion, translation[None], one, modes=mode)
 
 
 @torch.no_grad()
-def hypothesis_log_scores(outputs: dict, ranking: Ranking = "discriminator", bandwidth: float = 0.13) -> torch.Tensor:
+def hypothesis_log_scores(
+    outputs: dict, ranking: Ranking = "discriminator", bandwidth: float = 0.13, temperature: float = 1.0
+) -> torch.Tensor:
     """Unnormalised log-probabilities (B, N, M) of each hypothesis under the chosen ranking.
 
-    discriminator: its logits (the paper). kde / mm: the density of the generated set evaluated at
-    each of its own samples (the supplement's inference ablation); MM weights are the discriminator's.
+    discriminator: its logits / temperature (the paper's, calibrated). kde / mm: the density of the generated set
+    evaluated at each of its own samples (the supplement's inference ablation); MM weights are the discriminator's
+    tempered softmax; the KDE has no logits to temper.
     """
-    logits = outputs["pred_logits"]
+    if not (math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+    logits = outputs["pred_logits"] / temperature
     if ranking == "discriminator":
         return logits
     quaternions = outputs["pred_quaternions"]
@@ -74,11 +87,12 @@ def rank_hypotheses(
     top_k: int = 5,
     ranking: Ranking = "discriminator",
     bandwidth: float = 0.13,
+    temperature: float = 1.0,
 ) -> list[list[ImagePoses]]:
-    """Per set, per real image: the top_k hypotheses by probability (softmax over all M)."""
+    """Per set, per real image: the top_k hypotheses by probability (softmax over all M), and the modes of all M."""
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
-    probabilities = torch.softmax(hypothesis_log_scores(outputs, ranking, bandwidth).float(), dim=-1)
+    probabilities = torch.softmax(hypothesis_log_scores(outputs, ranking, bandwidth, temperature).float(), dim=-1)
     k = min(top_k, probabilities.shape[-1])
     top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
     rotations = outputs["pred_rotations"].float()
@@ -86,14 +100,28 @@ def rank_hypotheses(
     quaternions = outputs["pred_quaternions"].float()
     if mask is None:
         mask = torch.ones(probabilities.shape[:2], dtype=torch.bool)
+    # Every non-reference image of every set at once: modes and masses are computed in one vectorised pass.
+    counts = [int(n) for n in mask.sum(-1)]
+    where = [(b, i) for b, n in enumerate(counts) for i in range(1, n)]
+    sets = torch.tensor([b for b, _ in where], dtype=torch.long)
+    views = torch.tensor([i for _, i in where], dtype=torch.long)
+    picked = quaternions[sets, views], rotations[sets, views], translations[sets, views], probabilities[sets, views]
+    modes = iter(image_modes(*picked))
+    masses = iter(mass_within(picked[0], picked[3]).tolist())
     results = []
-    for b in range(probabilities.shape[0]):
+    for b, n in enumerate(counts):
         images = [reference_poses()]
-        for i in range(1, int(mask[b].sum())):
-            sel = index[b, i]
+        for i in range(1, n):
+            sel, found = index[b, i], next(modes)
             images.append(
                 ImagePoses(
-                    rotations[b, i, sel], quaternions[b, i, sel], translations[b, i, sel], top_probabilities[b, i]
+                    rotations[b, i, sel],
+                    quaternions[b, i, sel],
+                    translations[b, i, sel],
+                    top_probabilities[b, i],
+                    modes=found,
+                    mass_within_15deg=next(masses),
+                    symmetric=looks_symmetric(found),
                 )
             )
         results.append(images)

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 
 from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
+from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, NEAR_DEG
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
@@ -50,6 +51,7 @@ class ModelInfo:
     quaternion_order: str
     precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
     runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
+    temperature: float = 1.0  # the checkpoint's softmax temperature (model/calibration.py; 1: the raw softmax)
     min_images: int = MIN_IMAGES
     max_images: int = MAX_IMAGES
 
@@ -356,6 +358,14 @@ class PoseEngine:
                 "values": list(GEOMETRY_VALUES if self.geometry_available else GEOMETRY_VALUES[:1]),
                 "default": GEOMETRY_VALUES[0],
                 "weight": self.predictor.geometry_settings.weight,
+            },
+            "probabilities": {
+                "temperature": self.info.temperature,
+                "calibrated": self.info.temperature != 1.0,
+                "mode_merge_deg": MERGE_DEG,
+                "max_modes": MAX_MODES,
+                "min_mode_probability": MIN_MODE_PROBABILITY,
+                "mass_within_deg": NEAR_DEG,
             },
             "api_key_required": bool(s.keys()),
             "batching": {

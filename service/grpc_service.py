@@ -15,6 +15,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
+from model.modes import Modes, set_confidence
 from service.engine import ModelInfo, PoseAnswer, PoseEngine, PoseQuery
 from service.errors import ErrorKind, ServiceError
 from service.grpc_limits import MessageClockInterceptor, cap_options
@@ -28,6 +29,26 @@ log = logging.getLogger("aden.grpc")
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["PoseService"].full_name  # "pose.v1.PoseService"
 
 
+def _unit(value: float) -> float:
+    return min(1.0, max(0.0, float(value)))  # float32 sums can overshoot 1 by an ulp
+
+
+def encode_modes(modes: Modes | None) -> list[pb.PoseMode]:
+    if modes is None:
+        return []
+    return [
+        pb.PoseMode(
+            rotation=modes.rotations[k].reshape(9).tolist(),
+            quaternion_xyzw=modes.quaternions[k].tolist(),
+            translation=modes.translations[k].tolist(),
+            probability=_unit(modes.probabilities[k]),
+            spread_deg=max(0.0, float(modes.spreads_deg[k])),
+            size=int(modes.sizes[k]),
+        )
+        for k in range(len(modes))
+    ]
+
+
 def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesResponse:
     images = []
     for index, image in enumerate(answer.images):
@@ -36,15 +57,25 @@ def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesRespon
                 rotation=image.rotations[k].reshape(9).tolist(),
                 quaternion_xyzw=image.quaternions[k].tolist(),
                 translation=image.translations[k].tolist(),
-                probability=min(1.0, max(0.0, float(image.probabilities[k]))),
+                probability=_unit(image.probabilities[k]),
             )
             for k in range(len(image.probabilities))
         ]
-        images.append(pb.ImagePoses(index=index, hypotheses=hypotheses, geometry_inliers=image.geometry_inliers))
+        images.append(
+            pb.ImagePoses(
+                index=index,
+                hypotheses=hypotheses,
+                geometry_inliers=image.geometry_inliers,
+                modes=encode_modes(image.modes),
+                mass_within_15deg=_unit(image.mass_within_15deg),
+                symmetric=image.symmetric,
+            )
+        )
     t = answer.timing
     return pb.EstimatePosesResponse(
         request_id=answer.request_id,
         images=images,
+        confidence=_unit(set_confidence([image.mass_within_15deg for image in answer.images])),
         model=pb.ModelInfo(
             name=info.name, version=info.version, preset=info.preset, camera_convention=info.camera_convention
         ),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, Field
 
+from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, set_confidence
 from service.engine import ModelInfo, PoseAnswer
 
 
@@ -14,9 +15,41 @@ class Hypothesis(BaseModel):
     probability: float = Field(ge=0, le=1, description="probability among the model's M hypotheses")
 
 
+class Mode(BaseModel):
+    rotation: list[list[float]] = Field(description="the representative's world-to-camera rotation, 3x3, row-major")
+    quaternion_xyzw: list[float] = Field(description="the representative's rotation as a unit quaternion, scalar last")
+    translation: list[float] = Field(description="the representative's world-to-camera translation t (3)")
+    probability: float = Field(
+        ge=0, le=1, description="the summed probability of the mode's members among all M hypotheses"
+    )
+    spread_deg: float = Field(
+        ge=0, description="probability-weighted mean angle (degrees) of the members to the representative"
+    )
+    size: int = Field(ge=1, description="how many of the M hypotheses the mode holds")
+
+
 class ImageResult(BaseModel):
     index: int = Field(description="position of the photo in the request, from 0")
     hypotheses: list[Hypothesis] = Field(description="sorted by probability, descending")
+    modes: list[Mode] = Field(
+        default_factory=list,
+        description=f"all M hypotheses grouped greedily: the most probable unassigned one takes every unassigned "
+        f"one within {MERGE_DEG:g} degrees, repeated; sorted by probability, at most {MAX_MODES}, those of "
+        f"probability >= {MIN_MODE_PROBABILITY:g} (the first always); their probabilities sum to <= 1. The first "
+        "photo has one mode, its identity pose, of probability 1",
+    )
+    mass_within_15deg: float = Field(
+        1.0,
+        ge=0,
+        le=1,
+        description="the probability of the hypotheses within 15 degrees of the top one: how much of the model's "
+        "belief backs its best answer (calibrated by the checkpoint's temperature; 1 for the first photo)",
+    )
+    symmetric: bool = Field(
+        False,
+        description="true when a second mode holds at least half the first's probability and at least 0.1, at least "
+        "45 degrees from it: the photo allows two or more distinct answers (a symmetric or ambiguous object)",
+    )
     geometry_inliers: int | None = Field(
         None,
         ge=0,
@@ -42,6 +75,13 @@ class TimingSplit(BaseModel):
 class PosesResponse(BaseModel):
     request_id: str
     images: list[ImageResult] = Field(description="one entry per input photo, in order; image 0 is the reference")
+    confidence: float = Field(
+        1.0,
+        ge=0,
+        le=1,
+        description="the set's confidence: the smallest mass_within_15deg over the photos after the first, a figure "
+        "to threshold (accept the poses, or ask for another photo)",
+    )
     model: ModelRef
     camera_convention: str
     timing: TimingSplit
@@ -57,6 +97,27 @@ class ErrorResponse(BaseModel):
     error: ErrorBody
 
 
+def _unit(value: float) -> float:
+    return min(1.0, max(0.0, float(value)))  # float32 sums can overshoot 1 by an ulp
+
+
+def _modes(modes) -> list[Mode]:
+    if modes is None:
+        return []
+    return [
+        Mode(rotation=r, quaternion_xyzw=q, translation=t, probability=_unit(p), spread_deg=max(0.0, s), size=n)
+        for r, q, t, p, s, n in zip(
+            modes.rotations.tolist(),
+            modes.quaternions.tolist(),
+            modes.translations.tolist(),
+            modes.probabilities.tolist(),
+            modes.spreads_deg.tolist(),
+            modes.sizes.tolist(),
+            strict=True,
+        )
+    ]
+
+
 def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
     images = []
     for index, image in enumerate(answer.images):
@@ -70,11 +131,21 @@ def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
                 strict=True,
             )
         ]
-        images.append(ImageResult(index=index, hypotheses=hypotheses, geometry_inliers=image.geometry_inliers))
+        images.append(
+            ImageResult(
+                index=index,
+                hypotheses=hypotheses,
+                modes=_modes(image.modes),
+                mass_within_15deg=_unit(image.mass_within_15deg),
+                symmetric=image.symmetric,
+                geometry_inliers=image.geometry_inliers,
+            )
+        )
     t = answer.timing
     return PosesResponse(
         request_id=answer.request_id,
         images=images,
+        confidence=_unit(set_confidence([image.mass_within_15deg for image in answer.images])),
         model=ModelRef(name=info.name, version=info.version, preset=info.preset),
         camera_convention=info.camera_convention,
         timing=TimingSplit(

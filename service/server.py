@@ -81,6 +81,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         device=str(predictor.device),
         precision=predictor.precision,
         runtime=predictor.runtime,
+        temperature=predictor.temperature,
         camera_convention=CAMERA_CONVENTION,
         quaternion_order=QUATERNION_ORDER,
     )

@@ -1,11 +1,21 @@
-"""Checkpoints round-trip exactly, carry their config, and fail clearly when broken."""
+"""Checkpoints round-trip exactly, carry their config (and a calibrated temperature), and fail clearly when broken."""
+
+import json
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from model.aden import ADen
-from model.checkpoint import load_checkpoint, read_metadata, save_checkpoint
+from model.checkpoint import (
+    load_checkpoint,
+    read_metadata,
+    read_temperature,
+    save_checkpoint,
+    write_calibrated,
+)
 from model.config import ModelConfig, tiny
+from model.inference import PosePredictor
 
 
 def test_save_and_load_give_the_same_predictions(tmp_path):
@@ -39,3 +49,30 @@ def test_corrupt_and_foreign_files_are_refused_with_a_clear_error(tmp_path):
 def test_config_from_a_newer_version_is_refused():
     with pytest.raises(ValueError, match="unknown ModelConfig fields"):
         ModelConfig.from_dict({**tiny().model.to_dict(), "warp_drive": True})
+
+
+def test_the_temperature_round_trips_beside_unchanged_weights(tmp_path):
+    model = ADen(tiny().model).eval()
+    source = save_checkpoint(tmp_path / "raw.safetensors", model, {"recipe": "unit test"})
+    assert read_temperature(source) == 1.0  # never calibrated: the raw softmax
+    out = write_calibrated(source, tmp_path / "calibrated.safetensors", 2.75, {"split": "val", "images": 12})
+    assert read_temperature(out) == 2.75
+    meta = read_metadata(out)
+    assert meta["recipe"] == "unit test"
+    assert json.loads(meta["calibration"]) == {"images": 12, "split": "val"}
+    before, after = load_file(str(source)), load_file(str(out))
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert PosePredictor.from_checkpoint(out).temperature == 2.75
+    write_calibrated(out, out, 0.5, {})  # in place
+    assert read_temperature(out) == 0.5
+    assert not list(tmp_path.glob("*.partial"))
+    with pytest.raises(ValueError, match="finite number > 0"):
+        write_calibrated(source, out, -1.0, {})
+
+
+@pytest.mark.parametrize("stored", ["0", "-2", "nan", "warm"])
+def test_a_bad_stored_temperature_is_refused(tmp_path, stored):
+    path = save_checkpoint(tmp_path / "bad.safetensors", ADen(tiny().model), {"temperature": stored})
+    with pytest.raises(ValueError, match="temperature"):
+        PosePredictor.from_checkpoint(path)

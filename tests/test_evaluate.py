@@ -52,6 +52,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
+    keys |= {"rank_ms_per_set", "temperature", "calibration"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -67,6 +68,53 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     table = markdown_table(json.loads(json.dumps(results)))
     assert "| rot_acc@15 |" in table
     assert "N=3" in table
+
+
+def test_the_calibration_record_counts_every_non_reference_image_at_each_temperature(root, predictor):
+    plain = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
+    assert set(plain["calibration"]) == {"raw"}  # no temperature: the raw softmax only
+    tempered = PosePredictor(predictor.model, temperature=3.0)
+    results = evaluate(tempered, root, [CATEGORY], (2, 3), progress=False)
+    assert results["temperature"] == 3.0
+    assert set(results["calibration"]) == {"raw", "calibrated"}
+    assert results["calibration"]["raw"] == plain["calibration"]["raw"]  # raw stays raw whatever the checkpoint says
+    sets = results["per_category"][CATEGORY]
+    images = sets[2]["sets"] * 1 + sets[3]["sets"] * 2
+    for entry in results["calibration"].values():
+        assert entry["images"] == images
+        for key in ("top1", "mode"):
+            assert sum(b["count"] for b in entry[key]["bins"]) == images
+            assert 0 <= entry[key]["ece"] <= 1
+            assert 0 <= entry[key]["mean_confidence"] <= 1
+    calibrated, raw = results["calibration"]["calibrated"], results["calibration"]["raw"]
+    assert calibrated["top1"]["accuracy"] == raw["top1"]["accuracy"]  # T never changes the top-1
+    assert calibrated["top1"]["mean_confidence"] != raw["top1"]["mean_confidence"]
+    assert "| calibrated | 3 |" in markdown_table(results)
+
+
+def test_calibrate_fits_stores_and_evaluate_draws_the_reliability_diagram(root, tmp_path):
+    from model.checkpoint import read_metadata, read_temperature, save_checkpoint
+    from model.cli import main
+
+    # M = 3000 random hypotheses: most images have one within 15 degrees of the truth, which the fit needs.
+    torch.manual_seed(1)
+    model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=3000))
+    source = save_checkpoint(tmp_path / "model.safetensors", model)
+    out = tmp_path / "calibrated.safetensors"
+    common = ["--data", str(root), "--n", "2", "3", "--orders", "2"]
+    assert main(["calibrate", *common, "--split", "test", "--checkpoint", str(source), "--out", str(out)]) == 0
+    record = json.loads((tmp_path / "calibrated.calibration.json").read_text())
+    assert read_temperature(out) == record["temperature"] > 0
+    assert json.loads(read_metadata(out)["calibration"])["split"] == "test"
+    assert record["nll_calibrated"] <= record["nll_raw"]
+    assert record["images"] == 2 * (1 + 2)  # 1 test sequence x 2 orders x (1 + 2) non-reference images
+    assert record["images_used"] >= 1
+    plot = tmp_path / "reliability.png"
+    argv = ["evaluate", *common, "--checkpoint", str(out), "--out", str(tmp_path / "eval.json"), "--reliability"]
+    assert main([*argv, str(plot)]) == 0
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    evaluated = json.loads((tmp_path / "eval.json").read_text())
+    assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
 
 
 def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, predictor):

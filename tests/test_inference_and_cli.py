@@ -57,6 +57,33 @@ def test_uint8_crops_give_the_same_poses_as_normalised_ones(photos):
         assert torch.equal(a.probabilities, b.probabilities)
 
 
+def test_every_photo_has_modes_and_the_temperature_tempers_them(photos):
+    predictor = PosePredictor.from_preset("tiny")
+    raw = predictor.predict(photos, top_k=6)
+    predictor.temperature = 3.0
+    tempered = predictor.predict(photos, top_k=6)
+    reference = raw[0]
+    assert reference.modes.probabilities.tolist() == [1.0]
+    assert torch.equal(reference.modes.rotations[0], torch.eye(3))
+    assert reference.mass_within_15deg == 1.0
+    assert not reference.symmetric
+    for a, t in zip(raw[1:], tempered[1:], strict=True):
+        assert torch.equal(a.rotations, t.rotations)  # the same ranking
+        # p_T is proportional to p^(1 / T): log-ratios to the top shrink by T.
+        assert torch.allclose(
+            (t.probabilities / t.probabilities[0]).log(), (a.probabilities / a.probabilities[0]).log() / 3.0, atol=1e-4
+        )
+        for image in (a, t):
+            assert 1 <= len(image.modes) <= 8
+            assert float(image.modes.probabilities.sum()) <= 1 + 1e-6
+            assert (image.modes.probabilities[:-1] >= image.modes.probabilities[1:]).all()
+            # The top-1 represents one mode; that mode holds exactly the mass within 15 degrees of it.
+            own = [k for k in range(len(image.modes)) if torch.equal(image.modes.rotations[k], image.best_rotation)]
+            if own:
+                assert float(image.modes.probabilities[own[0]]) == pytest.approx(image.mass_within_15deg, abs=1e-6)
+        assert float(t.probabilities[0]) < float(a.probabilities[0])  # flatter: the top holds less
+
+
 def test_predictor_refuses_wrong_counts_with_actionable_messages(photos):
     predictor = PosePredictor.from_preset("tiny")
     with pytest.raises(ValueError, match="2-10 images"):
@@ -76,6 +103,7 @@ def test_cli_help_lists_the_subcommands():
     assert result.returncode == 0
     assert "demo" in result.stdout
     assert "info" in result.stdout
+    assert "calibrate" in result.stdout
 
 
 def test_cli_info_reports_parameter_counts():

@@ -90,6 +90,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="scene: procedural objects only (no packaged meshes: where LIBERO's wheels are absent)",
     )
     parser.add_argument("--objects", nargs="+", default=None, help="render only these objects (catalogue names)")
+    parser.add_argument(
+        "--splits",
+        nargs="+",
+        choices=SPLITS,
+        default=None,
+        help="render only the sequences of these splits (each sequence is a function of the seed and its name, so "
+        "they are the same sequences a full render makes: e.g. the test split alone, to evaluate)",
+    )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel render processes")
     parser.add_argument("--seed", type=int, default=0, help="everything rendered is a function of this seed")
     parser.add_argument(
@@ -195,6 +203,8 @@ def _plan(args: argparse.Namespace):
 def render_dataset(args: argparse.Namespace) -> dict:
     """Plans, renders (in `args.workers` processes) and writes the dataset; returns the card's contents."""
     entries, jobs, settings, scene_config = _plan(args)
+    if args.splits:
+        jobs = [job for job in jobs if job.split in args.splits]
     if not jobs:
         raise SystemExit("aden render: nothing to render (the filters left no object)")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -64,6 +64,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--geometry-weight", type=float, default=DEFAULT_WEIGHT, help="logit bonus per unit of log-likelihood"
     )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
+    parser.add_argument(
+        "--reliability",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="draw the reliability diagram (raw softmax, and the checkpoint's temperature when it has one)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: --hypotheses must be in 1..{predictor.config.num_hypotheses}")
     if args.grid is not None and args.grid < 1:
         raise SystemExit("error: --grid must be >= 1")
+    if args.reliability is not None and (args.ranking != "discriminator" or args.grid is not None):
+        raise SystemExit("error: --reliability needs the discriminator's ranking of generated hypotheses")
     grid = RotationGrid(args.grid) if args.grid else None
     source = HypothesisSource(args.hypotheses, grid)
     results = evaluate(
@@ -105,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         "split": args.split,
         "geometry": args.geometry,
         "geometry_weight": args.geometry_weight,
+        "temperature": predictor.temperature,
         "orders": args.orders,
         "n": args.n,
         "data": str(args.data),
@@ -117,4 +127,9 @@ def run(args: argparse.Namespace) -> int:
     args.out.write_text(json.dumps(results, indent=2))
     args.out.with_suffix(".md").write_text(markdown_table(results))
     print(markdown_table(results))
+    if args.reliability is not None:
+        from model.evaluation.reliability_plot import reliability_diagram
+
+        title = f"{args.checkpoint.name} on {args.data.name} ({args.split})"
+        print(f"reliability diagram: {reliability_diagram(results['calibration'], args.reliability, title)}")
     return 0

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from model.data.cameras import normalize_cameras
 from model.data.co3d import CO3DDataset, Preprocess
 from model.data.symmetry import symmetry_class
+from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.geometry_eval import by_gap
 from model.evaluation.metrics import (
     CENTRE_THRESHOLDS,
@@ -30,7 +31,6 @@ from model.evaluation.metrics import (
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
-from model.postprocess import rank_hypotheses
 from model.two_view.settings import GeometrySettings
 
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
@@ -60,7 +60,8 @@ class HypothesisSource:
     """Where the scored hypotheses come from: the generator (all M, or the first `num_hypotheses` of its
     queries, an inference-time subset for the sample-efficiency curve) or a uniform rotation grid.
 
-    It also times the heads (generation + scoring), the part whose cost depends on the number of hypotheses.
+    It also times the heads (generation + scoring), the part whose cost depends on the number of hypotheses, and
+    the ranking (softmax, top-k, the modes of model/modes.py), the service's post-processing.
     """
 
     def __init__(self, num_hypotheses: int | None = None, grid: RotationGrid | None = None) -> None:
@@ -68,6 +69,7 @@ class HypothesisSource:
             raise ValueError("choose generated hypotheses or a grid, not both")
         self.num_hypotheses, self.grid = num_hypotheses, grid
         self.head_seconds, self.head_sets = 0.0, 0
+        self.rank_seconds = 0.0
 
     def describe(self) -> str:
         if self.grid is not None:
@@ -85,6 +87,12 @@ class HypothesisSource:
         self.head_seconds += time.perf_counter() - started
         self.head_sets += features.shape[0]
         return outputs
+
+    def rank(self, predictor: PosePredictor, outputs: dict, mask: torch.Tensor) -> list:
+        started = time.perf_counter()
+        answers = predictor.rank(outputs, mask, TOP_K)
+        self.rank_seconds += time.perf_counter() - started
+        return answers
 
 
 def _first_hypotheses(key: str, value, count: int):
@@ -108,6 +116,7 @@ def evaluate_category(
     split: str = "test",
     geometry: str = "off",
     geometry_settings: GeometrySettings | None = None,
+    recorder: CalibrationRecorder | None = None,
 ) -> dict[int, dict]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category,
     and the same per symmetry class of the objects ("by_class": well-posed, symmetric, unlabelled).
@@ -119,6 +128,7 @@ def evaluate_category(
 
     `geometry`: "off" (the model alone), "on" (its hypotheses guided by the photos' matches, model/two_view) or
     "only" (the matches alone: each image's essential-matrix rotation to image 1, the identity when untrusted).
+    `recorder` (model/evaluation/calibration_eval.py), when given, records every set's probabilities.
     """
     model = predictor.model
     source = source or HypothesisSource()
@@ -163,11 +173,15 @@ def evaluate_category(
             pairs = [matches.to_reference(ids, n_max) for _, ids in chunk] if matches is not None else None
             if geometry == "on":
                 outputs = guide(model, outputs, pairs, geometry_settings or GeometrySettings())
-            answers = rank_hypotheses(outputs, mask, TOP_K, predictor.ranking)
+            answers = source.rank(predictor, outputs, mask)
+            truths = [
+                normalize_cameras(whole["rotations"][ids].double(), whole["translations"][ids].double())
+                for _, ids in chunk
+            ]
+            if recorder is not None:
+                recorder.add(outputs, mask, [gt[0] for gt in truths])
             for b, ((n, ids), poses) in enumerate(zip(chunk, answers, strict=True)):
-                gt_r, gt_t, _, _ = normalize_cameras(
-                    whole["rotations"][ids].double(), whole["translations"][ids].double()
-                )
+                gt_r, gt_t, _, _ = truths[b]
                 r = torch.stack([p.best_rotation for p in poses])
                 if geometry == "only":
                     r = torch.from_numpy(matches_alone(pairs[b][:n])).float()
@@ -242,6 +256,7 @@ def evaluate(
     split: str = "test",
     geometry: str = "off",
     geometry_settings: GeometrySettings | None = None,
+    recorder: CalibrationRecorder | None = None,
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing,
     "symmetry": {"seen"/"unseen": {class: {N: row pooled over the pairs of that class's sets}}}}.
@@ -249,9 +264,17 @@ def evaluate(
     `max_sequences` keeps the first test sequences of each category (for the costly large grids).
     `preprocess="service"` crops the photo files as the service does (CO3DDataset, served_crop).
     `split`: "test"; "val" (calibration and early stopping on held-out objects); "train" (the overfitting check).
+    "calibration": ECE and reliability bins of the raw softmax and of the predictor's temperature (when it has
+    one), for the discriminator's ranking of generated hypotheses (model/evaluation/calibration_eval.py);
+    `recorder` replaces the default one (`aden calibrate` keeps the logits).
     """
     root = Path(root)
     source = source or HypothesisSource()
+    if recorder is None and predictor.ranking == "discriminator" and source.grid is None:
+        temperatures = {"raw": 1.0}
+        if predictor.temperature != 1.0:
+            temperatures["calibrated"] = predictor.temperature
+        recorder = CalibrationRecorder(temperatures)
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     pooled: dict[str, dict] = {}
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
@@ -267,6 +290,7 @@ def evaluate(
             split=split,
             geometry=geometry,
             geometry_settings=geometry_settings,
+            recorder=recorder,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}
@@ -275,6 +299,9 @@ def evaluate(
         "per_category": per_category,
         "hypotheses": source.describe(),
         "head_ms_per_set": 1000 * source.head_seconds / max(1, source.head_sets),
+        "rank_ms_per_set": 1000 * source.rank_seconds / max(1, source.head_sets),
+        "temperature": predictor.temperature,
+        "calibration": recorder.summary() if recorder is not None else {},
         "split": split,
         "geometry": geometry,
         "symmetry": {},

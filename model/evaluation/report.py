@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from model.calibration import ECE_BINS
+
 
 def _row(label: str, values: list[float]) -> str:
     return f"| {label} | " + " | ".join(f"{v:.1f}" for v in values) + " |"
@@ -22,10 +24,31 @@ def markdown_table(results: dict) -> str:
             lines.append(_row(metric, [table[n][metric] for n in ns]))
         lines.append("")
     lines += _symmetry_tables(results.get("symmetry", {}))
+    if results.get("calibration"):
+        lines += [f"### Calibration ({ECE_BINS}-bin ECE, correct = within 15° of the truth)", ""]
+        lines += [*calibration_table(results["calibration"]), ""]
     meta = results.get("meta")
     if meta:
         lines.append(f"Command: `{meta['command']}`; {meta['hardware']}; torch {meta['torch']}; {meta['date']}.")
     return "\n".join(lines) + "\n"
+
+
+def calibration_table(calibration: dict) -> list[str]:
+    """One row per temperature of an evaluation's "calibration" record: ECE, mean confidence and accuracy of the
+    top-1 (confidence: mass_within_15deg) and of the top mode (its probability)."""
+    lines = [
+        "| probabilities | T | images | top-1 ECE | top-1 mean confidence | top-1 accuracy | top mode ECE "
+        "| top mode mean probability | top mode accuracy |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, entry in calibration.items():
+        top1, mode = entry["top1"], entry["mode"]
+        lines.append(
+            f"| {label} | {entry['temperature']:.4g} | {entry['images']} | {top1['ece']:.3f} | "
+            f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {mode['ece']:.3f} | "
+            f"{mode['mean_confidence']:.3f} | {mode['accuracy']:.3f} |"
+        )
+    return lines
 
 
 def _symmetry_tables(by_split: dict) -> list[str]:

@@ -10,6 +10,7 @@ from pathlib import Path
 from model.checkpoint import read_metadata
 from model.evaluation.comparison import sample_efficiency_plot
 from model.evaluation.report import benchmark_markdown
+from model.evaluation.sections import carry_sections
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +29,9 @@ def run(args: argparse.Namespace) -> int:
     plot_path = args.plot or args.out.parent / "sample_efficiency.png"
     plotted = sample_efficiency_plot(runs, plot_path)
     relative = os.path.relpath(plot_path, args.out.parent) if plotted else None
-    args.out.write_text(benchmark_markdown(runs, checkpoint_meta, card, relative))
+    page = benchmark_markdown(runs, checkpoint_meta, card, relative)
+    if args.out.is_file():  # the sections other scripts write (the calibration's) stay
+        page = carry_sections(args.out.read_text(), page)
+    args.out.write_text(page)
     print(f"wrote {args.out}")
     return 0

@@ -17,7 +17,15 @@ from typing import Any
 
 from service.client.grpc_transport import DEFAULT_TARGET, AsyncGrpcClient, GrpcClient
 from service.client.rest import DEFAULT_URL, AsyncRestClient, RestClient
-from service.client.results import Hypothesis, ImageEstimate, ModelRef, PoseEstimate, PoseServiceError, Timing
+from service.client.results import (
+    Hypothesis,
+    ImageEstimate,
+    Mode,
+    ModelRef,
+    PoseEstimate,
+    PoseServiceError,
+    Timing,
+)
 
 __all__ = [
     "DEFAULT_TARGET",
@@ -27,6 +35,7 @@ __all__ = [
     "GrpcClient",
     "Hypothesis",
     "ImageEstimate",
+    "Mode",
     "ModelRef",
     "PoseEstimate",
     "PoseServiceError",

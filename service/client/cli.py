@@ -19,7 +19,7 @@ from service.client.export import DEFAULT_FOV_DEG, FORMATS, export, intrinsics_o
 from service.client.grpc_transport import DEFAULT_TARGET, GrpcClient
 from service.client.inputs import parse_boxes_text
 from service.client.rest import DEFAULT_URL, RestClient
-from service.client.results import PoseEstimate, PoseServiceError
+from service.client.results import ImageEstimate, PoseEstimate, PoseServiceError
 
 
 def _header(text: str) -> tuple[str, str]:
@@ -101,7 +101,28 @@ def format_table(estimate: PoseEstimate) -> str:
             if geometry and rank == 1 and image.geometry_inliers is not None:
                 line += f"  {image.geometry_inliers:>7}"
             lines.append(line)
+        lines += _mode_lines(image)
+    if estimate.confidence is not None:
+        lines += [
+            "",
+            f"set confidence (smallest mass within 15° of the best, photos after the first): {estimate.confidence:.4f}",
+        ]
     return "\n".join(lines)
+
+
+def _mode_lines(image: ImageEstimate) -> list[str]:
+    """The photo's modes under its hypotheses: probability, spread, size and angle of each representative."""
+    if not image.modes:
+        return []
+    flag = " symmetric (a far second mode of comparable mass)" if image.symmetric else ""
+    mass = f"mass within 15° of the best {image.mass_within_15deg:.4f}" if image.mass_within_15deg is not None else ""
+    lines = [f"{'':<24} modes: {mass}{';' if mass and flag else ''}{flag}"]
+    for k, mode in enumerate(image.modes, start=1):
+        lines.append(
+            f"{'':<24} {'m' + str(k):>4} {mode.probability:7.4f} {mode.angle_deg:6.1f}°  "
+            f"spread {mode.spread_deg:5.1f}°, {mode.size} hypotheses"
+        )
+    return lines
 
 
 def load_ground_truth(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -2,7 +2,8 @@
 
 The sphere panels follow Implicit-PDF / RelPose's way of drawing a distribution on SO(3): each
 hypothesis is a dot at the direction its camera looks (Mollweide projection), coloured by the camera's
-roll about that direction and sized by its probability; the ground truth, when known, is a ring.
+roll about that direction and sized by its probability; each mode's representative is a numbered black square
+(its probability and spread in the legend); the ground truth, when known, is a ring.
 The display frame is the first camera's, turned so that it looks at longitude 0, latitude 0 and its
 up (-y in OpenCV axes) is north: cameras orbiting the object level with it move along the equator.
 matplotlib is an optional dependency (`pip install aden-pose[client]`).
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from service.client.export import Intrinsics
-from service.client.results import PoseEstimate, PoseServiceError
+from service.client.results import ImageEstimate, PoseEstimate, PoseServiceError
 
 Pose = tuple[np.ndarray, np.ndarray]  # world-to-camera (R (3, 3), t (3)), OpenCV axes
 # Display axes from world (first-camera) axes: east = x, north = -y (up), the view direction z = longitude 0.
@@ -98,6 +99,27 @@ def _set_equal(ax, points: np.ndarray) -> None:
     ax.set_zlim(middle[2] - radius, middle[2] + radius)
 
 
+def _draw_modes(ax, image: ImageEstimate) -> None:
+    """Each mode's representative: a numbered hollow square, area ~ its probability; legend: probability, spread."""
+    for k, mode in enumerate(image.modes, start=1):
+        lon, lat, _ = sphere_coordinates(mode.rotation)
+        ax.scatter(
+            [lon],
+            [lat],
+            s=60 + 900 * mode.probability,
+            marker="s",
+            facecolors="none",
+            edgecolors="black",
+            linewidths=1.2,
+            label=f"{k}: p {mode.probability:.2f}, ±{mode.spread_deg:.0f}°",
+        )
+        ax.annotate(str(k), (lon, lat), xytext=(4, 4), textcoords="offset points", fontsize=7)
+    if image.modes:
+        legend = ax.legend(fontsize=6, loc="lower center", bbox_to_anchor=(0.5, -0.45), ncol=2, frameon=False)
+        for handle in legend.legend_handles:  # one marker size in the legend, whatever the mode's probability
+            handle.set_sizes([20])
+
+
 def plot_estimate(
     estimate: PoseEstimate,
     out: Path,
@@ -150,6 +172,7 @@ def plot_estimate(
             alpha=0.75,
             edgecolors="none",
         )
+        _draw_modes(ax, image)
         if truth:
             lon, lat, roll = sphere_coordinates(truth[index][0])
             ax.scatter(
@@ -159,10 +182,15 @@ def plot_estimate(
         ax.set_yticklabels([])
         ax.grid(True, alpha=0.4)
         label = f"{index}: {image.name}"[:28]
-        ax.set_title(f"{label}\np(best) = {image.best.probability:.3f}", fontsize=8, color=colours(index % 10))
+        summary = f"p(best) = {image.best.probability:.3f}"
+        if image.mass_within_15deg is not None:
+            summary += f", within 15° {image.mass_within_15deg:.3f}" + (", symmetric" if image.symmetric else "")
+        ax.set_title(f"{label}\n{summary}", fontsize=8, color=colours(index % 10))
+    confidence = f"; set confidence {estimate.confidence:.3f}" if estimate.confidence is not None else ""
     figure.suptitle(
         title
-        or f"{estimate.model.name} {estimate.model.preset}: view direction (dot), roll (colour), probability (size)",
+        or f"{estimate.model.name} {estimate.model.preset}: view direction (dot), roll (colour), probability (size), "
+        f"modes (numbered squares){confidence}",
         fontsize=10,
     )
     figure.tight_layout()

@@ -87,6 +87,55 @@ class Hypothesis:
         }
 
 
+@dataclass(frozen=True)
+class Mode:
+    """A mode of one photo's pose distribution: its representative pose (R (3, 3), t (3)), the summed probability of
+    its members among all M hypotheses, their probability-weighted mean angle to the representative (degrees) and
+    how many they are."""
+
+    rotation: np.ndarray
+    quaternion_xyzw: np.ndarray
+    translation: np.ndarray
+    probability: float
+    spread_deg: float
+    size: int
+
+    @property
+    def camera_center(self) -> np.ndarray:
+        return -self.rotation.T @ self.translation
+
+    @property
+    def angle_deg(self) -> float:
+        """Rotation angle of the representative in degrees (relative to the first camera)."""
+        cos = (np.trace(self.rotation) - 1.0) / 2.0
+        return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "rotation": self.rotation.tolist(),
+            "quaternion_xyzw": self.quaternion_xyzw.tolist(),
+            "translation": self.translation.tolist(),
+            "probability": self.probability,
+            "spread_deg": self.spread_deg,
+            "size": self.size,
+        }
+
+
+def make_mode(
+    rotation: Any, quaternion_xyzw: Any, translation: Any, probability: float, spread_deg: float, size: int
+) -> Mode:
+    if isinstance(size, bool) or int(size) != size or size < 1:
+        raise ValueError(f"a mode's size must be a positive integer, got {size!r}")
+    return Mode(
+        rotation=np.asarray(rotation, dtype=np.float64).reshape(3, 3),
+        quaternion_xyzw=np.asarray(quaternion_xyzw, dtype=np.float64).reshape(4),
+        translation=np.asarray(translation, dtype=np.float64).reshape(3),
+        probability=float(probability),
+        spread_deg=float(spread_deg),
+        size=int(size),
+    )
+
+
 def make_hypothesis(rotation: Any, quaternion_xyzw: Any, translation: Any, probability: float) -> Hypothesis:
     return Hypothesis(
         rotation=np.asarray(rotation, dtype=np.float64).reshape(3, 3),
@@ -106,6 +155,12 @@ class ImageEstimate:
     # With geometry on: the inlier matches of the pair (first photo, this photo) that the best hypothesis explains
     # (0: too few matches to trust). None with geometry off, and for the first photo.
     geometry_inliers: int | None = None
+    # All M hypotheses grouped into modes, most probable first (empty from a server before modes).
+    modes: list[Mode] = field(default_factory=list)
+    # The probability within 15 degrees of the best hypothesis; whether a far second mode has comparable mass.
+    # None from a server before modes.
+    mass_within_15deg: float | None = None
+    symmetric: bool | None = None
 
     @property
     def best(self) -> Hypothesis:
@@ -140,6 +195,9 @@ class PoseEstimate:
     timing: Timing
     transport: str
     extra: dict[str, Any] = field(default_factory=dict)
+    # The smallest mass_within_15deg over the photos after the first: a figure to threshold. None from a server
+    # before modes.
+    confidence: float | None = None
 
     def best_poses(self) -> list[Hypothesis]:
         return [image.best for image in self.images]
@@ -149,6 +207,7 @@ class PoseEstimate:
         return {
             "request_id": self.request_id,
             "transport": self.transport,
+            "confidence": self.confidence,
             "model": vars(self.model),
             "camera_convention": self.camera_convention,
             "timing": {
@@ -163,6 +222,9 @@ class PoseEstimate:
                     "name": i.name,
                     "hypotheses": [h.to_dict() for h in i.hypotheses],
                     "geometry_inliers": i.geometry_inliers,
+                    "modes": [m.to_dict() for m in i.modes],
+                    "mass_within_15deg": i.mass_within_15deg,
+                    "symmetric": i.symmetric,
                 }
                 for i in self.images
             ],
@@ -184,6 +246,21 @@ def _count(value: Any) -> int | None:
     return value
 
 
+def _fraction(value: Any, name: str) -> float | None:
+    """A JSON probability that may be absent (a server before modes)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{name} must be a number or null, got {value!r}")
+    return float(value)
+
+
+def _flag(value: Any) -> bool | None:
+    if value is None or isinstance(value, bool):
+        return value
+    raise ValueError(f"symmetric must be true, false or null, got {value!r}")
+
+
 def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEstimate:
     """A PoseEstimate from the JSON of POST /v1/poses."""
     try:
@@ -197,6 +274,19 @@ def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEst
                     for h in image["hypotheses"]
                 ],
                 geometry_inliers=_count(image.get("geometry_inliers")),
+                modes=[
+                    make_mode(
+                        mode["rotation"],
+                        mode["quaternion_xyzw"],
+                        mode["translation"],
+                        mode["probability"],
+                        mode["spread_deg"],
+                        mode["size"],
+                    )
+                    for mode in image.get("modes") or []
+                ],
+                mass_within_15deg=_fraction(image.get("mass_within_15deg"), "mass_within_15deg"),
+                symmetric=_flag(image.get("symmetric")),
             )
             for n, image in enumerate(answer["images"])
         ]
@@ -208,6 +298,7 @@ def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEst
             camera_convention=str(answer.get("camera_convention", "")),
             timing=Timing(t["queue_seconds"], t["preprocess_seconds"], t["inference_seconds"], t["total_seconds"]),
             transport="rest",
+            confidence=_fraction(answer.get("confidence"), "confidence"),
         )
     except (KeyError, TypeError, ValueError) as error:
         message = f"the server's answer does not have the expected layout: {error!r}"
@@ -225,6 +316,12 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
                 make_hypothesis(h.rotation, h.quaternion_xyzw, h.translation, h.probability) for h in image.hypotheses
             ],
             geometry_inliers=int(image.geometry_inliers) if image.HasField("geometry_inliers") else None,
+            modes=[
+                make_mode(m.rotation, m.quaternion_xyzw, m.translation, m.probability, m.spread_deg, m.size)
+                for m in image.modes
+            ],
+            mass_within_15deg=float(image.mass_within_15deg) if image.HasField("mass_within_15deg") else None,
+            symmetric=bool(image.symmetric) if image.HasField("symmetric") else None,
         )
         for n, image in enumerate(answer.images)
     ]
@@ -236,4 +333,5 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
         camera_convention=answer.model.camera_convention,
         timing=Timing(t.queue_seconds, t.preprocess_seconds, t.inference_seconds, t.total_seconds),
         transport="grpc",
+        confidence=float(answer.confidence) if answer.HasField("confidence") else None,
     )

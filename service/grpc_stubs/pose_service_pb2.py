@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apose/v1/pose_service.proto\x12\x07pose.v1\"5\n\x03\x42ox\x12\n\n\x02x0\x18\x01 \x01(\x02\x12\n\n\x02y0\x18\x02 \x01(\x02\x12\n\n\x02x1\x18\x03 \x01(\x02\x12\n\n\x02y1\x18\x04 \x01(\x02\"B\n\nInputImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x1e\n\x03\x62ox\x18\x02 \x01(\x0b\x32\x0c.pose.v1.BoxH\x00\x88\x01\x01\x42\x06\n\x04_box\"\\\n\x14\x45stimatePosesRequest\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.pose.v1.InputImage\x12\r\n\x05top_k\x18\x02 \x01(\r\x12\x10\n\x08geometry\x18\x03 \x01(\x08\"a\n\nHypothesis\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\"x\n\nImagePoses\x12\r\n\x05index\x18\x01 \x01(\r\x12\'\n\nhypotheses\x18\x02 \x03(\x0b\x32\x13.pose.v1.Hypothesis\x12\x1d\n\x10geometry_inliers\x18\x03 \x01(\rH\x00\x88\x01\x01\x42\x13\n\x11_geometry_inliers\"U\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06preset\x18\x03 \x01(\t\x12\x19\n\x11\x63\x61mera_convention\x18\x04 \x01(\t\"m\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x1a\n\x12preprocess_seconds\x18\x02 \x01(\x01\x12\x19\n\x11inference_seconds\x18\x03 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x04 \x01(\x01\"\x94\x01\n\x15\x45stimatePosesResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12#\n\x06images\x18\x02 \x03(\x0b\x32\x13.pose.v1.ImagePoses\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.pose.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.pose.v1.Timing2]\n\x0bPoseService\x12N\n\rEstimatePoses\x12\x1d.pose.v1.EstimatePosesRequest\x1a\x1e.pose.v1.EstimatePosesResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apose/v1/pose_service.proto\x12\x07pose.v1\"5\n\x03\x42ox\x12\n\n\x02x0\x18\x01 \x01(\x02\x12\n\n\x02y0\x18\x02 \x01(\x02\x12\n\n\x02x1\x18\x03 \x01(\x02\x12\n\n\x02y1\x18\x04 \x01(\x02\"B\n\nInputImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x1e\n\x03\x62ox\x18\x02 \x01(\x0b\x32\x0c.pose.v1.BoxH\x00\x88\x01\x01\x42\x06\n\x04_box\"\\\n\x14\x45stimatePosesRequest\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.pose.v1.InputImage\x12\r\n\x05top_k\x18\x02 \x01(\r\x12\x10\n\x08geometry\x18\x03 \x01(\x08\"a\n\nHypothesis\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\"\x81\x01\n\x08PoseMode\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\x12\x12\n\nspread_deg\x18\x05 \x01(\x02\x12\x0c\n\x04size\x18\x06 \x01(\r\"\xf6\x01\n\nImagePoses\x12\r\n\x05index\x18\x01 \x01(\r\x12\'\n\nhypotheses\x18\x02 \x03(\x0b\x32\x13.pose.v1.Hypothesis\x12\x1d\n\x10geometry_inliers\x18\x03 \x01(\rH\x00\x88\x01\x01\x12 \n\x05modes\x18\x04 \x03(\x0b\x32\x11.pose.v1.PoseMode\x12\x1e\n\x11mass_within_15deg\x18\x05 \x01(\x02H\x01\x88\x01\x01\x12\x16\n\tsymmetric\x18\x06 \x01(\x08H\x02\x88\x01\x01\x42\x13\n\x11_geometry_inliersB\x14\n\x12_mass_within_15degB\x0c\n\n_symmetric\"U\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06preset\x18\x03 \x01(\t\x12\x19\n\x11\x63\x61mera_convention\x18\x04 \x01(\t\"m\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x1a\n\x12preprocess_seconds\x18\x02 \x01(\x01\x12\x19\n\x11inference_seconds\x18\x03 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x04 \x01(\x01\"\xbc\x01\n\x15\x45stimatePosesResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12#\n\x06images\x18\x02 \x03(\x0b\x32\x13.pose.v1.ImagePoses\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.pose.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.pose.v1.Timing\x12\x17\n\nconfidence\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\r\n\x0b_confidence2]\n\x0bPoseService\x12N\n\rEstimatePoses\x12\x1d.pose.v1.EstimatePosesRequest\x1a\x1e.pose.v1.EstimatePosesResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -39,14 +39,16 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_ESTIMATEPOSESREQUEST']._serialized_end=254
   _globals['_HYPOTHESIS']._serialized_start=256
   _globals['_HYPOTHESIS']._serialized_end=353
-  _globals['_IMAGEPOSES']._serialized_start=355
-  _globals['_IMAGEPOSES']._serialized_end=475
-  _globals['_MODELINFO']._serialized_start=477
-  _globals['_MODELINFO']._serialized_end=562
-  _globals['_TIMING']._serialized_start=564
-  _globals['_TIMING']._serialized_end=673
-  _globals['_ESTIMATEPOSESRESPONSE']._serialized_start=676
-  _globals['_ESTIMATEPOSESRESPONSE']._serialized_end=824
-  _globals['_POSESERVICE']._serialized_start=826
-  _globals['_POSESERVICE']._serialized_end=919
+  _globals['_POSEMODE']._serialized_start=356
+  _globals['_POSEMODE']._serialized_end=485
+  _globals['_IMAGEPOSES']._serialized_start=488
+  _globals['_IMAGEPOSES']._serialized_end=734
+  _globals['_MODELINFO']._serialized_start=736
+  _globals['_MODELINFO']._serialized_end=821
+  _globals['_TIMING']._serialized_start=823
+  _globals['_TIMING']._serialized_end=932
+  _globals['_ESTIMATEPOSESRESPONSE']._serialized_start=935
+  _globals['_ESTIMATEPOSESRESPONSE']._serialized_end=1123
+  _globals['_POSESERVICE']._serialized_start=1125
+  _globals['_POSESERVICE']._serialized_end=1218
 # @@protoc_insertion_point(module_scope)

@@ -48,15 +48,37 @@ class Hypothesis(_message.Message):
     probability: float
     def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ...) -> None: ...
 
+class PoseMode(_message.Message):
+    __slots__ = ("rotation", "quaternion_xyzw", "translation", "probability", "spread_deg", "size")
+    ROTATION_FIELD_NUMBER: _ClassVar[int]
+    QUATERNION_XYZW_FIELD_NUMBER: _ClassVar[int]
+    TRANSLATION_FIELD_NUMBER: _ClassVar[int]
+    PROBABILITY_FIELD_NUMBER: _ClassVar[int]
+    SPREAD_DEG_FIELD_NUMBER: _ClassVar[int]
+    SIZE_FIELD_NUMBER: _ClassVar[int]
+    rotation: _containers.RepeatedScalarFieldContainer[float]
+    quaternion_xyzw: _containers.RepeatedScalarFieldContainer[float]
+    translation: _containers.RepeatedScalarFieldContainer[float]
+    probability: float
+    spread_deg: float
+    size: int
+    def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ..., spread_deg: _Optional[float] = ..., size: _Optional[int] = ...) -> None: ...
+
 class ImagePoses(_message.Message):
-    __slots__ = ("index", "hypotheses", "geometry_inliers")
+    __slots__ = ("index", "hypotheses", "geometry_inliers", "modes", "mass_within_15deg", "symmetric")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     HYPOTHESES_FIELD_NUMBER: _ClassVar[int]
     GEOMETRY_INLIERS_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
+    MASS_WITHIN_15DEG_FIELD_NUMBER: _ClassVar[int]
+    SYMMETRIC_FIELD_NUMBER: _ClassVar[int]
     index: int
     hypotheses: _containers.RepeatedCompositeFieldContainer[Hypothesis]
     geometry_inliers: int
-    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ...) -> None: ...
+    modes: _containers.RepeatedCompositeFieldContainer[PoseMode]
+    mass_within_15deg: float
+    symmetric: bool
+    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ..., modes: _Optional[_Iterable[_Union[PoseMode, _Mapping]]] = ..., mass_within_15deg: _Optional[float] = ..., symmetric: _Optional[bool] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "preset", "camera_convention")
@@ -83,13 +105,15 @@ class Timing(_message.Message):
     def __init__(self, queue_seconds: _Optional[float] = ..., preprocess_seconds: _Optional[float] = ..., inference_seconds: _Optional[float] = ..., total_seconds: _Optional[float] = ...) -> None: ...
 
 class EstimatePosesResponse(_message.Message):
-    __slots__ = ("request_id", "images", "model", "timing")
+    __slots__ = ("request_id", "images", "model", "timing", "confidence")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     IMAGES_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     TIMING_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     images: _containers.RepeatedCompositeFieldContainer[ImagePoses]
     model: ModelInfo
     timing: Timing
-    def __init__(self, request_id: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImagePoses, _Mapping]]] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ...) -> None: ...
+    confidence: float
+    def __init__(self, request_id: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImagePoses, _Mapping]]] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., confidence: _Optional[float] = ...) -> None: ...

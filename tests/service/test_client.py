@@ -14,6 +14,7 @@ from model.inference import MAX_IMAGES, MIN_IMAGES
 from service.client import AsyncGrpcClient, AsyncRestClient, GrpcClient, PoseServiceError, RestClient, connect
 from service.client import inputs as client_inputs
 from service.client.export import read_colmap, read_nerfstudio
+from service.client.results import from_json
 
 NAMES = ["chelsea.jpg", "coffee.jpg", "right.webp"]
 
@@ -64,6 +65,20 @@ def test_sync_rest_and_grpc_clients_give_the_same_typed_answer(server, photo_pat
     assert len(probabilities) == 3
     assert probabilities == sorted(probabilities, reverse=True)
     assert a.timing.total_s >= a.timing.inference_s > 0
+    assert [(m.probability, m.size) for m in a.images[0].modes] == [(1.0, 1)]
+    for x, y in zip(a.images, b.images, strict=True):
+        assert 1 <= len(x.modes) == len(y.modes) <= 8
+        for mx, my in zip(x.modes, y.modes, strict=True):
+            assert np.allclose(mx.rotation, my.rotation, atol=1e-4)
+            assert np.allclose(mx.translation, my.translation, atol=1e-4)
+            assert mx.probability == pytest.approx(my.probability, abs=1e-5)
+            assert mx.spread_deg == pytest.approx(my.spread_deg, abs=1e-3)
+            assert mx.size == my.size
+        assert sum(m.probability for m in x.modes) <= 1 + 1e-6
+        assert x.mass_within_15deg == pytest.approx(y.mass_within_15deg, abs=1e-6)
+        assert x.symmetric is y.symmetric
+    assert a.confidence == pytest.approx(min(i.mass_within_15deg for i in a.images[1:]), abs=1e-7)
+    assert b.confidence == pytest.approx(a.confidence, abs=1e-6)
 
 
 def test_async_clients(server, photos):
@@ -134,12 +149,20 @@ def test_estimate_cli_table_json_and_exports(server, photo_paths, tmp_path, caps
     assert "over rest" in table
     assert "0: chelsea.jpg" in table
     assert "2: right.webp" in table
-    assert len([line for line in table.splitlines() if "°" in line]) == 1 + 2 + 2
+    hypothesis_rows = [
+        line for line in table.splitlines() if "°" in line and "spread" not in line and "mass" not in line
+    ]
+    assert len(hypothesis_rows) == 1 + 2 + 2
+    assert table.count("modes: mass within 15° of the best") == 3
+    assert len([line for line in table.splitlines() if "spread" in line]) >= 3  # at least one mode a photo
+    assert "set confidence" in table
 
     assert main(["estimate", *paths, "--grpc", "--target", server.grpc_target, "--json", "--top-k", "2"]) == 0
     answer = json.loads(capsys.readouterr().out)
     assert answer["transport"] == "grpc"
     assert [i["name"] for i in answer["images"]] == NAMES
+    assert 0 <= answer["confidence"] <= 1
+    assert all(i["modes"] and set(i["modes"][0]) >= {"probability", "spread_deg", "size"} for i in answer["images"])
     best = [np.array(i["hypotheses"][0]["rotation"]) for i in answer["images"]]
 
     for fmt in ("colmap", "nerfstudio"):
@@ -179,3 +202,29 @@ def test_estimate_cli_bad_arguments(photo_paths, extra, message, capsys):
 def test_estimate_cli_connection_error_exit_1(photo_paths, capsys):
     assert main(["estimate", *map(str, photo_paths[:2]), "--url", f"http://127.0.0.1:{_free_port()}"]) == 1
     assert "cannot reach the pose service" in capsys.readouterr().err
+
+
+def _answer(**image_fields) -> dict:
+    identity = {"rotation": np.eye(3).tolist(), "quaternion_xyzw": [0, 0, 0, 1], "translation": [0, 0, 1]}
+    return {
+        "request_id": "r",
+        "images": [{"index": 0, "hypotheses": [{**identity, "probability": 1.0}], **image_fields}],
+        "model": {"name": "aden", "version": "v", "preset": "tiny"},
+        "timing": {"queue_seconds": 0, "preprocess_seconds": 0, "inference_seconds": 0, "total_seconds": 0},
+    }
+
+
+def test_answers_without_modes_parse_and_malformed_modes_are_refused():
+    old = from_json(_answer())  # a server from before modes
+    assert old.images[0].modes == []
+    assert old.images[0].mass_within_15deg is None
+    assert old.confidence is None
+    identity = {"rotation": np.eye(3).tolist(), "quaternion_xyzw": [0, 0, 0, 1], "translation": [0, 0, 1]}
+    mode = {**identity, "probability": 1.0, "spread_deg": 0.0, "size": 1}
+    new = from_json({**_answer(modes=[mode], mass_within_15deg=1.0, symmetric=False), "confidence": 1.0})
+    assert new.images[0].modes[0].size == 1
+    assert new.images[0].symmetric is False
+    assert new.confidence == 1.0
+    for bad in ({"modes": [{**mode, "size": 0}]}, {"mass_within_15deg": "high"}, {"symmetric": "yes"}):
+        with pytest.raises(PoseServiceError, match="expected layout"):
+            from_json(_answer(**bad))

@@ -8,13 +8,23 @@ import logging
 import grpc
 import httpx
 import numpy as np
+import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
+from model.checkpoint import write_calibrated
 from model.geometry import CAMERA_CONVENTION
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.metrics import FAMILIES
-from tests.service.conftest import grpc_poses, grpc_request, grpc_stub, post_poses, rest_poses
+from tests.service.conftest import (
+    ServerThread,
+    grpc_poses,
+    grpc_request,
+    grpc_stub,
+    post_poses,
+    rest_poses,
+    settings_for,
+)
 
 
 def test_rest_answer_has_the_contracts_fields(server, photos):
@@ -66,6 +76,89 @@ def test_rest_and_grpc_give_the_same_poses(server, photos):
     for from_rest, from_grpc in zip(rest_poses(rest.json()), grpc_poses(answer), strict=True):
         assert from_rest.shape == from_grpc.shape
         assert np.allclose(from_rest, from_grpc, atol=1e-5)
+
+
+def _rest_modes(image: dict) -> np.ndarray:
+    """(K, 19): rotation (9), quaternion (4), translation (3), probability, spread, size of each mode."""
+    rows = [
+        [
+            *np.ravel(m["rotation"]),
+            *m["quaternion_xyzw"],
+            *m["translation"],
+            m["probability"],
+            m["spread_deg"],
+            m["size"],
+        ]
+        for m in image["modes"]
+    ]
+    return np.array(rows, dtype=np.float64)
+
+
+def _grpc_modes(image) -> np.ndarray:
+    rows = [[*m.rotation, *m.quaternion_xyzw, *m.translation, m.probability, m.spread_deg, m.size] for m in image.modes]
+    return np.array(rows, dtype=np.float64)
+
+
+def test_rest_and_grpc_give_the_same_modes_and_confidence(server, photos):
+    names = ["coffee.jpg", "chelsea.jpg", "left.png", "right.webp"]
+    rest = post_poses(server.url, [(n, photos[n]) for n in names], top_k=2)
+    assert rest.status_code == 200, rest.text
+    body = rest.json()
+    channel, stub = grpc_stub(server.grpc_target)
+    with channel:
+        answer = stub.EstimatePoses(grpc_request([photos[n] for n in names], top_k=2), timeout=30)
+    reference = body["images"][0]
+    assert reference["modes"] == [
+        {
+            "rotation": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0],
+            "translation": [0.0, 0.0, 1.0],
+            "probability": 1.0,
+            "spread_deg": 0.0,
+            "size": 1,
+        }
+    ]
+    assert reference["mass_within_15deg"] == 1.0
+    assert reference["symmetric"] is False
+    for from_rest, from_grpc in zip(body["images"], answer.images, strict=True):
+        rest_modes, grpc_modes = _rest_modes(from_rest), _grpc_modes(from_grpc)
+        assert rest_modes.shape == grpc_modes.shape
+        assert 1 <= len(rest_modes) <= 8
+        assert np.allclose(rest_modes, grpc_modes, atol=1e-5)
+        probabilities = rest_modes[:, 16]
+        assert probabilities.sum() <= 1 + 1e-6
+        assert (np.diff(probabilities) <= 0).all()  # most probable first
+        assert (rest_modes[:, 17] >= 0).all()
+        assert (rest_modes[:, 18] >= 1).all()
+        assert 0 <= from_rest["mass_within_15deg"] <= 1
+        assert from_rest["mass_within_15deg"] >= from_rest["hypotheses"][0]["probability"] - 1e-6
+        assert from_grpc.mass_within_15deg == pytest.approx(from_rest["mass_within_15deg"], abs=1e-6)
+        assert from_grpc.symmetric == from_rest["symmetric"]
+    masses = [image["mass_within_15deg"] for image in body["images"][1:]]
+    assert body["confidence"] == pytest.approx(min(masses), abs=1e-7)
+    assert answer.confidence == pytest.approx(body["confidence"], abs=1e-6)
+
+
+def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint, photos, tmp_path):
+    calibrated = write_calibrated(tiny_checkpoint, tmp_path / "tiny-t4.safetensors", 4.0, {"test": "end to end"})
+    running = ServerThread(settings_for(calibrated, max_queue_delay_ms=0)).start()
+    try:
+        images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
+        raw = post_poses(server.url, images, top_k=5).json()
+        tempered = post_poses(running.url, images, top_k=5).json()
+        described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
+    finally:
+        running.stop()
+    assert described["temperature"] == 4.0
+    assert described["calibrated"] is True
+    assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["calibrated"] is False
+    for a, t in zip(raw["images"][1:], tempered["images"][1:], strict=True):
+        pa = np.array([h["probability"] for h in a["hypotheses"]])
+        pt = np.array([h["probability"] for h in t["hypotheses"]])
+        assert np.allclose([h["rotation"] for h in a["hypotheses"]], [h["rotation"] for h in t["hypotheses"]])
+        # The same ranking, each log-ratio to the top divided by T = 4.
+        assert np.allclose(np.log(pt / pt[0]), np.log(pa / pa[0]) / 4.0, atol=1e-4)
+        assert t["modes"][0]["probability"] != pytest.approx(a["modes"][0]["probability"], abs=1e-6)
 
 
 async def _burst(server, photos, count: int):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -26,7 +27,15 @@ from service.client.export import (
     write_nerfstudio,
 )
 from service.client.plot import align_ground_truth, plot_estimate, sphere_coordinates
-from service.client.results import ImageEstimate, ModelRef, PoseEstimate, PoseServiceError, Timing, make_hypothesis
+from service.client.results import (
+    ImageEstimate,
+    ModelRef,
+    PoseEstimate,
+    PoseServiceError,
+    Timing,
+    make_hypothesis,
+    make_mode,
+)
 
 K = Intrinsics(640, 480, 500.0, 510.0, 320.0, 240.0)
 
@@ -195,3 +204,19 @@ def test_plot_writes_a_png_with_ground_truth(tmp_path):
         plot_estimate(estimate, tmp_path / "bad.png", truth[:3])
     write_colmap(tmp_path / "colmap", [Frame(f"{i}.png", r, t, K) for i, (r, t) in enumerate(poses)])
     assert all(np.allclose(a[0], b[0]) for a, b in zip(load_ground_truth(tmp_path / "colmap"), poses, strict=True))
+
+
+def test_plot_draws_each_photos_modes(tmp_path):
+    poses = _relative_poses(3, seed=5)
+    plain = _estimate(poses, top_k=12)
+    images = []
+    for image in plain.images:
+        modes = [make_mode(h.rotation, h.quaternion_xyzw, h.translation, 0.3, 4.0, 7) for h in image.hypotheses[:2]]
+        images.append(dataclasses.replace(image, modes=modes))  # titles unchanged: only the modes differ
+    with_modes = dataclasses.replace(plain, images=images)
+    drawn = []
+    for name, estimate in (("plain.png", plain), ("modes.png", with_modes)):
+        with Image.open(plot_estimate(estimate, tmp_path / name)) as image:
+            drawn.append(np.asarray(image.convert("L"), dtype=np.int16))
+    assert drawn[0].shape == drawn[1].shape
+    assert (np.abs(drawn[0] - drawn[1]) > 60).sum() > 500  # squares, numbers and legends were added

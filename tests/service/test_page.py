@@ -112,6 +112,14 @@ def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser
     assert first[:3] == ["1", "1.0000", "0.0°"]
     probabilities = [float(r.text.split()[1]) for r in cards[1].find_elements(By.CSS_SELECTOR, ".hyp-row")]
     assert probabilities == sorted(probabilities, reverse=True)
+    assert "set confidence" in status.text
+    assert cards[0].find_elements(By.CSS_SELECTOR, ".mode-row") == []  # the reference's one mode is not listed
+    for card in cards[1:]:
+        assert "mass within 15° of the best" in card.find_element(By.CSS_SELECTOR, ".modes-summary").text
+        masses = [float(r.text.split()[1]) for r in card.find_elements(By.CSS_SELECTOR, ".mode-row")]
+        assert 1 <= len(masses) <= 8
+        assert masses == sorted(masses, reverse=True)
+        assert sum(masses) <= 1.0001
     assert "OpenCV world-to-camera" in browser.find_element(By.ID, "convention").text
 
     canvas = browser.find_element(By.ID, "scene")

@@ -75,8 +75,9 @@ async function estimate() {
   }
   state.answer = body;
   const t = body.timing;
+  const confidence = typeof body.confidence === "number" ? `, set confidence ${body.confidence.toFixed(3)}` : "";
   setStatus(`Done: ${body.images.length} photos, model ${body.model.name} ${body.model.preset} ` +
-    `(${body.model.version}), ${(t.total_seconds * 1000).toFixed(0)} ms on the server.`);
+    `(${body.model.version}), ${(t.total_seconds * 1000).toFixed(0)} ms on the server${confidence}.`);
   renderResults();
   $("answer").hidden = false;
   drawScene();
@@ -99,6 +100,33 @@ function cell(tag, text, className) {
   element.textContent = text;
   if (className) element.className = className;
   return element;
+}
+
+// The photo's modes (all M hypotheses grouped within 15°): the mass behind the best answer, a symmetry flag, and
+// one row per mode (probability, spread, size, angle of its representative).
+function modesView(image, index) {
+  if (!Array.isArray(image.modes) || image.modes.length === 0) return [];
+  let text = `mass within 15° of the best: ${image.mass_within_15deg.toFixed(3)}`;
+  if (image.symmetric) text += " — symmetric: a far second mode of comparable mass";
+  const summary = cell("p", text, image.symmetric ? "modes-summary symmetric" : "modes-summary");
+  const table = document.createElement("table");
+  table.className = "modes";
+  const head = document.createElement("tr");
+  ["mode", "probability", "", "spread", "size", "angle"].forEach((t) => head.append(cell("th", t)));
+  table.append(head);
+  image.modes.forEach((m, rank) => {
+    const row = document.createElement("tr");
+    row.className = "mode-row";
+    const barCell = document.createElement("td");
+    const bar = cell("span", "", "bar");
+    bar.style.width = `${Math.max(2, 60 * m.probability)}px`;
+    bar.style.background = COLOURS[index % COLOURS.length];
+    barCell.append(bar);
+    row.append(cell("td", `m${rank + 1}`), cell("td", m.probability.toFixed(4)), barCell,
+      cell("td", `${m.spread_deg.toFixed(1)}°`), cell("td", String(m.size)), cell("td", `${angleDeg(m).toFixed(1)}°`));
+    table.append(row);
+  });
+  return [summary, table];
 }
 
 function renderResults() {
@@ -141,6 +169,7 @@ function renderResults() {
       table.append(row);
     });
     body.append(table);
+    if (index > 0) body.append(...modesView(image, index));
     card.append(thumb, body);
     results.append(card);
   });

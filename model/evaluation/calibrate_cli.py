@@ -1,0 +1,96 @@
+"""`aden calibrate`: fit the discriminator's softmax temperature on held-out sets and store it in a checkpoint.
+
+The sets are the evaluation protocol's (fixed orders, N = 2..8) on --split of --data; the objective is
+model/calibration.py's (the negative log-likelihood of the probability the model puts within 15 degrees of the
+truth). The checkpoint written to --out is --checkpoint's weights with `temperature` and `calibration` (how it was
+fitted) added to its metadata; --out may be --checkpoint itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from model.calibration import CALIBRATION_DEG, TEMPERATURE_RANGE, fit_temperature, region_nll
+from model.checkpoint import SHIPPED_CHECKPOINT, write_calibrated
+from model.data.co3d_format import list_categories
+from model.evaluation.calibration_eval import CalibrationRecorder
+from model.evaluation.evaluate import evaluate
+from model.hardware import describe_hardware
+from model.inference import PosePredictor
+
+OBJECTIVE = f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth), images with none left out"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, required=True, help="CO3D v2 root holding the held-out sets")
+    parser.add_argument(
+        "--split", default="val", choices=("val", "test", "train", "test_seen"), help="the held-out split (val)"
+    )
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
+    parser.add_argument("--out", type=Path, required=True, help="the calibrated checkpoint (may be --checkpoint)")
+    parser.add_argument("--json", type=Path, default=None, help="the fit's record as JSON (default: beside --out)")
+    parser.add_argument("--categories", nargs="*", default=None, help="default: every category in --data")
+    parser.add_argument("--n", type=int, nargs="+", default=list(range(2, 9)), help="set sizes (paper: 2..8)")
+    parser.add_argument("--orders", type=int, default=5, help="fixed orders per sequence (protocol: 5)")
+    parser.add_argument("--max-sequences", type=int, default=None, help="first sequences per category only")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.checkpoint.is_file():
+        raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
+    started = time.time()
+    predictor = PosePredictor.from_checkpoint(args.checkpoint)
+    stored = predictor.temperature
+    predictor.temperature = 1.0  # the fit starts from the raw logits, whatever the checkpoint held
+    recorder = CalibrationRecorder({"raw": 1.0}, keep_logits=True)
+    categories = args.categories or list_categories(args.data)
+    results = evaluate(
+        predictor,
+        args.data,
+        categories,
+        args.n,
+        args.orders,
+        max_sequences=args.max_sequences,
+        split=args.split,
+        recorder=recorder,
+    )
+    logits, inside = recorder.fit_inputs()
+    temperature, used = fit_temperature(logits, inside)
+    usable = inside.any(-1)
+    record = {
+        "temperature": temperature,
+        "objective": OBJECTIVE,
+        "search_range": list(TEMPERATURE_RANGE),
+        "nll_raw": region_nll(logits[usable], inside[usable], 1.0),
+        "nll_calibrated": region_nll(logits[usable], inside[usable], temperature),
+        "images": int(len(logits)),
+        "images_used": used,
+        "hypotheses": int(logits.shape[-1]),
+        "previous_temperature": stored,
+        "data": str(args.data),
+        "split": args.split,
+        "categories": len(categories),
+        "max_sequences": args.max_sequences,
+        "orders": args.orders,
+        "n": args.n,
+        "source_checkpoint": str(args.checkpoint),
+        "command": "aden " + " ".join(sys.argv[1:]),
+        "hardware": describe_hardware(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "seconds": round(time.time() - started, 1),
+    }
+    write_calibrated(args.checkpoint, args.out, temperature, record)
+    summary = {**record, "raw_calibration": results["calibration"].get("raw", {})}
+    target = args.json or args.out.with_suffix(".calibration.json")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(summary, indent=2))
+    print(
+        f"temperature {temperature:.4g} (NLL {record['nll_raw']:.4f} -> {record['nll_calibrated']:.4f} over "
+        f"{used} of {record['images']} images of {args.split}); wrote {args.out} and {target}"
+    )
+    return 0

@@ -1,0 +1,43 @@
+"""Generated sections inside a generated page: a block between two HTML comments that another script writes.
+
+docs/benchmark.md is written whole by `aden report`; its calibration section comes from a different run
+(scripts/calibration_report.py). Each writer replaces only its own block, and `aden report` carries the blocks of
+the page it overwrites into the new page, so neither has to rerun the other's measurements.
+"""
+
+from __future__ import annotations
+
+import re
+
+CALIBRATION = "calibration"
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- generated section {name}: begin -->", f"<!-- generated section {name}: end -->"
+
+
+def extract_section(text: str, name: str) -> str | None:
+    """The block `name` of `text`, markers included, or None."""
+    begin, end = markers(name)
+    found = re.search(re.escape(begin) + r".*?" + re.escape(end), text, flags=re.DOTALL)
+    return found.group(0) if found else None
+
+
+def splice_section(text: str, name: str, body: str) -> str:
+    """`text` with block `name` holding `body`: in place of the old block, else appended at the end."""
+    begin, end = markers(name)
+    block = f"{begin}\n{body.strip()}\n{end}"
+    old = extract_section(text, name)
+    if old is not None:
+        return text.replace(old, block, 1)
+    return text.rstrip("\n") + "\n\n" + block + "\n"
+
+
+def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (CALIBRATION,)) -> str:
+    """`new_text` with the blocks `names` of `old_text` that it lacks."""
+    for name in names:
+        block = extract_section(old_text, name)
+        if block is not None and extract_section(new_text, name) is None:
+            begin, end = markers(name)
+            new_text = splice_section(new_text, name, block[len(begin) : -len(end)])
+    return new_text

@@ -1,0 +1,159 @@
+"""docs/benchmark.md's calibration section (issue 21), from `aden calibrate`'s record and `aden evaluate` on the test
+split of the calibrated checkpoint; draws the reliability diagram and, when the temperature lowers the test split's
+ECE, writes it into the shipped checkpoint.
+
+    python scripts/calibration_report.py --fit runs/calibration/fit.json --eval runs/calibration/test.json \
+        --calibrated runs/calibration/calibrated.safetensors --ship model/weights/aden_cpu.safetensors \
+        --benchmark docs/benchmark.md --plot docs/calibration/reliability.png --store docs/calibration
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+from model.calibration import ECE_BINS
+from model.checkpoint import load_checkpoint, read_temperature
+from model.evaluation.reliability_plot import reliability_diagram
+from model.evaluation.report import calibration_table
+from model.evaluation.sections import CALIBRATION, splice_section
+
+GOAL_ECE = 0.05  # issue 21's bar on the test split
+MAX_SHIPPED_BYTES = 30 * 1024 * 1024
+
+
+def improves(calibration: dict) -> bool:
+    """The temperature ships only if it lowers the top-1's ECE and does not raise the top mode's, on the test split."""
+    raw, calibrated = calibration["raw"], calibration["calibrated"]
+    return calibrated["top1"]["ece"] < raw["top1"]["ece"] and calibrated["mode"]["ece"] <= raw["mode"]["ece"]
+
+
+def ship(calibrated: Path, target: Path) -> None:
+    """Copies the calibrated checkpoint over the shipped one, after checking it loads and fits the size limit."""
+    size = calibrated.stat().st_size
+    if size > MAX_SHIPPED_BYTES:
+        raise SystemExit(f"{calibrated} is {size} bytes, over the shipped limit of {MAX_SHIPPED_BYTES}")
+    load_checkpoint(calibrated)  # every weight loads strictly
+    partial = target.with_name(target.name + ".partial")
+    shutil.copyfile(calibrated, partial)
+    partial.replace(target)
+
+
+def cost_lines(cost: dict) -> list[str]:
+    """The modes' cost per request (scripts/modes_cost.py): grouping and masses against the model's forward."""
+    lines = [
+        f"Cost of the modes per request (`{cost['command']}`, {cost['hardware']}, torch {cost['torch']}, "
+        f"{cost['date']}; medians): the grouping of all M hypotheses and the masses of every photo after the first, "
+        "against the model's forward of the same set.",
+        "",
+        "| photos | M | T | modes ms | forward ms | modes per photo |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in cost["rows"]:
+        counts = row["modes_per_image"]
+        lines.append(
+            f"| {row['views']} | {row['hypotheses']} | {row['temperature']:.4g} | {row['modes_ms']:.2f} | "
+            f"{row['forward_ms']:.1f} | {min(counts)}-{max(counts)} |"
+        )
+    return lines
+
+
+def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | None) -> str:
+    meta = results["meta"]
+    calibration = results["calibration"]
+    raw, calibrated = calibration["raw"], calibration["calibrated"]
+    goal = [
+        f"{name}: {calibrated[key]['ece']:.3f} against {raw[key]['ece']:.3f} raw, "
+        + ("met" if calibrated[key]["ece"] <= GOAL_ECE else "not met")
+        for key, name in (("top1", "top-1"), ("mode", "top mode"))
+    ]
+    decision = (
+        "it lowers the test split's ECE, so it is stored in the shipped checkpoint's metadata "
+        f"(`temperature` = {fit['temperature']:.6g}; the weights are unchanged)"
+        if shipped
+        else "it does not lower the test split's ECE (top-1 lower and top mode not higher), so the shipped "
+        "checkpoint keeps the raw softmax"
+    )
+    return "\n".join(
+        [
+            "## Calibration (issue 21)",
+            "",
+            "Written by `scripts/calibration_report.py` (`make calibration`) from the runs below; `aden report` keeps "
+            "this section when it rewrites the page.",
+            "",
+            f"- Temperature: T = {fit['temperature']:.4g}, fitted by `{fit['command']}` on {fit['hardware']}, "
+            f"{fit['date']} ({fit['seconds']} s): {fit['objective']}; {fit['images_used']} of {fit['images']} "
+            f"images of split `{fit['split']}` of `{fit['data']}` ({fit['max_sequences'] or 'all'} sequences a "
+            f"category), NLL {fit['nll_raw']:.3f} raw, {fit['nll_calibrated']:.3f} calibrated.",
+            "- The held-out sets: data/render-v1 has no validation split (its seen objects' sequences are split "
+            "between train and test), so the temperature is fitted on the test split of an independent render "
+            "of the same objects and categories with another seed (`data/render-v1-val`, seed 2): new sequences, "
+            "none of them trained on, and none of the test sequences below.",
+            f"- Test: `{meta['command']}` on {meta['hardware']}, torch {meta['torch']}, {meta['date']} "
+            f"({meta['seconds']} s). Each non-reference image of every set is one sample (N = "
+            f"{min(meta['n'])}..{max(meta['n'])}, {meta['orders']} orders a sequence, the first "
+            f"{meta['max_sequences'] or 'all'} test sequences of each category).",
+            f"- Confidence of the top-1: `mass_within_15deg` (the probability within 15° of it), correct when the "
+            f"top-1 is within 15° of the truth; of the top mode: its probability, correct when its representative is. "
+            f"ECE over {ECE_BINS} equal bins.",
+            "",
+            *calibration_table(calibration),
+            "",
+            f"Issue 21's goal, ECE at most {GOAL_ECE} on the test split: " + "; ".join(goal) + ".",
+            f"Decision: {decision}.",
+            "",
+            f"![reliability diagram: raw softmax and calibrated]({plot})",
+            "",
+            f"In the evaluation, the ranking with modes (softmax, top-k, the grouping, masses) took "
+            f"{results['rank_ms_per_set']:.1f} ms a set against {results['head_ms_per_set']:.1f} ms for the "
+            "generator and discriminator, on its batches of 16 sets (the answers' ranking at the calibrated T).",
+            "",
+            *(cost_lines(cost) if cost else []),
+        ]
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fit", type=Path, required=True, help="the JSON `aden calibrate` wrote")
+    parser.add_argument("--eval", type=Path, required=True, help="`aden evaluate` on the test split, calibrated")
+    parser.add_argument("--calibrated", type=Path, required=True, help="the checkpoint `aden calibrate` wrote")
+    parser.add_argument("--ship", type=Path, default=None, help="the shipped checkpoint, updated if it improves")
+    parser.add_argument("--benchmark", type=Path, default=Path("docs/benchmark.md"))
+    parser.add_argument("--plot", type=Path, default=Path("docs/calibration/reliability.png"))
+    parser.add_argument("--store", type=Path, default=Path("docs/calibration"), help="copies of the JSONs")
+    parser.add_argument("--cost", type=Path, default=None, help="the JSON scripts/modes_cost.py wrote")
+    args = parser.parse_args()
+    fit, results = json.loads(args.fit.read_text()), json.loads(args.eval.read_text())
+    calibration = results.get("calibration", {})
+    if "calibrated" not in calibration:
+        raise SystemExit(f"{args.eval} has no calibrated record: evaluate the checkpoint `aden calibrate` wrote")
+    if abs(read_temperature(args.calibrated) - fit["temperature"]) > 1e-9:
+        raise SystemExit(f"{args.calibrated} does not hold the temperature of {args.fit}")
+    shipped = False
+    if args.ship is not None and improves(calibration):
+        if Path(fit["source_checkpoint"]).resolve() != args.ship.resolve():
+            raise SystemExit(f"the temperature was fitted on {fit['source_checkpoint']}, not on {args.ship}")
+        ship(args.calibrated, args.ship)
+        shipped = True
+    title = f"{Path(results['meta']['checkpoint']).name}, test split of {Path(results['meta']['data']).name}"
+    reliability_diagram(calibration, args.plot, title)
+    args.store.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.fit, args.store / "fit.json")
+    shutil.copyfile(args.eval, args.store / "test.json")
+    cost = json.loads(args.cost.read_text()) if args.cost else None
+    if args.cost:
+        shutil.copyfile(args.cost, args.store / "cost.json")
+    plot = os.path.relpath(args.plot, args.benchmark.parent)
+    page = args.benchmark.read_text() if args.benchmark.is_file() else "# Benchmark\n"
+    args.benchmark.write_text(splice_section(page, CALIBRATION, section(fit, results, shipped, plot, cost)))
+    print(f"wrote the calibration section of {args.benchmark} and {args.plot}; shipped: {shipped}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
