@@ -62,6 +62,22 @@ def cost_lines(cost: dict) -> list[str]:
     return lines
 
 
+def resolution(entry: dict) -> str:
+    """Where the calibrated confidences fall: a calibrated figure that gives every image the same value is honest
+    but tells images apart no better than the base rate."""
+    bins = [b for b in entry["top1"]["bins"] if b["count"]]
+    shares = ", ".join(
+        f"[{b['lower']:.3f}, {b['upper']:.3f}): {b['count']} images, accuracy {b['accuracy']:.3f}" for b in bins
+    )
+    verdict = (
+        " Nearly every image gets the same confidence, close to the share of correct top-1s: calibrated, but it tells "
+        'good answers from bad ones little (the discriminator does not rank its hypotheses, README, "The model").'
+        if len(bins) <= 3
+        else ""
+    )
+    return f"The calibrated top-1 confidences occupy {len(bins)} of {ECE_BINS} bins ({shares}).{verdict}"
+
+
 def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | None) -> str:
     meta = results["meta"]
     calibration = results["calibration"]
@@ -92,7 +108,9 @@ def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | Non
             "- The held-out sets: data/render-v1 has no validation split (its seen objects' sequences are split "
             "between train and test), so the temperature is fitted on the test split of an independent render "
             "of the same objects and categories with another seed (`data/render-v1-val`, seed 2): new sequences, "
-            "none of them trained on, and none of the test sequences below.",
+            "none of them trained on, and none of the test sequences below. The test sets are render-v1's own test "
+            "split (`data/render-v1-test`: `aden render --splits test` with render-v1's seed and sizes, each "
+            "sequence the same bytes as in the full render).",
             f"- Test: `{meta['command']}` on {meta['hardware']}, torch {meta['torch']}, {meta['date']} "
             f"({meta['seconds']} s). Each non-reference image of every set is one sample (N = "
             f"{min(meta['n'])}..{max(meta['n'])}, {meta['orders']} orders a sequence, the first "
@@ -105,6 +123,8 @@ def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | Non
             "",
             f"Issue 21's goal, ECE at most {GOAL_ECE} on the test split: " + "; ".join(goal) + ".",
             f"Decision: {decision}.",
+            "",
+            resolution(calibrated),
             "",
             f"![reliability diagram: raw softmax and calibrated]({plot})",
             "",

@@ -23,7 +23,9 @@ from model.evaluation.evaluate import evaluate
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
 
-OBJECTIVE = f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth), images with none left out"
+OBJECTIVE = (
+    f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); images with no hypothesis that close left out"
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
