@@ -41,7 +41,7 @@ def encode_modes(modes: Modes | None) -> list[pb.PoseMode]:
             rotation=modes.rotations[k].reshape(9).tolist(),
             quaternion_xyzw=modes.quaternions[k].tolist(),
             translation=modes.translations[k].tolist(),
-            probability=_unit(modes.probabilities[k]),
+            probability=_unit(float(modes.probabilities[k])),
             spread_deg=max(0.0, float(modes.spreads_deg[k])),
             size=int(modes.sizes[k]),
         )
@@ -57,7 +57,7 @@ def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesRespon
                 rotation=image.rotations[k].reshape(9).tolist(),
                 quaternion_xyzw=image.quaternions[k].tolist(),
                 translation=image.translations[k].tolist(),
-                probability=_unit(image.probabilities[k]),
+                probability=_unit(float(image.probabilities[k])),
             )
             for k in range(len(image.probabilities))
         ]

@@ -137,7 +137,8 @@ def test_the_client_and_the_cli_pass_the_switch(shipped, stereo, tmp_path, capsy
     assert main(argv) == 0
     table = capsys.readouterr().out
     assert "inliers" in table.splitlines()[3]
-    assert int(table.splitlines()[-1].split()[-1]) > 50  # image 1's row ends with its inlier count
+    row = next(line for line in table.splitlines() if line.startswith("1: "))
+    assert int(row.split()[-1]) > 50  # image 1's row ends with its inlier count
     assert main(["estimate", *paths, "--url", shipped.url, "--top-k", "1"]) == 0
     assert "inliers" not in capsys.readouterr().out
 
