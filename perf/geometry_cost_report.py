@@ -26,7 +26,9 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
         "",
         "One `aden serve`, each round the level with geometry off then on (SIFT at most "
         "service/geometry.py's MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the decode "
-        "threads); the figure is the median over rounds of each round's p50 latency.",
+        "threads); the figure is the median over rounds of each round's p50 latency. The load test's photos are "
+        "different photographs (perf/photos.py), so their pairs find few matches: this is the cost of the features, "
+        "the matching and the essential-matrix fits, without the guidance and refinement a trusted pair adds.",
         "",
     ]
     rows_out, goal = [], None

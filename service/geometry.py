@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 # The served bounds, tighter than model/two_view/features.py's defaults (1,024 px, 2,048 features) for the latency
 # goal of issue 18 (docs/performance.md, geometry's cost): OpenCV's SIFT doubles its input before the first octave,
 # so its cost grows with the pixels, and brute-force matching with the square of the features.
-MAX_SIDE = 480
+MAX_SIDE = 320
 MAX_FEATURES = 1024
 
 

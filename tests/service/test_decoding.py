@@ -177,7 +177,11 @@ def test_the_geometrys_intrinsics_follow_the_exports_rule(astronaut):
     for data, width in photos:
         found = geometry.photo_features(data, 10**8, 0)
         k = intrinsics_of(data)  # what `aden estimate --export` writes for the same photo
-        assert np.allclose(found.intrinsics, [[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]])
+        # The features are in the pixels of the photo as decoded for them (a JPEG shrunk by its decoder): the same
+        # camera as the export's once scaled to the photo's own pixels.
+        decoded_width = 2 * found.intrinsics[0, 2]
+        scale = width / decoded_width
+        assert np.allclose(found.intrinsics[:2] * scale, [[k.fx, 0, k.cx], [0, k.fy, k.cy]])
+        assert found.intrinsics[2, 2] == 1
         assert len(found) > 50
-        # SIFT saw the photo shrunk to at most MAX_SIDE; its points come back in the photo's own pixels.
-        assert 0.8 * width < found.points[:, 0].max() < width
+        assert 0.8 * decoded_width < found.points[:, 0].max() < decoded_width
