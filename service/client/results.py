@@ -75,16 +75,25 @@ class Hypothesis:
     @property
     def angle_deg(self) -> float:
         """Rotation angle of R in degrees (relative to the first camera, whose R is the identity)."""
-        cos = (np.trace(self.rotation) - 1.0) / 2.0
-        return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        return rotation_angle_deg(self.rotation)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "rotation": self.rotation.tolist(),
-            "quaternion_xyzw": self.quaternion_xyzw.tolist(),
-            "translation": self.translation.tolist(),
-            "probability": self.probability,
-        }
+        return _pose_dict(self)
+
+
+def rotation_angle_deg(rotation: np.ndarray) -> float:
+    """The angle of a rotation matrix, degrees."""
+    cos = (np.trace(rotation) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _pose_dict(pose: Any) -> dict[str, Any]:
+    return {
+        "rotation": pose.rotation.tolist(),
+        "quaternion_xyzw": pose.quaternion_xyzw.tolist(),
+        "translation": pose.translation.tolist(),
+        "probability": pose.probability,
+    }
 
 
 @dataclass(frozen=True)
@@ -107,15 +116,11 @@ class Mode:
     @property
     def angle_deg(self) -> float:
         """Rotation angle of the representative in degrees (relative to the first camera)."""
-        cos = (np.trace(self.rotation) - 1.0) / 2.0
-        return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        return rotation_angle_deg(self.rotation)
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "rotation": self.rotation.tolist(),
-            "quaternion_xyzw": self.quaternion_xyzw.tolist(),
-            "translation": self.translation.tolist(),
-            "probability": self.probability,
+            **_pose_dict(self),
             "spread_deg": self.spread_deg,
             "size": self.size,
         }
