@@ -75,8 +75,8 @@ def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndar
     return vectors[:, :, 0]
 
 
-def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
-    """(H, M) squared Sampson distances (normalised-coordinate units) of the M matches under E = [t]x R."""
+def signed_sampson(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
+    """(H, M) signed Sampson distances (normalised-coordinate units) of the M matches under E = [t]x R."""
     tx = np.zeros((len(translations), 3, 3))
     tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -translations[:, 2], translations[:, 1], -translations[:, 0]
     tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = translations[:, 2], -translations[:, 1], translations[:, 0]
@@ -85,7 +85,12 @@ def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.n
     etx_b = np.einsum("hji,mj->hmi", essential, rays_b)  # E^T x_b
     residual = np.einsum("mi,hmi->hm", rays_b, ex_a)
     denominator = ex_a[..., 0] ** 2 + ex_a[..., 1] ** 2 + etx_b[..., 0] ** 2 + etx_b[..., 1] ** 2
-    return residual**2 / np.maximum(denominator, 1e-18)
+    return residual / np.sqrt(np.maximum(denominator, 1e-18))
+
+
+def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
+    """(H, M) squared Sampson distances (normalised-coordinate units) of the M matches under E = [t]x R."""
+    return signed_sampson(rotations, translations, rays_a, rays_b) ** 2
 
 
 def hypothesis_errors(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from model.two_view.epipolar import PairGeometry, best_translations
+from model.two_view.epipolar import PairGeometry, best_translations, signed_sampson
 
 STEPS = 5
 _DELTA = 1e-4  # radians, the central differences' step
@@ -20,14 +20,8 @@ _DELTA = 1e-4  # radians, the central differences' step
 
 def _signed_sampson(rotation: np.ndarray, pair: PairGeometry) -> np.ndarray:
     """(M,) signed Sampson distances in pixels of the pair's inliers under `rotation` and its best translation."""
-    t = best_translations(rotation[None], pair.rays_a, pair.rays_b)[0]
-    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    essential = tx @ rotation
-    ex_a = pair.rays_a @ essential.T
-    etx_b = pair.rays_b @ essential
-    residual = np.einsum("mi,mi->m", pair.rays_b, ex_a)
-    scale = np.sqrt(np.maximum(ex_a[:, 0] ** 2 + ex_a[:, 1] ** 2 + etx_b[:, 0] ** 2 + etx_b[:, 1] ** 2, 1e-18))
-    return pair.focal * residual / scale
+    t = best_translations(rotation[None], pair.rays_a, pair.rays_b)
+    return pair.focal * signed_sampson(rotation[None], t, pair.rays_a, pair.rays_b)[0]
 
 
 def _cauchy_cost(residuals: np.ndarray, sigma_px: float) -> float:
