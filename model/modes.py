@@ -16,9 +16,8 @@ Per image:
   separation keeps one broad blob cut into neighbouring modes from counting).
 Per set: confidence, the smallest mass_within_15deg over images 2..N (the least certain image bounds the set).
 
-Everything is vectorised over the images and the hypotheses: greedy_assignment solves the greedy rule as a fixed
-point over all hypotheses at once, in a dozen steps, rather than one mode at a time (a calibrated, flat softmax has
-a hundred modes), from one (M, M) neighbour matrix per image.
+The neighbours come from one (M, M) matrix per image; the greedy rule itself is one pass over the ranks on
+bitsets (a calibrated, flat softmax has hundreds of modes, too many for a tensor op per mode).
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 MERGE_DEG = 15.0
@@ -77,44 +77,55 @@ def greedy_assignment(
 
     assignment[i, j]: the greedy mode of hypothesis j (0 = the first found, that of the most probable hypothesis);
     representatives[i, k]: the hypothesis index of mode k, -1 where image i has fewer modes. Every hypothesis is
-    grouped, exactly as the one-mode-at-a-time loop would, but without its loop over modes (a flat, calibrated
-    softmax gives a hundred of them): in probability order, a hypothesis represents a mode iff no earlier
-    representative lies within merge_deg of it. That rule is solved as a fixed point over all hypotheses at once
-    (Cluster-NMS, Zheng et al. 2021): start with every hypothesis a representative, drop those with an earlier
-    representative near them, repeat until nothing changes; each step settles at least the next hypothesis in order,
-    and in practice a dozen steps settle all 500. Each hypothesis then joins the earliest representative near it.
+    grouped, exactly as the one-mode-at-a-time loop would: in probability order, a hypothesis represents a mode iff
+    no earlier representative lies within merge_deg of it, and each hypothesis joins the earliest representative
+    near it. A calibrated, flat softmax has hundreds of modes, so that rule runs as one pass over the ranks on
+    bitsets (_greedy_pass): about a microsecond a hypothesis, where tensor ops cost more per call than the
+    whole pass.
     """
     count, m = probabilities.shape
     order = probabilities.argsort(dim=-1, descending=True, stable=True)  # rank -> hypothesis
-    ranked = quaternions.gather(1, order[..., None].expand(-1, -1, 4))
-    near = (ranked @ ranked.transpose(-1, -2)).abs_() >= math.cos(math.radians(merge_deg) / 2)  # (I, M, M), by rank
-    near.diagonal(dim1=-2, dim2=-1).fill_(True)  # itself, whatever rounding says
-    # Each rank's neighbours as a list of ranks, ascending, padded with the sentinel m (never a representative).
-    image, row, column = near.nonzero(as_tuple=True)  # sorted by (image, row, column)
-    flat = image * m + row
-    counts = torch.bincount(flat, minlength=count * m)
-    starts = (counts.cumsum(0) - counts)[flat]
-    lists = torch.full((count, m, int(counts.max())), m, dtype=torch.long)
-    lists[image, row, torch.arange(len(row)) - starts] = column
-    earlier = lists < torch.arange(m)[None, :, None]
-    keep = torch.ones(count, m + 1, dtype=torch.bool)
-    keep[:, m] = False
-
-    def flags() -> torch.Tensor:  # (I, M, width): which neighbours are representatives
-        return keep.gather(1, lists.flatten(1)).view(lists.shape)
-
-    while True:
-        settled = ~(flags() & earlier).any(-1)
-        if torch.equal(settled, keep[:, :m]):
-            break
-        keep[:, :m] = settled
-    representative = lists.gather(2, flags().to(torch.uint8).argmax(-1, keepdim=True))[..., 0]  # earliest near
-    mode_of_rank = keep[:, :m].cumsum(-1) - 1  # a representative's mode: its place among them, by rank
-    assignment = torch.empty(count, m, dtype=torch.long).scatter_(1, order, mode_of_rank.gather(1, representative))
-    kept_image, kept_rank = keep[:, :m].nonzero(as_tuple=True)
-    representatives = torch.full((count, int(keep.sum(-1).max())), -1, dtype=torch.long)
-    representatives[kept_image, mode_of_rank[kept_image, kept_rank]] = order[kept_image, kept_rank]
+    ranked = quaternions.gather(1, order[..., None].expand(-1, -1, 4)).float()
+    cos_half = math.cos(math.radians(merge_deg) / 2)
+    mode_of_rank = torch.empty(count, m, dtype=torch.long)
+    kept_ranks = []
+    for i in range(count):  # one image at a time: its (M, M) neighbour matrix stays in cache
+        # |<q, q'>| >= cos(angle / 2), no acos. torch's product, not numpy's: numpy's BLAS keeps a thread pool of
+        # its own, which fights the model's OpenMP team for the cores.
+        near = (ranked[i] @ ranked[i].T).abs_() >= cos_half
+        near.diagonal().fill_(True)  # itself, whatever rounding says
+        modes, kept = _greedy_pass(near.numpy())
+        mode_of_rank[i] = torch.from_numpy(modes)
+        kept_ranks.append(kept)
+    assignment = torch.empty(count, m, dtype=torch.long).scatter_(1, order, mode_of_rank)
+    representatives = torch.full((count, max(len(k) for k in kept_ranks)), -1, dtype=torch.long)
+    for i, kept in enumerate(kept_ranks):
+        representatives[i, : len(kept)] = order[i, kept]
     return assignment, representatives
+
+
+def _greedy_pass(near: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """(M, M) bool neighbours by rank -> (each rank's mode (M,), the representatives' ranks ascending), in one pass
+    over the ranks. Each row is a Python int bitset (bit j: rank j is near), so one AND of M bits checks a rank
+    against every representative so far. A rank with none near it represents a new mode; any other joins the
+    earliest near it (its lowest set bit): no later representative can be nearer in the order, since everything
+    ranked above a representative was assigned before it was chosen."""
+    m = len(near)
+    width = (m + 7) // 8
+    packed = np.packbits(near, axis=1, bitorder="little").tobytes()
+    rows = [int.from_bytes(packed[r * width : (r + 1) * width], "little") for r in range(m)]
+    chosen, kept = 0, []
+    mode_of_rank = [0] * m
+    mode_of_representative: dict[int, int] = {}
+    for rank, row in enumerate(rows):
+        hits = row & chosen
+        if hits:
+            mode_of_rank[rank] = mode_of_representative[(hits & -hits).bit_length() - 1]
+        else:
+            chosen |= 1 << rank
+            mode_of_representative[rank] = mode_of_rank[rank] = len(kept)
+            kept.append(rank)
+    return np.array(mode_of_rank, dtype=np.int64), kept
 
 
 def mass_within(quaternions: torch.Tensor, probabilities: torch.Tensor, degrees: float = NEAR_DEG) -> torch.Tensor:

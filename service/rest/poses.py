@@ -10,7 +10,7 @@ import math
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Request, Response
 from starlette.requests import ClientDisconnect
 
 from service.engine import GEOMETRY_VALUES, PoseEngine, PoseQuery
@@ -165,7 +165,7 @@ async def _until_disconnected(request: Request) -> None:
     openapi_extra=_FORM_SCHEMA,
     summary="Rank camera pose hypotheses for 2-10 photos of one object",
 )
-async def estimate_poses(request: Request, engine: Engine) -> PosesResponse:
+async def estimate_poses(request: Request, engine: Engine) -> Response:
     started = time.monotonic()
     rid: str = request.state.request_id
     answer, error, code = None, None, "200"
@@ -184,7 +184,11 @@ async def estimate_poses(request: Request, engine: Engine) -> PosesResponse:
             code = "499"
             raise ServiceError(ErrorKind.UNAVAILABLE, "the client disconnected")
         answer = work.result()
-        return poses_response(answer, engine.info)
+        # The model validated on construction, so its JSON goes out as is: returned as a model, FastAPI would
+        # validate it again and encode it through jsonable_encoder, 10-30x the cost of model_dump_json (a few ms
+        # for 9 photos). response_model above still documents the schema.
+        body = poses_response(answer, engine.info).model_dump_json()
+        return Response(body, media_type="application/json")
     except ServiceError as failure:
         error = failure
         code = code if code == "499" else str(failure.kind.http_status)
