@@ -12,18 +12,55 @@ import json
 from pathlib import Path
 
 
-def table(results: dict[str, dict], group: str, cls: str) -> list[str]:
-    buckets = results["off"]["by_gap"][group][cls]
+def table(results: dict[str, dict], key: str, group: str, cls: str, title: str) -> tuple[list[str], list[str]]:
+    """One table by angle bucket (results[mode][key][group][cls]) and the buckets where model + matches falls below
+    the better of the two alone (by_gap) or more than 1 point below the model alone (by_gap_backdrop)."""
+    buckets = results["off"][key][group][cls]
     lines = [
-        f"**{group} categories, {cls} objects**",
+        f"**{title}**",
         "",
         "| angle between views | pairs | model alone | matches alone | model + matches |",
         "|---|---|---|---|---|",
     ]
+    misses = []
     for bucket, row in buckets.items():
-        cells = [f"{results[m]['by_gap'][group][cls][bucket]['rot_acc@15']:.1f}" for m in ("off", "only", "on")]
+        acc = {m: results[m][key][group][cls][bucket]["rot_acc@15"] for m in ("off", "only", "on")}
+        if key == "by_gap" and acc["on"] < max(acc["off"], acc["only"]):
+            misses.append(f"{title}, {bucket} deg: {acc['on']:.1f} < {max(acc['off'], acc['only']):.1f}")
+        if key == "by_gap_backdrop" and acc["on"] < acc["off"] - 1.0:
+            misses.append(f"{title}, {bucket} deg: {acc['on']:.1f} < {acc['off']:.1f} - 1")
+        cells = [f"{acc[m]:.1f}" for m in ("off", "only", "on")]
         lines.append(f"| {bucket} deg | {row['pairs']} | " + " | ".join(cells) + " |")
+    return lines + [""], misses
+
+
+def trust_lines(trust: dict) -> list[str]:
+    """scripts/geometry_trust.py's table: how often a pair's essential matrix is right, by its inlier floor."""
+    floors = trust["by_floor"]
+    buckets = list(next(iter(floors.values())))
+    lines = [
+        "## The inlier floor on the validation split",
+        "",
+        f"Every pair of frames of the first sequences of each val category ({trust['pairs']} pairs; "
+        f"`{trust['command']}`). Each cell: the share of the bucket's pairs whose essential matrix is trusted at that "
+        "floor, and the share of those whose rotation is within 15 degrees of the truth.",
+        "",
+        "| inlier floor | " + " | ".join(f"{b} deg: trusted / right" for b in buckets) + " |",
+        "|---" * (len(buckets) + 1) + "|",
+    ]
+    for floor, row in floors.items():
+        cells = [f"{row[b]['trusted_%']:.0f} % / {row[b]['right_of_trusted_%']:.0f} %" for b in buckets]
+        lines.append(f"| {floor} | " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+def _count(results: dict, key: str) -> int:
+    return sum(
+        len(buckets)
+        for group, classes in results["off"][key].items()
+        for cls, buckets in classes.items()
+        if cls in ("well-posed", "symmetric")
+    )
 
 
 def main() -> int:
@@ -33,6 +70,7 @@ def main() -> int:
     parser.add_argument(
         "--val", type=Path, nargs="*", default=[], metavar="FILE", help="--geometry on runs on val, one a weight"
     )
+    parser.add_argument("--trust", type=Path, default=None, help="scripts/geometry_trust.py's JSON")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     results = {m: json.loads(getattr(args, m).read_text()) for m in ("off", "only", "on")}
@@ -45,7 +83,11 @@ def main() -> int:
         "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
         "rotation, ranked by the discriminator's logit plus the weighted Sampson log-likelihood "
-        f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end).",
+        f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end), "
+        "then the top hypothesis refined on the pair's inliers by robust Gauss-Newton steps "
+        "(model/two_view/refine.py). "
+        "A pair is trusted when at least model/two_view/epipolar.py's MIN_INLIERS matches support its essential "
+        "matrix (the floor's table on val is at the end).",
         "",
         f"Model `{meta['checkpoint']}` on `{meta['data']}`, split {meta['split']}, first {meta['max_sequences']} "
         f"sequences of each category; {meta['hardware']}. Commands:",
@@ -53,10 +95,36 @@ def main() -> int:
         *[f"- `{results[m]['meta']['command']}` ({results[m]['meta']['seconds']} s)" for m in ("off", "only", "on")],
         "",
     ]
+    tables, misses = [], []
     for group in results["off"]["by_gap"]:
         for cls in ("well-posed", "symmetric"):
             if cls in results["off"]["by_gap"][group]:
-                lines += table(results, group, cls)
+                found, missed = table(results, "by_gap", group, cls, f"{group} categories, {cls} objects")
+                tables, misses = tables + found, misses + missed
+    backdrop_tables, backdrop_misses = [], []
+    for group, styles in results["off"].get("by_gap_backdrop", {}).items():
+        for style in styles:
+            if style != "room":  # backgrounds that do not belong to one scene: a panned photo, a flat colour
+                found, missed = table(results, "by_gap_backdrop", group, style, f"{group} categories, {style} backdrop")
+                backdrop_tables, backdrop_misses = backdrop_tables + found, backdrop_misses + missed
+    lines += [
+        "## The bar (issue 18)",
+        "",
+        "- Model + matches at least the better of the two alone in every bucket: "
+        + (
+            "**met**."
+            if not misses
+            else f"**not met** in {len(misses)} of {_count(results, 'by_gap')}: " + "; ".join(misses) + "."
+        ),
+    ]
+    if backdrop_tables:
+        lines.append(
+            "- Never more than 1 point below the model alone where the backgrounds do not belong to one scene: "
+            + ("**met**." if not backdrop_misses else "**not met**: " + "; ".join(backdrop_misses) + ".")
+        )
+    lines += ["", *tables]
+    if backdrop_tables:
+        lines += ["## Backgrounds that do not belong to one scene", "", *backdrop_tables]
     if args.val:
         lines += [
             "## The weight on the validation split",
@@ -71,6 +139,8 @@ def main() -> int:
             weight, command = run["meta"]["geometry_weight"], run["meta"]["command"]
             lines.append(f"| {weight} | {mean:.1f} | {close:.1f} | `{command}` |")
         lines.append("")
+    if args.trust:
+        lines += trust_lines(json.loads(args.trust.read_text()))
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

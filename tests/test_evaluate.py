@@ -52,7 +52,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
-    keys |= {"rank_ms_per_set", "temperature", "calibration"}
+    keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -60,6 +60,12 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     for cls, buckets in results["by_gap"]["seen"].items():
         pairs = sum(b["pairs"] for b in buckets.values())
         assert pairs == sum(results["symmetry"]["seen"][cls][n]["sets"] * n * (n - 1) for n in (2, 3))
+    # The fixture has no render.json: one backdrop, "unknown", holding every pair.
+    (only,) = results["by_gap_backdrop"]["seen"].values()
+    assert list(results["by_gap_backdrop"]["seen"]) == ["unknown"]
+    assert sum(b["pairs"] for b in only.values()) == sum(
+        results["per_category"][CATEGORY][n]["sets"] * n * (n - 1) for n in (2, 3)
+    )
     assert results["head_ms_per_set"] > 0
     row = results["seen"][3]
     assert row["categories"] == 1
@@ -150,6 +156,42 @@ def test_best_of_top_k_takes_the_nearest_of_the_ranked_hypotheses():
     image = ImagePoses(hypotheses, torch.zeros(3, 4), torch.zeros(3, 3), torch.tensor([0.5, 0.3, 0.2]))
     errors = best_of_top_k_errors([reference_poses(), image], torch.stack([torch.eye(3), rot_z(90)]))
     assert errors.tolist() == pytest.approx([3.0], abs=1e-3)
+
+
+def test_mode_figures_score_the_modes_up_to_the_objects_symmetry():
+    from model.evaluation.evaluate import mode_figures
+    from model.geometry import quaternion_to_matrix
+    from model.modes import Modes
+    from model.postprocess import ImagePoses, reference_poses
+
+    def rot_z(deg):
+        half = torch.deg2rad(torch.tensor(deg / 2))
+        return quaternion_to_matrix(torch.stack([torch.tensor(0.0), torch.tensor(0.0), half.sin(), half.cos()]))
+
+    # A 2-fold object about z (the camera's z here): image 2's truth is 40 degrees about z; its two modes sit at
+    # 220 (the other right answer, 180 away) and 130 degrees (wrong), and it was flagged symmetric.
+    rotations = torch.stack([rot_z(220), rot_z(130)])
+    modes = Modes(
+        rotations,
+        torch.zeros(2, 4),
+        torch.zeros(2, 3),
+        torch.tensor([0.6, 0.4]),
+        torch.zeros(2),
+        torch.ones(2, dtype=torch.long),
+    )
+    image = ImagePoses(
+        rotations, torch.zeros(2, 4), torch.zeros(2, 3), torch.tensor([0.6, 0.4]), modes=modes, symmetric=True
+    )
+    truth = torch.stack([torch.eye(3), rot_z(40)])
+    axes = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    two_fold = {"kind": "k-fold", "order": 2, "axis": [0.0, 0.0, 1.0]}
+    figures = mode_figures([reference_poses(), image], truth, two_fold, axes)
+    assert figures["modes_sym"].tolist() == pytest.approx([0.0], abs=1e-3)
+    assert figures["mode_coverage"].tolist() == [0.5]  # names 220, not 40
+    assert figures["symmetric_flag"].tolist() == [1.0]
+    plain = mode_figures([reference_poses(), image], truth, None, axes)  # read as well-posed: both modes miss
+    assert plain["modes_sym"].tolist() == pytest.approx([90.0], abs=1e-3)
+    assert plain["mode_coverage"].tolist() == [0.0]
 
 
 def test_a_subset_of_the_generated_hypotheses_and_a_grid_are_evaluated_by_the_same_harness(root, predictor):

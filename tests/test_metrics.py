@@ -123,3 +123,42 @@ def test_the_prior_is_the_identity_as_every_relative_rotation():
 
     gt = torch.stack([torch.eye(3), rot_z(10), rot_z(-30)])
     assert sorted(prior_rotation_errors(gt).tolist()) == pytest.approx([10, 10, 30, 30, 40, 40], abs=1e-3)
+
+
+@pytest.mark.parametrize(("kind", "order"), [("none", 1), ("k-fold", 2), ("k-fold", 4), ("continuous", 1)])
+def test_candidates_errors_to_the_reference_equal_the_pairwise_symmetry_aware_error(kind, order):
+    from model.evaluation.metrics import pairwise_symmetric_rotation_errors, symmetric_errors_to_reference
+
+    gt, _, record, axes = _symmetric_case(kind if kind != "none" else "k-fold", max(order, 2))
+    record = {**record, "kind": kind, "order": order}
+    g = torch.Generator().manual_seed(9)
+    candidates = random_rotations(6, generator=g).double()  # as image 1's predicted pose is the identity
+    truth = gt[1] @ gt[0].T
+    errors = symmetric_errors_to_reference(candidates, truth, record, axes[1])
+    for k, candidate in enumerate(candidates):
+        pair = pairwise_symmetric_rotation_errors(
+            torch.stack([torch.eye(3, dtype=torch.float64), candidate]), gt[:2], record, axes[:2]
+        )
+        assert errors[k].item() == pytest.approx(pair[0].item(), abs=1e-6)  # pair (1, i): axis in camera i
+
+
+def test_coverage_counts_the_equivalent_rotations_a_mode_names():
+    import roma
+
+    from model.evaluation.metrics import symmetry_coverage
+
+    axis = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)  # the axis in camera i
+    truth = rot_z(0).double() @ roma.rotvec_to_rotmat(torch.tensor([0.4, 0.0, 0.0], dtype=torch.float64))
+    turn = lambda degrees: roma.rotvec_to_rotmat(axis * math.radians(degrees))  # noqa: E731
+    four_fold = {"kind": "k-fold", "order": 4}
+    both = torch.stack([truth, turn(180) @ truth])
+    assert symmetry_coverage(both, truth, four_fold, axis) == pytest.approx(0.5)
+    every = torch.stack([turn(90 * m + 5) @ truth for m in range(4)])  # each within 5 degrees of one equivalent
+    assert symmetry_coverage(every, truth, four_fold, axis) == pytest.approx(1.0)
+    far = torch.stack([turn(45) @ truth])  # halfway between two equivalents: names none
+    assert symmetry_coverage(far, truth, four_fold, axis) == 0.0
+    assert symmetry_coverage(torch.stack([truth]), truth, {"kind": "none"}, axis) == 1.0
+    assert symmetry_coverage(far, truth, {"kind": "none"}, axis) == 0.0
+    ring = torch.stack([turn(30 * m) @ truth for m in range(3)])  # 3 of the 12 sampled turns of a continuous one
+    assert symmetry_coverage(ring, truth, {"kind": "continuous"}, axis) == pytest.approx(3 / 12)
+    assert symmetry_coverage(far, truth, {"kind": "spherical"}, axis) == 1.0

@@ -10,7 +10,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from model.two_view.epipolar import pair_geometry, rotation_log_likelihood  # noqa: E402
+from model.two_view.epipolar import MAX_HOMOGRAPHY_RATIO, pair_geometry, rotation_log_likelihood  # noqa: E402
 from model.two_view.features import sift_features  # noqa: E402
 
 
@@ -81,6 +81,26 @@ def test_a_known_relative_pose_is_recovered_and_ranked_first():
     others = [_rotation(rng.normal(size=3), d) @ truth for d in (5, 10, 20, 40, 90)]
     score = rotation_log_likelihood(np.stack([truth, *others]), pair, sigma=2.0 / k[0, 0])
     assert int(np.argmax(score)) == 0
+
+
+def test_a_panned_photo_is_not_trusted_though_it_matches_well():
+    """Two crops of one photo, 24 px apart (a backdrop panned behind the object, as data v2's photo renders do): a
+    homography explains every match, so the essential matrix says nothing about the cameras."""
+    from skimage import data
+
+    photo = data.astronaut()
+    a, b = photo[100:340, 100:420], photo[100:340, 124:444]
+    k = _intrinsics(320, 240)
+    features_a, features_b = sift_features(a, k), sift_features(b, k)
+    loose = pair_geometry(features_a, features_b, max_homography_ratio=math.inf)
+    assert loose.trusted
+    assert loose.inliers > 50
+    pair = pair_geometry(features_a, features_b)
+    assert not pair.trusted
+    assert pair.homography_ratio >= MAX_HOMOGRAPHY_RATIO
+    # Two planes at different depths are not one homography: trusted (the recovered-pose test's scene).
+    (c, d), k = _two_plane_views(_rotation([0.2, 1, 0.1], 12), np.array([-0.6, 0.1, 0.05]))
+    assert pair_geometry(sift_features(c, k), sift_features(d, k)).homography_ratio < MAX_HOMOGRAPHY_RATIO
 
 
 def test_photos_that_share_nothing_give_a_flat_term():

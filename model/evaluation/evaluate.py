@@ -27,6 +27,8 @@ from model.evaluation.metrics import (
     pairwise_rotation_errors,
     pairwise_symmetric_rotation_errors,
     prior_rotation_errors,
+    symmetric_errors_to_reference,
+    symmetry_coverage,
 )
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
@@ -36,8 +38,21 @@ from model.two_view.settings import GeometrySettings
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
 # Per-pair errors kept for every set: the plain and symmetry-aware rotation errors, the prior's (the identity as
 # every relative rotation) plain and symmetry-aware, the camera centres' and the best of the top k.
-# best_of_m is per non-reference image (its best of all M hypotheses relative to image 1), not per pair.
-_PAIR_KEYS = ("rotation", "rotation_sym", "prior", "prior_sym", "centre", "top_k", "best_of_m")
+# best_of_m and the modes' keys are per non-reference image (relative to image 1), not per pair: the best of all M
+# hypotheses, the best mode up to the object's symmetry, the share of the equivalent rotations the modes cover, and
+# whether the image was flagged symmetric (model/modes.py).
+_PAIR_KEYS = (
+    "rotation",
+    "rotation_sym",
+    "prior",
+    "prior_sym",
+    "centre",
+    "top_k",
+    "best_of_m",
+    "modes_sym",
+    "mode_coverage",
+    "symmetric_flag",
+)
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -143,8 +158,9 @@ def evaluate_category(
         num_orders=num_orders,
         preprocess=preprocess,
     )
-    errors: dict[int, dict[str, list]] = {n: {key: [] for key in (*_PAIR_KEYS, "class")} for n in n_values}
+    errors: dict[int, dict[str, list]] = {n: {key: [] for key in (*_PAIR_KEYS, "class", "backdrop")} for n in n_values}
     for s, orders in enumerate(dataset.orders[:max_sequences]):
+        backdrop = backdrop_style(Path(root), category, dataset.sequences[s].name)
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
         slot = {frame: k for k, frame in enumerate(frames)}
@@ -197,20 +213,34 @@ def evaluate_category(
                 errors[n]["centre"].append(camera_centre_errors(r, t, gt_r.float(), gt_t.float()))
                 errors[n]["top_k"].append(best_of_top_k_errors(poses, gt_r.float()))
                 errors[n]["best_of_m"].append(best_of_m_errors(outputs["pred_rotations"][b, 1:n], gt_r[1:].float()))
+                for key, values in mode_figures(poses, gt_r, symmetry, axes).items():
+                    errors[n][key].append(values)
                 errors[n]["class"].append(symmetry_class(symmetry))
+                errors[n]["backdrop"].append(backdrop)
     return {n: _pooled(e) for n, e in errors.items() if e["rotation"]}
 
 
+def backdrop_style(root: Path, category: str, sequence: str) -> str:
+    """What surrounds the object in a data-v2 render (its render.json): "room" (a scene the cameras move in, so
+    its background matches between views), "photo" (a panned photo) or "flat"; "unknown" elsewhere (CO3D)."""
+    sidecar = root / category / sequence / "render.json"
+    if not sidecar.is_file():
+        return "unknown"
+    return str(json.loads(sidecar.read_text()).get("scene", {}).get("style", "unknown"))
+
+
 def _pooled(errors: dict[str, list]) -> dict:
-    """Per-set error lists -> {key: all pairs, "sets": count, "by_class": {class: the same over its sets}}."""
-    classes = errors["class"]
+    """Per-set error lists -> {key: all pairs, "sets": count, "by_class": {class: the same over its sets},
+    "by_backdrop": {style: the same}}."""
+    classes, backdrops = errors["class"], errors["backdrop"]
 
     def pool(keep: list[bool]) -> dict:
         row = {key: torch.cat([e for e, k in zip(errors[key], keep, strict=True) if k]) for key in _PAIR_KEYS}
         return {**row, "sets": sum(keep)}
 
     by_class = {c: pool([x == c for x in classes]) for c in sorted(set(classes))}
-    return {**pool([True] * len(classes)), "by_class": by_class}
+    by_backdrop = {b: pool([x == b for x in backdrops]) for b in sorted(set(backdrops))}
+    return {**pool([True] * len(classes)), "by_class": by_class, "by_backdrop": by_backdrop}
 
 
 def best_of_m_errors(rotations: torch.Tensor, gt_rotations: torch.Tensor) -> torch.Tensor:
@@ -229,12 +259,34 @@ def best_of_top_k_errors(poses: list, gt_rotations: torch.Tensor) -> torch.Tenso
     return torch.stack(errors).rad2deg()
 
 
+def mode_figures(poses: list, gt_rotations: torch.Tensor, symmetry: dict | None, axes: torch.Tensor) -> dict:
+    """Per non-reference image i, from its modes (relative rotations to image 1, whose predicted pose is the
+    identity): the best mode's symmetry-aware error (degrees), the share of the true R_1i's equivalent rotations
+    within 15 degrees of a mode (model/evaluation/metrics.py symmetry_coverage), and the symmetric flag (0 or 1)."""
+    truths = gt_rotations[1:].double() @ gt_rotations[0].double().T  # R_1i = R_i R_1^T
+    best, coverage, flagged = [], [], []
+    for i, image in enumerate(poses[1:], start=1):
+        modes = image.modes.rotations if image.modes is not None else image.rotations[:1]
+        best.append(symmetric_errors_to_reference(modes, truths[i - 1], symmetry, axes[i]).min())
+        coverage.append(symmetry_coverage(modes, truths[i - 1], symmetry, axes[i]))
+        flagged.append(float(image.symmetric))
+    return {
+        "modes_sym": torch.stack(best).float(),
+        "mode_coverage": torch.tensor(coverage),
+        "symmetric_flag": torch.tensor(flagged),
+    }
+
+
 def summarise(errors: dict[str, torch.Tensor]) -> dict[str, float]:
     row = {f"rot_acc@{k}": accuracy(errors["rotation"], k) for k in ROTATION_THRESHOLDS_DEG}
     row.update({f"cc_acc@{k}": accuracy(errors["centre"], k) for k in CENTRE_THRESHOLDS})
     row.update({f"top{TOP_K}_acc@{k}": accuracy(errors["top_k"], k) for k in ROTATION_THRESHOLDS_DEG})
     if "best_of_m" in errors:
         row.update({f"best_of_m_acc@{k}": accuracy(errors["best_of_m"], k) for k in ROTATION_THRESHOLDS_DEG})
+    if "modes_sym" in errors:
+        row["modes_sym_acc@15"] = accuracy(errors["modes_sym"], 15)
+        row["mode_coverage"] = 100.0 * errors["mode_coverage"].mean().item()
+        row["symmetric_flagged"] = 100.0 * errors["symmetric_flag"].mean().item()
     if "rotation_sym" in errors:
         row.update({f"sym_rot_acc@{k}": accuracy(errors["rotation_sym"], k) for k in ROTATION_THRESHOLDS_DEG})
         row.update({f"prior_rot_acc@{k}": accuracy(errors["prior"], k) for k in ROTATION_THRESHOLDS_DEG})
@@ -306,6 +358,7 @@ def evaluate(
         "geometry": geometry,
         "symmetry": {},
         "by_gap": {},
+        "by_gap_backdrop": {},
     }
     for group, members in category_splits(root, list(per_category)).items():
         if not members:
@@ -319,6 +372,7 @@ def evaluate(
             results[group][n] = averaged
         results["symmetry"][group] = _by_class(pooled, members, n_values)
         results["by_gap"][group] = _by_gap(pooled, members, n_values)
+        results["by_gap_backdrop"][group] = _by_gap_backdrop(pooled, members, n_values)
     return results
 
 
@@ -335,6 +389,20 @@ def _by_gap(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]
             if cls in pooled[c].get(n, {}).get("by_class", {})
         ]
         out[cls] = by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
+    return out
+
+
+def _by_gap_backdrop(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
+    """{backdrop: {bucket: row}}: as _by_gap, every object class together, by what surrounds the object (the
+    geometry bar asks about renders whose backgrounds do not belong to one scene apart)."""
+    out: dict[str, dict] = {}
+    rows_of: dict[str, list[dict]] = {}
+    for c in members:
+        for n in n_values:
+            for style, row in pooled[c].get(n, {}).get("by_backdrop", {}).items():
+                rows_of.setdefault(style, []).append(row)
+    for style, rows in sorted(rows_of.items()):
+        out[style] = by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
     return out
 
 

@@ -48,19 +48,63 @@ def pairwise_symmetric_rotation_errors(
     # D = P G^T in camera j's coordinates; the error is min over g of angle(Rot(a_j, g)^T D).
     rel_pred = pairwise_relative_rotations(predicted.double())[off_diagonal]
     rel_gt = pairwise_relative_rotations(ground_truth.double())[off_diagonal]
-    d = rel_pred @ rel_gt.transpose(-1, -2)
-    a = torch.nn.functional.normalize(axes.double(), dim=-1)[None, :, :].expand(n, n, 3)[off_diagonal]  # a_j
-    if kind == "continuous":
+    a = axes.double()[None, :, :].expand(n, n, 3)[off_diagonal]  # a_j
+    return _symmetric_angles(rel_pred @ rel_gt.transpose(-1, -2), a, symmetry).to(predicted.dtype)
+
+
+def _symmetric_angles(d: torch.Tensor, axes: torch.Tensor, symmetry: dict) -> torch.Tensor:
+    """(P, 3, 3) D = predicted R_ij times the true R_ij's transpose, (P, 3) the axis in camera j -> (P,) degrees:
+    min over the symmetry's turns g of angle(Rot(a_j, g)^T D), for a continuous or k-fold symmetry."""
+    a = torch.nn.functional.normalize(axes, dim=-1)
+    if symmetry["kind"] == "continuous":
         # With D's quaternion (v, w): the best twist about a leaves the angle 2 atan2(|v x a|, |(w, v . a)|).
         q = roma.rotmat_to_unitquat(d)
         along = (q[:, :3] * a).sum(-1)
         across = (q[:, :3].square().sum(-1) - along.square()).clamp_min(0).sqrt()
-        return (2 * torch.atan2(across, torch.hypot(q[:, 3], along))).rad2deg().to(predicted.dtype)
-    k = int(symmetry["order"])  # type: ignore[index]
-    angles = torch.arange(k, dtype=torch.float64) * (2 * math.pi / k)
-    turns = roma.rotvec_to_rotmat(a[:, None, :] * angles[None, :, None])  # (P, k, 3, 3)
-    errors = geodesic_distance(turns, d[:, None]).min(dim=1).values
-    return errors.rad2deg().to(predicted.dtype)
+        return (2 * torch.atan2(across, torch.hypot(q[:, 3], along))).rad2deg()
+    turns = symmetry_turns(symmetry, a)  # (P, k, 3, 3)
+    return geodesic_distance(turns, d[:, None]).min(dim=1).values.rad2deg()
+
+
+def symmetry_turns(symmetry: dict | None, axes: torch.Tensor, continuous_steps: int = 12) -> torch.Tensor:
+    """(P, 3) axes -> (P, k, 3, 3) the rotations about each axis that leave the object unchanged: k of a k-fold
+    symmetry, `continuous_steps` evenly spaced ones of a continuous symmetry (a sample of the circle), the
+    identity alone for a well-posed object."""
+    kind = (symmetry or {}).get("kind", "none")
+    if kind == "spherical":
+        raise ValueError("a spherical symmetry has no finite set of turns: every rotation is one")
+    k = {"none": 1, "continuous": continuous_steps}.get(kind) or int(symmetry["order"])  # type: ignore[index]
+    angles = torch.arange(k, dtype=axes.dtype) * (2 * math.pi / k)
+    a = torch.nn.functional.normalize(axes, dim=-1)
+    return roma.rotvec_to_rotmat(a[:, None, :] * angles[None, :, None])
+
+
+def symmetric_errors_to_reference(
+    candidates: torch.Tensor, truth: torch.Tensor, symmetry: dict | None, axis: torch.Tensor
+) -> torch.Tensor:
+    """(K, 3, 3) candidate relative rotations R_1i (an image's modes), (3, 3) the true R_1i, (3,) the symmetry axis
+    in camera i -> (K,) each candidate's symmetry-aware error in degrees (the plain error for well-posed objects)."""
+    kind = (symmetry or {}).get("kind", "none")
+    candidates, truth = candidates.double(), truth.double()
+    if kind == "none":
+        return geodesic_distance(candidates, truth[None]).rad2deg()
+    if kind == "spherical":
+        return torch.zeros(len(candidates), dtype=torch.float64)
+    d = candidates @ truth.transpose(-1, -2)
+    return _symmetric_angles(d, axis.double().expand(len(candidates), 3), symmetry)  # type: ignore[arg-type]
+
+
+def symmetry_coverage(
+    candidates: torch.Tensor, truth: torch.Tensor, symmetry: dict | None, axis: torch.Tensor, degrees: float = 15.0
+) -> float:
+    """The share of the rotations equivalent to the true R_1i (symmetry_turns of it) that some candidate lies
+    within `degrees` of: 1 when an image's modes name every right answer, 1/k when they name one of k. For a
+    well-posed object, whether a candidate finds the truth; for a spherical one, 1 (every rotation is right)."""
+    if (symmetry or {}).get("kind") == "spherical":
+        return 1.0
+    equivalents = symmetry_turns(symmetry, axis.double()[None])[0] @ truth.double()  # (k, 3, 3)
+    errors = geodesic_distance(candidates.double()[:, None], equivalents[None]).rad2deg()  # (K, k)
+    return (errors.min(dim=0).values < degrees).double().mean().item()
 
 
 def prior_rotation_errors(ground_truth: torch.Tensor) -> torch.Tensor:

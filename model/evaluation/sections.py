@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 
 CALIBRATION = "calibration"
+SYMMETRY = "symmetry"  # scripts/symmetry_report.py
 
 
 def markers(name: str) -> tuple[str, str]:
@@ -33,7 +34,7 @@ def splice_section(text: str, name: str, body: str) -> str:
     return text.rstrip("\n") + "\n\n" + block + "\n"
 
 
-def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (CALIBRATION,)) -> str:
+def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (CALIBRATION, SYMMETRY)) -> str:
     """`new_text` with the blocks `names` of `old_text` that it lacks."""
     for name in names:
         block = extract_section(old_text, name)

@@ -17,6 +17,12 @@ from model.two_view.matching import ratio_matches
 MIN_MATCHES = 12  # fewer: no essential matrix is fitted
 MIN_INLIERS = 15  # fewer inliers: the pair is not trusted (its geometric term stays flat)
 THRESHOLD_PX = 1.5  # MAGSAC's inlier threshold, pixels
+# A pair whose matches a homography explains about as well as the essential matrix (homography inliers / essential
+# inliers at least this) is not trusted: its motion is a plane's or a backdrop's (a panned photo, a far wall, a
+# rotation in place), not the object's. COLMAP's two-view rule, with its ratio chosen on data v2's val split
+# (docs/geometry.md: the pairs a homography explains are almost all wrong).
+MAX_HOMOGRAPHY_RATIO = 0.95
+HOMOGRAPHY_THRESHOLD_PX = 3.0
 
 
 @dataclass(frozen=True)
@@ -31,6 +37,7 @@ class PairGeometry:
     translation: np.ndarray | None
     inliers: int
     focal: float = 1.0  # pixels (the two photos' mean): turns pixel thresholds into normalised ones
+    homography_ratio: float = 0.0  # homography inliers / essential inliers (MAX_HOMOGRAPHY_RATIO)
 
     @property
     def trusted(self) -> bool:
@@ -43,8 +50,15 @@ def normalised(points: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     return homogeneous @ np.linalg.inv(intrinsics).T
 
 
-def pair_geometry(a: ImageFeatures, b: ImageFeatures, threshold_px: float = THRESHOLD_PX) -> PairGeometry:
-    """Matches a to b and fits the essential matrix (MAGSAC++), then the pose it implies (cheirality)."""
+def pair_geometry(
+    a: ImageFeatures,
+    b: ImageFeatures,
+    threshold_px: float = THRESHOLD_PX,
+    min_inliers: int = MIN_INLIERS,
+    max_homography_ratio: float = MAX_HOMOGRAPHY_RATIO,
+) -> PairGeometry:
+    """Matches a to b and fits the essential matrix (MAGSAC++), then the pose it implies (cheirality); trusted when
+    at least `min_inliers` matches support it and a homography does not explain them about as well."""
     focal = 0.5 * (a.intrinsics[0, 0] + b.intrinsics[0, 0])
     empty = PairGeometry(np.zeros((0, 3)), np.zeros((0, 3)), None, None, 0, focal)
     pairs = ratio_matches(a, b)
@@ -59,10 +73,19 @@ def pair_geometry(a: ImageFeatures, b: ImageFeatures, threshold_px: float = THRE
         return empty
     count, rotation, translation, pose_mask = cv2.recoverPose(essential, xa[:, :2], xb[:, :2], np.eye(3), mask=mask)
     keep = pose_mask.ravel() > 0
-    if count < MIN_INLIERS:
+    if count < min_inliers:
         return PairGeometry(xa[keep], xb[keep], None, None, int(count), focal)
+    ratio = homography_inliers(a.points[pairs[:, 0]], b.points[pairs[:, 1]]) / count
+    if ratio >= max_homography_ratio:
+        return PairGeometry(xa[keep], xb[keep], None, None, int(count), focal, ratio)
     unit_t = translation.ravel() / np.linalg.norm(translation)
-    return PairGeometry(xa[keep], xb[keep], rotation, unit_t, int(count), focal)
+    return PairGeometry(xa[keep], xb[keep], rotation, unit_t, int(count), focal, ratio)
+
+
+def homography_inliers(points_a: np.ndarray, points_b: np.ndarray) -> int:
+    """How many of the matches (pixels, (M, 2) each) one homography explains within HOMOGRAPHY_THRESHOLD_PX."""
+    _, mask = cv2.findHomography(points_a, points_b, cv2.RANSAC, HOMOGRAPHY_THRESHOLD_PX)
+    return 0 if mask is None else int(mask.sum())
 
 
 def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:

@@ -249,6 +249,13 @@ def test_evaluate_reports_well_posed_and_symmetric_objects_apart(tmp_path):
         assert {"rot_acc@15", "sym_rot_acc@15", "prior_rot_acc@15", "prior_sym_rot_acc@15"} <= set(row)
     well, symmetric = classes["well-posed"][3], classes["symmetric"][3]
     assert well["sym_rot_acc@15"] == well["rot_acc@15"]  # no symmetry: the two errors are one
+    for row in (well, symmetric):  # the modes' figures (issue 21), shares in percent
+        assert 0 <= row["modes_sym_acc@15"] <= 100
+        assert 0 <= row["mode_coverage"] <= 100
+        assert 0 <= row["symmetric_flagged"] <= 100
+    styles = set(results["by_gap_backdrop"]["seen"])  # read from each sequence's render.json
+    assert styles
+    assert styles <= {"room", "photo", "flat"}
     assert symmetric["sym_rot_acc@15"] >= symmetric["rot_acc@15"]
     table = markdown_table(json.loads(json.dumps(results)))
     assert "symmetric objects" in table

@@ -1,0 +1,51 @@
+"""scripts/geometry_report.py and scripts/symmetry_report.py: their verdicts and pooling come from the figures given."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _gap_results(model: float, matches: float, both: float) -> dict:
+    bucket = {"0-30": {"pairs": 10, "rot_acc@15": 0.0}}
+    result = {}
+    for mode, accuracy in (("off", model), ("only", matches), ("on", both)):
+        row = {"0-30": {**bucket["0-30"], "rot_acc@15": accuracy}}
+        result[mode] = {"by_gap": {"seen": {"well-posed": row}}, "by_gap_backdrop": {"seen": {"photo": row}}}
+    return result
+
+
+def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matches():
+    report = _script("geometry_report")
+    _, misses = report.table(_gap_results(20.0, 30.0, 25.0), "by_gap", "seen", "well-posed", "seen, well-posed")
+    assert misses == ["seen, well-posed, 0-30 deg: 25.0 < 30.0"]
+    _, misses = report.table(_gap_results(20.0, 30.0, 30.0), "by_gap", "seen", "well-posed", "seen, well-posed")
+    assert misses == []
+    # Backdrops that do not belong to one scene: only more than 1 point below the model alone counts.
+    _, misses = report.table(_gap_results(20.0, 0.0, 19.5), "by_gap_backdrop", "seen", "photo", "seen, photo")
+    assert misses == []
+    _, misses = report.table(_gap_results(20.0, 0.0, 18.5), "by_gap_backdrop", "seen", "photo", "seen, photo")
+    assert misses == ["seen, photo, 0-30 deg: 18.5 < 20.0 - 1"]
+
+
+def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
+    report = _script("symmetry_report")
+    row = {key: 0.0 for key, _ in report.ROWS}
+    table = {"2": {**row, "sets": 3, "rot_acc@15": 10.0, "mode_coverage": 40.0}}
+    table["4"] = {**row, "sets": 1, "rot_acc@15": 50.0, "mode_coverage": 100.0}
+    pooled = report.pooled_over_n(table)
+    # Pairs: 3 sets x 2 at N = 2, 1 x 12 at N = 4; photos: 3 x 1 and 1 x 3.
+    assert pooled["rot_acc@15"] == pytest.approx((10 * 6 + 50 * 12) / 18)
+    assert pooled["mode_coverage"] == pytest.approx((40 * 3 + 100 * 3) / 6)
+    assert pooled["sets"] == 4
