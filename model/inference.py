@@ -240,7 +240,7 @@ class PosePredictor:
                     "give one per image (None for the first)"
                 )
             padded.append(pairs + [None] * (n_max - len(pairs)))
-        guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings)
+        guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=self.temperature)
         ranked = self.rank(guided, mask, top_k)
         plain = None
         if any(pairs is None for pairs in geometry):  # the sets without geometry: exactly as without it

@@ -155,7 +155,9 @@ def main() -> int:
     if abs(read_temperature(args.calibrated) - fit["temperature"]) > 1e-9:
         raise SystemExit(f"{args.calibrated} does not hold the temperature of {args.fit}")
     shipped = False
-    if args.ship is not None and improves(calibration):
+    if args.ship is not None and args.calibrated.resolve() == args.ship.resolve():
+        shipped = True  # re-rendering the section of a temperature already shipped (make modes-cost)
+    elif args.ship is not None and improves(calibration):
         if Path(fit["source_checkpoint"]).resolve() != args.ship.resolve():
             raise SystemExit(f"the temperature was fitted on {fit['source_checkpoint']}, not on {args.ship}")
         ship(args.calibrated, args.ship)
@@ -163,11 +165,10 @@ def main() -> int:
     title = f"{Path(results['meta']['checkpoint']).name}, test split of {Path(results['meta']['data']).name}"
     reliability_diagram(calibration, args.plot, title)
     args.store.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(args.fit, args.store / "fit.json")
-    shutil.copyfile(args.eval, args.store / "test.json")
     cost = json.loads(args.cost.read_text()) if args.cost else None
-    if args.cost:
-        shutil.copyfile(args.cost, args.store / "cost.json")
+    for source, name in ((args.fit, "fit.json"), (args.eval, "test.json"), (args.cost, "cost.json")):
+        if source is not None and source.resolve() != (args.store / name).resolve():
+            shutil.copyfile(source, args.store / name)
     plot = os.path.relpath(args.plot, args.benchmark.parent)
     page = args.benchmark.read_text() if args.benchmark.is_file() else "# Benchmark\n"
     args.benchmark.write_text(splice_section(page, CALIBRATION, section(fit, results, shipped, plot, cost)))

@@ -74,6 +74,7 @@ class DynamicBatcher(Generic[Item, Output]):
         wait_for_incoming: bool = False,
         incoming_wait_s: float | None = None,
         executor: ThreadPoolExecutor | None = None,
+        lanes: int = 1,
     ) -> None:
         if max_batch_images < 1:
             raise ValueError(f"max_batch_images must be >= 1, got {max_batch_images}")
@@ -86,8 +87,19 @@ class DynamicBatcher(Generic[Item, Output]):
         self._on_depth = on_depth
         self._queue: collections.deque[_Waiting[Item, Output]] = collections.deque()
         self._arrived = asyncio.Event()
-        # The model's one thread (service/model_thread.py); the batcher shuts it down on close.
+        # The model's thread (service/model_thread.py), lane 0; the batcher shuts its lanes down on close.
         self.executor = executor or model_thread()
+        # lanes > 1: up to that many batches at once, each on a thread of its own, called run_batch(items, wide)
+        # (service/engine.py): wide (all intra-op threads) only for a batch alone, narrow (one thread) beside
+        # another. On a CPU two one-thread model calls do more a second than one call on two threads (no
+        # OpenMP barriers between them; docs/performance.md), and a lone request keeps the whole CPU.
+        if lanes < 1:
+            raise ValueError(f"lanes must be >= 1, got {lanes}")
+        self.lanes = lanes
+        self._executors = [self.executor] + [model_thread() for _ in range(lanes - 1)]
+        self._running: dict[int, bool] = {}  # lane -> whether its batch runs wide
+        self._lane_freed = asyncio.Event()
+        self._tasks: set[asyncio.Task[None]] = set()
         self._worker: asyncio.Task[None] | None = None
         self.busy = False  # a model call is running
         self.wait_for_incoming = wait_for_incoming
@@ -96,6 +108,10 @@ class DynamicBatcher(Generic[Item, Output]):
         # dispatched before they finish would compute fewer sets and make the next batch wait for the CPU.
         self.incoming_wait_s = incoming_wait_s
         self._incoming: collections.Counter[int] = collections.Counter()  # images of each request on its way
+
+    def other_lanes(self) -> list[ThreadPoolExecutor]:
+        """The threads of lanes 1.. (warmed up by the engine before ready)."""
+        return self._executors[1:]
 
     @property
     def depth(self) -> int:
@@ -112,11 +128,14 @@ class DynamicBatcher(Generic[Item, Output]):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._worker
             self._worker = None
+        if self._tasks:  # batches already running finish and answer
+            await asyncio.gather(*self._tasks, return_exceptions=True)
         while self._queue:
             waiting = self._queue.popleft()
             if not waiting.future.done():
                 waiting.future.set_exception(BatchFailed("the server shut down before this request was computed"))
-        self.executor.shutdown(wait=True)
+        for executor in self._executors:
+            executor.shutdown(wait=True)
 
     @contextlib.contextmanager
     def incoming(self, images: int = 1) -> Iterator[None]:
@@ -203,34 +222,62 @@ class DynamicBatcher(Generic[Item, Output]):
                 await asyncio.wait_for(self._arrived.wait(), remaining)
 
     async def _loop(self) -> None:
-        loop = asyncio.get_running_loop()
         while True:
             await self._gather()
+            lane = await self._free_lane()
             batch = self._take_batch()
             if not batch:
                 continue
+            # Wide: the batch has the cores to itself (nothing else running, waiting or on its way), so it runs
+            # with every intra-op thread; otherwise it runs narrow, one thread, beside the other lane.
+            wide = self.lanes == 1 or (not self._running and not self._queue and not self._incoming)
+            self._running[lane] = wide
             self.busy = True
-            started = time.monotonic()
-            try:
-                outputs = await loop.run_in_executor(self.executor, self._run_batch, [w.item for w in batch])
-                if len(outputs) != len(batch):
-                    raise RuntimeError(f"the model returned {len(outputs)} outputs for {len(batch)} requests")
-            except Exception as error:
-                log.exception("model call failed for a batch of %d requests", len(batch))
-                for waiting in batch:
-                    if not waiting.future.done():
-                        failure = BatchFailed(f"the model failed on this request's batch: {error}")
-                        failure.__cause__ = error
-                        waiting.future.set_exception(failure)
-                continue
-            finally:
-                self.busy = False
-            stats = BatchStats(len(batch), sum(w.images for w in batch), time.monotonic() - started)
-            if self._on_batch is not None:
-                try:
-                    self._on_batch(stats)
-                except Exception:
-                    log.exception("batch hook failed")
-            for waiting, output in zip(batch, outputs, strict=True):
+            task = asyncio.get_running_loop().create_task(self._compute(lane, batch, wide))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+            if self.lanes == 1:
+                await task  # one lane: the next batch is gathered once this one is done, as it always was
+
+    async def _free_lane(self) -> int:
+        """The lane the next batch runs on, once one is free: none while a wide batch runs (it holds the cores);
+        lane 0 first (the model's loading thread, the only one that runs wide)."""
+        while True:
+            if not any(self._running.values()):
+                free = [lane for lane in range(self.lanes) if lane not in self._running]
+                if free:
+                    return free[0]
+            self._lane_freed.clear()
+            await self._lane_freed.wait()
+
+    async def _compute(self, lane: int, batch: list[_Waiting[Item, Output]], wide: bool) -> None:
+        loop = asyncio.get_running_loop()
+        started = time.monotonic()
+        items = [w.item for w in batch]
+        try:
+            call = (lambda: self._run_batch(items)) if self.lanes == 1 else (lambda: self._run_batch(items, wide))
+            outputs = await loop.run_in_executor(self._executors[lane], call)
+            if len(outputs) != len(batch):
+                raise RuntimeError(f"the model returned {len(outputs)} outputs for {len(batch)} requests")
+        except Exception as error:
+            log.exception("model call failed for a batch of %d requests", len(batch))
+            for waiting in batch:
                 if not waiting.future.done():
-                    waiting.future.set_result((output, stats))
+                    failure = BatchFailed(f"the model failed on this request's batch: {error}")
+                    failure.__cause__ = error
+                    waiting.future.set_exception(failure)
+            return
+        finally:
+            del self._running[lane]
+            self.busy = bool(self._running)
+            self._lane_freed.set()
+            self._arrived.set()  # a waiting batch may go now
+        stats = BatchStats(len(batch), sum(w.images for w in batch), time.monotonic() - started)
+        if self._on_batch is not None:
+            try:
+                self._on_batch(stats)
+            except Exception:
+                log.exception("batch hook failed")
+        for waiting, output in zip(batch, outputs, strict=True):
+            if not waiting.future.done():
+                waiting.future.set_result((output, stats))

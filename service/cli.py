@@ -17,6 +17,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
     ("runtime", str, "torch, or onnxruntime: the fp32 forward exported at start, CPU only (ADEN_RUNTIME)"),
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
+    ("model_lanes", int, "model calls at once, 1 or 2 (ADEN_MODEL_LANES; default 2 on a multi-core CPU)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),
     ("preprocess_nice", int, "nice value of the decode threads, 0-19 (ADEN_PREPROCESS_NICE; default 19)"),
     ("incoming_wait_ms", float, "with the CPU gate: a batch's wait for requests being decoded (default 100)"),

@@ -136,7 +136,9 @@ class PoseEngine:
             wait_for_incoming=settings.batch_window == "incoming",
             incoming_wait_s=settings.incoming_wait_ms / 1000 if gated else None,
             executor=model_executor,
+            lanes=settings.resolved_model_lanes(info.device),
         )
+        self._threads = settings.resolved_threads()
 
     # Lifecycle.
     @property
@@ -152,7 +154,10 @@ class PoseEngine:
         self.batcher.start()
         if self.settings.warmup:
             started = time.monotonic()
-            await asyncio.get_running_loop().run_in_executor(self.batcher.executor, self._warm_up)
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(self.batcher.executor, self._warm_up)
+            for lane in self.batcher.other_lanes():
+                await loop.run_in_executor(lane, self._warm_up_narrow)
             log.info("warm-up done", extra={"fields": {"seconds": round(time.monotonic() - started, 3)}})
         self.state = State.READY
 
@@ -163,6 +168,13 @@ class PoseEngine:
         crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
         for sets in (1, 2):
             self.predictor.predict_prepared([(crops, params)] * sets, top_k=1)
+
+    def _warm_up_narrow(self) -> None:
+        """The other lanes' first call, one thread each, before ready."""
+        torch.set_num_threads(1)
+        size = self.info.image_size
+        crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
+        self.predictor.predict_prepared([(crops, params)], top_k=1)
 
     def begin_drain(self) -> None:
         self.state = State.DRAINING
@@ -179,12 +191,16 @@ class PoseEngine:
         await self.batcher.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
-    # The model call, in the batcher's worker thread.
-    def _run_batch(self, items: Sequence[_Prepared]) -> list[list[ImagePoses]]:
+    # The model call, on a lane of the batcher (service/batcher.py).
+    def _run_batch(self, items: Sequence[_Prepared], wide: bool = True) -> list[list[ImagePoses]]:
+        """wide: the batch has the CPU to itself, on every intra-op thread, with decodes held back (the gate);
+        narrow: one thread, beside another lane's batch and the decodes (no OpenMP team to stall)."""
         top_k = max(item.top_k for item in items)
         sets = [(item.crops, item.params) for item in items]
         pairs = [item.pairs for item in items]
-        with self.gate.model() if self.gate else contextlib.nullcontext():
+        if self.batcher.lanes > 1:  # this thread's intra-op threads (OpenMP keeps the count per thread)
+            torch.set_num_threads(self._threads if wide else 1)
+        with self.gate.model() if self.gate and wide else contextlib.nullcontext():
             return self._call_model(items, sets, pairs, top_k)
 
     def _call_model(self, items: Sequence[_Prepared], sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]]:

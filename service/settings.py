@@ -43,6 +43,14 @@ class ServiceSettings(BaseSettings):
     device: str = Field("auto", description="torch device: auto (CUDA when present, else CPU), cpu, cuda, cuda:1")
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
     preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")
+    model_lanes: int | None = Field(
+        None,
+        ge=1,
+        le=2,
+        description="model calls at once (default: 2 on a CPU with 2+ threads, else 1): under load two batches run "
+        "side by side on one intra-op thread each, which computes more a second than one batch on all of them; a "
+        "batch alone still gets every thread",
+    )
     preprocess_nice: int = Field(
         19,
         ge=0,
@@ -201,6 +209,12 @@ class ServiceSettings(BaseSettings):
 
     def resolved_threads(self) -> int:
         return self.threads or available_cpus()
+
+    def resolved_model_lanes(self, device: str) -> int:
+        """Batches computed at once (service/batcher.py lanes): 2 on a CPU of 2 or more cores, else 1."""
+        if self.model_lanes is not None:
+            return self.model_lanes
+        return 2 if device == "cpu" and self.resolved_threads() >= 2 else 1
 
     def resolved_preprocess_workers(self) -> int:
         return self.preprocess_workers or available_cpus()

@@ -171,6 +171,26 @@ def test_guided_ranking_follows_real_matches_and_leaves_unmatched_sets_alone():
     assert guided["geometry_trusted"].tolist() == [[False, True], [False, False]]
 
 
+def test_the_bonus_is_added_to_the_calibrated_log_probability():
+    """With temperature T the ranking divides the logits by T: the logit gains T x weight x the log-likelihood, so
+    that the log-probability gains weight x the log-likelihood whatever T is."""
+    from skimage import data
+
+    from model.two_view.guidance import guide
+    from model.two_view.settings import GeometrySettings
+
+    left, right = data.stereo_motorcycle()[:2]
+    k = _intrinsics(left.shape[1], left.shape[0])
+    stereo = pair_geometry(sift_features(left, k), sift_features(right, k))
+    model, outputs = _tiny_model_outputs(1, 2)
+    settings = GeometrySettings(refine=False)
+    bonus = {t: guide(model, outputs, [[None, stereo]], settings, temperature=t)["pred_logits"] for t in (1.0, 4.0)}
+    base = guide(model, outputs, [[None, stereo]], GeometrySettings(weight=0.0, refine=False))["pred_logits"]
+    gain_1, gain_4 = bonus[1.0][0, 1] - base[0, 1], bonus[4.0][0, 1] - base[0, 1]
+    assert gain_1.abs().max() > 0.1  # the matches do move the logits
+    assert np.allclose(gain_4.numpy(), 4.0 * gain_1.numpy(), rtol=1e-4, atol=1e-4)
+
+
 def _small_predictor():
     import torch
 

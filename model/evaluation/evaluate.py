@@ -188,7 +188,8 @@ def evaluate_category(
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             pairs = [matches.to_reference(ids, n_max) for _, ids in chunk] if matches is not None else None
             if geometry == "on":
-                outputs = guide(model, outputs, pairs, geometry_settings or GeometrySettings())
+                guidance = geometry_settings or GeometrySettings()
+                outputs = guide(model, outputs, pairs, guidance, temperature=predictor.temperature)
             answers = source.rank(predictor, outputs, mask)
             truths = [
                 normalize_cameras(whole["rotations"][ids].double(), whole["translations"][ids].double())

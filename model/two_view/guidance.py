@@ -1,8 +1,11 @@
 """Geometry-guided ranking (issue 18): ADen's hypotheses checked against the photos' matches.
 
 For image i of a set (i >= 2; image 1 is the reference) and the pair (image 1, image i):
-- every hypothesis's logit gains `weight` times its truncated Sampson log-likelihood under the pair's inlier
-  matches (model/two_view/epipolar.py), so hypotheses the matches refute sink;
+- every hypothesis's log-probability gains `weight` times its truncated Sampson log-likelihood under the pair's
+  inlier matches (model/two_view/epipolar.py), so hypotheses the matches refute sink. The model's log-probability
+  is its logit over the checkpoint's temperature (model/calibration.py), so the logit gains temperature x weight x
+  the log-likelihood: a calibrated model's flatter belief leaves the matches more say, and the weight means the
+  same whatever scale a checkpoint's raw logits have;
 - the pair's essential-matrix rotation joins the hypotheses as a proposal, with the top hypothesis's translation
   (the matches fix a translation's direction only, not the service's object-centric scale), scored by the
   discriminator like the others.
@@ -31,10 +34,11 @@ def guide(
     outputs: dict,
     pairs: Sequence[Sequence[PairGeometry | None]],
     settings: GeometrySettings | None = None,
+    temperature: float = 1.0,
 ) -> dict:
     """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: the pair (image 1, image i) of set
-    b, None for image 1 and padding. Returns new outputs with M + 1 hypotheses an image (the proposal last) and the
-    guided logits; the other keys unchanged."""
+    b, None for image 1 and padding; `temperature`: the one the ranking divides the logits by. Returns new outputs
+    with M + 1 hypotheses an image (the proposal last) and the guided logits; the other keys unchanged."""
     settings = settings or GeometrySettings()
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
@@ -60,7 +64,7 @@ def guide(
             if pair is not None and pair.trusted:
                 ll = rotation_log_likelihood(all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal)
                 bonus[b, i] = torch.from_numpy(ll).to(bonus.dtype)
-    guided_logits = all_logits + settings.weight * bonus
+    guided_logits = all_logits + temperature * settings.weight * bonus
     # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).
     all_q = torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2)
     if settings.refine:

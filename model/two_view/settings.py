@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# The logit bonus per unit of log-likelihood; `aden evaluate --geometry on --geometry-weight W` on the validation
+# The log-probability bonus per unit of log-likelihood (the logit gains the checkpoint's temperature times it:
+# model/two_view/guidance.py); `aden evaluate --geometry on --geometry-weight W` on the validation
 # split is how it is chosen.
 DEFAULT_WEIGHT = 0.05
 DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
