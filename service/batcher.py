@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
-from service.model_thread import model_thread
+from service.model_thread import THREAD_NAME, model_thread
 
 log = logging.getLogger("aden.batcher")
 
@@ -96,7 +96,7 @@ class DynamicBatcher(Generic[Item, Output]):
         if lanes < 1:
             raise ValueError(f"lanes must be >= 1, got {lanes}")
         self.lanes = lanes
-        self._executors = [self.executor] + [model_thread() for _ in range(lanes - 1)]
+        self._executors = [self.executor] + [model_thread(f"{THREAD_NAME}-lane{k}") for k in range(1, lanes)]
         self._running: dict[int, bool] = {}  # lane -> whether its batch runs wide
         self._lane_freed = asyncio.Event()
         self._tasks: set[asyncio.Task[None]] = set()

@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 THREAD_NAME = "aden-model"
 
 
-def model_thread() -> ThreadPoolExecutor:
-    """A single-thread executor: load, warm-up and every batch go through it, in that order."""
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix=THREAD_NAME)
+def model_thread(name: str = THREAD_NAME) -> ThreadPoolExecutor:
+    """A single-thread executor: load, warm-up and every batch go through it, in that order. The batcher's other
+    lanes (service/batcher.py) are threads like it that only ever run one-thread (narrow) calls."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)

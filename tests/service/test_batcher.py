@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import threading
 import time
 
 import pytest
@@ -213,3 +214,58 @@ def test_the_window_does_not_wait_for_a_request_that_would_not_fit():
 
     assert asyncio.run(run(batcher, scenario())) < 1.5
     assert model.batches == [["a"]]
+
+
+class LaneRecorder:
+    """run_batch(items, wide) for a batcher with lanes: records each call's width and which calls overlapped."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self.calls: list[tuple[list[str], bool]] = []
+        self.running = 0
+        self.most_at_once = 0
+        self.wide_beside_another = False
+        self._lock = threading.Lock()
+
+    def __call__(self, items, wide):
+        with self._lock:
+            self.calls.append((list(items), wide))
+            self.running += 1
+            self.most_at_once = max(self.most_at_once, self.running)
+            self.wide_beside_another |= wide and self.running > 1
+        time.sleep(self.delay_s)
+        with self._lock:
+            self.running -= 1
+        return [item.upper() for item in items]
+
+
+def test_two_lanes_run_batches_side_by_side_narrow_and_a_lone_batch_wide():
+    model = LaneRecorder(delay_s=0.15)
+    batcher = DynamicBatcher(model, max_batch_images=4, max_queue_delay_s=0.0, lanes=2)
+
+    async def scenario():
+        alone = await batcher.submit("alone", 4)  # nothing else anywhere: the whole CPU
+        crowd = await asyncio.gather(*(batcher.submit(name, 4) for name in ("a", "b", "c", "d")))
+        return alone, crowd
+
+    alone, crowd = asyncio.run(run(batcher, scenario()))
+    assert alone[0] == "ALONE"
+    assert [output for output, _ in crowd] == ["A", "B", "C", "D"]
+    assert model.calls[0] == (["alone"], True)
+    assert model.most_at_once == 2  # the crowd's batches overlapped
+    assert not model.wide_beside_another  # a wide batch never shares the CPU
+    assert any(not wide for _, wide in model.calls[1:])
+
+
+def test_one_lane_calls_run_batch_with_the_items_only_and_one_at_a_time():
+    model = Recorder(delay_s=0.05)
+    batcher = DynamicBatcher(model, max_batch_images=2, max_queue_delay_s=0.0)
+
+    async def scenario():
+        return await asyncio.gather(*(batcher.submit(name, 2) for name in ("a", "b", "c")))
+
+    results = asyncio.run(run(batcher, scenario()))
+    assert [output for output, _ in results] == ["A", "B", "C"]
+    assert model.batches == [["a"], ["b"], ["c"]]
+    with pytest.raises(ValueError, match="lanes"):
+        DynamicBatcher(model, max_batch_images=2, max_queue_delay_s=0.0, lanes=0)
