@@ -35,23 +35,32 @@ def table(results: dict[str, dict], key: str, group: str, cls: str, title: str) 
 
 
 def trust_lines(trust: dict) -> list[str]:
-    """scripts/geometry_trust.py's table: how often a pair's essential matrix is right, by its inlier floor."""
-    floors = trust["by_floor"]
-    buckets = list(next(iter(floors.values())))
+    """scripts/geometry_trust.py's tables: how often a pair's essential matrix is right, by the ceiling on how well a
+    homography explains the same matches, over all pairs and by backdrop."""
     lines = [
-        "## The inlier floor on the validation split",
+        "## Which pairs to trust, on the validation split",
         "",
         f"Every pair of frames of the first sequences of each val category ({trust['pairs']} pairs; "
-        f"`{trust['command']}`). Each cell: the share of the bucket's pairs whose essential matrix is trusted at that "
-        "floor, and the share of those whose rotation is within 15 degrees of the truth.",
+        f"`{trust['command']}`). A pair with at least 15 essential-matrix inliers is trusted when a homography "
+        "explains fewer than the ceiling times as many matches (model/two_view/epipolar.py MAX_HOMOGRAPHY_RATIO; "
+        "inf: no such check). Each cell: the share of the bucket's pairs trusted, and the share of those whose "
+        "rotation is within 15 degrees of the truth.",
         "",
-        "| inlier floor | " + " | ".join(f"{b} deg: trusted / right" for b in buckets) + " |",
-        "|---" * (len(buckets) + 1) + "|",
     ]
-    for floor, row in floors.items():
-        cells = [f"{row[b]['trusted_%']:.0f} % / {row[b]['right_of_trusted_%']:.0f} %" for b in buckets]
-        lines.append(f"| {floor} | " + " | ".join(cells) + " |")
-    return lines + [""]
+    groups = [("all backdrops", trust["by_ceiling"])] + [(f"{b} backdrop", t) for b, t in trust["by_backdrop"].items()]
+    for title, table in groups:
+        buckets = list(next(iter(table.values())))
+        lines += [
+            f"**{title}**",
+            "",
+            "| homography ceiling | " + " | ".join(f"{b} deg: trusted / right" for b in buckets) + " |",
+            "|---" * (len(buckets) + 1) + "|",
+        ]
+        for ceiling, row in table.items():
+            cells = [f"{row[b]['trusted_%']:.0f} % / {row[b]['right_of_trusted_%']:.0f} %" for b in buckets]
+            lines.append(f"| {ceiling} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def _count(results: dict, key: str) -> int:
@@ -82,12 +91,14 @@ def main() -> int:
         "rotation Acc@15 (%) of ordered image pairs, pooled over N = 2..8, by the true angle between the two views. "
         "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
-        "rotation, ranked by the discriminator's logit plus the weighted Sampson log-likelihood "
+        "rotation, ranked by the model's calibrated log-probability (the discriminator's logit over the checkpoint's "
+        "temperature) plus the weight times the truncated Sampson log-likelihood "
         f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end), "
         "then the top hypothesis refined on the pair's inliers by robust Gauss-Newton steps "
         "(model/two_view/refine.py). "
         "A pair is trusted when at least model/two_view/epipolar.py's MIN_INLIERS matches support its essential "
-        "matrix (the floor's table on val is at the end).",
+        "matrix and a homography does not explain them about as well (its MAX_HOMOGRAPHY_RATIO, chosen on val: the "
+        "table at the end). The model alone, matches alone and both are compared on the same sets.",
         "",
         f"Model `{meta['checkpoint']}` on `{meta['data']}`, split {meta['split']}, first {meta['max_sequences']} "
         f"sequences of each category; {meta['hardware']}. Commands:",

@@ -61,7 +61,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "the matches alone (each image's essential-matrix rotation to image 1)",
     )
     parser.add_argument(
-        "--geometry-weight", type=float, default=DEFAULT_WEIGHT, help="log-probability bonus per unit of log-likelihood (the logit gains temperature x this)"
+        "--geometry-weight",
+        type=float,
+        default=DEFAULT_WEIGHT,
+        help="log-probability bonus per unit of log-likelihood (the logit gains temperature x this)",
     )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
     parser.add_argument(
