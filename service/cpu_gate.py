@@ -7,6 +7,8 @@ Under load the model hardly ever rests, so nice values alone cannot give the dec
 the model call holds the CPU alone: decodes wait while it runs and fill the gap before the next one (the batcher
 waits for incoming requests' decodes anyway, service/batcher.py). A waiting model call goes first: new decodes
 queue behind it, the ones already running finish. With nothing to compute the gate is open and decodes run at once.
+Only wide calls (every intra-op thread) take the gate: narrow ones (one thread, two lanes side by side under load,
+service/batcher.py) have no team to stall, so decodes run beside them.
 """
 
 from __future__ import annotations
