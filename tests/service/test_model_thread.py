@@ -23,7 +23,7 @@ def test_the_model_is_loaded_warmed_up_and_run_on_one_thread(tiny_checkpoint, ph
 
     monkeypatch.setattr(server_module, "load_model", recording_load)
     monkeypatch.setattr(PosePredictor, "predict_prepared", recording_predict)
-    running = ServerThread(settings_for(tiny_checkpoint, preprocess_workers=2)).start()
+    running = ServerThread(settings_for(tiny_checkpoint, preprocess_workers=2, model_lanes=1)).start()
     try:
         assert len(threads["predict"]) == 1  # the warm-up
         for _ in range(2):
