@@ -99,14 +99,14 @@ def _grpc_modes(image) -> np.ndarray:
     return np.array(rows, dtype=np.float64)
 
 
-def test_rest_and_grpc_give_the_same_modes_and_confidence(server, photos):
-    names = ["coffee.jpg", "chelsea.jpg", "left.png", "right.webp"]
-    rest = post_poses(server.url, [(n, photos[n]) for n in names], top_k=2)
+def _check_modes_over_rest_and_grpc(server, images: list[tuple[str, bytes]]) -> dict:
+    """One set over REST and gRPC: the same modes, masses, flags and confidence, each well formed. The REST body."""
+    rest = post_poses(server.url, images, top_k=2)
     assert rest.status_code == 200, rest.text
     body = rest.json()
     channel, stub = grpc_stub(server.grpc_target)
     with channel:
-        answer = stub.EstimatePoses(grpc_request([photos[n] for n in names], top_k=2), timeout=30)
+        answer = stub.EstimatePoses(grpc_request([data for _, data in images], top_k=2), timeout=30)
     reference = body["images"][0]
     assert reference["modes"] == [
         {
@@ -137,6 +137,39 @@ def test_rest_and_grpc_give_the_same_modes_and_confidence(server, photos):
     masses = [image["mass_within_15deg"] for image in body["images"][1:]]
     assert body["confidence"] == pytest.approx(min(masses), abs=1e-7)
     assert answer.confidence == pytest.approx(body["confidence"], abs=1e-6)
+    return body
+
+
+def test_rest_and_grpc_give_the_same_modes_and_confidence(server, photos):
+    names = ["coffee.jpg", "chelsea.jpg", "left.png", "right.webp"]
+    _check_modes_over_rest_and_grpc(server, [(n, photos[n]) for n in names])
+
+
+@pytest.fixture(scope="module")
+def rendered_objects(tmp_path_factory) -> dict[str, list[tuple[str, bytes]]]:
+    """Real renders (data v2's renderer) of a symmetric object, the bowl (continuous about its axis), and an
+    asymmetric one, the duck: each object's frames, keyed by its symmetry label's kind."""
+    from model.cli import main
+    from model.data.co3d_format import read_jgz
+
+    root = tmp_path_factory.mktemp("objects")
+    arguments = ["render", str(root), "--objects", "duck", "white_bowl", "--procedural", "0", "--frames", "4"]
+    assert main([*arguments, "--size", "160", "--sequences-per-object", "1", "--workers", "1", "--no-progress"]) == 0
+    found: dict[str, list[tuple[str, bytes]]] = {}
+    for annotations in sorted(root.glob("*/sequence_annotations.jgz")):
+        for record in read_jgz(annotations):
+            frames = sorted((annotations.parent / record["sequence_name"] / "images").iterdir())
+            found[record["symmetry"]["kind"]] = [(f.name, f.read_bytes()) for f in frames]
+    return found
+
+
+def test_modes_come_back_for_a_symmetric_and_an_asymmetric_object(server, rendered_objects):
+    assert set(rendered_objects) == {"none", "continuous"}  # the duck, then the bowl
+    for kind, images in rendered_objects.items():
+        assert len(images) == 4, kind
+        body = _check_modes_over_rest_and_grpc(server, images)
+        assert len(body["images"]) == 4
+        assert all(isinstance(image["symmetric"], bool) for image in body["images"])
 
 
 def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint, photos, tmp_path):
