@@ -156,7 +156,7 @@ def rendered_objects(tmp_path_factory) -> dict[str, list[tuple[str, bytes]]]:
     arguments = ["render", str(root), "--objects", "duck", "white_bowl", "--procedural", "0", "--frames", "4"]
     assert main([*arguments, "--size", "160", "--sequences-per-object", "1", "--workers", "1", "--no-progress"]) == 0
     found: dict[str, list[tuple[str, bytes]]] = {}
-    for sequences_file in sorted(root.glob("*/sequence_sequences_file.jgz")):
+    for sequences_file in sorted(root.glob("*/sequence_annotations.jgz")):
         for record in read_jgz(sequences_file):
             frames = sorted((sequences_file.parent / record["sequence_name"] / "images").iterdir())
             found[record["symmetry"]["kind"]] = [(f.name, f.read_bytes()) for f in frames]
