@@ -33,7 +33,6 @@ MERGE_DEG = 15.0
 NEAR_DEG = 15.0  # the radius of mass_within_15deg
 MAX_MODES = 8
 MIN_MODE_PROBABILITY = 0.01
-CHUNK_IMAGES = 16
 SYMMETRY_RATIO = 0.5
 SYMMETRY_MIN_PROBABILITY = 0.1
 SYMMETRY_MIN_SEPARATION_DEG = 45.0
@@ -146,13 +145,6 @@ def image_modes(
 ) -> list[Modes]:
     """Per image (I of them, M hypotheses each: (I, M, 4), (I, M, 3, 3), (I, M, 3), (I, M)), its modes."""
     count = len(probabilities)
-    if count > CHUNK_IMAGES:  # bounds the (I, M, M) neighbour matrix of one call (an evaluation batch: 112 images)
-        results = []
-        for start in range(0, count, CHUNK_IMAGES):
-            part = slice(start, start + CHUNK_IMAGES)
-            inputs = quaternions[part], rotations[part], translations[part], probabilities[part]
-            results += image_modes(*inputs, merge_deg, max_modes, min_probability)
-        return results
     if count == 0:
         return []
     slot, reps = greedy_assignment(quaternions, probabilities, merge_deg)

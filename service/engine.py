@@ -161,20 +161,18 @@ class PoseEngine:
             log.info("warm-up done", extra={"fields": {"seconds": round(time.monotonic() - started, 3)}})
         self.state = State.READY
 
-    def _warm_up(self) -> None:
+    def _warm_up(self, set_counts: tuple[int, ...] = (1, 2)) -> None:
         """One set, then two, on the model's thread: a compiled model (ADEN_COMPILE) makes its graph for batches
         of one set and the one for every larger batch here, not under the first requests."""
         size = self.info.image_size
         crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
-        for sets in (1, 2):
+        for sets in set_counts:
             self.predictor.predict_prepared([(crops, params)] * sets, top_k=1)
 
     def _warm_up_narrow(self) -> None:
         """The other lanes' first call, one thread each, before ready."""
         torch.set_num_threads(1)
-        size = self.info.image_size
-        crops, params = torch.zeros(MIN_IMAGES, 3, size, size), torch.tensor([[0.0, 0.0, 2.0]] * MIN_IMAGES)
-        self.predictor.predict_prepared([(crops, params)], top_k=1)
+        self._warm_up((1,))
 
     def begin_drain(self) -> None:
         self.state = State.DRAINING
