@@ -35,7 +35,7 @@ from model.preprocess import (
     centre_square_box,
     crop_and_resize,
     crop_parameters,
-    normalize_pixels,
+    normalize_pixels_into,
     square_box,
 )
 from model.two_view.settings import GeometrySettings
@@ -202,13 +202,16 @@ class PosePredictor:
             raise ValueError(f"geometry has {len(geometry)} entries for {len(sets)} sets: give one (or None) per set")
         n_max = max(len(crops) for crops, _ in sets)
         size = self.config.image_size
-        images = torch.zeros(len(sets), n_max, 3, size, size)
+        images = torch.empty(len(sets), n_max, 3, size, size)
         crop_params = torch.zeros(len(sets), n_max, 3)
         mask = torch.zeros(len(sets), n_max, dtype=torch.bool)
         for b, (crops, params) in enumerate(sets):
-            if crops.dtype == torch.uint8:
-                crops = normalize_pixels(crops)
-            images[b, : len(crops)], crop_params[b, : len(crops)], mask[b, : len(crops)] = crops, params, True
+            if crops.dtype == torch.uint8:  # normalised straight into the batch: no temporaries, no second copy
+                normalize_pixels_into(images[b, : len(crops)], crops)
+            else:
+                images[b, : len(crops)] = crops
+            images[b, len(crops) :] = 0.0  # padding
+            crop_params[b, : len(crops)], mask[b, : len(crops)] = params, True
         outputs = self.forward(images, crop_params, mask)
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
         guided_sets = [] if geometry is None else [b for b, pairs in enumerate(geometry) if pairs is not None]

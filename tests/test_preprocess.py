@@ -11,6 +11,8 @@ from model.preprocess import (
     centre_square_box,
     crop_and_resize,
     crop_parameters,
+    normalize_pixels,
+    normalize_pixels_into,
     square_box,
 )
 
@@ -132,3 +134,13 @@ def test_a_square_wholly_outside_the_photo_is_black():
 
     photo = Image.new("RGB", (100, 80), (200, 100, 50))
     assert crop_and_resize_snapped(photo, (150, 0, 250, 100), 32).max() == 0
+
+
+def test_normalising_into_a_batch_slot_equals_normalize_pixels_and_touches_nothing_else():
+    # predict_prepared normalises each set's uint8 crops straight into its slot of the padded batch.
+    pixels = torch.randint(0, 256, (3, 3, 8, 8), dtype=torch.uint8)
+    batch = torch.full((2, 4, 3, 8, 8), 7.0)
+    normalize_pixels_into(batch[1, :3], pixels)
+    assert torch.equal(batch[1, :3], normalize_pixels(pixels))
+    assert (batch[0] == 7.0).all()
+    assert (batch[1, 3] == 7.0).all()
