@@ -63,6 +63,43 @@ def trust_lines(trust: dict) -> list[str]:
     return lines
 
 
+def anchoring_lines(on: dict) -> list[str]:
+    """The geometry=on run's well-posed pairs split by whether the matches anchor both images to image 1
+    (by_gap_anchoring): where the combination answers with the matches, and where with the model alone."""
+    groups = on.get("by_gap_anchoring", {})
+    if not any(groups.values()):
+        return []
+    lines = [
+        "## Where the matches speak: pairs anchored to image 1, and the rest",
+        "",
+        "From the geometry=on run alone, the same pairs under its three answers (well-posed objects). A pair is "
+        "anchored when both its images are image 1 or trusted in their own pair with image 1, so that the matches "
+        "alone fix its relative rotation. On anchored pairs, the combination's top is the matches' rotation (then "
+        "refined) unless one of the model's hypotheses explains the matches about as well and the model ranks it "
+        "higher: where matches alone win there, the model's ranking overruled a right essential matrix, or the "
+        "refinement moved it. On the other pairs, matches alone answer with the identity for the "
+        "untrusted image (the prior), and model + matches with the model's own ranking: there, the combination "
+        "can only be as good as the model is against the identity.",
+        "",
+    ]
+    for group, parts in groups.items():
+        for part in ("anchored", "unanchored"):
+            buckets = parts.get(part, {})
+            if not buckets:
+                continue
+            lines += [
+                f"**{group} categories, {part} pairs**",
+                "",
+                "| angle between views | pairs | model alone | matches alone | model + matches |",
+                "|---|---|---|---|---|",
+            ]
+            for bucket, row in buckets.items():
+                cells = [f"{row[answer]:.1f}" for answer in ("model", "matches", "both")]
+                lines.append(f"| {bucket} deg | {row['pairs']} | " + " | ".join(cells) + " |")
+            lines.append("")
+    return lines
+
+
 def _count(results: dict, key: str) -> int:
     return sum(
         len(buckets)
@@ -136,6 +173,7 @@ def main() -> int:
     lines += ["", *tables]
     if backdrop_tables:
         lines += ["## Backgrounds that do not belong to one scene", "", *backdrop_tables]
+    lines += anchoring_lines(results["on"])
     if args.val:
         lines += [
             "## The weight on the validation split",

@@ -1,6 +1,7 @@
 """`aden evaluate`'s protocol: the memoised evaluation equals running every set end to end."""
 
 import json
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -8,7 +9,13 @@ import torch
 from model.aden import ADen
 from model.config import cpu
 from model.data.co3d import CO3DDataset
-from model.evaluation.evaluate import HypothesisSource, category_splits, evaluate, evaluate_category
+from model.evaluation.evaluate import (
+    HypothesisSource,
+    anchored_pairs,
+    category_splits,
+    evaluate,
+    evaluate_category,
+)
 from model.evaluation.metrics import camera_centre_errors, pairwise_rotation_errors
 from model.evaluation.report import markdown_table
 from model.grid_scoring import RotationGrid
@@ -52,7 +59,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
-    keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop"}
+    keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -133,6 +140,21 @@ def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, 
     guided = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False, geometry="on")
     plain = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     assert guided["seen"][3]["rot_acc@15"] == plain["seen"][3]["rot_acc@15"]  # nothing to guide by: unchanged
+    # No pair is trusted, so no pair of images is anchored: the whole split lands in "unanchored", and there the
+    # matches alone are the identity and the guided answer the model's own.
+    for buckets in guided["by_gap_anchoring"].values():
+        assert set(buckets) <= {"anchored", "unanchored"}
+        assert not buckets.get("anchored")
+        for row in buckets.get("unanchored", {}).values():
+            assert row["both"] == row["model"]
+
+
+def test_anchored_pairs_are_those_whose_two_images_the_matches_tie_to_image_1():
+    trusted = SimpleNamespace(trusted=True)
+    untrusted = SimpleNamespace(trusted=False)
+    # Ordered pairs of 3 images, row-major without the diagonal: (1,2) (1,3) (2,1) (2,3) (3,1) (3,2).
+    assert anchored_pairs([None, trusted, untrusted]).tolist() == [True, False, True, False, False, False]
+    assert anchored_pairs([None, trusted, trusted]).all()
 
 
 def test_splits_come_from_the_dataset_card_when_there_is_one(tmp_path):

@@ -39,6 +39,16 @@ def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matche
     assert misses == ["seen, photo, 0-30 deg: 18.5 < 20.0 - 1"]
 
 
+def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
+    report = _script("geometry_report")
+    assert report.anchoring_lines({"by_gap_anchoring": {"seen": {}}}) == []  # geometry off: no such split
+    row = {"pairs": 4, "model": 1.0, "matches": 50.0, "both": 75.0}
+    lines = report.anchoring_lines({"by_gap_anchoring": {"seen": {"anchored": {"0-30": row}, "unanchored": {}}}})
+    assert "**seen categories, anchored pairs**" in lines
+    assert "| 0-30 deg | 4 | 1.0 | 50.0 | 75.0 |" in lines
+    assert not any("unanchored pairs**" in line for line in lines)
+
+
 def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
     report = _script("symmetry_report")
     row = {key: 0.0 for key, _ in report.ROWS}

@@ -53,6 +53,9 @@ _PAIR_KEYS = (
     "mode_coverage",
     "symmetric_flag",
 )
+# With geometry on, each pair's errors under the three answers of one run, and whether the pair is anchored (both its
+# images image 1 or trusted in their pair with it): what the by-anchoring table splits (by_gap_anchoring).
+_ANCHORING_KEYS = ("rotation_model", "rotation_matches", "anchored")
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -158,7 +161,8 @@ def evaluate_category(
         num_orders=num_orders,
         preprocess=preprocess,
     )
-    errors: dict[int, dict[str, list]] = {n: {key: [] for key in (*_PAIR_KEYS, "class", "backdrop")} for n in n_values}
+    keys = (*_PAIR_KEYS, *(_ANCHORING_KEYS if geometry == "on" else ()), "class", "backdrop")
+    errors: dict[int, dict[str, list]] = {n: {key: [] for key in keys} for n in n_values}
     for s, orders in enumerate(dataset.orders[:max_sequences]):
         backdrop = backdrop_style(Path(root), category, dataset.sequences[s].name)
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
@@ -187,8 +191,10 @@ def evaluate_category(
                 outputs = source(model, fused.float())
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             pairs = [matches.to_reference(ids, n_max) for _, ids in chunk] if matches is not None else None
+            unguided = None
             if geometry == "on":
                 guidance = geometry_settings or GeometrySettings()
+                unguided = source.rank(predictor, outputs, mask)
                 outputs = guide(model, outputs, pairs, guidance, temperature=predictor.temperature)
             answers = source.rank(predictor, outputs, mask)
             truths = [
@@ -216,6 +222,12 @@ def evaluate_category(
                 errors[n]["best_of_m"].append(best_of_m_errors(outputs["pred_rotations"][b, 1:n], gt_r[1:].float()))
                 for key, values in mode_figures(poses, gt_r, symmetry, axes).items():
                     errors[n][key].append(values)
+                if unguided is not None:
+                    alone = torch.stack([p.best_rotation for p in unguided[b]])
+                    matched = torch.from_numpy(matches_alone(pairs[b][:n])).float()
+                    errors[n]["rotation_model"].append(pairwise_rotation_errors(alone, gt_r.float()))
+                    errors[n]["rotation_matches"].append(pairwise_rotation_errors(matched, gt_r.float()))
+                    errors[n]["anchored"].append(anchored_pairs(pairs[b][:n]))
                 errors[n]["class"].append(symmetry_class(symmetry))
                 errors[n]["backdrop"].append(backdrop)
     return {n: _pooled(e) for n, e in errors.items() if e["rotation"]}
@@ -235,8 +247,10 @@ def _pooled(errors: dict[str, list]) -> dict:
     "by_backdrop": {style: the same}}."""
     classes, backdrops = errors["class"], errors["backdrop"]
 
+    keys = [key for key in errors if key not in ("class", "backdrop") and errors[key]]
+
     def pool(keep: list[bool]) -> dict:
-        row = {key: torch.cat([e for e, k in zip(errors[key], keep, strict=True) if k]) for key in _PAIR_KEYS}
+        row = {key: torch.cat([e for e, k in zip(errors[key], keep, strict=True) if k]) for key in keys}
         return {**row, "sets": sum(keep)}
 
     by_class = {c: pool([x == c for x in classes]) for c in sorted(set(classes))}
@@ -360,6 +374,7 @@ def evaluate(
         "symmetry": {},
         "by_gap": {},
         "by_gap_backdrop": {},
+        "by_gap_anchoring": {},
     }
     for group, members in category_splits(root, list(per_category)).items():
         if not members:
@@ -374,6 +389,8 @@ def evaluate(
         results["symmetry"][group] = _by_class(pooled, members, n_values)
         results["by_gap"][group] = _by_gap(pooled, members, n_values)
         results["by_gap_backdrop"][group] = _by_gap_backdrop(pooled, members, n_values)
+        if geometry == "on":
+            results["by_gap_anchoring"][group] = _by_gap_anchoring(pooled, members, n_values)
     return results
 
 
@@ -391,6 +408,43 @@ def _by_gap(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]
         ]
         out[cls] = by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
     return out
+
+
+def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
+    """With geometry on: {"anchored"/"unanchored": {bucket: {"pairs", "model", "matches", "both"}}}, Acc@15 of the
+    well-posed objects' pairs, pooled over N and `members`, split by whether both images of the pair are anchored
+    to image 1 by trusted matches (anchored_pairs): where the matches speak, and where only the model (or the
+    identity that matches alone falls back to) can."""
+    rows = [
+        pooled[c][n]["by_class"]["well-posed"]
+        for c in members
+        for n in n_values
+        if "anchored" in pooled[c].get(n, {}).get("by_class", {}).get("well-posed", {})
+    ]
+    if not rows:
+        return {}
+    gaps = torch.cat([r["prior"] for r in rows])
+    anchored = torch.cat([r["anchored"] for r in rows])
+    answers = {name: torch.cat([r[key] for r in rows]) for name, key in _ANSWERS.items()}
+    out: dict[str, dict] = {}
+    for name, keep in (("anchored", anchored), ("unanchored", ~anchored)):
+        buckets: dict[str, dict] = {}
+        for answer, errors in answers.items():
+            for bucket, row in by_gap(errors[keep], gaps[keep]).items():
+                buckets.setdefault(bucket, {"pairs": row["pairs"]})[answer] = row["rot_acc@15"]
+        out[name] = buckets
+    return out
+
+
+_ANSWERS = {"model": "rotation_model", "matches": "rotation_matches", "both": "rotation"}
+
+
+def anchored_pairs(pairs: Sequence) -> torch.Tensor:
+    """(N (N - 1),) bool over a set's ordered pairs, in pairwise_rotation_errors' order: both images anchored to image
+    1 (image 1 itself, or its pair with image 1 trusted), so that the matches alone fix their relative rotation."""
+    anchored = torch.tensor([True] + [pair is not None and pair.trusted for pair in pairs[1:]])
+    both = anchored[:, None] & anchored[None, :]
+    return both[~torch.eye(len(anchored), dtype=torch.bool)]
 
 
 def _by_gap_backdrop(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
