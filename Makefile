@@ -394,6 +394,11 @@ performance-geometry: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden loadtest --serve --alternate-geometry --rounds 3 --views 9 --size 640x480 --concurrency 1 \
 		--requests 40 --duration 15 --warmup 3 --out $(PERF_DIR)/geometry-cost.json
+	# Photos that overlap: the 9 views of one rendered walk-around of 640 x 480 in a room (trusted pairs, guidance).
+	rm -rf $(PERF_DIR)/walk && $(BIN)/aden render $(PERF_DIR)/walk --procedural 1 --no-catalogue --frames 9 --size 640 \
+		--scene-shares 1 0 0 --workers 1 --no-progress
+	$(BIN)/aden loadtest --serve --alternate-geometry --rounds 3 --views 9 --images $(PERF_DIR)/walk/*/*/images/*.jpg \
+		--concurrency 1 --requests 40 --duration 15 --warmup 3 --out $(PERF_DIR)/geometry-cost-walk.json
 performance: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden bench $(PERF_BENCH_ARGS) --out $(PERF_DIR)/bench.json
@@ -412,7 +417,7 @@ performance: install
 	$(MAKE) performance-peer performance-geometry PERF_DIR=$(PERF_DIR)
 	mkdir -p docs/performance
 	cp $(PERF_DIR)/bench.json $(PERF_DIR)/loadtest*.json $(PERF_DIR)/loadtest*.csv $(PERF_DIR)/eval-*.json \
-		$(PERF_DIR)/peer-*.json $(PERF_DIR)/peer-*.csv $(PERF_DIR)/geometry-cost.* docs/performance/
+		$(PERF_DIR)/peer-*.json $(PERF_DIR)/peer-*.csv $(PERF_DIR)/geometry-cost.* $(PERF_DIR)/geometry-cost-walk.* docs/performance/
 	$(MAKE) performance-report
 # docs/performance.md from the measured JSON kept in docs/performance/ (what `make performance` copies there).
 PERF_KEPT := docs/performance
@@ -423,4 +428,5 @@ performance-report: install
 		--eval $(PERF_KEPT)/eval-fp32.json $(PERF_KEPT)/eval-bf16.json $(PERF_KEPT)/eval-bf16-all.json \
 		$(PERF_KEPT)/eval-bf16-service.json \
 		--peer $(PERF_KEPT)/peer-2.json $(PERF_KEPT)/peer-3.json $(PERF_KEPT)/peer-5.json $(PERF_KEPT)/peer-9.json \
-		$(PERF_KEPT)/peer-9-uvloop.json --geometry-cost $(PERF_KEPT)/geometry-cost.json --out docs/performance.md
+		$(PERF_KEPT)/peer-9-uvloop.json --geometry-cost $(PERF_KEPT)/geometry-cost.json $(PERF_KEPT)/geometry-cost-walk.json \
+		--out docs/performance.md

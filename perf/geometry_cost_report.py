@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Sequence
+from pathlib import Path
 
 GOAL_EXTRA_MS = 250.0  # geometry=on adds at most this to the median REST latency (9 photos of 640x480, c=1)
 GOAL_VIEWS = 9
@@ -26,33 +27,45 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
         "",
         "One `aden serve`, each round the level with geometry off then on (SIFT at most "
         "service/geometry.py's MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the decode "
-        "threads); the figure is the median over rounds of each round's p50 latency. The load test's photos are "
-        "different photographs (perf/photos.py), so their pairs find few matches: this is the cost of the features, "
-        "the matching and the essential-matrix fits, without the guidance and refinement a trusted pair adds.",
+        "threads); the figure is the median over rounds of each round's p50 latency. Two kinds of photos: different "
+        "photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the matching and "
+        "the essential-matrix fits alone; and the 9 views of one rendered walk-around (`aden render`, 640 x 480, a "
+        "room scene), whose neighbouring views overlap, so trusted pairs add their scoring of every hypothesis "
+        "against the matches and the refinement, in the model's call.",
         "",
     ]
-    rows_out, goal = [], None
+    rows_out, goals = [], []
     for document in documents:
         m = document["meta"]
-        out.append(f"- `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}).")
+        photos = photos_of(m)
+        out.append(f"- {photos}: `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}).")
         views = int(m["views"])
         rows = [r for r in document["levels"] if r["mode"] == "closed"]
         for concurrency in sorted({r["concurrency"] for r in rows}):
             off, on = _p50s(rows, "off", concurrency), _p50s(rows, "on", concurrency)
             extra = statistics.median(on) - statistics.median(off) if off and on else math.nan
             rows_out.append(
-                [views, concurrency, " / ".join(fmt(v) for v in off), " / ".join(fmt(v) for v in on), extra]
+                [photos, views, concurrency, " / ".join(fmt(v) for v in off), " / ".join(fmt(v) for v in on), extra]
             )
             if (views, concurrency) == (GOAL_VIEWS, 1):
-                goal = (statistics.median(off), statistics.median(on), extra)
+                goals.append((photos, statistics.median(off), statistics.median(on), extra))
     out.append("")
-    if goal is not None:
-        ok = goal[2] <= GOAL_EXTRA_MS
+    if goals:
         out += table(
-            ["goal", "measured", "bound", "verdict"],
-            [[f"REST c=1, {GOAL_VIEWS} photos of 640x480: median latency with geometry on minus off",
-              f"{fmt(goal[1])} - {fmt(goal[0])} = {fmt(goal[2])} ms", f"<= {fmt(GOAL_EXTRA_MS)} ms",
-              "**met**" if ok else "**not met**"]],
+            ["goal", "photos", "measured", "bound", "verdict"],
+            [[f"REST c=1, {GOAL_VIEWS} photos of 640x480: median latency with geometry on minus off", photos,
+              f"{fmt(on)} - {fmt(off)} = {fmt(extra)} ms", f"<= {fmt(GOAL_EXTRA_MS)} ms",
+              "**met**" if extra <= GOAL_EXTRA_MS else "**not met**"] for photos, off, on, extra in goals],
         )  # fmt: skip
-    out += table(["images", "concurrency", "p50 off (rounds, ms)", "p50 on (rounds, ms)", "on - off (ms)"], rows_out)
+    out += table(
+        ["photos", "images", "concurrency", "p50 off (rounds, ms)", "p50 on (rounds, ms)", "on - off (ms)"], rows_out
+    )
     return out
+
+
+def photos_of(meta: dict) -> str:
+    """What a load test sent: its generated photos (a size), or the folder of the files it was given."""
+    if meta.get("size"):
+        return f"different photographs, {meta['size']}"
+    folders = sorted({str(Path(path).parent) for path in meta.get("images") or []})
+    return "the photos in " + ", ".join(f"`{folder}`" for folder in folders) if folders else "the given photos"

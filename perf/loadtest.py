@@ -303,6 +303,7 @@ def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, ta
             "views": args.views,
             "image_bytes": [len(b) for b in payloads[0]],
             "size": None if args.images else args.size,
+            "images": [str(path) for path in args.images] if args.images else None,
             "requests_per_level": args.requests,
             "seconds_per_level": args.duration,
             "warmup": args.warmup,

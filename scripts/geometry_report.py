@@ -64,15 +64,16 @@ def trust_lines(trust: dict) -> list[str]:
 
 
 def anchoring_lines(on: dict) -> list[str]:
-    """The geometry=on run's well-posed pairs split by whether the matches anchor both images to image 1
-    (by_gap_anchoring): where the combination answers with the matches, and where with the model alone."""
+    """The geometry=on run's pairs of well-posed and of symmetric objects, split by whether the matches anchor both
+    images to image 1 (by_gap_anchoring): where the combination answers with the matches, and where with the model
+    alone."""
     groups = on.get("by_gap_anchoring", {})
     if not any(groups.values()):
         return []
     lines = [
         "## Where the matches speak: pairs anchored to image 1, and the rest",
         "",
-        "From the geometry=on run alone, the same pairs under its three answers (well-posed objects). A pair is "
+        "From the geometry=on run alone, the same pairs under its three answers. A pair is "
         "anchored when both its images are image 1 or trusted in their own pair with image 1, so that the matches "
         "alone fix its relative rotation. On anchored pairs, the combination's top is the matches' rotation (then "
         "refined) unless one of the model's hypotheses explains the matches about as well and the model ranks it "
@@ -82,13 +83,20 @@ def anchoring_lines(on: dict) -> list[str]:
         "can only be as good as the model is against the identity.",
         "",
     ]
-    for group, parts in groups.items():
-        for part in ("anchored", "unanchored"):
-            buckets = parts.get(part, {})
-            if not buckets:
-                continue
+    for group, classes in groups.items():
+        for cls in ("well-posed", "symmetric"):
+            if cls in classes:
+                lines += _anchoring_tables(f"{group} categories, {cls} objects", classes[cls])
+    return lines
+
+
+def _anchoring_tables(title: str, parts: dict) -> list[str]:
+    lines = []
+    for part in ("anchored", "unanchored"):
+        buckets = parts.get(part, {})
+        if buckets:
             lines += [
-                f"**{group} categories, {part} pairs**",
+                f"**{title}, {part} pairs**",
                 "",
                 "| angle between views | pairs | model alone | matches alone | model + matches |",
                 "|---|---|---|---|---|",
@@ -129,7 +137,8 @@ def main() -> int:
         "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
         "rotation, ranked by the model's calibrated log-probability (the discriminator's logit over the checkpoint's "
-        "temperature) plus the weight times the truncated Sampson log-likelihood "
+        "temperature) plus the weight times the truncated Sampson log-likelihood (a match the hypothesis puts "
+        "behind either camera counted as a mismatch) "
         f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end), "
         "then the top hypothesis refined on the pair's inliers by robust Gauss-Newton steps "
         "(model/two_view/refine.py). "

@@ -142,11 +142,11 @@ def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, 
     assert guided["seen"][3]["rot_acc@15"] == plain["seen"][3]["rot_acc@15"]  # nothing to guide by: unchanged
     # No pair is trusted, so no pair of images is anchored: the whole split lands in "unanchored", and there the
     # matches alone are the identity and the guided answer the model's own.
-    for buckets in guided["by_gap_anchoring"].values():
-        assert set(buckets) <= {"anchored", "unanchored"}
-        assert not buckets.get("anchored")
-        for row in buckets.get("unanchored", {}).values():
-            assert row["both"] == row["model"]
+    parts = guided["by_gap_anchoring"]["seen"]["unlabelled"]  # the toy objects carry no symmetry label
+    assert not parts["anchored"]
+    assert parts["unanchored"]
+    for row in parts["unanchored"].values():
+        assert row["both"] == row["model"]
 
 
 def test_anchored_pairs_are_those_whose_two_images_the_matches_tie_to_image_1():

@@ -43,8 +43,9 @@ def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
     report = _script("geometry_report")
     assert report.anchoring_lines({"by_gap_anchoring": {"seen": {}}}) == []  # geometry off: no such split
     row = {"pairs": 4, "model": 1.0, "matches": 50.0, "both": 75.0}
-    lines = report.anchoring_lines({"by_gap_anchoring": {"seen": {"anchored": {"0-30": row}, "unanchored": {}}}})
-    assert "**seen categories, anchored pairs**" in lines
+    parts = {"anchored": {"0-30": row}, "unanchored": {}}
+    lines = report.anchoring_lines({"by_gap_anchoring": {"seen": {"well-posed": parts}}})
+    assert "**seen categories, well-posed objects, anchored pairs**" in lines
     assert "| 0-30 deg | 4 | 1.0 | 50.0 | 75.0 |" in lines
     assert not any("unanchored pairs**" in line for line in lines)
 

@@ -270,3 +270,38 @@ def test_refinement_moves_a_nearby_rotation_onto_the_matches_and_never_makes_it_
     noise = [rng.integers(0, 255, (240, 320), dtype=np.uint8) for _ in range(2)]
     flat = pair_geometry(*(sift_features(n, _intrinsics(320, 240)) for n in noise))
     assert refine_rotation(start, flat, sigma_px=2.0) is start
+
+
+def test_the_twisted_pair_fits_every_epipolar_line_but_puts_the_scene_behind_the_cameras():
+    """R and its twisted pair Rot(t, 180 deg) R give the same essential matrix up to sign, so the same Sampson
+    errors: only cheirality tells them apart, as it is what picks cv2.recoverPose's pose."""
+    from model.two_view.epipolar import sampson_errors
+    from tests.two_view_pairs import synthetic_pair
+
+    truth, t = _rotation([0.1, 1, 0], 20), np.array([-0.8, 0.1, 0.1])
+    pair = synthetic_pair(truth, t)
+    unit = t / np.linalg.norm(t)
+    twisted = _rotation(unit, 180) @ truth
+    for sign in (1.0, -1.0):  # whichever sign the translation is given
+        errors = sampson_errors(np.stack([truth, twisted]), np.stack([unit, sign * unit]), pair.rays_a, pair.rays_b)
+        assert errors.max() < 1e-20
+    score = rotation_log_likelihood(np.stack([truth, twisted]), pair, sigma=2.0 / pair.focal)
+    assert score[0] == pytest.approx(0.0, abs=1e-6)
+    # Nearly every match behind a camera, each at the cap (the few whose rays meet at under 2 sigma are not tested).
+    assert score[1] <= -0.5 * 9.0 * 0.95 * pair.inliers
+
+
+def test_a_winning_proposal_is_the_essential_matrix_rotation_itself_not_refined_again():
+    import torch
+
+    from model.two_view.guidance import guide
+    from tests.two_view_pairs import synthetic_pair
+
+    truth = _rotation([0.3, 1, 0.1], 25)
+    pair = synthetic_pair(truth, [0.5, 0, 0.1])
+    pair = type(pair)(pair.rays_a, pair.rays_b, _rotation([1, 0, 0], 2) @ truth, pair.translation, 200, pair.focal)
+    model, outputs = _tiny_model_outputs(1, 2)  # an untrained model: its hypotheses are anywhere
+    guided = guide(model, outputs, [[None, pair]])  # refinement on, the default
+    top = int(guided["pred_logits"][0, 1].argmax())
+    assert top == outputs["pred_logits"].shape[-1]  # the proposal, appended last, won
+    assert torch.allclose(guided["pred_rotations"][0, 1, top].double(), torch.from_numpy(pair.rotation), atol=1e-6)

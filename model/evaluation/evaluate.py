@@ -411,28 +411,31 @@ def _by_gap(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]
 
 
 def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
-    """With geometry on: {"anchored"/"unanchored": {bucket: {"pairs", "model", "matches", "both"}}}, Acc@15 of the
-    well-posed objects' pairs, pooled over N and `members`, split by whether both images of the pair are anchored
-    to image 1 by trusted matches (anchored_pairs): where the matches speak, and where only the model (or the
-    identity that matches alone falls back to) can."""
-    rows = [
-        pooled[c][n]["by_class"]["well-posed"]
-        for c in members
-        for n in n_values
-        if "anchored" in pooled[c].get(n, {}).get("by_class", {}).get("well-posed", {})
-    ]
-    if not rows:
-        return {}
-    gaps = torch.cat([r["prior"] for r in rows])
-    anchored = torch.cat([r["anchored"] for r in rows])
-    answers = {name: torch.cat([r[key] for r in rows]) for name, key in _ANSWERS.items()}
+    """With geometry on: {class: {"anchored"/"unanchored": {bucket: {"pairs", "model", "matches", "both"}}}}, Acc@15
+    of each class's pairs (well-posed, symmetric, unlabelled), pooled over N and `members`, split by whether both
+    images of the pair are anchored to image 1 by trusted matches (anchored_pairs): where the matches speak, and
+    where only the model (or the identity that matches alone falls back to) can."""
     out: dict[str, dict] = {}
-    for name, keep in (("anchored", anchored), ("unanchored", ~anchored)):
-        buckets: dict[str, dict] = {}
-        for answer, errors in answers.items():
-            for bucket, row in by_gap(errors[keep], gaps[keep]).items():
-                buckets.setdefault(bucket, {"pairs": row["pairs"]})[answer] = row["rot_acc@15"]
-        out[name] = buckets
+    classes = {c for category in members for n in n_values for c in pooled[category].get(n, {}).get("by_class", {})}
+    for cls in sorted(classes):
+        rows = [
+            pooled[c][n]["by_class"][cls]
+            for c in members
+            for n in n_values
+            if "anchored" in pooled[c].get(n, {}).get("by_class", {}).get(cls, {})
+        ]
+        if not rows:
+            continue
+        gaps = torch.cat([r["prior"] for r in rows])
+        anchored = torch.cat([r["anchored"] for r in rows])
+        answers = {name: torch.cat([r[key] for r in rows]) for name, key in _ANSWERS.items()}
+        out[cls] = {}
+        for name, keep in (("anchored", anchored), ("unanchored", ~anchored)):
+            buckets: dict[str, dict] = {}
+            for answer, errors in answers.items():
+                for bucket, row in by_gap(errors[keep], gaps[keep]).items():
+                    buckets.setdefault(bucket, {"pairs": row["pairs"]})[answer] = row["rot_acc@15"]
+            out[cls][name] = buckets
     return out
 
 

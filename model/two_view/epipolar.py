@@ -91,9 +91,8 @@ def homography_inliers(points_a: np.ndarray, points_b: np.ndarray) -> int:
 def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
     """(H, 3, 3) rotations -> (H, 3) unit translations minimising the algebraic epipolar error
     sum_m (t . ((R x_a) x x_b))^2, the smallest eigenvector of each hypothesis's 3x3 scatter matrix."""
-    rotated = np.einsum("hij,mj->hmi", rotations, rays_a)
-    rows = np.cross(rotated, rays_b[None])  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
-    scatter = np.einsum("hmi,hmj->hij", rows, rows)
+    rows = np.cross(rays_a @ rotations.transpose(0, 2, 1), rays_b)  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
+    scatter = rows.transpose(0, 2, 1) @ rows  # matmul, not einsum: several times faster at H = 501
     _, vectors = np.linalg.eigh(scatter)
     return vectors[:, :, 0]
 
@@ -104,9 +103,9 @@ def signed_sampson(rotations: np.ndarray, translations: np.ndarray, rays_a: np.n
     tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -translations[:, 2], translations[:, 1], -translations[:, 0]
     tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = translations[:, 2], -translations[:, 1], translations[:, 0]
     essential = tx @ rotations
-    ex_a = np.einsum("hij,mj->hmi", essential, rays_a)  # E x_a
-    etx_b = np.einsum("hji,mj->hmi", essential, rays_b)  # E^T x_b
-    residual = np.einsum("mi,hmi->hm", rays_b, ex_a)
+    ex_a = rays_a @ essential.transpose(0, 2, 1)  # (H, M, 3): E x_a
+    etx_b = rays_b @ essential  # E^T x_b
+    residual = (ex_a * rays_b).sum(-1)
     denominator = ex_a[..., 0] ** 2 + ex_a[..., 1] ** 2 + etx_b[..., 0] ** 2 + etx_b[..., 1] ** 2
     return residual / np.sqrt(np.maximum(denominator, 1e-18))
 
@@ -123,14 +122,42 @@ def hypothesis_errors(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:
     return sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
 
 
+def behind_cameras(
+    rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, min_parallax: float
+) -> np.ndarray:
+    """(H, M) bool: the match triangulates behind one of the two cameras under (R, t), t's sign the one that puts
+    more of the matches in front (the smallest eigenvector has none of its own). Depths z_a, z_b are the least
+    squares solution of z_b x_b = z_a R x_a + t. Matches whose rays meet at under `min_parallax` radians are never
+    counted: there, noise alone picks the sign of the depths."""
+    a = (rays_a * rays_a).sum(-1)  # |R x_a|^2 = |x_a|^2
+    b = (rays_b * rays_b).sum(-1)
+    c = ((rays_a @ rotations.transpose(0, 2, 1)) * rays_b).sum(-1)  # (H, M): (R x_a) . x_b
+    p = -np.einsum("hj,mj->hm", np.einsum("hij,hi->hj", rotations, translations), rays_a)  # -(R x_a) . t
+    q = translations @ rays_b.T  # x_b . t
+    det = a * b - c**2  # |x_a|^2 |x_b|^2 sin^2(the rays' angle)
+    parallax = det > (np.sin(min_parallax) ** 2) * a * b
+    safe = np.where(parallax, det, 1.0)
+    z_a, z_b = (b * p + c * q) / safe, (c * p + a * q) / safe
+    behind = parallax & ((z_a <= 0) | (z_b <= 0))
+    flipped = parallax & ((z_a >= 0) | (z_b >= 0))  # with -t both depths change sign
+    use_flip = flipped.sum(1) < behind.sum(1)
+    return np.where(use_flip[:, None], flipped, behind)
+
+
 def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: float, cap: float = 9.0):
     """(H,) how well each rotation hypothesis explains the pair's inlier matches, translation chosen per
     hypothesis: -(1/2) sum_m min(sampson_m / sigma^2, cap), a truncated Gaussian log-likelihood (the cap keeps
-    one mismatch from vetoing a hypothesis). `sigma` is in normalised units (pixels / focal). Zeros when the
-    pair is not trusted: then the geometric term is flat and leaves a ranking unchanged."""
+    one mismatch from vetoing a hypothesis), where a match the hypothesis puts behind a camera counts as the cap:
+    a rotation far from the truth can pass its epipolar lines near few, clustered matches, but not in front of
+    both cameras (the cheirality test that picks the essential matrix's pose, cv2.recoverPose). `sigma` is in
+    normalised units (pixels / focal); parallax under 2 sigma is not tested. Zeros when the pair is not trusted:
+    then the geometric term is flat and leaves a ranking unchanged."""
     if not pair.trusted:
         return np.zeros(len(rotations))
-    return -0.5 * np.minimum(hypothesis_errors(rotations, pair) / sigma**2, cap).sum(axis=1)
+    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
+    terms = np.minimum(sampson_errors(rotations, translations, pair.rays_a, pair.rays_b) / sigma**2, cap)
+    terms[behind_cameras(rotations, translations, pair.rays_a, pair.rays_b, 2 * sigma)] = cap
+    return -0.5 * terms.sum(axis=1)
 
 
 def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: float = 2 * THRESHOLD_PX) -> int:

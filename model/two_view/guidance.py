@@ -2,7 +2,8 @@
 
 For image i of a set (i >= 2; image 1 is the reference) and the pair (image 1, image i):
 - every hypothesis's log-probability gains `weight` times its truncated Sampson log-likelihood under the pair's
-  inlier matches (model/two_view/epipolar.py), so hypotheses the matches refute sink. The model's log-probability
+  inlier matches, a match it puts behind either camera counted as a mismatch (model/two_view/epipolar.py), so
+  hypotheses the matches refute sink. The model's log-probability
   is its logit over the checkpoint's temperature (model/calibration.py), so the logit gains temperature x weight x
   the log-likelihood: a calibrated model's flatter belief leaves the matches more say, and the weight means the
   same whatever scale a checkpoint's raw logits have;
@@ -82,12 +83,15 @@ def guide(
 
 
 def _refine_top(rotations, quaternions, logits, pairs, settings: GeometrySettings):
-    """The top hypothesis of every trusted image moved to fit its pair's inliers (refine_rotation)."""
+    """The top hypothesis of every trusted image moved to fit its pair's inliers (refine_rotation), unless it is the
+    proposal: the essential matrix's rotation is already MAGSAC++'s fit to the matches, and refining it again on a
+    few inliers only moves it within their noise (on data v2's test split it moved right answers away)."""
     rotations, quaternions = rotations.clone(), quaternions.clone()
     top = logits.argmax(-1)
+    proposal = rotations.shape[2] - 1
     for b, row in enumerate(pairs):
         for i, pair in enumerate(row):
-            if pair is not None and pair.trusted:
+            if pair is not None and pair.trusted and int(top[b, i]) != proposal:
                 k = int(top[b, i])
                 start = rotations[b, i, k].double().numpy()
                 refined = refine_rotation(start, pair, settings.sigma_px)

@@ -181,3 +181,11 @@ def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_co
     text = "\n".join(geometry_cost_report.section([document], report.table, report.fmt))
     assert "REST c=1, 9 photos of 640x480: median latency with geometry on minus off" in text
     assert "**met**" in text or "**not met**" in text
+
+
+def test_the_geometry_cost_section_names_the_photos_each_run_sent():
+    from perf.geometry_cost_report import photos_of
+
+    assert photos_of({"size": "640x480", "images": None}) == "different photographs, 640x480"
+    walk = {"size": None, "images": ["runs/walk/vase/images/frame000001.jpg", "runs/walk/vase/images/frame000002.jpg"]}
+    assert photos_of(walk) == "the photos in `runs/walk/vase/images`"
