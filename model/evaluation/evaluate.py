@@ -397,17 +397,24 @@ def evaluate(
 def _by_gap(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
     """{class: {bucket: row}}: top-1 accuracy by the true angle between the views (the prior's error is that
     angle), pairs pooled over N and the categories `members`."""
-    out: dict[str, dict] = {}
+    return {
+        cls: by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
+        for cls, rows in _class_rows(pooled, members, n_values).items()
+    }
+
+
+def _class_rows(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict[str, list[dict]]:
+    """{class: the pooled rows of that class, over the categories `members` and every N}."""
     classes = {c for category in members for n in n_values for c in pooled[category].get(n, {}).get("by_class", {})}
-    for cls in sorted(classes):
-        rows = [
+    return {
+        cls: [
             pooled[c][n]["by_class"][cls]
             for c in members
             for n in n_values
             if cls in pooled[c].get(n, {}).get("by_class", {})
         ]
-        out[cls] = by_gap(torch.cat([r["rotation"] for r in rows]), torch.cat([r["prior"] for r in rows]))
-    return out
+        for cls in sorted(classes)
+    }
 
 
 def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
@@ -416,14 +423,8 @@ def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Seq
     images of the pair are anchored to image 1 by trusted matches (anchored_pairs): where the matches speak, and
     where only the model (or the identity that matches alone falls back to) can."""
     out: dict[str, dict] = {}
-    classes = {c for category in members for n in n_values for c in pooled[category].get(n, {}).get("by_class", {})}
-    for cls in sorted(classes):
-        rows = [
-            pooled[c][n]["by_class"][cls]
-            for c in members
-            for n in n_values
-            if "anchored" in pooled[c].get(n, {}).get("by_class", {}).get(cls, {})
-        ]
+    for cls, rows in _class_rows(pooled, members, n_values).items():
+        rows = [r for r in rows if "anchored" in r]
         if not rows:
             continue
         gaps = torch.cat([r["prior"] for r in rows])
