@@ -344,11 +344,14 @@ geometry-benchmark: install
 	for w in 0.01 0.05 0.2 1.0; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry on \
 		--checkpoint $(GEOMETRY_CHECKPOINT) --geometry-weight $$w --out $(GEOMETRY_RUN)/geometry-val-w$$w.json \
 		|| exit 1; done
+	for g in off only; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry $$g \
+		--checkpoint $(GEOMETRY_CHECKPOINT) --out $(GEOMETRY_RUN)/geometry-val-$$g.json || exit 1; done
 	$(BIN)/python scripts/geometry_report.py --off $(GEOMETRY_RUN)/geometry-off.json \
 		--only $(GEOMETRY_RUN)/geometry-only.json --on $(GEOMETRY_RUN)/geometry-on.json \
 		--trust $(GEOMETRY_RUN)/trust-val.json --val $(GEOMETRY_RUN)/geometry-val-w0.01.json \
 		$(GEOMETRY_RUN)/geometry-val-w0.05.json $(GEOMETRY_RUN)/geometry-val-w0.2.json \
-		$(GEOMETRY_RUN)/geometry-val-w1.0.json --out docs/geometry.md
+		$(GEOMETRY_RUN)/geometry-val-w1.0.json --val-off $(GEOMETRY_RUN)/geometry-val-off.json \
+		--val-only $(GEOMETRY_RUN)/geometry-val-only.json --out docs/geometry.md
 
 # Issue 21 (docs/benchmark.md, "Symmetry-aware evaluation"): the shipped model's modes on data v2's labelled test
 # objects, from the geometry benchmark's geometry=off run (the same evaluation).
@@ -394,11 +397,9 @@ performance-geometry: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden loadtest --serve --alternate-geometry --rounds 3 --views 9 --size 640x480 --concurrency 1 \
 		--requests 40 --duration 15 --warmup 3 --out $(PERF_DIR)/geometry-cost.json
-	# Photos that overlap: the 9 views of one rendered walk-around of 640 x 480 in a room (trusted pairs, guidance).
-	rm -rf $(PERF_DIR)/walk && $(BIN)/aden render $(PERF_DIR)/walk --procedural 1 --no-catalogue --frames 9 --size 640 \
-		--scene-shares 1 0 0 --workers 1 --no-progress
-	$(BIN)/aden loadtest --serve --alternate-geometry --rounds 3 --views 9 --images $(PERF_DIR)/walk/*/*/images/*.jpg \
-		--concurrency 1 --requests 40 --duration 15 --warmup 3 --out $(PERF_DIR)/geometry-cost-walk.json
+	# Photos that overlap: the stereo pair in turn, 4 of the 8 pairs trusted (their guidance in the model's call).
+	$(BIN)/aden loadtest --serve --alternate-geometry --rounds 3 --views 9 --size 640x480 --photos stereo \
+		--concurrency 1 --requests 40 --duration 15 --warmup 3 --out $(PERF_DIR)/geometry-cost-stereo.json
 performance: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden bench $(PERF_BENCH_ARGS) --out $(PERF_DIR)/bench.json
@@ -417,7 +418,8 @@ performance: install
 	$(MAKE) performance-peer performance-geometry PERF_DIR=$(PERF_DIR)
 	mkdir -p docs/performance
 	cp $(PERF_DIR)/bench.json $(PERF_DIR)/loadtest*.json $(PERF_DIR)/loadtest*.csv $(PERF_DIR)/eval-*.json \
-		$(PERF_DIR)/peer-*.json $(PERF_DIR)/peer-*.csv $(PERF_DIR)/geometry-cost.* $(PERF_DIR)/geometry-cost-walk.* docs/performance/
+		$(PERF_DIR)/peer-*.json $(PERF_DIR)/peer-*.csv $(PERF_DIR)/geometry-cost.* \
+		$(PERF_DIR)/geometry-cost-stereo.* docs/performance/
 	$(MAKE) performance-report
 # docs/performance.md from the measured JSON kept in docs/performance/ (what `make performance` copies there).
 PERF_KEPT := docs/performance
@@ -428,5 +430,6 @@ performance-report: install
 		--eval $(PERF_KEPT)/eval-fp32.json $(PERF_KEPT)/eval-bf16.json $(PERF_KEPT)/eval-bf16-all.json \
 		$(PERF_KEPT)/eval-bf16-service.json \
 		--peer $(PERF_KEPT)/peer-2.json $(PERF_KEPT)/peer-3.json $(PERF_KEPT)/peer-5.json $(PERF_KEPT)/peer-9.json \
-		$(PERF_KEPT)/peer-9-uvloop.json --geometry-cost $(PERF_KEPT)/geometry-cost.json $(PERF_KEPT)/geometry-cost-walk.json \
+		$(PERF_KEPT)/peer-9-uvloop.json \
+		--geometry-cost $(PERF_KEPT)/geometry-cost.json $(PERF_KEPT)/geometry-cost-stereo.json \
 		--out docs/performance.md

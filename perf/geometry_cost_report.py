@@ -29,9 +29,9 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
         "service/geometry.py's MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the decode "
         "threads); the figure is the median over rounds of each round's p50 latency. Two kinds of photos: different "
         "photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the matching and "
-        "the essential-matrix fits alone; and the 9 views of one rendered walk-around (`aden render`, 640 x 480, a "
-        "room scene), whose neighbouring views overlap, so trusted pairs add their scoring of every hypothesis "
-        "against the matches and the refinement, in the model's call.",
+        "the essential-matrix fits alone; and scikit-image's motorcycle stereo pair, left and right in turn "
+        "(perf/photos.py stereo_views), whose 4 pairs (left, right) of the 8 are trusted, so the cost also holds "
+        "the scoring of every hypothesis against their matches and the refinement, in the model's call.",
         "",
     ]
     rows_out, goals = [], []
@@ -66,6 +66,7 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
 def photos_of(meta: dict) -> str:
     """What a load test sent: its generated photos (a size), or the folder of the files it was given."""
     if meta.get("size"):
-        return f"different photographs, {meta['size']}"
+        kind = "the stereo pair in turn" if meta.get("photos") == "stereo" else "different photographs"
+        return f"{kind}, {meta['size']}"
     folders = sorted({str(Path(path).parent) for path in meta.get("images") or []})
     return "the photos in " + ", ".join(f"`{folder}`" for folder in folders) if folders else "the given photos"

@@ -67,6 +67,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     payload.add_argument("--images", type=Path, nargs="*", default=None, help="photos to send (default: generated)")
     payload.add_argument("--views", default="9", help="images per request: N, or a range A-B (e.g. 2-10)")
     payload.add_argument("--size", default="640x480", help="generated photos' WIDTHxHEIGHT")
+    payload.add_argument(
+        "--photos",
+        choices=("different", "stereo"),
+        default="different",
+        help="generated photos: views of different photographs, or the stereo pair's two in turn (they overlap: "
+        "geometry=on finds trusted pairs)",
+    )
     payload.add_argument("--top-k", type=int, default=5)
     payload.add_argument("--geometry", choices=("off", "on"), default="off", help="the requests' geometry switch")
     parser.add_argument(
@@ -93,10 +100,13 @@ def build_payloads(args: argparse.Namespace) -> list[list[bytes]]:
     if args.images:
         pool = [path.read_bytes() for path in args.images]
     else:
-        from perf.photos import jpeg_views
+        from perf.photos import jpeg_views, stereo_views
 
         width, height = (int(v) for v in args.size.lower().split("x"))
-        pool = jpeg_views(max(counts), width, height, seed=args.seed)
+        if args.photos == "stereo":
+            pool = stereo_views(max(counts), width, height)
+        else:
+            pool = jpeg_views(max(counts), width, height, seed=args.seed)
     if len(pool) < 2:
         raise SystemExit("error: give at least 2 photos")
     return [[pool[(start + i) % len(pool)] for i in range(n)] for start, n in enumerate(counts)]
@@ -304,6 +314,7 @@ def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, ta
             "image_bytes": [len(b) for b in payloads[0]],
             "size": None if args.images else args.size,
             "images": [str(path) for path in args.images] if args.images else None,
+            "photos": None if args.images else args.photos,
             "requests_per_level": args.requests,
             "seconds_per_level": args.duration,
             "warmup": args.warmup,

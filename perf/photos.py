@@ -78,6 +78,14 @@ def jpeg_views(count: int, width: int = 640, height: int = 480, quality: int = 9
     return views
 
 
+def stereo_views(count: int, width: int = 640, height: int = 480, quality: int = 90) -> list[bytes]:
+    """`count` JPEG views of width x height that overlap with parallax: the motorcycle stereo pair's left and right
+    photos in turn, left first. Each right view's pair with the first is one a two-view solver trusts; a left
+    view is the first one again, which a homography explains, so that pair is not trusted."""
+    left, right = (fit(photo, width, height) for photo in real_photos()[-2:])
+    return [encode_jpeg(left if index % 2 == 0 else right, quality) for index in range(count)]
+
+
 def twelve_megapixel_jpeg(seed: int = 0, quality: int = 90) -> bytes:
     """One 4000 x 3000 JPEG of a real photo (upscaled, with grain)."""
     return jpeg_views(1, *TWELVE_MP, quality=quality, seed=seed)[0]

@@ -108,6 +108,34 @@ def _anchoring_tables(title: str, parts: dict) -> list[str]:
     return lines
 
 
+def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str]:
+    """The weight sweep on val: each weight's figures and, given the model alone and the matches alone on the same
+    sets, its buckets below the better of the two (the bar, on val): the weight kept has the fewest, then the
+    higher mean."""
+    baselines = {m: json.loads(p.read_text()) for m, p in (("off", off), ("only", only)) if p is not None}
+    judged = len(baselines) == 2
+    lines = [
+        "## The weight on the validation split",
+        "",
+        "| weight | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg |"
+        + (" buckets below the better alone |" if judged else "")
+        + " command |",
+        "|---|---|---|" + ("---|" if judged else "") + "---|",
+    ]
+    for path in runs:
+        run = json.loads(path.read_text())
+        mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
+        close = run["by_gap"]["seen"]["well-posed"]["0-30"]["rot_acc@15"]
+        cells = [str(run["meta"]["geometry_weight"]), f"{mean:.2f}", f"{close:.1f}"]
+        if judged:
+            results = {**baselines, "on": run}
+            misses = [m for group in run["by_gap"] for cls in ("well-posed", "symmetric")
+                      if cls in run["by_gap"][group] for m in table(results, "by_gap", group, cls, "")[1]]  # fmt: skip
+            cells.append(f"{len(misses)} of {_count(results, 'by_gap')}")
+        lines.append("| " + " | ".join(cells) + f" | `{run['meta']['command']}` |")
+    return [*lines, ""]
+
+
 def _count(results: dict, key: str) -> int:
     return sum(
         len(buckets)
@@ -125,6 +153,8 @@ def main() -> int:
         "--val", type=Path, nargs="*", default=[], metavar="FILE", help="--geometry on runs on val, one a weight"
     )
     parser.add_argument("--trust", type=Path, default=None, help="scripts/geometry_trust.py's JSON")
+    parser.add_argument("--val-off", type=Path, default=None, help="the model alone on the --val runs' sets")
+    parser.add_argument("--val-only", type=Path, default=None, help="the matches alone on the --val runs' sets")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     results = {m: json.loads(getattr(args, m).read_text()) for m in ("off", "only", "on")}
@@ -137,11 +167,11 @@ def main() -> int:
         "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
         "rotation, ranked by the model's calibrated log-probability (the discriminator's logit over the checkpoint's "
-        "temperature) plus the weight times the truncated Sampson log-likelihood (a match the hypothesis puts "
-        "behind either camera counted as a mismatch) "
+        "temperature) plus the weight times the truncated Sampson log-likelihood, a match the hypothesis puts "
+        "behind either camera counted as a mismatch "
         f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end), "
-        "then the top hypothesis refined on the pair's inliers by robust Gauss-Newton steps "
-        "(model/two_view/refine.py). "
+        "then the top hypothesis, unless it is the essential matrix's own rotation, refined on the pair's inliers by "
+        "robust Gauss-Newton steps (model/two_view/refine.py). "
         "A pair is trusted when at least model/two_view/epipolar.py's MIN_INLIERS matches support its essential "
         "matrix and a homography does not explain them about as well (its MAX_HOMOGRAPHY_RATIO, chosen on val: the "
         "table at the end). The model alone, matches alone and both are compared on the same sets.",
@@ -184,19 +214,7 @@ def main() -> int:
         lines += ["## Backgrounds that do not belong to one scene", "", *backdrop_tables]
     lines += anchoring_lines(results["on"])
     if args.val:
-        lines += [
-            "## The weight on the validation split",
-            "",
-            "| weight | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg | command |",
-            "|---|---|---|---|",
-        ]
-        for path in args.val:
-            run = json.loads(path.read_text())
-            mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
-            close = run["by_gap"]["seen"]["well-posed"]["0-30"]["rot_acc@15"]
-            weight, command = run["meta"]["geometry_weight"], run["meta"]["command"]
-            lines.append(f"| {weight} | {mean:.1f} | {close:.1f} | `{command}` |")
-        lines.append("")
+        lines += val_lines(args.val, args.val_off, args.val_only)
     if args.trust:
         lines += trust_lines(json.loads(args.trust.read_text()))
     args.out.write_text("\n".join(lines))

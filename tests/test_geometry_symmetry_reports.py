@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -60,3 +61,18 @@ def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
     assert pooled["rot_acc@15"] == pytest.approx((10 * 6 + 50 * 12) / 18)
     assert pooled["mode_coverage"] == pytest.approx((40 * 3 + 100 * 3) / 6)
     assert pooled["sets"] == 4
+
+
+def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_path):
+    report = _script("geometry_report")
+    paths = {}
+    for name, accuracy in (("off", 20.0), ("only", 30.0), ("w0.2", 25.0), ("w1.0", 30.0)):
+        result = _gap_results(accuracy, accuracy, accuracy)["on"]
+        result["seen"] = {"2": {"rot_acc@15": accuracy}}
+        result["meta"] = {"geometry_weight": name[1:], "command": f"aden evaluate {name}"}
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(json.dumps(result))
+    lines = report.val_lines([paths["w0.2"], paths["w1.0"]], paths["off"], paths["only"])
+    assert "| 0.2 | 25.00 | 25.0 | 1 of 1 | `aden evaluate w0.2` |" in lines
+    assert "| 1.0 | 30.00 | 30.0 | 0 of 1 | `aden evaluate w1.0` |" in lines
+    assert not any("below" in line for line in report.val_lines([paths["w0.2"]], None, None))

@@ -305,3 +305,40 @@ def test_a_winning_proposal_is_the_essential_matrix_rotation_itself_not_refined_
     top = int(guided["pred_logits"][0, 1].argmax())
     assert top == outputs["pred_logits"].shape[-1]  # the proposal, appended last, won
     assert torch.allclose(guided["pred_rotations"][0, 1, top].double(), torch.from_numpy(pair.rotation), atol=1e-6)
+
+
+def test_the_matches_are_opencvs_brute_force_mutual_ratio_matches():
+    """ratio_matches computes every distance at once; the matches are those of BFMatcher's k-nearest loop."""
+    from skimage import data
+
+    from model.two_view.matching import RATIO, ratio_matches
+
+    left, right = data.stereo_motorcycle()[:2]
+    k = _intrinsics(left.shape[1], left.shape[0])
+    a, b = sift_features(left, k, max_side=320), sift_features(right, k, max_side=320)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    back = {m.queryIdx: m.trainIdx for m in matcher.match(b.descriptors, a.descriptors)}
+    expected = {
+        (m.queryIdx, m.trainIdx)
+        for m, n in matcher.knnMatch(a.descriptors, b.descriptors, k=2)
+        if m.distance < RATIO * n.distance and back[m.trainIdx] == m.queryIdx
+    }
+    got = {tuple(pair) for pair in ratio_matches(a, b).tolist()}
+    assert len(expected) > 100
+    assert got == expected
+
+
+def test_a_pair_with_many_inliers_is_scored_on_an_even_subset_standing_for_them_all(monkeypatch):
+    from model.two_view import epipolar
+    from tests.two_view_pairs import synthetic_pair
+
+    truth = _rotation([0.1, 1, 0.2], 20)
+    pair = synthetic_pair(truth, [-0.8, 0.1, 0.1], count=600)
+    rng = np.random.default_rng(5)
+    hypotheses = np.stack([truth] + [_rotation(rng.normal(size=3), d) @ truth for d in (0.3, 1, 3, 10, 30, 90)])
+    sigma = 2.0 / pair.focal
+    subset = epipolar.rotation_log_likelihood(hypotheses, pair, sigma)
+    monkeypatch.setattr(epipolar, "MAX_SCORED_MATCHES", 10_000)
+    every = epipolar.rotation_log_likelihood(hypotheses, pair, sigma)
+    assert np.array_equal(np.argsort(subset), np.argsort(every))  # the same ranking
+    assert np.allclose(subset, every, rtol=0.25, atol=1.0)  # and about the same log-likelihood

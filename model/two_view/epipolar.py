@@ -23,6 +23,10 @@ THRESHOLD_PX = 1.5  # MAGSAC's inlier threshold, pixels
 # (docs/geometry.md: the pairs a homography explains are almost all wrong).
 MAX_HOMOGRAPHY_RATIO = 0.95
 HOMOGRAPHY_THRESHOLD_PX = 3.0
+# A hypothesis is scored on at most this many of a pair's inliers, evenly spread, their sum scaled to the count: every
+# hypothesis of the set is scored on every trusted pair, which cost ~40 ms a pair of 329 inliers for 501 hypotheses
+# (the motorcycle stereo pair at 320 px), and beyond a hundred or so matches the likelihood's shape barely changes.
+MAX_SCORED_MATCHES = 128
 
 
 @dataclass(frozen=True)
@@ -150,14 +154,19 @@ def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: fl
     one mismatch from vetoing a hypothesis), where a match the hypothesis puts behind a camera counts as the cap:
     a rotation far from the truth can pass its epipolar lines near few, clustered matches, but not in front of
     both cameras (the cheirality test that picks the essential matrix's pose, cv2.recoverPose). `sigma` is in
-    normalised units (pixels / focal); parallax under 2 sigma is not tested. Zeros when the pair is not trusted:
-    then the geometric term is flat and leaves a ranking unchanged."""
+    normalised units (pixels / focal); parallax under 2 sigma is not tested. At most MAX_SCORED_MATCHES matches
+    are scored. Zeros when the pair is not trusted: then the geometric term is flat and leaves a ranking
+    unchanged."""
     if not pair.trusted:
         return np.zeros(len(rotations))
-    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
-    terms = np.minimum(sampson_errors(rotations, translations, pair.rays_a, pair.rays_b) / sigma**2, cap)
-    terms[behind_cameras(rotations, translations, pair.rays_a, pair.rays_b, 2 * sigma)] = cap
-    return -0.5 * terms.sum(axis=1)
+    rays_a, rays_b = pair.rays_a, pair.rays_b
+    if len(rays_a) > MAX_SCORED_MATCHES:  # evenly spread over the inliers; their sum stands for all of them
+        keep = np.linspace(0, len(rays_a) - 1, MAX_SCORED_MATCHES).round().astype(np.int64)
+        rays_a, rays_b = rays_a[keep], rays_b[keep]
+    translations = best_translations(rotations, rays_a, rays_b)
+    terms = np.minimum(sampson_errors(rotations, translations, rays_a, rays_b) / sigma**2, cap)
+    terms[behind_cameras(rotations, translations, rays_a, rays_b, 2 * sigma)] = cap
+    return -0.5 * terms.sum(axis=1) * (len(pair.rays_a) / len(rays_a))
 
 
 def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: float = 2 * THRESHOLD_PX) -> int:

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+import torch
 
 from model.two_view.features import ImageFeatures
 
@@ -12,16 +12,19 @@ RATIO = 0.8  # Lowe's ratio: the nearest neighbour must be clearly nearer than t
 
 def ratio_matches(a: ImageFeatures, b: ImageFeatures, ratio: float = RATIO) -> np.ndarray:
     """(M, 2) int indices (into a's points, into b's points) of the matches that pass the ratio test and are
-    mutual (b's point also picks a's as its nearest), so each point is used at most once."""
+    mutual (b's point also picks a's as its nearest), so each point is used at most once.
+
+    Brute force, as OpenCV's BFMatcher does it, but all distances at once from one matrix product
+    (|x|^2 + |y|^2 - 2 x.y): 2-3 ms for two photos of ~900 SIFT features against ~47 ms for knnMatch's loop.
+    torch's product, not numpy's: numpy's BLAS starts its own thread pool beside the model's (in a decode
+    thread torch runs single-threaded, service/decode_threads.py)."""
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    matcher = cv2.BFMatcher(cv2.NORM_L2)
-    forward = matcher.knnMatch(a.descriptors, b.descriptors, k=2)
-    backward = matcher.match(b.descriptors, a.descriptors)
-    back = np.array([m.trainIdx for m in backward], dtype=np.int64)
-    pairs = [
-        (m.queryIdx, m.trainIdx)
-        for m, n in (p for p in forward if len(p) == 2)
-        if m.distance < ratio * n.distance and back[m.trainIdx] == m.queryIdx
-    ]
-    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    x, y = torch.from_numpy(a.descriptors), torch.from_numpy(b.descriptors)
+    squared = torch.addmm((x * x).sum(1)[:, None], x, y.T, alpha=-2.0).add_((y * y).sum(1)[None, :]).clamp_(min=0.0)
+    nearest, index = squared.topk(2, dim=1, largest=False)  # each of a's two nearest in b, nearest first
+    back = squared.argmin(dim=0)  # each of b's nearest in a
+    rows = torch.arange(len(a))
+    # d1 < ratio d2 on the squared distances: no square root of the whole matrix.
+    keep = (nearest[:, 0] < ratio**2 * nearest[:, 1]) & (back[index[:, 0]] == rows)
+    return torch.stack([rows[keep], index[keep, 0]], dim=1).numpy().astype(np.int64)

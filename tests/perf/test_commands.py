@@ -187,5 +187,19 @@ def test_the_geometry_cost_section_names_the_photos_each_run_sent():
     from perf.geometry_cost_report import photos_of
 
     assert photos_of({"size": "640x480", "images": None}) == "different photographs, 640x480"
+    assert photos_of({"size": "640x480", "photos": "stereo"}) == "the stereo pair in turn, 640x480"
     walk = {"size": None, "images": ["runs/walk/vase/images/frame000001.jpg", "runs/walk/vase/images/frame000002.jpg"]}
     assert photos_of(walk) == "the photos in `runs/walk/vase/images`"
+
+
+def test_stereo_views_overlap_with_image_1_on_every_other_view():
+    pytest.importorskip("cv2")
+    from perf.photos import stereo_views
+    from service.geometry import match_pair, photo_features
+
+    views = stereo_views(4, 640, 480)
+    assert views[0] == views[2]
+    assert views[1] == views[3]
+    assert views[0] != views[1]
+    features = [photo_features(view, 40_000_000, i) for i, view in enumerate(views)]
+    assert [match_pair(features[0], other).trusted for other in features[1:]] == [True, False, True]
