@@ -75,10 +75,10 @@ def anchoring_lines(on: dict) -> list[str]:
         "",
         "From the geometry=on run alone, the same pairs under its three answers. A pair is "
         "anchored when both its images are image 1 or trusted in their own pair with image 1, so that the matches "
-        "alone fix its relative rotation. On anchored pairs, the combination's top is the matches' rotation (then "
-        "refined) unless one of the model's hypotheses explains the matches about as well and the model ranks it "
-        "higher: where matches alone win there, the model's ranking overruled a right essential matrix, or the "
-        "refinement moved it. On the other pairs, matches alone answer with the identity for the "
+        "alone fix its relative rotation. On anchored pairs, the combination's top is the matches' rotation unless "
+        "one of the model's hypotheses explains the matches about as well and the model ranks it higher: where "
+        "matches alone win there, the model's ranking overruled a right essential matrix. On the other pairs, "
+        "matches alone answer with the identity for the "
         "untrusted image (the prior), and model + matches with the model's own ranking: there, the combination "
         "can only be as good as the model is against the identity.",
         "",
@@ -129,9 +129,12 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
         cells = [str(run["meta"]["geometry_weight"]), f"{mean:.2f}", f"{close:.1f}"]
         if judged:
             results = {**baselines, "on": run}
-            misses = [m for group in run["by_gap"] for cls in ("well-posed", "symmetric")
-                      if cls in run["by_gap"][group] for m in table(results, "by_gap", group, cls, "")[1]]  # fmt: skip
-            cells.append(f"{len(misses)} of {_count(results, 'by_gap')}")
+            misses = 0
+            for group, classes in run["by_gap"].items():
+                for cls in ("well-posed", "symmetric"):
+                    if cls in classes:
+                        misses += len(table(results, "by_gap", group, cls, "")[1])
+            cells.append(f"{misses} of {_count(results, 'by_gap')}")
         lines.append("| " + " | ".join(cells) + f" | `{run['meta']['command']}` |")
     return [*lines, ""]
 

@@ -56,6 +56,7 @@ _PAIR_KEYS = (
 # With geometry on, each pair's errors under the three answers of one run, and whether the pair is anchored (both its
 # images image 1 or trusted in their pair with it): what the by-anchoring table splits (by_gap_anchoring).
 _ANCHORING_KEYS = ("rotation_model", "rotation_matches", "anchored")
+_ANSWERS = {"model": "rotation_model", "matches": "rotation_matches", "both": "rotation"}  # by_gap_anchoring's
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -438,9 +439,6 @@ def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Seq
                     buckets.setdefault(bucket, {"pairs": row["pairs"]})[answer] = row["rot_acc@15"]
             out[cls][name] = buckets
     return out
-
-
-_ANSWERS = {"model": "rotation_model", "matches": "rotation_matches", "both": "rotation"}
 
 
 def anchored_pairs(pairs: Sequence) -> torch.Tensor:

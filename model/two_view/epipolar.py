@@ -95,9 +95,17 @@ def homography_inliers(points_a: np.ndarray, points_b: np.ndarray) -> int:
 def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
     """(H, 3, 3) rotations -> (H, 3) unit translations minimising the algebraic epipolar error
     sum_m (t . ((R x_a) x x_b))^2, the smallest eigenvector of each hypothesis's 3x3 scatter matrix."""
-    rows = np.cross(rays_a @ rotations.transpose(0, 2, 1), rays_b)  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
-    scatter = rows.transpose(0, 2, 1) @ rows  # matmul, not einsum: several times faster at H = 501
-    _, vectors = np.linalg.eigh(scatter)
+    return _best_translations(_rotated(rotations, rays_a), rays_b)
+
+
+def _rotated(rotations: np.ndarray, rays_a: np.ndarray) -> np.ndarray:
+    """(H, M, 3): R x_a for every hypothesis and match (matmul, not einsum: several times faster at H = 501)."""
+    return rays_a @ rotations.transpose(0, 2, 1)
+
+
+def _best_translations(rotated: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
+    rows = np.cross(rotated, rays_b)  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
+    _, vectors = np.linalg.eigh(rows.transpose(0, 2, 1) @ rows)
     return vectors[:, :, 0]
 
 
@@ -127,16 +135,16 @@ def hypothesis_errors(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:
 
 
 def behind_cameras(
-    rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, min_parallax: float
+    rotated: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, min_parallax: float
 ) -> np.ndarray:
-    """(H, M) bool: the match triangulates behind one of the two cameras under (R, t), t's sign the one that puts
-    more of the matches in front (the smallest eigenvector has none of its own). Depths z_a, z_b are the least
-    squares solution of z_b x_b = z_a R x_a + t. Matches whose rays meet at under `min_parallax` radians are never
-    counted: there, noise alone picks the sign of the depths."""
+    """(H, M) bool: the match triangulates behind one of the two cameras under (R, t) (`rotated`: R x_a, (H, M, 3)),
+    t's sign the one that puts more of the matches in front (the smallest eigenvector has none of its own). Depths
+    z_a, z_b are the least squares solution of z_b x_b = z_a R x_a + t. Matches whose rays meet at under
+    `min_parallax` radians are never counted: there, noise alone picks the sign of the depths."""
     a = (rays_a * rays_a).sum(-1)  # |R x_a|^2 = |x_a|^2
     b = (rays_b * rays_b).sum(-1)
-    c = ((rays_a @ rotations.transpose(0, 2, 1)) * rays_b).sum(-1)  # (H, M): (R x_a) . x_b
-    p = -np.einsum("hj,mj->hm", np.einsum("hij,hi->hj", rotations, translations), rays_a)  # -(R x_a) . t
+    c = (rotated * rays_b).sum(-1)  # (H, M): (R x_a) . x_b
+    p = -(rotated * translations[:, None]).sum(-1)  # -(R x_a) . t
     q = translations @ rays_b.T  # x_b . t
     det = a * b - c**2  # |x_a|^2 |x_b|^2 sin^2(the rays' angle)
     parallax = det > (np.sin(min_parallax) ** 2) * a * b
@@ -163,9 +171,10 @@ def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: fl
     if len(rays_a) > MAX_SCORED_MATCHES:  # evenly spread over the inliers; their sum stands for all of them
         keep = np.linspace(0, len(rays_a) - 1, MAX_SCORED_MATCHES).round().astype(np.int64)
         rays_a, rays_b = rays_a[keep], rays_b[keep]
-    translations = best_translations(rotations, rays_a, rays_b)
+    rotated = _rotated(rotations, rays_a)  # shared by the translations and the cheirality test
+    translations = _best_translations(rotated, rays_b)
     terms = np.minimum(sampson_errors(rotations, translations, rays_a, rays_b) / sigma**2, cap)
-    terms[behind_cameras(rotations, translations, rays_a, rays_b, 2 * sigma)] = cap
+    terms[behind_cameras(rotated, translations, rays_a, rays_b, 2 * sigma)] = cap
     return -0.5 * terms.sum(axis=1) * (len(pair.rays_a) / len(rays_a))
 
 

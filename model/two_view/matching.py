@@ -15,7 +15,7 @@ def ratio_matches(a: ImageFeatures, b: ImageFeatures, ratio: float = RATIO) -> n
     mutual (b's point also picks a's as its nearest), so each point is used at most once.
 
     Brute force, as OpenCV's BFMatcher does it, but all distances at once from one matrix product
-    (|x|^2 + |y|^2 - 2 x.y): 2-3 ms for two photos of ~900 SIFT features against ~47 ms for knnMatch's loop.
+    (|x|^2 + |y|^2 - 2 x.y): 13.6 against 47 ms for two photos of ~880 SIFT features, in one thread (measured).
     torch's product, not numpy's: numpy's BLAS starts its own thread pool beside the model's (in a decode
     thread torch runs single-threaded, service/decode_threads.py)."""
     if len(a) < 2 or len(b) < 2:
