@@ -344,13 +344,17 @@ geometry-benchmark: install
 	for w in 0.01 0.05 0.2 1.0; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry on \
 		--checkpoint $(GEOMETRY_CHECKPOINT) --geometry-weight $$w --out $(GEOMETRY_RUN)/geometry-val-w$$w.json \
 		|| exit 1; done
+	for w in 0.2 1.0; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry on \
+		--checkpoint $(GEOMETRY_CHECKPOINT) --geometry-weight $$w --geometry-translation hypothesis \
+		--out $(GEOMETRY_RUN)/geometry-val-hyp-w$$w.json || exit 1; done
 	for g in off only; do $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --geometry $$g \
 		--checkpoint $(GEOMETRY_CHECKPOINT) --out $(GEOMETRY_RUN)/geometry-val-$$g.json || exit 1; done
 	$(BIN)/python scripts/geometry_report.py --off $(GEOMETRY_RUN)/geometry-off.json \
 		--only $(GEOMETRY_RUN)/geometry-only.json --on $(GEOMETRY_RUN)/geometry-on.json \
 		--trust $(GEOMETRY_RUN)/trust-val.json --val $(GEOMETRY_RUN)/geometry-val-w0.01.json \
 		$(GEOMETRY_RUN)/geometry-val-w0.05.json $(GEOMETRY_RUN)/geometry-val-w0.2.json \
-		$(GEOMETRY_RUN)/geometry-val-w1.0.json --val-off $(GEOMETRY_RUN)/geometry-val-off.json \
+		$(GEOMETRY_RUN)/geometry-val-w1.0.json $(GEOMETRY_RUN)/geometry-val-hyp-w0.2.json \
+		$(GEOMETRY_RUN)/geometry-val-hyp-w1.0.json --val-off $(GEOMETRY_RUN)/geometry-val-off.json \
 		--val-only $(GEOMETRY_RUN)/geometry-val-only.json --out docs/geometry.md
 
 # Issue 21 (docs/benchmark.md, "Symmetry-aware evaluation"): the shipped model's modes on data v2's labelled test

@@ -26,11 +26,11 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
         "## Geometry's cost: `geometry=on` against off, same server (issue 18)",
         "",
         "One `aden serve`, each round the level with geometry off then on (SIFT at most "
-        "service/geometry.py's MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the decode "
-        "threads); the figure is the median over rounds of each round's p50 latency. Two kinds of photos: different "
-        "photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the matching and "
-        "the essential-matrix fits alone; and scikit-image's motorcycle stereo pair, left and right in turn "
-        "(perf/photos.py stereo_views), whose 4 pairs (left, right) of the 8 are trusted, so the cost also holds "
+        "model/two_view/settings.py's FEATURE_MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the "
+        "decode threads); the figure is the median over rounds of each round's p50 latency. Two kinds of photos: "
+        "different photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the "
+        "matching and the essential-matrix fits alone; and scikit-image's motorcycle stereo pair, left and right in "
+        "turn (perf/photos.py stereo_views), whose 4 pairs (left, right) of the 8 are trusted, so the cost also holds "
         "the scoring of every hypothesis against their matches and the refinement, in the model's call.",
         "",
     ]
@@ -38,7 +38,13 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
     for document in documents:
         m = document["meta"]
         photos = photos_of(m)
-        out.append(f"- {photos}: `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}).")
+        bounds = (m.get("model") or {}).get("geometry", {})
+        served = (
+            f"; features at {bounds['feature_max_side']} px, at most {bounds['max_features']}"
+            if "feature_max_side" in bounds
+            else ""
+        )
+        out.append(f"- {photos}: `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}{served}).")
         views = int(m["views"])
         rows = [r for r in document["levels"] if r["mode"] == "closed"]
         for concurrency in sorted({r["concurrency"] for r in rows}):

@@ -117,16 +117,24 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
     lines = [
         "## The weight on the validation split",
         "",
-        "| weight | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg |"
+        "Translation scored: `best`, each rotation scored with the translation that fits the matches best (the "
+        "service's); `hypothesis`, with the one the hypothesis implies with image 1's canonical pose, T - R [0, 0, 1] "
+        "(`--geometry-translation hypothesis`; the essential matrix's proposal given its direction and the top "
+        "hypothesis's baseline), as the issue's 'essential matrix that the hypothesis implies' reads literally: it "
+        "removes the freedom by which a rotation far from the truth passes a few clustered matches, but imports the "
+        "model's translation errors.",
+        "",
+        "| weight | translation scored | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg |"
         + (" buckets below the better alone |" if judged else "")
         + " command |",
-        "|---|---|---|" + ("---|" if judged else "") + "---|",
+        "|---|---|---|---|" + ("---|" if judged else "") + "---|",
     ]
     for path in runs:
         run = json.loads(path.read_text())
         mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
         close = run["by_gap"]["seen"]["well-posed"]["0-30"]["rot_acc@15"]
-        cells = [str(run["meta"]["geometry_weight"]), f"{mean:.2f}", f"{close:.1f}"]
+        translation = run["meta"].get("geometry_translation", "best")  # runs made before the option: the best
+        cells = [str(run["meta"]["geometry_weight"]), translation, f"{mean:.2f}", f"{close:.1f}"]
         if judged:
             results = {**baselines, "on": run}
             misses = 0
@@ -167,7 +175,8 @@ def main() -> int:
         "",
         "Written by `scripts/geometry_report.py` from three `aden evaluate` runs; do not edit by hand. Top-1 "
         "rotation Acc@15 (%) of ordered image pairs, pooled over N = 2..8, by the true angle between the two views. "
-        "Matches alone: each image's essential-matrix rotation to image 1 (SIFT, mutual ratio test, MAGSAC++), the "
+        "Matches alone: each image's essential-matrix rotation to image 1 (SIFT with the served bounds, "
+        "model/two_view/settings.py's FEATURE_MAX_SIDE and MAX_FEATURES; mutual ratio test; MAGSAC++), the "
         "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
         "rotation, ranked by the model's calibrated log-probability (the discriminator's logit over the checkpoint's "
         "temperature) plus the weight times the truncated Sampson log-likelihood, a match the hypothesis puts "

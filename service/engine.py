@@ -23,6 +23,7 @@ from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, NEAR_DEG
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
+from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
@@ -373,6 +374,8 @@ class PoseEngine:
                 "values": list(GEOMETRY_VALUES if self.geometry_available else GEOMETRY_VALUES[:1]),
                 "default": GEOMETRY_VALUES[0],
                 "weight": self.predictor.geometry_settings.weight,
+                "feature_max_side": FEATURE_MAX_SIDE,
+                "max_features": MAX_FEATURES,
             },
             "probabilities": {
                 "temperature": self.info.temperature,

@@ -1,9 +1,9 @@
 """The `geometry` switch of a request (issue 18): the photos' SIFT features and the matches of each pair.
 
 A request with geometry on has each photo decoded a second time, whole and in grey, at most
-`MAX_SIDE` pixels across (JPEGs shrunk by the decoder, service/decoding.py: decode_grey), its
-intrinsics from EXIF or the assumed field of view (model/two_view/intrinsics.py), and its SIFT features
-found; then each pair (image 1, image i) is matched and its essential matrix fitted. Both are jobs in the
+model/two_view/settings.py's FEATURE_MAX_SIDE pixels across (JPEGs shrunk by the decoder, service/decoding.py:
+decode_grey), its intrinsics from EXIF or the assumed field of view (model/two_view/intrinsics.py), and its SIFT
+features found; then each pair (image 1, image i) is matched and its essential matrix fitted. Both are jobs in the
 engine's decode threads (one a photo, then one a pair); the predictor uses the pairs to guide its ranking
 (model/inference.py: predict_prepared's `geometry`). OpenCV is imported on the first such request only, so
 a server without it still serves every request that leaves geometry off.
@@ -16,17 +16,12 @@ from functools import cache
 from typing import TYPE_CHECKING
 
 from model.two_view.intrinsics import DEFAULT_FOV_DEG, camera_matrix, focal_length_px
+from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
 from service.decoding import decode_grey
 
 if TYPE_CHECKING:
     from model.two_view.epipolar import PairGeometry
     from model.two_view.features import ImageFeatures
-
-# The served bounds, tighter than model/two_view/features.py's defaults (1,024 px, 2,048 features) for the latency
-# goal of issue 18 (docs/performance.md, geometry's cost): OpenCV's SIFT doubles its input before the first octave,
-# so its cost grows with the pixels, and brute-force matching with the square of the features.
-MAX_SIDE = 320
-MAX_FEATURES = 1024
 
 
 def available() -> bool:
@@ -51,10 +46,10 @@ def photo_features(data: bytes, max_pixels: int, index: int, fov_deg: float = DE
     _opencv_single_threaded()
     from model.two_view.features import sift_features
 
-    grey, focal_35mm = decode_grey(data, MAX_SIDE, max_pixels, index)
+    grey, focal_35mm = decode_grey(data, FEATURE_MAX_SIDE, max_pixels, index)
     height, width = grey.shape
     intrinsics = camera_matrix(width, height, focal_length_px(width, height, focal_35mm, fov_deg))
-    return sift_features(grey, intrinsics, max_side=MAX_SIDE, max_features=MAX_FEATURES)
+    return sift_features(grey, intrinsics, max_side=FEATURE_MAX_SIDE, max_features=MAX_FEATURES)
 
 
 def match_pair(reference: ImageFeatures, other: ImageFeatures) -> PairGeometry:

@@ -70,9 +70,11 @@ def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_pa
         result = _gap_results(accuracy, accuracy, accuracy)["on"]
         result["seen"] = {"2": {"rot_acc@15": accuracy}}
         result["meta"] = {"geometry_weight": name[1:], "command": f"aden evaluate {name}"}
+        if name == "w1.0":
+            result["meta"]["geometry_translation"] = "hypothesis"
         paths[name] = tmp_path / f"{name}.json"
         paths[name].write_text(json.dumps(result))
     lines = report.val_lines([paths["w0.2"], paths["w1.0"]], paths["off"], paths["only"])
-    assert "| 0.2 | 25.00 | 25.0 | 1 of 1 | `aden evaluate w0.2` |" in lines
-    assert "| 1.0 | 30.00 | 30.0 | 0 of 1 | `aden evaluate w1.0` |" in lines
+    assert "| 0.2 | best | 25.00 | 25.0 | 1 of 1 | `aden evaluate w0.2` |" in lines  # a run from before the option
+    assert "| 1.0 | hypothesis | 30.00 | 30.0 | 0 of 1 | `aden evaluate w1.0` |" in lines
     assert not any("below" in line for line in report.val_lines([paths["w0.2"]], None, None))

@@ -94,7 +94,7 @@ def test_a_panned_photo_is_not_trusted_though_it_matches_well():
     features_a, features_b = sift_features(a, k), sift_features(b, k)
     loose = pair_geometry(features_a, features_b, max_homography_ratio=math.inf)
     assert loose.trusted
-    assert loose.inliers > 50
+    assert loose.inliers > 40  # matches well (49 at 256 px)
     pair = pair_geometry(features_a, features_b)
     assert not pair.trusted
     assert pair.homography_ratio >= MAX_HOMOGRAPHY_RATIO
@@ -122,7 +122,7 @@ def test_features_are_found_at_full_photo_coordinates_when_the_photo_is_shrunk()
 
     photo = data.astronaut()  # 512 x 512
     k = _intrinsics(512, 512)
-    full = sift_features(photo, k, max_side=512)
+    full = sift_features(photo, k, max_side=512, max_features=4096)  # all of them: a reference
     half = sift_features(photo, k, max_side=256)
     assert len(half) > 50
     # Every point found on the shrunk photo lies within a few full-size pixels of one found at full size.
@@ -291,6 +291,25 @@ def test_the_twisted_pair_fits_every_epipolar_line_but_puts_the_scene_behind_the
     assert score[1] <= -0.5 * 9.0 * 0.95 * pair.inliers
 
 
+def test_a_given_translation_is_scored_with_its_sign_and_its_direction():
+    """GeometrySettings(translation="hypothesis"): each rotation is scored with the translation its hypothesis
+    implies, not the best one for it. The true pose explains every match; its translation negated puts the scene
+    behind the cameras (no sign is chosen for a given translation); a translation 30 degrees off misses them."""
+    from tests.two_view_pairs import synthetic_pair
+
+    truth, t = _rotation([0.1, 1, 0], 20), np.array([-0.8, 0.1, 0.1])
+    pair = synthetic_pair(truth, t)
+    unit = t / np.linalg.norm(t)
+    turned = _rotation([0, 0, 1], 30) @ unit
+    rotations = np.stack([truth] * 3)
+    score = rotation_log_likelihood(rotations, pair, 2.0 / pair.focal, translations=np.stack([3 * t, -t, turned]))
+    assert score[0] == pytest.approx(0.0, abs=1e-6)  # the length of a given translation does not matter
+    assert score[1] <= -0.5 * 9.0 * 0.95 * pair.inliers
+    assert score[2] < -0.5 * 9.0 * 0.5 * pair.inliers
+    free = rotation_log_likelihood(rotations, pair, 2.0 / pair.focal)  # its best translation: the truth's
+    assert free == pytest.approx(np.zeros(3), abs=1e-6)
+
+
 def test_a_winning_proposal_is_the_essential_matrix_rotation_itself_not_refined_again():
     import torch
 
@@ -342,3 +361,60 @@ def test_a_pair_with_many_inliers_is_scored_on_an_even_subset_standing_for_them_
     every = epipolar.rotation_log_likelihood(hypotheses, pair, sigma)
     assert np.array_equal(np.argsort(subset), np.argsort(every))  # the same ranking
     assert np.allclose(subset, every, rtol=0.25, atol=1.0)  # and about the same log-likelihood
+
+
+def _matrix_sampson(rotations, pair):
+    """(H, M) squared Sampson distances and (H, 3) best translations written with whole matrices, as textbooks do:
+    t the smallest eigenvector of sum_m ((R x_a) x x_b)((R x_a) x x_b)^T, E = [t]x R, Sampson from E x_a, E^T x_b."""
+    translations, errors = [], []
+    for rotation in rotations:
+        rows = np.cross(pair.rays_a @ rotation.T, pair.rays_b)
+        t = np.linalg.eigh(rows.T @ rows)[1][:, 0]
+        essential = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ rotation
+        ex_a, etx_b = pair.rays_a @ essential.T, pair.rays_b @ essential
+        residual = (ex_a * pair.rays_b).sum(-1)
+        errors.append(residual**2 / (ex_a[:, 0] ** 2 + ex_a[:, 1] ** 2 + etx_b[:, 0] ** 2 + etx_b[:, 1] ** 2))
+        translations.append(t)
+    return np.array(errors), np.array(translations)
+
+
+def _reference_log_likelihood(rotations, pair, sigma, cap=9.0):
+    """rotation_log_likelihood written out match by match: best translations, Sampson errors, and each match's depths
+    solved by least squares (z_b x_b = z_a R x_a + t), t's sign the one with fewer matches behind."""
+    errors, translations = _matrix_sampson(rotations, pair)
+    out = []
+    for rotation, t, error in zip(rotations, translations, errors, strict=True):
+        behind = {1.0: [], -1.0: []}
+        for x_a, x_b in zip(pair.rays_a, pair.rays_b, strict=True):
+            ray_a = rotation @ x_a
+            cos = ray_a @ x_b / np.linalg.norm(ray_a) / np.linalg.norm(x_b)
+            for sign in (1.0, -1.0):
+                if np.sqrt(max(0.0, 1 - cos**2)) <= np.sin(2 * sigma):  # rays too close to tell: never behind
+                    behind[sign].append(False)
+                    continue
+                (z_a, z_b), *_ = np.linalg.lstsq(np.stack([ray_a, -x_b], axis=1), -sign * t, rcond=None)
+                behind[sign].append(z_a <= 0 or z_b <= 0)
+        chosen = np.array(behind[1.0] if sum(behind[1.0]) <= sum(behind[-1.0]) else behind[-1.0])
+        terms = np.minimum(error / sigma**2, cap)
+        terms[chosen] = cap
+        out.append(-0.5 * terms.sum())
+    return np.array(out)
+
+
+def test_the_coordinate_wise_likelihood_equals_the_match_by_match_one_for_every_block_size(monkeypatch):
+    from model.two_view import epipolar
+    from tests.two_view_pairs import synthetic_pair
+
+    truth = _rotation([0.3, 1, 0.1], 25)
+    pair = synthetic_pair(truth, [-0.7, 0.2, 0.1], count=60)
+    rng = np.random.default_rng(11)
+    hypotheses = np.stack([truth] + [_rotation(rng.normal(size=3), d) @ truth for d in rng.uniform(1, 180, 20)])
+    sigma = 2.0 / pair.focal
+    want = _reference_log_likelihood(hypotheses, pair, sigma)
+    assert want[0] == pytest.approx(0.0, abs=1e-6)
+    assert (want[1:] < -1.0).all()
+    for elements in (1, 7 * 60, 8192):  # a hypothesis a block, 7, all of them
+        monkeypatch.setattr(epipolar, "_BLOCK_ELEMENTS", elements)
+        assert np.allclose(epipolar.rotation_log_likelihood(hypotheses, pair, sigma), want, rtol=1e-9, atol=1e-9)
+    errors, _ = _matrix_sampson(hypotheses, pair)  # what the refinement and the reported support use
+    assert np.allclose(epipolar.hypothesis_errors(hypotheses, pair), errors, rtol=1e-9, atol=1e-20)

@@ -66,6 +66,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_WEIGHT,
         help="log-probability bonus per unit of log-likelihood (the logit gains temperature x this)",
     )
+    parser.add_argument(
+        "--geometry-translation",
+        choices=("best", "hypothesis"),
+        default="best",
+        help="the translation a rotation is scored with: the best fit to the matches, or the hypothesis's own",
+    )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
     parser.add_argument(
         "--reliability",
@@ -103,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         args.preprocess,
         args.split,
         args.geometry,
-        GeometrySettings(weight=args.geometry_weight),
+        GeometrySettings(weight=args.geometry_weight, translation=args.geometry_translation),
     )
     results["meta"] = {
         "command": "aden " + " ".join(sys.argv[1:]),
@@ -117,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         "split": args.split,
         "geometry": args.geometry,
         "geometry_weight": args.geometry_weight,
+        "geometry_translation": args.geometry_translation,
         "temperature": predictor.temperature,
         "orders": args.orders,
         "n": args.n,

@@ -24,9 +24,9 @@ THRESHOLD_PX = 1.5  # MAGSAC's inlier threshold, pixels
 MAX_HOMOGRAPHY_RATIO = 0.95
 HOMOGRAPHY_THRESHOLD_PX = 3.0
 # A hypothesis is scored on at most this many of a pair's inliers, evenly spread, their sum scaled to the count: every
-# hypothesis of the set is scored on every trusted pair, which cost ~40 ms a pair of 329 inliers for 501 hypotheses
-# (the motorcycle stereo pair at 320 px), and beyond a hundred or so matches the likelihood's shape barely changes.
-MAX_SCORED_MATCHES = 128
+# hypothesis of the set is scored on every trusted pair (~6 ms a pair for 502 hypotheses at 64, one core), and
+# beyond a few dozen matches spread over the photo the likelihood's shape barely changes (tests/test_two_view.py).
+MAX_SCORED_MATCHES = 64
 
 
 @dataclass(frozen=True)
@@ -95,31 +95,17 @@ def homography_inliers(points_a: np.ndarray, points_b: np.ndarray) -> int:
 def best_translations(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
     """(H, 3, 3) rotations -> (H, 3) unit translations minimising the algebraic epipolar error
     sum_m (t . ((R x_a) x x_b))^2, the smallest eigenvector of each hypothesis's 3x3 scatter matrix."""
-    return _best_translations(_rotated(rotations, rays_a), rays_b)
-
-
-def _rotated(rotations: np.ndarray, rays_a: np.ndarray) -> np.ndarray:
-    """(H, M, 3): R x_a for every hypothesis and match (matmul, not einsum: several times faster at H = 501)."""
-    return rays_a @ rotations.transpose(0, 2, 1)
-
-
-def _best_translations(rotated: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
-    rows = np.cross(rotated, rays_b)  # (H, M, 3): x_b^T [t]x R x_a = t . ((R x_a) x x_b)
-    _, vectors = np.linalg.eigh(rows.transpose(0, 2, 1) @ rows)
-    return vectors[:, :, 0]
+    return _epipolar(rotations, rays_a, rays_b).translations
 
 
 def signed_sampson(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
     """(H, M) signed Sampson distances (normalised-coordinate units) of the M matches under E = [t]x R."""
-    tx = np.zeros((len(translations), 3, 3))
-    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -translations[:, 2], translations[:, 1], -translations[:, 0]
-    tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = translations[:, 2], -translations[:, 1], translations[:, 0]
-    essential = tx @ rotations
-    ex_a = rays_a @ essential.transpose(0, 2, 1)  # (H, M, 3): E x_a
-    etx_b = rays_b @ essential  # E^T x_b
-    residual = (ex_a * rays_b).sum(-1)
-    denominator = ex_a[..., 0] ** 2 + ex_a[..., 1] ** 2 + etx_b[..., 0] ** 2 + etx_b[..., 1] ** 2
-    return residual / np.sqrt(np.maximum(denominator, 1e-18))
+    return _epipolar(rotations, rays_a, rays_b, translations).signed_sampson()
+
+
+def best_signed_sampson(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray) -> np.ndarray:
+    """(H, M) signed Sampson distances of the matches under each rotation and its best translation, in one pass."""
+    return _epipolar(rotations, rays_a, rays_b).signed_sampson()
 
 
 def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray):
@@ -130,52 +116,123 @@ def sampson_errors(rotations: np.ndarray, translations: np.ndarray, rays_a: np.n
 def hypothesis_errors(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:
     """(H, M) squared Sampson distances of the pair's inlier matches under each rotation, its translation the
     best for it (`best_translations`)."""
-    translations = best_translations(rotations, pair.rays_a, pair.rays_b)
-    return sampson_errors(rotations, translations, pair.rays_a, pair.rays_b)
+    return best_signed_sampson(rotations, pair.rays_a, pair.rays_b) ** 2
+
+
+@dataclass(frozen=True)
+class _Epipolar:
+    """The epipolar quantities of H hypotheses and M matches, each coordinate an (H, M) array: R x_a's coordinates,
+    the residual x_b^T E x_a, the Sampson denominator, and the (H, 3) unit translations used."""
+
+    rotated: tuple[np.ndarray, np.ndarray, np.ndarray]
+    residual: np.ndarray
+    denominator: np.ndarray
+    translations: np.ndarray
+
+    def signed_sampson(self) -> np.ndarray:
+        return self.residual / np.sqrt(np.maximum(self.denominator, 1e-18))
+
+    def sampson(self) -> np.ndarray:
+        return self.residual**2 / np.maximum(self.denominator, 1e-18)
+
+
+def _epipolar(rotations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, translations=None) -> _Epipolar:
+    """A coordinate at a time on (H, M) arrays: no (H, M, 3) temporaries, batched 3x3 products or np.cross, which
+    cost several times more in numpy at these sizes. `translations` (H, 3) unit, or None for each rotation's best
+    (the smallest eigenvector of the scatter of the residual's rows)."""
+    h, m = len(rotations), len(rays_a)
+    r0, r1, r2 = (rotations.reshape(3 * h, 3) @ rays_a.T).reshape(h, 3, m).transpose(1, 0, 2)  # R x_a, (H, M) each
+    b0, b1, b2 = rays_b.T
+    c0, c1, c2 = r1 * b2 - r2 * b1, r2 * b0 - r0 * b2, r0 * b1 - r1 * b0  # (R x_a) x x_b: its t . is the residual
+    if translations is None:
+        rows = np.stack([c0, c1, c2], axis=1)  # (H, 3, M)
+        translations = np.linalg.eigh(rows @ rows.transpose(0, 2, 1))[1][:, :, 0]
+    t0, t1, t2 = translations[:, 0:1], translations[:, 1:2], translations[:, 2:3]
+    residual = t0 * c0 + t1 * c1 + t2 * c2  # x_b^T E x_a with E = [t]x R
+    ex0, ex1 = t1 * r2 - t2 * r1, t2 * r0 - t0 * r2  # E x_a = t x (R x_a), its first two coordinates
+    v0, v1, v2 = b1 * t2 - b2 * t1, b2 * t0 - b0 * t2, b0 * t1 - b1 * t0  # E^T x_b = R^T (x_b x t)
+    ey0 = rotations[:, 0, 0:1] * v0 + rotations[:, 1, 0:1] * v1 + rotations[:, 2, 0:1] * v2
+    ey1 = rotations[:, 0, 1:2] * v0 + rotations[:, 1, 1:2] * v1 + rotations[:, 2, 1:2] * v2
+    return _Epipolar((r0, r1, r2), residual, ex0**2 + ex1**2 + ey0**2 + ey1**2, translations)
 
 
 def behind_cameras(
-    rotated: np.ndarray, translations: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, min_parallax: float
+    along: np.ndarray,
+    depth_a: np.ndarray,
+    depth_b: np.ndarray,
+    norms_a: np.ndarray,
+    norms_b: np.ndarray,
+    min_parallax: float,
+    either_sign: bool = True,
 ) -> np.ndarray:
-    """(H, M) bool: the match triangulates behind one of the two cameras under (R, t) (`rotated`: R x_a, (H, M, 3)),
-    t's sign the one that puts more of the matches in front (the smallest eigenvector has none of its own). Depths
-    z_a, z_b are the least squares solution of z_b x_b = z_a R x_a + t. Matches whose rays meet at under
+    """(H, M) bool: the match triangulates behind one of the two cameras under (R, t), from the dot products
+    along = (R x_a) . x_b, depth_a = -(R x_a) . t, depth_b = x_b . t (H, M) and |x_a|^2, |x_b|^2 (M,). Depths z_a, z_b
+    are the least squares solution of z_b x_b = z_a R x_a + t. With `either_sign`, t's sign is the one that puts
+    more of the matches in front (the smallest eigenvector has none of its own). Matches whose rays meet at under
     `min_parallax` radians are never counted: there, noise alone picks the sign of the depths."""
-    a = (rays_a * rays_a).sum(-1)  # |R x_a|^2 = |x_a|^2
-    b = (rays_b * rays_b).sum(-1)
-    c = (rotated * rays_b).sum(-1)  # (H, M): (R x_a) . x_b
-    p = -(rotated * translations[:, None]).sum(-1)  # -(R x_a) . t
-    q = translations @ rays_b.T  # x_b . t
-    det = a * b - c**2  # |x_a|^2 |x_b|^2 sin^2(the rays' angle)
-    parallax = det > (np.sin(min_parallax) ** 2) * a * b
+    det = norms_a * norms_b - along**2  # |x_a|^2 |x_b|^2 sin^2(the rays' angle)
+    parallax = det > (np.sin(min_parallax) ** 2) * norms_a * norms_b
     safe = np.where(parallax, det, 1.0)
-    z_a, z_b = (b * p + c * q) / safe, (c * p + a * q) / safe
+    z_a, z_b = (norms_b * depth_a + along * depth_b) / safe, (along * depth_a + norms_a * depth_b) / safe
     behind = parallax & ((z_a <= 0) | (z_b <= 0))
+    if not either_sign:
+        return behind
     flipped = parallax & ((z_a >= 0) | (z_b >= 0))  # with -t both depths change sign
     use_flip = flipped.sum(1) < behind.sum(1)
     return np.where(use_flip[:, None], flipped, behind)
 
 
-def rotation_log_likelihood(rotations: np.ndarray, pair: PairGeometry, sigma: float, cap: float = 9.0):
-    """(H,) how well each rotation hypothesis explains the pair's inlier matches, translation chosen per
-    hypothesis: -(1/2) sum_m min(sampson_m / sigma^2, cap), a truncated Gaussian log-likelihood (the cap keeps
-    one mismatch from vetoing a hypothesis), where a match the hypothesis puts behind a camera counts as the cap:
-    a rotation far from the truth can pass its epipolar lines near few, clustered matches, but not in front of
-    both cameras (the cheirality test that picks the essential matrix's pose, cv2.recoverPose). `sigma` is in
-    normalised units (pixels / focal); parallax under 2 sigma is not tested. At most MAX_SCORED_MATCHES matches
-    are scored. Zeros when the pair is not trusted: then the geometric term is flat and leaves a ranking
-    unchanged."""
+def rotation_log_likelihood(
+    rotations: np.ndarray, pair: PairGeometry, sigma: float, cap: float = 9.0, translations: np.ndarray | None = None
+):
+    """(H,) how well each rotation hypothesis explains the pair's inlier matches: -(1/2) sum_m min(sampson_m /
+    sigma^2, cap), a truncated Gaussian log-likelihood (the cap keeps one mismatch from vetoing a hypothesis), where
+    a match the hypothesis puts behind a camera counts as the cap: a rotation far from the truth can pass its
+    epipolar lines near few, clustered matches, but not in front of both cameras (the cheirality test that picks the
+    essential matrix's pose, cv2.recoverPose). The translation is each rotation's best (`best_translations`), or
+    the given (H, 3) ones (their length ignored, their sign kept). `sigma` is in normalised units (pixels / focal);
+    parallax under 2 sigma is not tested. At most MAX_SCORED_MATCHES matches are scored. Zeros when the pair is not
+    trusted: then the geometric term is flat and leaves a ranking unchanged.
+
+    The same values as sampson_errors and a match-by-match cheirality test (tests/test_two_view.py compares them),
+    computed a coordinate at a time on (H, M) arrays, in blocks of hypotheses: 502 hypotheses on 64 matches take
+    ~6 ms, where the (H, M, 3) form with batched 3x3 products and np.cross took ~15 ms on 128 (one core)."""
     if not pair.trusted:
         return np.zeros(len(rotations))
     rays_a, rays_b = pair.rays_a, pair.rays_b
     if len(rays_a) > MAX_SCORED_MATCHES:  # evenly spread over the inliers; their sum stands for all of them
         keep = np.linspace(0, len(rays_a) - 1, MAX_SCORED_MATCHES).round().astype(np.int64)
         rays_a, rays_b = rays_a[keep], rays_b[keep]
-    rotated = _rotated(rotations, rays_a)  # shared by the translations and the cheirality test
-    translations = _best_translations(rotated, rays_b)
-    terms = np.minimum(sampson_errors(rotations, translations, rays_a, rays_b) / sigma**2, cap)
-    terms[behind_cameras(rotated, translations, rays_a, rays_b, 2 * sigma)] = cap
-    return -0.5 * terms.sum(axis=1) * (len(pair.rays_a) / len(rays_a))
+    given = translations is not None
+    if given:
+        translations = translations / np.maximum(np.linalg.norm(translations, axis=-1, keepdims=True), 1e-12)
+    norms_a, norms_b = (rays_a * rays_a).sum(-1), (rays_b * rays_b).sum(-1)
+    total = np.empty(len(rotations))
+    size = max(1, _BLOCK_ELEMENTS // len(rays_a))
+    for start in range(0, len(rotations), size):
+        block = slice(start, start + size)
+        given_t = translations[block] if given else None
+        total[block] = _block_terms(rotations[block], given_t, rays_a, rays_b, norms_a, norms_b, sigma, cap).sum(1)
+    return -0.5 * total * (len(pair.rays_a) / len(rays_a))
+
+
+# Hypotheses scored a block at a time, ~8k (hypothesis, match) elements a block: its float64 temporaries (64 KB) stay
+# in cache, where at H = 502 whole each is 0.25-0.5 MB, allocated and faulted in afresh (9.1 against 6.1 ms on 64
+# matches), and blocks much smaller pay numpy's cost per call ~40 times a block (9.9 ms at 2k elements).
+_BLOCK_ELEMENTS = 8192
+
+
+def _block_terms(rotations, translations, rays_a, rays_b, norms_a, norms_b, sigma: float, cap: float) -> np.ndarray:
+    """(H, M) the truncated, cheirality-checked terms of rotation_log_likelihood for a block of hypotheses."""
+    e = _epipolar(rotations, rays_a, rays_b, translations)
+    terms = np.minimum(e.sampson() / sigma**2, cap)
+    (r0, r1, r2), (b0, b1, b2), t = e.rotated, rays_b.T, e.translations
+    t0, t1, t2 = t[:, 0:1], t[:, 1:2], t[:, 2:3]
+    along = r0 * b0 + r1 * b1 + r2 * b2
+    depth_a, depth_b = -(r0 * t0 + r1 * t1 + r2 * t2), b0 * t0 + b1 * t1 + b2 * t2
+    either_sign = translations is None  # a translation of its own has no sign; a given one has
+    terms[behind_cameras(along, depth_a, depth_b, norms_a, norms_b, 2 * sigma, either_sign)] = cap
+    return terms
 
 
 def supporting_matches(rotation: np.ndarray, pair: PairGeometry, threshold_px: float = 2 * THRESHOLD_PX) -> int:

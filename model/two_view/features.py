@@ -7,8 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-MAX_SIDE = 1024  # pixels, the long side SIFT sees (issue 18): detail enough, bounded cost
-MAX_FEATURES = 2048
+from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
 
 
 @dataclass(frozen=True)
@@ -32,7 +31,7 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def sift_features(
-    image: np.ndarray, intrinsics: np.ndarray, max_side: int = MAX_SIDE, max_features: int = MAX_FEATURES
+    image: np.ndarray, intrinsics: np.ndarray, max_side: int = FEATURE_MAX_SIDE, max_features: int = MAX_FEATURES
 ) -> ImageFeatures:
     """SIFT on `image` (RGB or grey uint8) shrunk to at most `max_side` pixels on its long side; the points are
     given back in the full photo's pixels, so `intrinsics` (the full photo's K) applies to them."""

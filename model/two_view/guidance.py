@@ -50,11 +50,18 @@ def guide(
         2, logits.argmax(-1)[..., None, None].expand(b_size, n_size, 1, 3)
     )  # the top hypothesis's translation
     trusted = torch.zeros(b_size, n_size, dtype=torch.bool)
+    implied = settings.translation == "hypothesis"
+    first_t = torch.tensor([0.0, 0.0, 1.0])  # image 1's canonical translation (model/geometry.py canonical_pose)
+    top_r = rotations.gather(2, logits.argmax(-1)[..., None, None, None].expand(b_size, n_size, 1, 3, 3))
     for b, row in enumerate(pairs):
         for i, pair in enumerate(row):
             if pair is not None and pair.trusted:
                 proposal_r[b, i, 0] = torch.as_tensor(pair.rotation, dtype=proposal_r.dtype)
                 trusted[b, i] = True
+                if implied:  # the proposal's translation implies the essential matrix's direction, top's baseline
+                    baseline = (proposal_t[b, i, 0] - top_r[b, i, 0] @ first_t).norm()
+                    direction = torch.as_tensor(pair.translation, dtype=proposal_t.dtype)
+                    proposal_t[b, i, 0] = proposal_r[b, i, 0] @ first_t + baseline * direction
     proposal_logit = model.discriminator(outputs["features"].float(), proposal_r, proposal_t)  # (B, N, 1)
     all_r = torch.cat([rotations, proposal_r], dim=2)
     all_t = torch.cat([translations, proposal_t], dim=2)
@@ -63,7 +70,12 @@ def guide(
     for b, row in enumerate(pairs):
         for i, pair in enumerate(row):
             if pair is not None and pair.trusted:
-                ll = rotation_log_likelihood(all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal)
+                relative_t = None
+                if implied:  # X_i = R X_1 + (T - R T_1): the pair's translation each hypothesis implies
+                    relative_t = (all_t[b, i] - all_r[b, i] @ first_t).double().numpy()
+                ll = rotation_log_likelihood(
+                    all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal, translations=relative_t
+                )
                 bonus[b, i] = torch.from_numpy(ll).to(bonus.dtype)
     guided_logits = all_logits + temperature * settings.weight * bonus
     # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).

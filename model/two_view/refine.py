@@ -12,16 +12,18 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from model.two_view.epipolar import PairGeometry, best_translations, signed_sampson
+from model.two_view.epipolar import PairGeometry, best_signed_sampson
 
 STEPS = 5
 _DELTA = 1e-4  # radians, the central differences' step
 
 
-def _signed_sampson(rotation: np.ndarray, pair: PairGeometry) -> np.ndarray:
-    """(M,) signed Sampson distances in pixels of the pair's inliers under `rotation` and its best translation."""
-    t = best_translations(rotation[None], pair.rays_a, pair.rays_b)
-    return pair.focal * signed_sampson(rotation[None], t, pair.rays_a, pair.rays_b)[0]
+def _signed_sampson(rotations: np.ndarray, pair: PairGeometry) -> np.ndarray:
+    """(K, M) signed Sampson distances in pixels of the pair's inliers under each of (K, 3, 3) `rotations` and its
+    best translation ((M,) for one (3, 3) rotation)."""
+    batch = rotations if rotations.ndim == 3 else rotations[None]
+    out = pair.focal * best_signed_sampson(batch, pair.rays_a, pair.rays_b)
+    return out if rotations.ndim == 3 else out[0]
 
 
 def _cauchy_cost(residuals: np.ndarray, sigma_px: float) -> float:
@@ -40,9 +42,10 @@ def refine_rotation(rotation: np.ndarray, pair: PairGeometry, sigma_px: float, s
     residuals = _signed_sampson(current, pair)
     cost = _cauchy_cost(residuals, sigma_px)
     for _ in range(steps):
-        columns = [_signed_sampson(_rotate(current, d), pair) - _signed_sampson(_rotate(current, -d), pair) for d in
-                   np.eye(3) * _DELTA]  # fmt: skip
-        jacobian = np.stack(columns, axis=1) / (2 * _DELTA)  # (M, 3)
+        # The six rotations of the central differences in one call (numpy's per-call cost dominates at M ~ 100).
+        steps = np.concatenate([np.eye(3), -np.eye(3)]) * _DELTA
+        moved = _signed_sampson(np.stack([_rotate(current, d) for d in steps]), pair)  # (6, M)
+        jacobian = (moved[:3] - moved[3:]).T / (2 * _DELTA)  # (M, 3)
         weights = 1.0 / (1.0 + (residuals / sigma_px) ** 2)  # Cauchy's IRLS weights
         normal = jacobian.T @ (weights[:, None] * jacobian)
         gradient = jacobian.T @ (weights * residuals)

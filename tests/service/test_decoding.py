@@ -166,11 +166,9 @@ def test_the_geometrys_photo_is_upright_grey_bounded_and_has_its_exif_focal_leng
 
 def test_the_geometrys_intrinsics_follow_the_exports_rule(astronaut):
     pytest.importorskip("cv2")
-    from model.two_view import features
     from service import geometry
     from service.client.export import intrinsics_of
 
-    assert geometry.MAX_SIDE <= features.MAX_SIDE  # the served bound is the tighter one
     exif = Image.Exif()
     exif.get_ifd(0x8769)[0xA405] = 50
     photos = [(save(astronaut.resize((900, 600)), "JPEG", exif=exif.tobytes()), 900), (save(astronaut, "PNG"), 512)]
