@@ -323,15 +323,19 @@ class PoseEngine:
     async def _pairs(
         self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
     ) -> list[Any]:
-        """The photos' features (already queued), then the pairs (image 1, image i), one job a pair, in the pool.
+        """The photos' features (already queued), then the pairs (image 1, image i), one job a pair, in the pool,
+        each queued as soon as its two photos' features are found: the pool's threads match pairs while the last
+        features are still being found, where waiting for all of them left a thread idle for an odd photo out.
         Their time, from the features' queueing to the last pair, is the geometry histogram's."""
         loop = asyncio.get_running_loop()
         matched: list[asyncio.Future] = []
+
+        async def with_reference(other: asyncio.Future) -> Any:
+            reference, found = await features[0], await other
+            return await loop.run_in_executor(self._pool, self._gated, match_pair, reference, found)
+
         try:
-            found = await asyncio.wait_for(asyncio.gather(*features), max(0.0, deadline - time.monotonic()))
-            matched = [
-                loop.run_in_executor(self._pool, self._gated, match_pair, found[0], other) for other in found[1:]
-            ]
+            matched = [asyncio.ensure_future(with_reference(other)) for other in features[1:]]
             pairs = await asyncio.wait_for(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
         except BaseException as error:
             _drop([*features, *matched])
