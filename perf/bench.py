@@ -91,6 +91,19 @@ def heavy_processes() -> list[str]:
     return sorted(found)
 
 
+def host_speed_probe_ms(steps: int = 1_000_000, repeats: int = 3) -> float:
+    """The median time of a fixed single-threaded pure-Python loop, in ms: how fast this host runs right now.
+    A shared host can run a whole benchmark 1.5x slower than an hour earlier with no load or steal time showing
+    in this machine (seen on the 2-core AMD host), so each run records it at its start and end."""
+    times = []
+    for _ in range(repeats):
+        started, total = time.perf_counter(), 0
+        for step in range(steps):
+            total += step
+        times.append(time.perf_counter() - started)
+    return round(1000 * sorted(times)[repeats // 2], 1)
+
+
 def machine_facts(threads: int) -> dict:
     flags = cpu_flags()
     return {

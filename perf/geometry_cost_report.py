@@ -31,7 +31,9 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
         "different photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the "
         "matching and the essential-matrix fits alone; and scikit-image's motorcycle stereo pair, left and right in "
         "turn (perf/photos.py stereo_views), whose 4 pairs (left, right) of the 8 are trusted, so the cost also holds "
-        "the scoring of every hypothesis against their matches and the refinement, in the model's call.",
+        "the scoring of every hypothesis against their matches and the refinement, in the model's call. The host "
+        "speed probe is perf/bench.py's fixed Python loop (lower is faster): a shared host's speed can change "
+        "within an hour with nothing showing in its load, and a slow host inflates geometry's cost with it.",
         "",
     ]
     rows_out, goals = [], []
@@ -44,7 +46,9 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
             if "feature_max_side" in bounds
             else ""
         )
-        out.append(f"- {photos}: `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}{served}).")
+        probe = m.get("host_speed_probe_ms")
+        speed = f"; host speed probe {probe[0]} / {probe[1]} ms at start / end" if probe else ""
+        out.append(f"- {photos}: `{m['command']}`, {m['date']} (hardware: {m['client_hardware']}{served}{speed}).")
         views = int(m["views"])
         rows = [r for r in document["levels"] if r["mode"] == "closed"]
         for concurrency in sorted({r["concurrency"] for r in rows}):

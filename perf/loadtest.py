@@ -246,9 +246,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("error: --peer needs --serve and --transport rest, without --reference-at")
     if args.reference_at and not args.serve:
         raise SystemExit("error: --reference-at needs --serve (the reference is the model the started server runs)")
-    from perf.bench import heavy_processes
+    from perf.bench import heavy_processes, host_speed_probe_ms
 
     heavy_at_start, load_at_start = heavy_processes(), [round(x, 2) for x in os.getloadavg()]
+    args.host_speed_at_start = host_speed_probe_ms()
     server = None
     url, target = args.url, args.grpc
     if args.peer:
@@ -294,7 +295,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, target, model_info) -> int:
-    from perf.bench import heavy_processes
+    from perf.bench import heavy_processes, host_speed_probe_ms
 
     document = {
         "meta": {
@@ -305,6 +306,8 @@ def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, ta
             "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
             "other_heavy_processes_at_start": heavy_at_start,
             "other_heavy_processes_at_end": heavy_processes(),
+            # ms of perf/bench.py's fixed Python loop, at the start and the end: the shared host's speed then
+            "host_speed_probe_ms": [getattr(args, "host_speed_at_start", None), host_speed_probe_ms()],
             "url": url,
             "grpc": target,
             "served_here": bool(args.serve),
