@@ -9,15 +9,15 @@ from dataclasses import dataclass
 # split is how it is chosen.
 DEFAULT_WEIGHT = 0.2  # the best of 0.01, 0.05, 0.2 and 1.0 on data v2's val split (docs/geometry.md)
 DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
-GEOMETRY_MODES = ("off", "on", "only")
+GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matches alone
 # The features' bounds, served and evaluated alike (model/two_view/features.py's defaults): the long side SIFT sees
 # and the features it keeps. OpenCV's SIFT doubles its input before the first octave, so its cost grows with the
-# pixels, its descriptors' with the features, and brute-force matching with their square: at 256 px and 512 features
-# a 640x480 photo costs ~37 ms and a pair ~9 ms, against ~63 and ~17 ms at 320 px and 1,024 (one core, measured
-# on the motorcycle stereo pair; docs/performance.md has the served cost). Data v2's frames (224 x 168, a median of
-# ~65 features) are seen whole.
+# pixels, its descriptors' with the features, and brute-force matching with their square: at 224 px and 384 features
+# a 640x480 photo costs ~30 ms and a pair ~7 ms, against ~63 and ~17 ms at 320 px and 1,024 (one core, measured on
+# the motorcycle stereo pair, which still gives a rotation within 0.5 degrees of the identity; docs/performance.md
+# has the served cost). Data v2's frames (224 x 168, a median of ~65 features, few over 384) are seen whole.
 FEATURE_MAX_SIDE = 224
-MAX_FEATURES = 384  # the model alone, model + matches, matches alone
+MAX_FEATURES = 384
 
 
 @dataclass(frozen=True)
