@@ -106,6 +106,8 @@ def test_numpy_normalize_and_stack_equal_the_torch_formulas():
     assert torch.equal(stack_crops(crops), torch.stack(crops))
 
 
+# ~28 s of torch.compile for an opt-in runtime (ADEN_COMPILE): run by make test-slow, to keep make test under 10 min
+@pytest.mark.slow
 def test_compiled_predictor_equals_eager_and_keeps_one_graph_across_set_sizes():
     # Dynamic shapes: after the one-set and two-set graphs (the service's warm-up), new sizes compile nothing.
     torch._dynamo.reset()

@@ -58,6 +58,9 @@ def test_the_peer_answers_as_aden_serve_does(checkpoint, peer_env, photos):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+# ~30 s (two servers, alternated): the peer's answers are checked in the default run
+# (test_the_peer_answers_as_aden_serve_does); this is the benchmark's harness, run by make test-slow.
+@pytest.mark.slow
 def test_loadtest_alternates_aden_serve_and_the_peer(checkpoint, peer_env, tmp_path):
     out = tmp_path / "peer.json"
     code = main(
