@@ -46,13 +46,13 @@ def guide(
     logits = outputs["pred_logits"].float()
     b_size, n_size, m = logits.shape
     proposal_r = rotations[:, :, :1].clone()  # placeholder where untrusted: hypothesis 0, probability 0
-    proposal_t = translations.gather(
-        2, logits.argmax(-1)[..., None, None].expand(b_size, n_size, 1, 3)
-    )  # the top hypothesis's translation
+    top = logits.argmax(-1)[..., None, None]  # (B, N, 1, 1)
+    proposal_t = translations.gather(2, top.expand(b_size, n_size, 1, 3))  # the top hypothesis's translation
     trusted = torch.zeros(b_size, n_size, dtype=torch.bool)
     implied = settings.translation == "hypothesis"
     first_t = torch.tensor([0.0, 0.0, 1.0])  # image 1's canonical translation (model/geometry.py canonical_pose)
-    top_r = rotations.gather(2, logits.argmax(-1)[..., None, None, None].expand(b_size, n_size, 1, 3, 3))
+    if implied:  # the top hypothesis's rotation, for its baseline
+        top_r = rotations.gather(2, top[..., None].expand(b_size, n_size, 1, 3, 3))
     for b, row in enumerate(pairs):
         for i, pair in enumerate(row):
             if pair is not None and pair.trusted:
