@@ -19,6 +19,9 @@ from model.config import ModelConfig
 
 FORMAT = "aden-checkpoint/1"
 TEMPERATURE_KEY, CALIBRATION_KEY = "temperature", "calibration"
+# A checkpoint that leaves out its frozen backbone stem (the first k MobileNetV2 blocks, never trained) stores k here;
+# those weights load from the ImageNet wheel they came from, so the file holds only what training changed.
+FROZEN_STEM_KEY = "frozen_stem_blocks"
 
 
 def save_checkpoint(path: str | Path, model: ADen, metadata: dict[str, str] | None = None) -> Path:
@@ -28,6 +31,38 @@ def save_checkpoint(path: str | Path, model: ADen, metadata: dict[str, str] | No
     tensors = {k: v.detach().float().contiguous().cpu() for k, v in model.state_dict().items()}
     meta = {"format": FORMAT, "config": json.dumps(model.config.to_dict()), **(metadata or {})}
     save_file(tensors, str(path), metadata=meta)
+    return path
+
+
+def stem_keys(model: ADen, blocks: int) -> set[str]:
+    """State-dict keys of the first `blocks` backbone blocks (MobileNetV2's `features[:blocks]`)."""
+    return {f"backbone.net.features.{key}" for key in model.backbone.net.features[:blocks].state_dict()}
+
+
+def save_trained_checkpoint(
+    path: str | Path, model: ADen, frozen_stem_blocks: int, metadata: dict[str, str] | None = None
+) -> Path:
+    """A checkpoint without the frozen stem's tensors (they are ImageNet's, from the weights wheel), written
+    atomically: the trained tensors of a run that trains all but the stem, small enough to commit."""
+    if model.config.backbone != "mobilenet_v2":
+        raise ValueError("only MobileNetV2 can leave its stem to the weights wheel")
+    frozen = stem_keys(model, frozen_stem_blocks)
+    imagenet = ADen(model.config.replace(pretrained_backbone=True, backbone_weights=None)).state_dict()
+    changed = [k for k in sorted(frozen) if not torch.equal(model.state_dict()[k].cpu(), imagenet[k])]
+    if changed:  # leaving them out would silently replace trained weights by ImageNet's at load
+        raise ValueError(f"the first {frozen_stem_blocks} blocks are not ImageNet's (e.g. {changed[:3]})")
+    tensors = {k: v.detach().float().contiguous().cpu() for k, v in model.state_dict().items() if k not in frozen}
+    meta = {
+        "format": FORMAT,
+        "config": json.dumps(model.config.to_dict()),
+        **(metadata or {}),
+        FROZEN_STEM_KEY: str(frozen_stem_blocks),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    save_file(tensors, str(partial), metadata=meta)
+    partial.replace(path)
     return path
 
 
@@ -49,9 +84,22 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> ADe
     """Builds the model from the stored config and loads every weight strictly; returns it in eval mode."""
     meta = read_metadata(path)
     config = ModelConfig.from_dict(json.loads(meta["config"]))
-    # The weights come from the checkpoint: do not read (or require) the ImageNet initialisation.
-    model = ADen(config.replace(pretrained_backbone=False, backbone_weights=None))
-    model.load_state_dict(load_file(str(path), device=str(device)), strict=True)
+    tensors = load_file(str(path), device=str(device))
+    if FROZEN_STEM_KEY not in meta:
+        # The weights come from the checkpoint: do not read (or require) the ImageNet initialisation.
+        model = ADen(config.replace(pretrained_backbone=False, backbone_weights=None))
+        model.load_state_dict(tensors, strict=True)
+        return model.to(device).eval()
+    # The frozen stem comes from the ImageNet wheel; every other tensor must be in the file, and nothing else.
+    model = ADen(config.replace(pretrained_backbone=True, backbone_weights=None))
+    result = model.load_state_dict(tensors, strict=False)
+    stem = stem_keys(model, int(meta[FROZEN_STEM_KEY]))
+    missing = set(result.missing_keys) - stem
+    if missing or result.unexpected_keys:
+        raise ValueError(
+            f"checkpoint {path} does not fit its model: {len(missing)} tensors missing (e.g. {sorted(missing)[:3]}), "
+            f"{len(result.unexpected_keys)} unexpected (e.g. {result.unexpected_keys[:3]})"
+        )
     return model.to(device).eval()
 
 

@@ -41,7 +41,7 @@ echo "render: $(( $(date +%s) - start )) s" | tee -a "$OUT/timing.txt"
 MODEL='"feature_norm": true, "reference_concat": true'
 SMOOTH='"include_reference_image": false, "smooth_below_deg": 5.0, "smooth_below_translation": 0.05'
 # End to end: no stem cache; the backbone's BatchNorm statistics stay ImageNet's (model/backbones), its weights train.
-COMMON=(--data "$DATA" --preset cpu --n-range 2 8 --lr 3e-4 --bf16 on --device "$DEVICE" --workers "$WORKERS"
+COMMON=(--data "$DATA" --preset cpu --n-range 2 8 --lr 3e-4 --bf16 auto --device "$DEVICE" --workers "$WORKERS"
   --checkpoint-every 1000000)
 aden train --out "$RUN/warmup" "${COMMON[@]}" --model "{$MODEL, \"num_hypotheses\": 1}" \
   --loss "{\"objective\": \"regression\", $SMOOTH}" --batch-size "$WARMUP_BATCH" --warmup-steps 50 \

@@ -76,3 +76,45 @@ def test_a_bad_stored_temperature_is_refused(tmp_path, stored):
     path = save_checkpoint(tmp_path / "bad.safetensors", ADen(tiny().model), {"temperature": stored})
     with pytest.raises(ValueError, match="temperature"):
         PosePredictor.from_checkpoint(path)
+
+
+def imagenet_model() -> ADen:
+    from model.config import cpu
+
+    torch.manual_seed(0)
+    return ADen(cpu().model.replace(image_size=64, num_hypotheses=8, pooling="spatial")).eval()
+
+
+def test_a_checkpoint_without_its_frozen_stem_loads_it_from_the_weights_wheel(tmp_path):
+    from model.checkpoint import FROZEN_STEM_KEY, save_trained_checkpoint
+
+    model = imagenet_model()
+    with torch.no_grad():
+        model.backbone.net.features[15].conv[0][0].weight.mul_(1.5)  # a trained block after the stem
+    path = save_trained_checkpoint(tmp_path / "m.safetensors", model, 14, {"phase": "warmup"})
+    stored = load_file(str(path))
+    assert not any(k.startswith("backbone.net.features.13.") for k in stored)
+    assert "backbone.net.features.15.conv.0.0.weight" in stored
+    assert read_metadata(path)[FROZEN_STEM_KEY] == "14"
+    loaded = load_checkpoint(path)
+    images, crops = torch.randn(1, 3, 3, 64, 64), torch.randn(1, 3, 3)
+    with torch.no_grad():
+        assert torch.equal(model(images, crops)["pred_logits"], loaded(images, crops)["pred_logits"])
+
+
+def test_a_trained_stem_is_never_left_out_and_a_missing_trained_tensor_is_refused(tmp_path):
+    from safetensors.torch import save_file
+
+    from model.checkpoint import save_trained_checkpoint
+
+    model = imagenet_model()
+    with torch.no_grad():
+        model.backbone.net.features[3].conv[0][0].weight.add_(0.1)
+    with pytest.raises(ValueError, match="not ImageNet's"):
+        save_trained_checkpoint(tmp_path / "m.safetensors", model, 14)
+    path = save_trained_checkpoint(tmp_path / "m.safetensors", imagenet_model(), 14)
+    tensors = load_file(str(path))
+    del tensors["generator.queries.weight"]
+    save_file(tensors, str(path), metadata=read_metadata(path))
+    with pytest.raises(ValueError, match="1 tensors missing"):
+        load_checkpoint(path)

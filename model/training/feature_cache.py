@@ -97,7 +97,7 @@ class _SequenceVariants(Dataset):
         return s, v, self.dataset.get_set(s, list(frames), rng=np.random.default_rng([self.seed, s, v]))
 
 
-@torch.inference_mode()
+@torch.no_grad()  # not inference_mode: the maps are filled in place and read by autograd later
 def build_stem_cache(
     dataset: CO3DDataset, model: ADen, stem_blocks: int, num_variants: int, seed: int = 0, workers: int = 1
 ) -> StemCache:
@@ -107,28 +107,37 @@ def build_stem_cache(
     model.eval()
     # channels_last: measured 1.9x faster than NCHW for this stem on 2 cores, with identical results.
     model.backbone.to(memory_format=torch.channels_last)
+    frames = sum(len(sequence.frames) for sequence in dataset.sequences)
+    # Filled in place: the whole data-v2 training split's maps are gigabytes, and a list of them stacked at the
+    # end would need twice that at once.
+    maps: torch.Tensor | None = None
+    crops = torch.zeros(num_variants, frames, 3)
     ranges, names, categories, rotations, translations = [], [], [], [], []
-    maps: list[list[torch.Tensor]] = [[] for _ in range(num_variants)]
-    crops: list[list[torch.Tensor]] = [[] for _ in range(num_variants)]
-    start = 0
+    starts: dict[int, int] = {}
     loader = DataLoader(
         _SequenceVariants(dataset, num_variants, seed), batch_size=None, num_workers=workers, shuffle=False
     )
-    for _, v, item in tqdm(loader, desc="stem cache", unit="crop-set", dynamic_ncols=True):
+    for s, v, item in tqdm(loader, desc="stem cache", unit="crop-set", dynamic_ncols=True):
         crops_cl = item["images"].contiguous(memory_format=torch.channels_last)
-        maps[v].append(model.backbone.stem(crops_cl, stem_blocks).half().contiguous())
-        crops[v].append(item["crop_params"])
-        if v == 0:
+        stem = model.backbone.stem(crops_cl, stem_blocks).half()
+        if maps is None:
+            maps = torch.empty(num_variants, frames, *stem.shape[1:], dtype=torch.float16)
+        if s not in starts:  # variants of a sequence come in order, variant 0 first
+            starts[s] = ranges[-1][1] if ranges else 0
             n = len(item["images"])
-            ranges.append((start, start + n))
-            start += n
+            ranges.append((starts[s], starts[s] + n))
             names.append(item["sequence"])
             categories.append(item["category"])
             rotations.append(item["rotations"].double())
             translations.append(item["translations"].double())
+        lo = starts[s]
+        maps[v, lo : lo + len(stem)] = stem
+        crops[v, lo : lo + len(stem)] = item["crop_params"]
+    if maps is None:
+        raise ValueError("no frames to cache")
     return StemCache(
-        torch.stack([torch.cat(m) for m in maps]),
-        torch.stack([torch.cat(c) for c in crops]),
+        maps,
+        crops,
         torch.cat(rotations),
         torch.cat(translations),
         ranges,

@@ -107,9 +107,12 @@ def train(
     if resume and state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
         model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
+        # A state rebuilt from a committed checkpoint (scripts/learn_e2e.py on a fresh machine) has no optimizer
+        # moments: Adam starts them afresh, its bias correction makes the first steps' size right again.
+        if "optimizer" in state:
+            optimizer.load_state_dict(state["optimizer"])
         step = state["step"]
-        log.info("resumed from %s at step %d", state_path, step)
+        log.info("resumed from %s at step %d%s", state_path, step, "" if "optimizer" in state else " (fresh Adam)")
     writer = None
     if is_main_process():
         from torch.utils.tensorboard import SummaryWriter

@@ -36,11 +36,15 @@ def model_and_cache(root, tmp_path_factory):
     return model, dataset, StemCache.load(path)
 
 
-def test_cached_stems_encode_like_the_full_network_on_the_evaluation_crop(model_and_cache):
+@pytest.mark.parametrize("sequence", [0, -1])  # the first and the last sequence filled into the cache
+def test_cached_stems_encode_like_the_full_network_on_the_evaluation_crop(model_and_cache, sequence):
     model, dataset, cache = model_and_cache
     dataset.jitter = False
-    item = dataset.get_set(0, [0, 1, 2, 3])
-    lo, hi = cache.sequence_ranges[0]
+    sequence = sequence % len(dataset.sequences)
+    item = dataset.get_set(sequence, [0, 1, 2, 3])
+    lo, hi = cache.sequence_ranges[sequence]
+    assert hi - lo == 4
+    assert hi <= cache.maps.shape[1]
     mask = torch.ones(1, 4, dtype=torch.bool)
     model.eval()
     with torch.no_grad():
@@ -168,3 +172,14 @@ def test_two_process_ddp_keeps_replicas_identical(tmp_path):
     torch.manual_seed(0)
     start = ADen(tiny().model).state_dict()
     assert not torch.equal(start["generator.queries.weight"], states[0]["generator.queries.weight"])
+
+
+def test_a_state_without_optimizer_moments_resumes_at_its_step_with_its_weights(tmp_path):
+    # What scripts/learn_e2e.py writes from a committed checkpoint on a fresh machine: weights and step, no Adam.
+    torch.manual_seed(0)
+    model = ADen(tiny().model)
+    torch.save({"model": model.state_dict(), "step": 3}, tmp_path / "state.pt")
+    resumed = ADen(tiny().model)
+    train(resumed, ADenCriterion(LossConfig()), toy_batches(1), TrainConfig(steps=5, lr=0.0), tmp_path, resume=True)
+    assert read_metadata(tmp_path / "checkpoint.safetensors")["train_steps"] == "5"
+    assert torch.equal(resumed.generator.queries.weight, model.generator.queries.weight)  # lr 0: the state's weights
