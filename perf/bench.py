@@ -38,8 +38,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--precisions",
         nargs="+",
         choices=("fp32", "bf16", "bf16-all"),
-        default=["fp32", "bf16", "bf16-all"],
-        help="bf16: backbone and fusion in bf16, heads fp32 (served); bf16-all: heads too",
+        default=None,
+        help="bf16: backbone and fusion in bf16, heads fp32 (served); bf16-all: heads too. Default: all three where "
+        "the CPU has native bf16 (AMX or AVX512-BF16), else fp32 alone (emulated bf16 runs about 400x slower)",
     )
     parser.add_argument("--repeats", type=int, default=15, help="timed calls per configuration (after warm-up)")
     parser.add_argument("--max-seconds", type=float, default=4.0, help="time cap per configuration")
@@ -145,11 +146,14 @@ def run(args: argparse.Namespace) -> int:
     def log(message: str) -> None:
         print(f"[bench {time.time() - started:6.1f} s] {message}", flush=True)
 
+    native_bf16 = bf16_supported()
+    if args.precisions is None:
+        args.precisions = ["fp32", "bf16", "bf16-all"] if native_bf16 else ["fp32"]
+    results["meta"]["precisions"] = args.precisions
     log("roofline")
-    results["roofline"] = {
-        name: matmul_roofline(dtype, args.roofline_size)
-        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))
-    }
+    # Emulated bf16 is timed only when asked for (--precisions): on an AVX2-only CPU one matmul takes minutes.
+    timed = [("fp32", torch.float32)] + ([("bf16", torch.bfloat16)] if native_bf16 or "bf16" in args.precisions else [])
+    results["roofline"] = {name: matmul_roofline(dtype, args.roofline_size) for name, dtype in timed}
     peaks = {name: r["gflops_best"] for name, r in results["roofline"].items()}
 
     if "sweeps" not in args.skip:

@@ -523,7 +523,7 @@ def render(
                             r["gflop"],
                             r["gflops_per_s"],
                             100 * r["of_fp32_roofline"],
-                            100 * r["of_bf16_roofline"],
+                            100 * r["of_bf16_roofline"] if "of_bf16_roofline" in r else "-",
                         ]
                         for r in rows
                     ],

@@ -77,7 +77,8 @@ def forward_sweeps(
             row = {"preset": preset, "sweep": sweep, **forward_row(predictor, views, repeats, max_seconds, flops)}
             # bf16 mixes a bf16 backbone with fp32 heads: its GFLOP/s is compared with both ceilings.
             row["of_fp32_roofline"] = row["gflops_per_s"] / roofline["fp32"]
-            row["of_bf16_roofline"] = row["gflops_per_s"] / roofline["bf16"]
+            if "bf16" in roofline:  # timed only where bf16 is native or asked for
+                row["of_bf16_roofline"] = row["gflops_per_s"] / roofline["bf16"]
             rows.append(row)
     return rows
 

@@ -14,6 +14,7 @@ from model.checkpoint import save_checkpoint
 from model.cli import main
 from model.config import tiny
 from model.fast_path import resolve_precision
+from model.hardware import bf16_supported
 from tests.service.conftest import ServerThread, settings_for
 
 
@@ -88,7 +89,10 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert code == 0
     results = json.loads(bench.read_text())
     assert {r["n"] for r in results["forward"] if r["sweep"] == "n"} == {2, 3}
-    assert {r["precision"] for r in results["forward"]} == {"fp32", "bf16", "bf16-all"}
+    # bf16 is timed by default only where it is native: emulated, it runs about 400x slower than fp32.
+    native = bf16_supported()
+    assert {r["precision"] for r in results["forward"]} == ({"fp32", "bf16", "bf16-all"} if native else {"fp32"})
+    assert ("bf16" in results["roofline"]) == native
     assert all(r["gflop"] > 0 and r["of_fp32_roofline"] > 0 for r in results["forward"])
     assert results["heads"][0]["grid_size"] == 2000
     assert {r["size"] for r in results["preprocess"]} == {"640x480", "400x300"}
