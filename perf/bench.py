@@ -22,7 +22,7 @@ from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import PosePredictor
-from perf import alternatives, contention, photos, suites
+from perf import alternatives, contention, photos, profile, suites
 from perf.stats import matmul_roofline
 
 DEFAULT_N = list(range(2, 11))
@@ -67,7 +67,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--skip",
         nargs="*",
         default=[],
-        choices=("sweeps", "heads", "preprocess", "fast_path", "service", "contention"),
+        choices=("sweeps", "heads", "preprocess", "fast_path", "profile", "service", "contention"),
         help="sections to leave out",
     )
 
@@ -186,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
         }
         results["preprocess"] = suites.preprocess_rows(sizes, image_size, args.repeats, args.max_seconds)
 
-    if served is None and {"fast_path", "service", "contention"} - set(args.skip):
+    if served is None and {"fast_path", "profile", "service", "contention"} - set(args.skip):
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found (needed for the fast path and the service)")
     if "fast_path" not in args.skip:
         log("fast path ablation")
@@ -203,6 +203,12 @@ def run(args: argparse.Namespace) -> int:
         log("torch.compile against the adopted path, N sweep")
         results["compiled_forward"] = alternatives.compiled_forward(
             lambda: load_checkpoint(args.checkpoint), args.n, args.repeats, args.max_seconds
+        )
+    if "profile" not in args.skip:
+        log("the served forward, stage by stage")
+        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
+        results["profile"] = profile.profile_forward(
+            predictor, args.views, peaks["fp32"], args.repeats, args.max_seconds
         )
     if "service" not in args.skip:
         log("service reference")

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.aden import ADen  # noqa: E402
 from model.config import get_preset  # noqa: E402
 from model.criterion import ADenCriterion  # noqa: E402
+from model.evaluation.sections import splice_section  # noqa: E402
 from model.hardware import describe_hardware  # noqa: E402
 from model.training.loop import TrainingStep  # noqa: E402
 
@@ -78,6 +79,7 @@ def time_option(option: str, sets: int, views: int, steps: int) -> dict:
             seconds.append(time.perf_counter() - started)
     median = statistics.median(seconds)
     trainable = sum(p.numel() for p in parameters)
+    stem_rate = stem_crops_per_second(model, stem_blocks, size, sets * views) if stem_blocks else None
     return {
         "option": option,
         "stem_blocks": stem_blocks,
@@ -87,7 +89,46 @@ def time_option(option: str, sets: int, views: int, steps: int) -> dict:
         "images_per_second": sets * views / median,
         "trainable_parameters": trainable,
         "stem_map_shape": list(batch["images"].shape[2:]) if stem_blocks else None,
+        "stem_crops_per_second": stem_rate,
     }
+
+
+def stem_crops_per_second(model: ADen, stem_blocks: int, size: int, crops: int, repeats: int = 3) -> float:
+    """Building the stem cache: the frozen blocks' inference on a batch of crops, channels-last as the cache does."""
+    model.eval()
+    model.backbone.to(memory_format=torch.channels_last)
+    images = torch.randn(crops, 3, size, size).contiguous(memory_format=torch.channels_last)
+    seconds = []
+    with torch.inference_mode():
+        for i in range(repeats + 1):
+            started = time.perf_counter()
+            model.backbone.stem(images, stem_blocks)
+            if i:
+                seconds.append(time.perf_counter() - started)
+    return crops / statistics.median(seconds)
+
+
+def markdown(record: dict, train_frames: int, variants: int, sets: int, views: int, hours: float) -> str:
+    """The budget table: steps an hour (at `sets` sets of `views` images), epochs an hour over `train_frames`,
+    the stem cache's building time (`variants` crops a frame, decoding not counted), images in `hours`."""
+    lines = [
+        f"| option | trainable parameters | train images/s | steps/h ({sets} sets of {views}) | epochs/h | "
+        f"cache build (min, {variants} crops a frame) | decode images/s | images in {hours:g} h (cache built first) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in record["rows"]:
+        rate = row["images_per_second"]
+        if row.get("loader_images_per_second"):  # end to end: each step decodes its crops too, on the same cores
+            rate = 1 / (1 / rate + 1 / row["loader_images_per_second"])
+        build_s = variants * train_frames / row["stem_crops_per_second"] if row["stem_crops_per_second"] else 0.0
+        seen = max(0.0, hours * 3600 - build_s) * rate
+        decode = row.get("loader_images_per_second")
+        lines.append(
+            f"| {row['option']} | {row['trainable_parameters'] / 1e6:.2f} M | {rate:.0f} | "
+            f"{3600 * rate / (sets * views):.0f} | {3600 * rate / train_frames:.2f} | "
+            f"{build_s / 60:.0f} | {f'{decode:.0f}' if decode else '-'} | {seen / 1e3:.0f} k |"
+        )
+    return "\n".join(lines)
 
 
 def loader_rate(data: Path, size: int, sets: int, views: int, batches: int) -> float:
@@ -114,6 +155,8 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--loader", type=Path, default=None, help="a data-v2 root: also time its decoding")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--markdown", type=Path, default=None, help="a page to write the budget section into")
+    parser.add_argument("--train-frames", type=int, default=172_872, help="frames of data v2's training split")
     args = parser.parse_args()
     torch.manual_seed(0)
     rows = []
@@ -126,6 +169,19 @@ def main() -> int:
     record = {"hardware": describe_hardware(), "torch": torch.__version__, "command": " ".join(sys.argv), "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2))
+    if args.markdown is not None:
+        table = markdown(record, args.train_frames, 2, 64, args.views, 2.0)
+        body = (
+            "### The budget: training images a second of each way to train the backbone (issue 29)\n\n"
+            "Forward + backward of the warm start's step (pose regression, M = 1, the fusion and the heads included; "
+            f"synthetic inputs, {args.sets} sets of {args.views} images, median of {args.steps} steps) on "
+            f"{record['hardware']}. `e2e-<px>`: the whole MobileNetV2 trainable at <px> (decoding data v2's frames "
+            "counted in, in the same process); `stem<k>-<px>`: the first k blocks frozen and read from a stem cache "
+            f"(2 crops of each of the training split's {args.train_frames:,} frames, built once a machine: its "
+            "minutes counted in the last column). Epochs over the training split.\n\n"
+            f"{table}\n\nCommand: `{record['command']}`."
+        )
+        args.markdown.write_text(splice_section(args.markdown.read_text(), "budget", body))
     return 0
 
 

@@ -95,6 +95,10 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert ("bf16" in results["roofline"]) == native
     assert all(r["gflop"] > 0 and r["of_fp32_roofline"] > 0 for r in results["forward"])
     assert results["heads"][0]["grid_size"] == 2000
+    stages = {r["stage"]: r for r in results["profile"]}
+    assert list(stages) == ["backbone", "fusion", "generator", "discriminator", "ranking and modes", "whole call"]
+    assert all(r["median_ms"] > 0 and r["floor_ms"] >= 0 for r in stages.values())
+    assert stages["whole call"]["gflop"] >= stages["backbone"]["gflop"] > 0
     assert {r["size"] for r in results["preprocess"]} == {"640x480", "400x300"}
     assert results["fast_path"][0]["speedup"] == 1.0
     assert not any("error" in r for r in results["fast_path"])
