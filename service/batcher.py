@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
+from service.awaiting import within
 from service.model_thread import THREAD_NAME, model_thread
 
 log = logging.getLogger("aden.batcher")
@@ -162,7 +163,7 @@ class DynamicBatcher(Generic[Item, Output]):
         timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
         try:
             # A timeout or a cancel of the caller cancels the future: the loop then skips the item.
-            return await asyncio.wait_for(future, timeout)
+            return await within(future, timeout)
         except asyncio.TimeoutError as error:
             raise DeadlinePassed("the deadline passed while the request waited for a batch") from error
 

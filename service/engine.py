@@ -24,6 +24,7 @@ from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, NEAR_DEG
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
 from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
+from service.awaiting import within
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
@@ -294,7 +295,7 @@ class PoseEngine:
                     for index, data in enumerate(query.images)
                 ]
             try:
-                prepared = await asyncio.wait_for(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
+                prepared = await within(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
             except asyncio.TimeoutError as error:
                 _drop(features)
                 raise _deadline_error(query, "while its images were decoded") from error
@@ -336,7 +337,7 @@ class PoseEngine:
 
         try:
             matched = [asyncio.ensure_future(with_reference(other)) for other in features[1:]]
-            pairs = await asyncio.wait_for(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
+            pairs = await within(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
         except BaseException as error:
             _drop([*features, *matched])
             if isinstance(error, asyncio.TimeoutError):

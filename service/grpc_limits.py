@@ -21,6 +21,7 @@ from typing import Any
 
 import grpc
 
+from service.awaiting import within
 from service.errors import ErrorKind, ServiceError
 from service.grpc_interceptors import HandlerInterceptor
 from service.settings import ServiceSettings
@@ -37,7 +38,7 @@ def cap_options(settings: ServiceSettings) -> list[tuple[str, int]]:
 async def _read_request(context: grpc.aio.ServicerContext, timeout_s: float, on_timeout: Callable[[], None]) -> Any:
     """The call's one request message, read within `timeout_s`; aborts the call otherwise."""
     try:
-        request = await asyncio.wait_for(context.read(), timeout_s)
+        request = await within(context.read(), timeout_s)
     except asyncio.TimeoutError:
         on_timeout()
         error = ServiceError(

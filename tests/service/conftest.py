@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import os
@@ -248,10 +249,84 @@ def grpc_poses(answer: pb.EstimatePosesResponse) -> list[np.ndarray]:
     return out
 
 
-def wait_for(predicate, timeout: float = 10.0, interval: float = 0.05) -> bool:
+def wait_for(predicate, timeout: float = 30.0, interval: float = 0.05) -> bool:
+    """Polls `predicate` until it holds: the deadline is a safety net for a busy machine, never an ordering."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
             return True
         time.sleep(interval)
     return predicate()
+
+
+async def until(predicate, timeout: float = 30.0, interval: float = 0.01) -> bool:
+    """wait_for inside a coroutine (the test's own event loop keeps running its client calls)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        await asyncio.sleep(interval)
+    return predicate()
+
+
+HELD_WINDOW_S = 3600.0
+
+
+class BatchHold:
+    """Holds a ServerThread's batching window open: while held, no batch leaves the queue, however slow the machine.
+
+    A test then decides when a waiting request may be computed, instead of racing the window: what it does to
+    a request in the queue (its client gives up, its deadline passes, a second request joins it) happens before
+    the model could be called. `waiting` counts the requests in the queue now (submitted, not yet answered,
+    cancelled or expired), so a test can wait for a request to be there before it acts. `release()` puts the
+    window back and wakes the batcher, which then computes what still waits. Only for the fixed window
+    (`batch_window="fixed"`, under `max_batch_images` waiting): the incoming one dispatches as soon as nothing is
+    on its way, whatever the window. Test-only: it sets the batcher's `max_queue_delay_s` (read afresh on every
+    pass of its loop), wraps its `submit` to count, and sets its `_arrived` event to wake it.
+    """
+
+    def __init__(self, server: ServerThread) -> None:
+        self.server = server
+        self.batcher = server.engine.batcher
+        if self.batcher.wait_for_incoming:
+            raise ValueError("BatchHold holds a fixed batching window only (batch_window='fixed')")
+        self._window = self.batcher.max_queue_delay_s
+        self.held = False
+        self.waiting = 0
+
+    def _wake(self) -> None:
+        self.server.loop.call_soon_threadsafe(self.batcher._arrived.set)
+
+    def hold(self) -> BatchHold:
+        """Enter with nothing waiting (the batcher is woken, so requests dropped earlier are pruned first)."""
+        real = type(self.batcher).submit.__get__(self.batcher)
+
+        async def submit(item, images, deadline=None):
+            self.waiting += 1  # in the server's loop, before the request is queued (no await in between)
+            try:
+                return await real(item, images, deadline)
+            finally:
+                self.waiting -= 1
+
+        self.batcher.max_queue_delay_s = HELD_WINDOW_S
+        self.batcher.submit = submit
+        self.held = True
+        self._wake()
+        assert wait_for(lambda: self.batcher.depth == 0 and not self.batcher.busy), "requests still wait"
+        return self
+
+    def release(self) -> None:
+        if self.held:
+            self.held = False
+            self.batcher.max_queue_delay_s = self._window
+            del self.batcher.submit  # the class's own again
+            self._wake()
+
+
+@contextlib.contextmanager
+def batches_held(server: ServerThread) -> Iterator[BatchHold]:
+    hold = BatchHold(server)
+    try:
+        yield hold.hold()
+    finally:
+        hold.release()

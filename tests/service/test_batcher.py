@@ -11,6 +11,9 @@ import pytest
 
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 
+# A window or a hold no sleep of a busy machine outlasts: a test that sees it close has found a bug, not a slow host.
+LONG_S = 60.0
+
 
 class DecodeFailed(Exception):
     pass
@@ -69,21 +72,21 @@ def test_a_lone_request_waits_at_most_the_window():
 
 def test_with_wait_for_incoming_a_lone_request_is_computed_at_once():
     model = Recorder()
-    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=LONG_S, wait_for_incoming=True)
 
     async def scenario():
         started = time.monotonic()
         await batcher.submit("x", 2)
         return time.monotonic() - started
 
-    assert asyncio.run(run(batcher, scenario())) < 1.0  # not the 2 s window
+    assert asyncio.run(run(batcher, scenario())) < LONG_S / 2  # not the window, however busy the machine
 
 
 def test_the_window_waits_for_a_request_being_decoded_and_batches_it():
     # "b" is announced (its images are being decoded) before "a" is queued: "a" waits for it, and the two
-    # share one batch, long before the 2 s window would close.
+    # share one batch, long before the window would close (a minute: no sleep of a busy machine outlasts it).
     model = Recorder()
-    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=LONG_S, wait_for_incoming=True)
 
     async def scenario():
         started = time.monotonic()
@@ -95,13 +98,13 @@ def test_the_window_waits_for_a_request_being_decoded_and_batches_it():
         await first
         return time.monotonic() - started
 
-    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert asyncio.run(run(batcher, scenario())) < LONG_S / 2
     assert model.batches == [["a", "b"]]
 
 
 def test_a_request_that_fails_while_decoding_releases_the_window():
     model = Recorder()
-    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=2.0, wait_for_incoming=True)
+    batcher = DynamicBatcher(model, max_batch_images=32, max_queue_delay_s=LONG_S, wait_for_incoming=True)
 
     async def scenario():
         started = time.monotonic()
@@ -112,7 +115,7 @@ def test_a_request_that_fails_while_decoding_releases_the_window():
         await first
         return time.monotonic() - started
 
-    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert asyncio.run(run(batcher, scenario())) < LONG_S / 2
     assert model.batches == [["a"]]
 
 
@@ -186,7 +189,7 @@ def test_with_incoming_wait_the_window_outlasts_the_delay_for_a_request_being_de
     # The CPU gate's window: "b" takes 0.3 s to decode, longer than the 0.05 s delay, and is still batched with "a".
     model = Recorder()
     batcher = DynamicBatcher(
-        model, max_batch_images=32, max_queue_delay_s=0.05, wait_for_incoming=True, incoming_wait_s=3.0
+        model, max_batch_images=32, max_queue_delay_s=0.05, wait_for_incoming=True, incoming_wait_s=LONG_S
     )
 
     async def scenario():
@@ -204,7 +207,7 @@ def test_with_incoming_wait_the_window_outlasts_the_delay_for_a_request_being_de
 def test_the_window_does_not_wait_for_a_request_that_would_not_fit():
     # 8 images queued, 4 on their way, at most 10 a batch: "b" could never join this batch, so "a" goes at once.
     model = Recorder()
-    batcher = DynamicBatcher(model, max_batch_images=10, max_queue_delay_s=3.0, wait_for_incoming=True)
+    batcher = DynamicBatcher(model, max_batch_images=10, max_queue_delay_s=LONG_S, wait_for_incoming=True)
 
     async def scenario():
         with batcher.incoming(4):
@@ -212,12 +215,17 @@ def test_the_window_does_not_wait_for_a_request_that_would_not_fit():
             await batcher.submit("a", 8)
             return time.monotonic() - started
 
-    assert asyncio.run(run(batcher, scenario())) < 1.5
+    assert asyncio.run(run(batcher, scenario())) < LONG_S / 2
     assert model.batches == [["a"]]
 
 
 class LaneRecorder:
-    """run_batch(items, wide) for a batcher with lanes: records each call's width and which calls overlapped."""
+    """run_batch(items, wide) for a batcher with lanes: records each call's width and which calls overlapped.
+
+    The first narrow call is held until a second call runs beside it (or LONG_S passed): the overlap the
+    batcher allows then happens whatever the threads' start-up takes on a busy machine, and a batcher that ran
+    its lanes one at a time would leave it alone (most_at_once 1).
+    """
 
     def __init__(self, delay_s: float) -> None:
         self.delay_s = delay_s
@@ -225,16 +233,21 @@ class LaneRecorder:
         self.running = 0
         self.most_at_once = 0
         self.wide_beside_another = False
-        self._lock = threading.Lock()
+        self._changed = threading.Condition()
+        self._held_one = False
 
     def __call__(self, items, wide):
-        with self._lock:
+        with self._changed:
             self.calls.append((list(items), wide))
             self.running += 1
             self.most_at_once = max(self.most_at_once, self.running)
             self.wide_beside_another |= wide and self.running > 1
+            self._changed.notify_all()
+            if not wide and not self._held_one:
+                self._held_one = True
+                self._changed.wait_for(lambda: self.running > 1, timeout=LONG_S)
         time.sleep(self.delay_s)
-        with self._lock:
+        with self._changed:
             self.running -= 1
         return [item.upper() for item in items]
 

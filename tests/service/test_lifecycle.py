@@ -68,9 +68,11 @@ def test_sigterm_drains_in_flight_requests_and_exits_zero(tiny_checkpoint, photo
         tiny_checkpoint,
         "--http-port", str(http_port),
         "--grpc-port", str(grpc_port),
-        "--max-queue-delay-ms", "600",  # in-flight requests wait in the queue when SIGTERM arrives
+        # In-flight requests wait in the queue when SIGTERM arrives, and the late request comes while the server
+        # still answers 503: seconds, not tenths, so that a busy machine's delays do not reorder them.
+        "--max-queue-delay-ms", "3000",
         "--batch-window", "fixed",
-        "--shutdown-delay-s", "0.8",
+        "--shutdown-delay-s", "3",
         "--grace-period-s", "20",
     )  # fmt: skip
     url = f"http://127.0.0.1:{http_port}"

@@ -130,8 +130,8 @@ def test_chunked_body_over_the_body_limit_names_the_body(strict):
 
 def test_slow_upload_is_408_after_the_upload_timeout(strict):
     with connect(strict) as sock:
+        started = time.monotonic()  # before the request is sent: the server's clock cannot have started earlier
         sock.sendall(HEAD + b"Content-Length: 500000\r\n\r\n" + PART + b"\xff" * 1000)
-        started = time.monotonic()
         answer = read_response(sock)  # the client stalls
         waited = time.monotonic() - started
     assert answer.startswith(b"HTTP/1.1 408"), answer[:300]
@@ -144,9 +144,9 @@ def test_slow_upload_is_408_after_the_upload_timeout(strict):
 
 @pytest.mark.parametrize("sends", [b"", b"POST /v1/poses HTTP/1.1\r\nHost: x\r\nContent-"], ids=["idle", "slowloris"])
 def test_connections_that_never_finish_their_headers_are_closed(strict, sends):
+    started = time.monotonic()  # before the connection: the server's header clock cannot have started earlier
     with connect(strict) as sock:
         sock.sendall(sends)
-        started = time.monotonic()
         assert sock.recv(65536) == b""  # closed by the server
         waited = time.monotonic() - started
     assert 0.8 < waited < 5
@@ -168,10 +168,13 @@ def test_idle_keep_alive_connection_is_closed(strict):
 
 def test_client_gone_mid_upload_is_counted_as_499_not_500(strict):
     before = strict.sample("aden_requests", "aden_requests_total", transport="rest", code="500")
+    gone_before = strict.sample("aden_requests", "aden_requests_total", transport="rest", code="499")
     with connect(strict) as sock:
         sock.sendall(HEAD + b"Content-Length: 500000\r\n\r\n" + PART + b"\xff" * 1000)
-        time.sleep(0.1)
-    assert wait_for(lambda: strict.sample("aden_requests", "aden_requests_total", transport="rest", code="499") >= 1)
+        time.sleep(0.1)  # not an ordering: read before or after the hang-up, the body is cut short either way
+    assert wait_for(
+        lambda: strict.sample("aden_requests", "aden_requests_total", transport="rest", code="499") >= gone_before + 1
+    )
     assert strict.sample("aden_requests", "aden_requests_total", transport="rest", code="500") == before
     assert strict.engine.in_flight == 0
 

@@ -186,9 +186,17 @@ def test_lingering_stops_after_its_byte_bound(tiny_checkpoint, figures):
     figures.record("linger_byte_bound", linger_bytes=4 * MB, declared_bytes=500 * MB, sent_before_cut=sent)
 
 
-def test_a_lingering_connection_does_not_hold_up_the_drain(tiny_checkpoint):
-    """A client that got its 413 and keeps the connection open: stopping the server closes it at once."""
-    running = ServerThread(settings_for(tiny_checkpoint)).start()
+def test_a_lingering_connection_does_not_hold_up_the_drain(tiny_checkpoint, monkeypatch):
+    """A client that got its 413 and keeps the connection open: stopping the server closes it at once.
+
+    The linger's idle bound and the grace period are a minute here (the linger's own bound is 30 s), so a drain
+    that waited for the connection would take 30 s: far from what a stop takes on a busy machine, where the
+    default 5 s idle bound was not.
+    """
+    from service.rest import connection
+
+    monkeypatch.setattr(connection, "LINGER_IDLE_S", 60.0)
+    running = ServerThread(settings_for(tiny_checkpoint, grace_period_s=60.0)).start()
     with socket.create_connection(("127.0.0.1", running.server.http_port), timeout=10) as sock:
         sock.sendall(
             b"POST /v1/poses HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; boundary=b\r\n"
@@ -197,9 +205,9 @@ def test_a_lingering_connection_does_not_hold_up_the_drain(tiny_checkpoint):
         )
         assert sock.recv(65536).startswith(b"HTTP/1.1 413")
         started = time.monotonic()
-        running.stop()  # the connection lingers (30 s, 5 s idle) unless the drain closes it
+        running.stop()  # the connection lingers (30 s, 60 s idle) unless the drain closes it
         stopped_s = time.monotonic() - started
-        sock.settimeout(5)
+        sock.settimeout(30)
         closed = False
         try:
             while sock.recv(65536):  # what is left of the answer, then the close
@@ -210,4 +218,4 @@ def test_a_lingering_connection_does_not_hold_up_the_drain(tiny_checkpoint):
         except TimeoutError:
             pass
     assert closed
-    assert stopped_s < 3
+    assert stopped_s < 20

@@ -100,11 +100,13 @@ class Load:
             tasks.append(asyncio.create_task(self.one("rest" if i % 2 else "grpc")))
         return list(await asyncio.gather(*tasks))
 
-    async def closed_loop(self, workers: int, seconds: float) -> list[Outcome]:
+    async def closed_loop(self, workers: int, seconds: float, stop: asyncio.Event | None = None) -> list[Outcome]:
+        """`workers` clients, each sending its next request when its last one is answered, for `seconds` or until
+        `stop` is set."""
         end, results = time.monotonic() + seconds, []
 
         async def worker(index: int) -> None:
-            while time.monotonic() < end:
+            while time.monotonic() < end and not (stop and stop.is_set()):
                 outcome = await self.one("rest" if index % 2 else "grpc")
                 results.append(outcome)
                 if outcome.status not in ("200", "OK"):
@@ -264,20 +266,42 @@ def test_soak_at_80_percent_of_capacity(capacity_server, capacity, figures):
     assert capacity_server.open_fds() <= fds_before + 10
 
 
+def drain_log(log: str) -> tuple[int, list[str], bool]:
+    """From the server's log: requests in flight when it began draining, the codes it answered after that line
+    (in order), and whether its grace period ran out."""
+    in_flight, codes, over = None, [], False
+    for line in log.splitlines():
+        if not line.startswith("{"):
+            continue
+        entry = json.loads(line)
+        if entry.get("message") == "draining":
+            in_flight = entry["in_flight"]
+        elif entry.get("message") == "grace period over":
+            over = True
+        elif in_flight is not None and entry.get("logger") == "aden.access":
+            codes.append(entry["code"])
+    assert in_flight is not None, "the server never logged that it was draining"
+    return in_flight, codes, over
+
+
 def test_sigterm_under_load_answers_in_flight_refuses_new_and_exits_within_grace(tiny_checkpoint, figures):
+    """Which requests the server held when the signal came is read from its own log, not guessed from the
+    client's clock: each one must be answered, whatever a busy machine does to the order of sends and signal."""
     served = ServedProcess(tiny_checkpoint, *FLAGS, "--shutdown-delay-s", "0.5", model_delay_s=MODEL_DELAY_S).start()
     grace_s = 10.0
     try:
 
         async def run():
             async with Load(served) as load:
-                load_task = asyncio.create_task(load.closed_loop(QUEUE - 2, 4.0))  # never over the queue limit
+                stop = asyncio.Event()  # the load goes on until the server has exited, however late the signal
+                load_task = asyncio.create_task(load.closed_loop(QUEUE - 2, 120.0, stop))  # never over the limit
                 await asyncio.sleep(2.0)
                 signalled = time.monotonic()
                 served.terminate()
                 while served.process.poll() is None and time.monotonic() < signalled + grace_s + 5:
                     await asyncio.sleep(0.02)
                 exited = time.monotonic()
+                stop.set()
                 results = await load_task
                 return results, signalled, exited
 
@@ -287,7 +311,7 @@ def test_sigterm_under_load_answers_in_flight_refuses_new_and_exits_within_grace
     finally:
         served.kill()
         served.stop()
-    before = [r for r in results if r.sent_at + 0.05 < signalled]  # admitted before the signal
+    before = [r for r in results if r.sent_at + r.latency_s < signalled]  # answered before the signal
     after = [r for r in results if r.sent_at > signalled]
     # After the signal: 503 while not ready, then no listener; a request written onto a keep-alive connection
     # just as the server closes it gets no answer (ReadError), and the server never admitted it; a gRPC call
@@ -298,8 +322,14 @@ def test_sigterm_under_load_answers_in_flight_refuses_new_and_exits_within_grace
     assert after, "no request after SIGTERM"
     assert all(r.status in refused | {"200", "OK"} for r in after), {r.status for r in after}
     assert any(r.status in refused for r in after)
+    # The requests in flight when the server began draining were all answered: after that line it answered only
+    # 200 / OK (at least one per request it held) and refusals, and its grace period did not run out.
+    held, codes_after, grace_over = drain_log(log)
+    assert held >= 1, "no request was in flight when the server began draining"
+    assert set(codes_after) <= {"200", "OK", "503", "UNAVAILABLE"}, codes_after
+    assert sum(code in ("200", "OK") for code in codes_after) >= held, (held, codes_after)
+    assert not grace_over
     in_flight_at_signal = [r for r in results if r.sent_at < signalled < r.sent_at + r.latency_s]
-    assert all(r.status in ("200", "OK") for r in in_flight_at_signal if r.sent_at + 0.05 < signalled)
     assert exit_code == 0
     assert '"message": "stopped"' in log
     drain_s = exited - signalled
@@ -307,6 +337,7 @@ def test_sigterm_under_load_answers_in_flight_refuses_new_and_exits_within_grace
         "sigterm_under_load",
         requests=len(results),
         in_flight_at_signal=len(in_flight_at_signal),
+        in_flight_at_drain=held,
         answered_ok_before_signal=sum(r.status in ("200", "OK") for r in before),
         after_signal={s: sum(r.status == s for r in after) for s in sorted({r.status for r in after})},
         exit_code=exit_code,
