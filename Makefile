@@ -314,11 +314,13 @@ learn-v2: install data/cache/v2_train_pca64.safetensors data/cache/v2_test_seen_
 # driver and chroot isolation, then started and asked for one answer (tests/test_image.py). No container registry is
 # reachable here, so the base image (IMAGE_BASE) is Debian bookworm with python3, made by debootstrap from Debian's
 # packages; where a registry is reachable, IMAGE_BASE=python:3.11-slim-bookworm builds on the official one. Torch's
-# CPU wheel comes from the wheel folder pip uses here (IMAGE_WHEELS), mounted into the build.
+# CPU wheel comes from the wheel folder pip uses here (IMAGE_WHEELS), mounted into the build, and so does the CA bundle.
 IMAGE ?= aden-pose:cpu
 LOCAL_BASE := localhost/aden-base:bookworm
 IMAGE_BASE ?= $(LOCAL_BASE)
 IMAGE_WHEELS ?= /opt/wheels
+# The CA bundle pip trusts here (a proxy's CA among them), given to pip in the build.
+IMAGE_CA_BUNDLE ?= /etc/ssl/certs/ca-certificates.crt
 PODMAN := podman --storage-driver vfs
 IMAGE_ROOTFS := /tmp/aden-base-rootfs
 image: install
@@ -329,21 +331,25 @@ image: install
 			bookworm $(IMAGE_ROOTFS) && $(SUDO) tar -C $(IMAGE_ROOTFS) -c . | $(PODMAN) import - $(LOCAL_BASE) \
 		&& $(SUDO) rm -rf $(IMAGE_ROOTFS); fi
 	$(PODMAN) build --isolation chroot --network host -v $(abspath $(IMAGE_WHEELS)):/wheels:ro \
+		-v $(IMAGE_CA_BUNDLE):/build-ca/ca.crt:ro --build-arg PIP_CA_BUNDLE=/build-ca/ca.crt \
 		--build-arg PYTHON_BASE=$(IMAGE_BASE) --build-arg RUNTIME_BASE=$(IMAGE_BASE) --build-arg TORCH_FIND_LINKS=/wheels \
 		-t $(IMAGE) .
 	ADEN_IMAGE=$(IMAGE) $(BIN)/pytest -m slow tests/test_image.py
 
 # Issue 29 (docs/learning.md): MobileNetV2's blocks 14-18, the fusion and the heads trained on data v2's training
-# split, the first 14 blocks frozen and cached (2 crops a frame), warm start by pose regression, then ADen; a run that
-# outlives one stretch of work. It starts, or resumes from runs/e2e/ (or, on a fresh machine, from the committed
+# split, the first 14 blocks frozen and cached (the evaluation crop of each frame), warm start by pose regression, then ADen; a run that
+# outlives one stretch of work. It starts, or resumes from $(LEARN_HOME)/e2e (or, on a fresh machine, from the committed
 # model/weights/learn_e2e.safetensors and docs/learning/e2e_run.json), trains in 30-minute chunks, scores each on
 # a fixed val sample, appends the curve to docs/learning.md and commits those three paths. LEARN_ARGS: e.g. --chunks 1.
-# `echo 1 > runs/e2e/threads` gives its next chunks one thread (benchmarks and tests beside it).
+# `echo 1 > $(LEARN_HOME)/e2e/threads` gives its next chunks one thread (benchmarks and tests beside it).
 LEARN_ARGS ?=
+# Outside the work tree (laid anew by a new stretch of work): the render and the stem cache last while the machine does.
+LEARN_HOME ?= $(HOME)/.cache/aden-learn
 learn-e2e: install
-	test -f $(DATA_V2)/dataset_card.json || $(MAKE) data-v2-render
-	$(BIN)/python scripts/learn_e2e.py --data $(DATA_V2) $(LEARN_ARGS)
+	test -f $(LEARN_HOME)/render-v2/dataset_card.json || $(MAKE) data-v2-render DATA_V2=$(LEARN_HOME)/render-v2
+	ADEN_LEARN_HOME=$(LEARN_HOME) $(BIN)/python scripts/learn_e2e.py $(LEARN_ARGS)
 data-v2-render: robosuite-assets
+	rm -rf $(DATA_V2)
 	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)
 # The budget table of docs/learning.md: training images a second of each way to train the backbone here.
 train-budget: install

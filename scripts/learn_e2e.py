@@ -66,7 +66,7 @@ SECTION = "e2e"
 
 def common_args(data: Path, cache: Path) -> list[str]:
     return [
-        "--data", str(data), "--preset", "cpu", "--stem-blocks", str(STEM_BLOCKS), "--variants", "2",
+        "--data", str(data), "--preset", "cpu", "--stem-blocks", str(STEM_BLOCKS), "--variants", "1",
         "--cache", str(cache), "--n-range", "2", "8", "--bf16", "auto", "--checkpoint-every", "250",
         "--workers", "2", "--steps", "100000000",
     ]  # fmt: skip
@@ -220,23 +220,31 @@ def commit(paths: list[Path], message: str) -> None:
 def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", type=Path, default=ROOT / "data" / "render-v2")
-    parser.add_argument("--cache", type=Path, default=ROOT / "data" / "cache" / "v2_train_stem14x2.safetensors")
-    parser.add_argument("--work", type=Path, default=ROOT / "runs" / "e2e", help="state, logs, evaluations (local)")
+    # Outside the work tree, which a new stretch of work may lay anew: the render (an hour here) and the stem cache
+    # (40 minutes) survive there while the machine is kept.
+    home = Path(os.environ.get("ADEN_LEARN_HOME", Path.home() / ".cache" / "aden-learn"))
+    parser.add_argument("--data", type=Path, default=home / "render-v2")
+    parser.add_argument("--cache", type=Path, default=home / "cache" / "v2_train_stem14x1.safetensors")
+    parser.add_argument("--work", type=Path, default=home / "e2e", help="state, logs, evaluations (local)")
     parser.add_argument("--checkpoint", type=Path, default=ROOT / "model" / "weights" / "learn_e2e.safetensors")
     parser.add_argument("--ledger", type=Path, default=ROOT / "docs" / "learning" / "e2e_run.json")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "learning.md", help="gets the curve's section")
     parser.add_argument("--chunk-minutes", type=float, default=30.0)
-    parser.add_argument("--eval-sequences", type=int, default=2, help="sequences a category in each evaluation")
+    parser.add_argument("--eval-sequences", type=int, default=4, help="sequences a category in each evaluation")
     parser.add_argument("--threads", type=int, default=available_cpus())
     parser.add_argument("--chunks", type=int, default=0, help="stop after this many chunks (0: until done)")
     parser.add_argument("--no-commit", action="store_true")
+    parser.add_argument(
+        "--record-only",
+        action="store_true",
+        help="train nothing: record the phase's last checkpoint (a chunk stopped early, before a stretch ends)",
+    )
     args = parser.parse_args()
     ledger = Ledger.load(args.ledger)
     chunks = 0
     while ledger.phase != "done" and (args.chunks == 0 or chunks < args.chunks):
         phase = ledger.phase
-        trained = run_chunk(args, ledger)
+        trained = args.work / phase / "checkpoint.safetensors" if args.record_only else run_chunk(args, ledger)
         record(args, ledger, trained)
         write_docs(args, ledger)
         point = ledger.curve[-1]
@@ -248,6 +256,8 @@ def main() -> int:
                 f"{val:.1f} %, train {fit:.1f} %",
             )
         chunks += 1
+        if args.record_only:
+            break
     log.info("phase %s; %d chunks this time", ledger.phase, chunks)
     return 0
 

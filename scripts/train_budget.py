@@ -111,6 +111,7 @@ def stem_crops_per_second(model: ADen, stem_blocks: int, size: int, crops: int, 
 def markdown(record: dict, train_frames: int, variants: int, sets: int, views: int, hours: float) -> str:
     """The budget table: steps an hour (at `sets` sets of `views` images), epochs an hour over `train_frames`,
     the stem cache's building time (`variants` crops a frame, decoding not counted), images in `hours`."""
+    seen_by: dict[str, float] = {}
     lines = [
         f"| option | trainable parameters | train images/s | steps/h ({sets} sets of {views}) | epochs/h | "
         f"cache build (min, {variants} crops a frame) | decode images/s | images in {hours:g} h (cache built first) |",
@@ -122,12 +123,23 @@ def markdown(record: dict, train_frames: int, variants: int, sets: int, views: i
             rate = 1 / (1 / rate + 1 / row["loader_images_per_second"])
         build_s = variants * train_frames / row["stem_crops_per_second"] if row["stem_crops_per_second"] else 0.0
         seen = max(0.0, hours * 3600 - build_s) * rate
+        seen_by[row["option"]] = seen
         decode = row.get("loader_images_per_second")
         lines.append(
             f"| {row['option']} | {row['trainable_parameters'] / 1e6:.2f} M | {rate:.0f} | "
             f"{3600 * rate / (sets * views):.0f} | {3600 * rate / train_frames:.2f} | "
             f"{build_s / 60:.0f} | {f'{decode:.0f}' if decode else '-'} | {seen / 1e3:.0f} k |"
         )
+    best = max(seen_by, key=seen_by.get)
+    end_to_end = {k: v for k, v in seen_by.items() if k.startswith("e2e-")}
+    if end_to_end:
+        e2e_best = max(end_to_end, key=end_to_end.get)
+        lines += [
+            "",
+            f"The most training images in {hours:g} h: **{best}**, {seen_by[best] / 1e3:.0f} k against "
+            f"{seen_by[e2e_best] / 1e3:.0f} k for the best end-to-end option ({e2e_best}), "
+            f"{seen_by[best] / max(seen_by[e2e_best], 1):.1f}x, with the cache built first.",
+        ]
     return "\n".join(lines)
 
 
@@ -170,15 +182,15 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2))
     if args.markdown is not None:
-        table = markdown(record, args.train_frames, 2, 64, args.views, 2.0)
+        table = markdown(record, args.train_frames, 1, 64, args.views, 2.0)
         body = (
             "### The budget: training images a second of each way to train the backbone (issue 29)\n\n"
             "Forward + backward of the warm start's step (pose regression, M = 1, the fusion and the heads included; "
             f"synthetic inputs, {args.sets} sets of {args.views} images, median of {args.steps} steps) on "
             f"{record['hardware']}. `e2e-<px>`: the whole MobileNetV2 trainable at <px> (decoding data v2's frames "
             "counted in, in the same process); `stem<k>-<px>`: the first k blocks frozen and read from a stem cache "
-            f"(2 crops of each of the training split's {args.train_frames:,} frames, built once a machine: its "
-            "minutes counted in the last column). Epochs over the training split.\n\n"
+            f"(the evaluation crop of each of the training split's {args.train_frames:,} frames, built once a machine: "
+            "its minutes counted in the last column). Epochs over the training split.\n\n"
             f"{table}\n\nCommand: `{record['command']}`."
         )
         args.markdown.write_text(splice_section(args.markdown.read_text(), "budget", body))
