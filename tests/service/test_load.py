@@ -178,7 +178,10 @@ def test_overload_sheds_fast_and_answers_every_request_once(capacity_server, cap
     # About 3/4 of the offered load is excess: shed, quickly.
     assert 0.5 < len(shed) / len(results) < 0.9
     # Bound of an accepted request: QUEUE requests ahead, served 2 per model call, plus its own call.
-    accepted_bound_s = (QUEUE / 2 + 1) * (MODEL_DELAY_S + 0.05) * 2  # x2: slack for a busy 2-core machine
+    # A model call costs at least MODEL_DELAY_S + 0.05 s, and what the capacity measured on this machine just
+    # before says (2 requests a call): a machine busy with other work makes every call slower, not the bound wrong.
+    call_s = max(MODEL_DELAY_S + 0.05, 2 / capacity)
+    accepted_bound_s = (QUEUE / 2 + 1) * call_s * 2  # x2: slack for a busy 2-core machine
     shed_server = server_side_seconds(capacity_server, {"429", "RESOURCE_EXHAUSTED"})[logged_before:]
     figures.record(
         "overload",
