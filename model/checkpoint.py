@@ -47,17 +47,18 @@ def save_trained_checkpoint(
     if model.config.backbone != "mobilenet_v2":
         raise ValueError("only MobileNetV2 can leave its stem to the weights wheel")
     frozen = stem_keys(model, frozen_stem_blocks)
+    state = model.state_dict()
     imagenet = ADen(model.config.replace(pretrained_backbone=True, backbone_weights=None)).state_dict()
-    changed = [k for k in sorted(frozen) if not torch.equal(model.state_dict()[k].cpu(), imagenet[k])]
+    changed = [k for k in sorted(frozen) if not torch.equal(state[k].cpu(), imagenet[k])]
     if changed:  # leaving them out would silently replace trained weights by ImageNet's at load
         raise ValueError(f"the first {frozen_stem_blocks} blocks are not ImageNet's (e.g. {changed[:3]})")
-    tensors = {k: v.detach().float().contiguous().cpu() for k, v in model.state_dict().items() if k not in frozen}
-    meta = {
-        "format": FORMAT,
-        "config": json.dumps(model.config.to_dict()),
-        **(metadata or {}),
-        FROZEN_STEM_KEY: str(frozen_stem_blocks),
-    }
+    tensors = {k: v.detach().float().contiguous().cpu() for k, v in state.items() if k not in frozen}
+    meta = {"format": FORMAT, "config": json.dumps(model.config.to_dict()), **(metadata or {})}
+    return _write_atomically(path, tensors, {**meta, FROZEN_STEM_KEY: str(frozen_stem_blocks)})
+
+
+def _write_atomically(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, str]) -> Path:
+    """Writes beside `path`, then renames over it: a reader never sees half a checkpoint."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
@@ -130,12 +131,7 @@ def write_calibrated(source: str | Path, out: str | Path, temperature: float, ca
     meta = read_metadata(source)
     tensors = load_file(str(source))
     meta.update({TEMPERATURE_KEY: repr(float(temperature)), CALIBRATION_KEY: json.dumps(calibration, sort_keys=True)})
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".partial")
-    save_file(tensors, str(partial), metadata=meta)
-    partial.replace(out)  # atomic: a reader never sees half a checkpoint
-    return out
+    return _write_atomically(out, tensors, meta)
 
 
 # Where the shipped model lives once trained (issue 4); the server and the demo load it by default.
