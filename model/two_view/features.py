@@ -9,6 +9,8 @@ import numpy as np
 
 from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
 
+SIFT_CONTRAST_THRESHOLD = 0.04  # OpenCV's default
+
 
 @dataclass(frozen=True)
 class ImageFeatures:
@@ -31,7 +33,11 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def sift_features(
-    image: np.ndarray, intrinsics: np.ndarray, max_side: int = FEATURE_MAX_SIDE, max_features: int = MAX_FEATURES
+    image: np.ndarray,
+    intrinsics: np.ndarray,
+    max_side: int = FEATURE_MAX_SIDE,
+    max_features: int = MAX_FEATURES,
+    contrast_threshold: float = SIFT_CONTRAST_THRESHOLD,
 ) -> ImageFeatures:
     """SIFT on `image` (RGB or grey uint8) shrunk to at most `max_side` pixels on its long side; the points are
     given back in the full photo's pixels, so `intrinsics` (the full photo's K) applies to them."""
@@ -40,7 +46,8 @@ def sift_features(
     if scale < 1.0:
         size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-    keypoints, descriptors = cv2.SIFT_create(nfeatures=max_features).detectAndCompute(gray, None)
+    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=contrast_threshold)
+    keypoints, descriptors = sift.detectAndCompute(gray, None)
     if descriptors is None or not keypoints:
         return ImageFeatures(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.asarray(intrinsics, np.float64))
     # OpenCV's keypoint is at pixel-centre coordinates of the shrunk image; map them back to the full photo.
