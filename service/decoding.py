@@ -102,9 +102,21 @@ def decode_grey(data: bytes, max_side: int, max_pixels: int, index: int) -> tupl
     `max_side` pixels where the decoder can shrink it (a JPEG's draft mode: 1/2 .. 1/8 in the DCT), and its EXIF
     35 mm-equivalent focal length or None): what the geometry's SIFT features are found on
     (service/geometry.py). The same checks and errors as prepare_image (which reports them first)."""
+    grey, focal_35mm, _ = decode_grey_sized(data, max_side, max_pixels, index)
+    return grey, focal_35mm
+
+
+def decode_grey_sized(
+    data: bytes, max_side: int, max_pixels: int, index: int
+) -> tuple[np.ndarray, float | None, tuple[int, int]]:
+    """decode_grey's answer and the photo's own (width, height) as displayed (after its EXIF orientation): the
+    pixels a client's intrinsics are given in."""
     try:
         image = _open(data, max_pixels, index, f"the geometry sees at most {max_side} pixels across")
         focal_35mm = exif_focal_35mm(image)
+        width, height = image.size
+        transposed = image.getexif().get(0x0112, 1) in (5, 6, 7, 8)  # EXIF orientations that swap the axes
+        displayed = (height, width) if transposed else (width, height)
         if image.format == "JPEG":
             width, height = image.size
             scale = max_side / max(width, height)
@@ -117,4 +129,4 @@ def decode_grey(data: bytes, max_side: int, max_pixels: int, index: int) -> tupl
         raise
     except _PILLOW_ERRORS as error:
         raise _decoding_error(error, data, max_pixels, index) from error
-    return grey, focal_35mm
+    return grey, focal_35mm, displayed

@@ -15,9 +15,17 @@ import importlib.util
 from functools import cache
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from model.two_view.intrinsics import DEFAULT_FOV_DEG, camera_matrix, focal_length_px
-from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
-from service.decoding import decode_grey
+from model.two_view.settings import (
+    FEATURE_MAX_SIDE,
+    MAX_FEATURES,
+    SESSION_CONTRAST_THRESHOLD,
+    SESSION_FEATURE_MAX_SIDE,
+    SESSION_MAX_FEATURES,
+)
+from service.decoding import decode_grey, decode_grey_sized
 
 if TYPE_CHECKING:
     from model.two_view.epipolar import PairGeometry
@@ -50,6 +58,32 @@ def photo_features(data: bytes, max_pixels: int, index: int, fov_deg: float = DE
     height, width = grey.shape
     intrinsics = camera_matrix(width, height, focal_length_px(width, height, focal_35mm, fov_deg))
     return sift_features(grey, intrinsics, max_side=FEATURE_MAX_SIDE, max_features=MAX_FEATURES)
+
+
+def session_features(
+    data: bytes, max_pixels: int, index: int, intrinsics: tuple[float, float, float, float] | None = None
+) -> ImageFeatures:
+    """A capture session's frame (or a photo of the every-pair geometry) -> its SIFT features at the session's
+    bounds (model/two_view/settings.py). `intrinsics`: the client's (fx, fy, cx, cy) in pixels of the photo as
+    displayed, else EXIF's focal length or the assumed field of view."""
+    _opencv_single_threaded()
+    from model.two_view.features import sift_features
+
+    grey, focal_35mm, (width, height) = decode_grey_sized(data, SESSION_FEATURE_MAX_SIDE, max_pixels, index)
+    rows, cols = grey.shape
+    if intrinsics is None:
+        k = camera_matrix(cols, rows, focal_length_px(cols, rows, focal_35mm, fov_deg=DEFAULT_FOV_DEG))
+    else:  # the client's pixels to the decoded ones (a JPEG may be decoded at 1/2 .. 1/8)
+        fx, fy, cx, cy = intrinsics
+        sx, sy = cols / width, rows / height
+        k = np.array([[fx * sx, 0.0, (cx + 0.5) * sx - 0.5], [0.0, fy * sy, (cy + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
+    return sift_features(
+        grey,
+        k,
+        max_side=SESSION_FEATURE_MAX_SIDE,
+        max_features=SESSION_MAX_FEATURES,
+        contrast_threshold=SESSION_CONTRAST_THRESHOLD,
+    )
 
 
 def match_pair(reference: ImageFeatures, other: ImageFeatures) -> PairGeometry:

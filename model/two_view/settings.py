@@ -18,6 +18,13 @@ GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matc
 # has the served cost). Data v2's frames (224 x 168, a median of ~65 features, few over 384) are seen whole.
 FEATURE_MAX_SIDE = 224
 MAX_FEATURES = 384
+# The features of a capture session's frames and of the unary request's every-pair geometry (model/multiview):
+# the matcher's own resolution, many features and a low contrast threshold. On data v2's dense walk-arounds (320 px)
+# OpenCV's default threshold 0.04 kept a median of 54 keypoints a frame, 0.01 kept 260, and poselib's right
+# relative poses at 0-15 degree gaps rose from 65 % to 76 % (docs/capture.md).
+SESSION_FEATURE_MAX_SIDE = 640
+SESSION_MAX_FEATURES = 2000
+SESSION_CONTRAST_THRESHOLD = 0.01
 
 
 @dataclass(frozen=True)
