@@ -12,7 +12,7 @@ import dataclasses
 import enum
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -260,6 +260,26 @@ class PoseEngine:
                 retry_after_s=self.settings.retry_after_s,
             )
 
+    @contextlib.contextmanager
+    def _counted(self) -> Iterator[None]:
+        """Counts admitted work until it is answered: the queue's bound, and what a drain waits for."""
+        self._admitted += 1
+        self._idle.clear()
+        try:
+            yield
+        finally:
+            self._admitted -= 1
+            if self._admitted == 0:
+                self._idle.set()
+
+    @contextlib.contextmanager
+    def admitted(self) -> Iterator[None]:
+        """Admits one unit of work that is not a PoseQuery (a capture session's frame, service/sessions.py) as a
+        request is admitted: UNAVAILABLE or OVERLOADED now, else counted until the block ends."""
+        self._admit()
+        with self._counted():
+            yield
+
     async def estimate(self, query: PoseQuery) -> PoseAnswer:
         """Poses for one request, or a ServiceError. Cancelling the caller drops work not yet computed."""
         timeout_s = self.settings.request_timeout_s if query.timeout_s is None else query.timeout_s
@@ -268,14 +288,37 @@ class PoseEngine:
         top_k = self.check(query)
         if time.monotonic() >= deadline:
             raise _deadline_error(query, "before it was queued")
-        self._admitted += 1
-        self._idle.clear()
-        try:
+        with self._counted():
             return await self._estimate(query, top_k, deadline)
-        finally:
-            self._admitted -= 1
-            if self._admitted == 0:
-                self._idle.set()
+
+    def in_pool(self, job: Callable[..., Any], *args: Any) -> asyncio.Future:
+        """`job(*args)` in the decode pool, between model calls (the CPU gate), as the request's decodes run."""
+        return asyncio.get_running_loop().run_in_executor(self._pool, self._gated, job, *args)
+
+    async def model_pair(
+        self, first: tuple[torch.Tensor, torch.Tensor], other: tuple[torch.Tensor, torch.Tensor], deadline: float
+    ) -> PoseAnswer:
+        """The model's answer for the set [first, other] (each a prepare_image result: crop and crop parameters),
+        through the batcher, with all M hypotheses of `other` (its images[1]); images[0] is the reference pose.
+        Admission is the caller's (`admitted`). A ServiceError when the deadline passes first or the batch fails;
+        cancelling the caller drops the set if it is not computed yet."""
+        item = _Prepared(stack_crops([first[0], other[0]]), stack_crops([first[1], other[1]]), self.info.num_hypotheses)
+        queued = time.monotonic()
+        try:
+            images, stats = await self.batcher.submit(item, 2, deadline)
+        except DeadlinePassed as error:
+            self.metrics.observe_queue_wait(time.monotonic() - queued)
+            raise ServiceError(
+                ErrorKind.DEADLINE_EXCEEDED,
+                f"the frame waited {time.monotonic() - queued:.3f} s for the model, past its deadline; it was not "
+                "computed: send frames more slowly, or retry later",
+            ) from error
+        except BatchFailed as error:
+            raise ServiceError(ErrorKind.INTERNAL, f"{error}; the server keeps serving, retry the session") from error
+        waited = time.monotonic() - queued
+        queue_s = max(0.0, waited - stats.inference_s)
+        self.metrics.observe_queue_wait(queue_s)
+        return PoseAnswer("", images, Timing(queue_s, 0.0, stats.inference_s, waited), stats.requests, stats.images)
 
     async def _estimate(self, query: PoseQuery, top_k: int, deadline: float) -> PoseAnswer:
         loop = asyncio.get_running_loop()
@@ -297,10 +340,10 @@ class PoseEngine:
             try:
                 prepared = await within(asyncio.gather(*jobs), max(0.0, deadline - time.monotonic()))
             except asyncio.TimeoutError as error:
-                _drop(features)
+                drop_jobs(features)
                 raise _deadline_error(query, "while its images were decoded") from error
             except BaseException:  # a bad photo: reported by its crop, not again by its features
-                _drop(features)
+                drop_jobs(features)
                 raise
         preprocess_s = time.monotonic() - started
         self.metrics.observe_preprocess(preprocess_s)
@@ -339,7 +382,7 @@ class PoseEngine:
             matched = [asyncio.ensure_future(with_reference(other)) for other in features[1:]]
             pairs = await within(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
         except BaseException as error:
-            _drop([*features, *matched])
+            drop_jobs([*features, *matched])
             if isinstance(error, asyncio.TimeoutError):
                 raise _deadline_error(query, "while its photos were matched (geometry)") from error
             raise
@@ -410,7 +453,7 @@ def first_k(image: ImagePoses, k: int) -> ImagePoses:
     )
 
 
-def _drop(jobs: Sequence[asyncio.Future]) -> None:
+def drop_jobs(jobs: Sequence[asyncio.Future]) -> None:
     """Gives up on a failed request's other jobs: those not started never run, those running finish in the pool
     and their results (or errors: a bad photo is reported once, by its crop) are discarded."""
     for job in jobs:

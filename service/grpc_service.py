@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Sequence
+from typing import NoReturn
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -16,13 +18,16 @@ from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
 from model.modes import Modes, set_confidence
-from service.engine import ModelInfo, PoseAnswer, PoseEngine, PoseQuery
-from service.errors import ErrorKind, ServiceError
+from model.postprocess import ImagePoses
+from service.engine import ModelInfo, PoseAnswer, PoseEngine, PoseQuery, Timing
+from service.errors import ErrorKind, ServiceError, invalid
 from service.grpc_limits import MessageClockInterceptor, cap_options
 from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
+from service.logs import log_request
 from service.observe import REQUEST_ID_HEADER, record_request, request_id
-from service.security import ApiKeys, GuardInterceptor
+from service.security import ApiKeys, GuardInterceptor, MalformedRequest
+from service.sessions import CaptureStream, Frame, FrameResult, FrameStatus, SessionSlots
 from service.settings import ServiceSettings
 
 log = logging.getLogger("aden.grpc")
@@ -49,43 +54,50 @@ def encode_modes(modes: Modes | None) -> list[pb.PoseMode]:
     ]
 
 
-def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesResponse:
-    images = []
-    for index, image in enumerate(answer.images):
-        hypotheses = [
-            pb.Hypothesis(
-                rotation=image.rotations[k].reshape(9).tolist(),
-                quaternion_xyzw=image.quaternions[k].tolist(),
-                translation=image.translations[k].tolist(),
-                probability=_unit(float(image.probabilities[k])),
-            )
-            for k in range(len(image.probabilities))
-        ]
-        images.append(
-            pb.ImagePoses(
-                index=index,
-                hypotheses=hypotheses,
-                geometry_inliers=image.geometry_inliers,
-                modes=encode_modes(image.modes),
-                mass_within_15deg=_unit(image.mass_within_15deg),
-                symmetric=image.symmetric,
-            )
+def encode_image(index: int, image: ImagePoses, geometry_reached: bool | None = None) -> pb.ImagePoses:
+    hypotheses = [
+        pb.Hypothesis(
+            rotation=image.rotations[k].reshape(9).tolist(),
+            quaternion_xyzw=image.quaternions[k].tolist(),
+            translation=image.translations[k].tolist(),
+            probability=_unit(float(image.probabilities[k])),
         )
-    t = answer.timing
+        for k in range(len(image.probabilities))
+    ]
+    return pb.ImagePoses(
+        index=index,
+        hypotheses=hypotheses,
+        geometry_inliers=image.geometry_inliers,
+        modes=encode_modes(image.modes),
+        mass_within_15deg=_unit(image.mass_within_15deg),
+        symmetric=image.symmetric,
+        geometry_reached=geometry_reached,
+    )
+
+
+def encode_response(
+    request_id: str, images: Sequence[pb.ImagePoses], confidence: float, timing: Timing, info: ModelInfo
+) -> pb.EstimatePosesResponse:
     return pb.EstimatePosesResponse(
-        request_id=answer.request_id,
+        request_id=request_id,
         images=images,
-        confidence=_unit(set_confidence([image.mass_within_15deg for image in answer.images])),
+        confidence=_unit(confidence),
         model=pb.ModelInfo(
             name=info.name, version=info.version, preset=info.preset, camera_convention=info.camera_convention
         ),
         timing=pb.Timing(
-            queue_seconds=t.queue_s,
-            preprocess_seconds=t.preprocess_s,
-            inference_seconds=t.inference_s,
-            total_seconds=t.total_s,
+            queue_seconds=timing.queue_s,
+            preprocess_seconds=timing.preprocess_s,
+            inference_seconds=timing.inference_s,
+            total_seconds=timing.total_s,
         ),
     )
+
+
+def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesResponse:
+    images = [encode_image(index, image) for index, image in enumerate(answer.images)]
+    confidence = set_confidence([image.mass_within_15deg for image in answer.images])
+    return encode_response(answer.request_id, images, confidence, answer.timing, info)
 
 
 def decode_request(request: pb.EstimatePosesRequest, rid: str, timeout_s: float | None, started: float) -> PoseQuery:
@@ -101,17 +113,107 @@ def decode_request(request: pb.EstimatePosesRequest, rid: str, timeout_s: float 
     )
 
 
+_STATUS = {
+    FrameStatus.ADDED: pb.FRAME_STATUS_ADDED,
+    FrameStatus.NOT_REACHED: pb.FRAME_STATUS_NOT_REACHED,
+    FrameStatus.REJECTED: pb.FRAME_STATUS_REJECTED,
+}
+
+
+def decode_frame(request: pb.StreamPosesRequest, received: float) -> Frame:
+    image = request.image
+    box = [image.box.x0, image.box.y0, image.box.x1, image.box.y1] if image.HasField("box") else None
+    k = request.intrinsics
+    intrinsics = (k.fx, k.fy, k.cx, k.cy) if request.HasField("intrinsics") else None
+    return Frame(image.data, box, intrinsics, received)
+
+
+class StreamEncoder:
+    """A session's answers as StreamPosesResponses: each frame's ImagePoses is encoded once, and again only when its
+    answer is computed again (a session of 200 frames re-sends 200 frames' poses after each frame)."""
+
+    def __init__(self, request_id: str, info: ModelInfo) -> None:
+        self.request_id = request_id
+        self.info = info
+        self._images: list[pb.ImagePoses] = []
+
+    def response(self, result: FrameResult) -> pb.StreamPosesResponse:
+        del self._images[len(result.answers) :]
+        self._images += [pb.ImagePoses()] * (len(result.answers) - len(self._images))
+        for i in result.recomputed:
+            reached = None if result.reached is None else result.reached[i]
+            self._images[i] = encode_image(i, result.answers[i], reached)
+        return pb.StreamPosesResponse(
+            poses=encode_response(self.request_id, self._images, result.confidence, result.timing, self.info),
+            frame_count=len(result.answers),
+            changed_frames=result.changed,
+            frame_index=result.index,
+            status=_STATUS[result.status],
+            status_message=result.message,
+        )
+
+
+async def next_frame(
+    context: grpc.aio.ServicerContext, idle_s: float, closing: asyncio.Event
+) -> pb.StreamPosesRequest | None:
+    """The session's next message, or None at the client's end of the stream; a ServiceError when none comes within
+    `idle_s` or the server drains first. A cancel of the caller cancels the read."""
+    read = asyncio.ensure_future(context.read())
+    drain = asyncio.ensure_future(closing.wait())
+    try:
+        done, _ = await asyncio.wait({read, drain}, timeout=idle_s, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in (read, drain):
+            if not task.done():
+                task.cancel()
+    if read in done:
+        message = read.result()
+        if message is grpc.aio.EOF:
+            return None
+        if isinstance(message, MalformedRequest):
+            raise invalid(
+                f"a message is not a valid {pb.StreamPosesRequest.DESCRIPTOR.full_name} protobuf message "
+                f"({message.error}): build it with the stubs of proto/pose/v1/pose_service.proto"
+            )
+        return message
+    if drain in done:
+        raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down: start a new session on another replica")
+    raise ServiceError(
+        ErrorKind.DEADLINE_EXCEEDED,
+        f"no frame arrived within {idle_s:g} s (ADEN_STREAM_IDLE_TIMEOUT_S): the session ended and its frames were "
+        "dropped; start a new session, and send frames without long pauses",
+    )
+
+
+def _call_id(context: grpc.aio.ServicerContext) -> str:
+    """The call's request id (the caller's x-request-id, or a new one), set in its trailing metadata."""
+    metadata = {k: v for k, v in (context.invocation_metadata() or ()) if isinstance(v, str)}
+    rid = request_id(metadata.get(REQUEST_ID_HEADER))
+    context.set_trailing_metadata(((REQUEST_ID_HEADER, rid),))
+    return rid
+
+
+async def _abort(context: grpc.aio.ServicerContext, rid: str, error: ServiceError) -> NoReturn:
+    """Ends the call with the error's status, the request id and any Retry-After in its trailing metadata."""
+    trailers: tuple[tuple[str, str], ...] = ((REQUEST_ID_HEADER, rid),)
+    if error.retry_after_s is not None:
+        trailers += (("retry-after", str(error.retry_after_s)),)
+    context.set_trailing_metadata(trailers)
+    await context.abort(error.kind.grpc_code, error.message)
+    raise AssertionError("unreachable: abort raises")
+
+
 class PoseServicer(pb_grpc.PoseServiceServicer):
-    def __init__(self, engine: PoseEngine) -> None:
+    def __init__(self, engine: PoseEngine, sessions: SessionSlots | None = None) -> None:
         self.engine = engine
+        s = engine.settings
+        self.sessions = sessions or SessionSlots(s.stream_max_sessions, engine.metrics, s.retry_after_s)
 
     async def EstimatePoses(  # noqa: N802 (the RPC's name)
         self, request: pb.EstimatePosesRequest, context: grpc.aio.ServicerContext
     ) -> pb.EstimatePosesResponse:
         started = time.monotonic()
-        metadata = {k: v for k, v in (context.invocation_metadata() or ()) if isinstance(v, str)}
-        rid = request_id(metadata.get(REQUEST_ID_HEADER))
-        context.set_trailing_metadata(((REQUEST_ID_HEADER, rid),))
+        rid = _call_id(context)
         answer, error, code = None, None, "OK"
         try:
             answer = await self.engine.estimate(decode_request(request, rid, context.time_remaining(), started))
@@ -127,12 +229,56 @@ class PoseServicer(pb_grpc.PoseServiceServicer):
             code = "INTERNAL"
         finally:
             record_request(self.engine.metrics, "grpc", rid, code, started, answer=answer, error=error)
-        trailers: tuple[tuple[str, str], ...] = ((REQUEST_ID_HEADER, rid),)
-        if error.retry_after_s is not None:
-            trailers += (("retry-after", str(error.retry_after_s)),)
-        context.set_trailing_metadata(trailers)
-        await context.abort(error.kind.grpc_code, error.message)
+        assert error is not None
+        await _abort(context, rid, error)
         raise AssertionError("unreachable: abort raises")
+
+    async def StreamPoses(  # noqa: N802 (the RPC's name)
+        self, requests: object, context: grpc.aio.ServicerContext
+    ) -> None:
+        """A capture session (service/sessions.py): one answer per frame, in order, until the client ends the stream
+        (OK) or a fault of the session ends it (its error status). Reads with context.read(), writes with
+        context.write(); `requests` is unused."""
+        started = time.monotonic()
+        rid = _call_id(context)
+        engine, error, code = self.engine, None, "OK"
+        stream = CaptureStream(engine)
+        try:
+            engine.check_available()
+            with self.sessions.open(stream):
+                encoder = StreamEncoder(rid, engine.info)
+                idle_s = engine.settings.stream_idle_timeout_s
+                while (message := await next_frame(context, idle_s, self.sessions.closing)) is not None:
+                    received = time.monotonic()
+                    if not stream.configured:
+                        stream.configure(message.top_k or None, message.geometry)
+                    result = await stream.add(decode_frame(message, received))
+                    await context.write(encoder.response(result))
+                    engine.metrics.observe_frame(result.status.value, time.monotonic() - received)
+        except ServiceError as failure:
+            error, code = failure, failure.kind.grpc_code.name
+        except asyncio.CancelledError:
+            code = "CANCELLED"
+            raise
+        except Exception as failure:
+            log.exception("unexpected error in StreamPoses")
+            error = ServiceError(ErrorKind.INTERNAL, f"internal error ({type(failure).__name__}); retry the session")
+            code = "INTERNAL"
+        finally:
+            log_request(
+                {
+                    "request_id": rid,
+                    "transport": "grpc-stream",
+                    "code": code,
+                    "frames": stream.frame_count,
+                    "rejected_frames": stream.rejected,
+                    "geometry": stream.geometry,
+                    **({"error": error.message} if error is not None else {}),
+                    "total_s": round(time.monotonic() - started, 6),
+                }
+            )
+        if error is not None:
+            await _abort(context, rid, error)
 
 
 class Health:
@@ -147,11 +293,17 @@ class Health:
             await self.servicer.set(name, status)
 
 
-def build_grpc_server(engine: PoseEngine, settings: ServiceSettings, health: Health) -> grpc.aio.Server:
+def build_grpc_server(
+    engine: PoseEngine, settings: ServiceSettings, health: Health, sessions: SessionSlots | None = None
+) -> grpc.aio.Server:
+    """`sessions`: the capture sessions' slots (the server closes them when it drains); made here when None."""
     guard = GuardInterceptor(
         ApiKeys.from_settings(settings),
-        # Bytes that are not an EstimatePosesRequest: INVALID_ARGUMENT, not gRPC's own INTERNAL.
-        tolerant_methods={f"/{SERVICE_NAME}/EstimatePoses": pb.EstimatePosesRequest.DESCRIPTOR.full_name},
+        # Bytes that are not a request message: INVALID_ARGUMENT, not gRPC's own INTERNAL.
+        tolerant_methods={
+            f"/{SERVICE_NAME}/EstimatePoses": pb.EstimatePosesRequest.DESCRIPTOR.full_name,
+            f"/{SERVICE_NAME}/StreamPoses": pb.StreamPosesRequest.DESCRIPTOR.full_name,
+        },
         on_reject=lambda method: engine.metrics.observe_rejected("grpc", "unauthenticated"),
     )
     clock = MessageClockInterceptor(
@@ -170,7 +322,7 @@ def build_grpc_server(engine: PoseEngine, settings: ServiceSettings, health: Hea
             *cap_options(settings),
         ],
     )
-    pb_grpc.add_PoseServiceServicer_to_server(PoseServicer(engine), server)
+    pb_grpc.add_PoseServiceServicer_to_server(PoseServicer(engine, sessions), server)
     health_pb2_grpc.add_HealthServicer_to_server(health.servicer, server)
     names = (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME)
     reflection.enable_server_reflection(names, server)

@@ -32,7 +32,15 @@ FAMILIES = (
     "aden_queue_depth",
     "aden_images_total",
     "aden_rejected_total",
+    "aden_stream_sessions_total",
+    "aden_stream_sessions_active",
+    "aden_stream_frames_total",
+    "aden_stream_frame_duration_seconds",
+    "aden_stream_session_frames",
 )
+# Frames a capture session held when it ended (the default limit is 200, service/settings.py).
+SESSION_FRAME_BUCKETS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+FRAME_STATUSES = ("added", "not_reached", "rejected")
 
 
 def guarded(method: F) -> F:
@@ -86,6 +94,30 @@ class Metrics:
             registry=r,
         )
 
+        # Capture sessions (gRPC StreamPoses, service/sessions.py).
+        self.stream_sessions = Counter("aden_stream_sessions", "Capture sessions started", registry=r)
+        self.stream_sessions_active = Gauge("aden_stream_sessions_active", "Capture sessions open now", registry=r)
+        self.stream_frames = Counter(
+            "aden_stream_frames",
+            "Frames of capture sessions answered, by status (added, not_reached, rejected)",
+            ["status"],
+            registry=r,
+        )
+        for status in FRAME_STATUSES:  # at 0 from the start, so a rate over each exists before its first frame
+            self.stream_frames.labels(status=status)
+        self.stream_frame_duration = Histogram(
+            "aden_stream_frame_duration_seconds",
+            "A capture session's frame: its arrival to its answer (decode, model, matching and averaging)",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.stream_session_frames = Histogram(
+            "aden_stream_session_frames",
+            "Frames a capture session held when it ended",
+            buckets=SESSION_FRAME_BUCKETS,
+            registry=r,
+        )
+
     @guarded
     def observe_request(self, transport: str, code: str, seconds: float) -> None:
         self.requests.labels(transport=transport, code=code).inc()
@@ -117,6 +149,21 @@ class Metrics:
     @guarded
     def set_queue_depth(self, depth: int) -> None:
         self.queue_depth.set(depth)
+
+    @guarded
+    def session_started(self) -> None:
+        self.stream_sessions.inc()
+        self.stream_sessions_active.inc()
+
+    @guarded
+    def session_ended(self, frames: int) -> None:
+        self.stream_sessions_active.dec()
+        self.stream_session_frames.observe(frames)
+
+    @guarded
+    def observe_frame(self, status: str, seconds: float) -> None:
+        self.stream_frames.labels(status=status).inc()
+        self.stream_frame_duration.observe(seconds)
 
     def exposition(self) -> tuple[bytes, str]:
         return generate_latest(self.registry), CONTENT_TYPE_LATEST

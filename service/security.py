@@ -155,10 +155,11 @@ def _aborting(handler: grpc.RpcMethodHandler, code: grpc.StatusCode, message: st
 
 
 def _tolerant(handler: grpc.RpcMethodHandler, message_type: str) -> grpc.RpcMethodHandler:
-    """A unary-unary handler whose undecodable requests get INVALID_ARGUMENT instead of gRPC's INTERNAL."""
+    """A unary-unary handler whose undecodable requests get INVALID_ARGUMENT instead of gRPC's INTERNAL. A
+    stream-stream handler gets each undecodable message as a MalformedRequest from context.read(), and answers it
+    itself (service/grpc_service.py: next_frame)."""
     deserialize = handler.request_deserializer
-    behaviour = handler.unary_unary
-    if deserialize is None or behaviour is None:
+    if deserialize is None:
         return handler
 
     def safe_deserialize(data: bytes) -> Any:
@@ -166,6 +167,16 @@ def _tolerant(handler: grpc.RpcMethodHandler, message_type: str) -> grpc.RpcMeth
             return deserialize(data)
         except Exception as error:  # protobuf's DecodeError, and anything a broken message raises
             return MalformedRequest(error)
+
+    if handler.stream_stream is not None:
+        return grpc.stream_stream_rpc_method_handler(
+            handler.stream_stream,
+            request_deserializer=safe_deserialize,
+            response_serializer=handler.response_serializer,
+        )
+    behaviour = handler.unary_unary
+    if behaviour is None:
+        return handler
 
     async def guarded(request: Any, context: grpc.aio.ServicerContext) -> Any:
         if isinstance(request, MalformedRequest):

@@ -34,6 +34,7 @@ from service.model_thread import model_thread
 from service.rest.app import create_app
 from service.rest.connection import http_protocol
 from service.security import grpc_server_credentials, uvicorn_ssl_options
+from service.sessions import SessionSlots
 from service.settings import ServiceSettings
 
 log = logging.getLogger("aden.server")
@@ -138,7 +139,8 @@ class PoseServer:
         self.engine = PoseEngine(predictor, s, self.metrics, info, model_executor=executor)
         self.health = Health()
         await self.health.set_serving(False)
-        self.grpc = build_grpc_server(self.engine, s, self.health)
+        self.sessions = SessionSlots(s.stream_max_sessions, self.metrics, s.retry_after_s)
+        self.grpc = build_grpc_server(self.engine, s, self.health, self.sessions)
         taken = f"cannot bind the gRPC port {s.host}:{s.grpc_port} (in use?): choose another --grpc-port"
         try:
             credentials = grpc_server_credentials(s)
@@ -215,6 +217,7 @@ class PoseServer:
         s = self.settings
         log.info("draining", extra={"fields": {"in_flight": self.engine.in_flight, "grace_s": s.grace_period_s}})
         self.engine.begin_drain()
+        self.sessions.close()  # open capture sessions end (UNAVAILABLE) once their current frame is answered
         await self.health.set_serving(False)
         if s.shutdown_delay_s:
             await asyncio.sleep(s.shutdown_delay_s)

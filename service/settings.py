@@ -112,6 +112,28 @@ class ServiceSettings(BaseSettings):
         description="time a request body (REST) or a unary call's request message (gRPC, from the call's start) "
         "may take to arrive; beyond: 408 / DEADLINE_EXCEEDED",
     )
+    # Capture sessions (gRPC StreamPoses).
+    stream_max_frames: int = Field(
+        200, ge=2, description="frames one capture session may hold; the next ends the stream (RESOURCE_EXHAUSTED)"
+    )
+    stream_max_sessions: int = Field(
+        8,
+        ge=1,
+        description="capture sessions open at once (each holds its frames' features and answers); one more is "
+        "refused (RESOURCE_EXHAUSTED)",
+    )
+    stream_idle_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        description="time a capture session waits for its next frame (from the stream's start, then from each "
+        "answer); beyond: the stream ends (DEADLINE_EXCEEDED) and its slot is freed",
+    )
+    stream_max_frame_bytes: int | None = Field(
+        None,
+        ge=1024,
+        description="bytes of one encoded frame of a capture session (default: max_image_bytes); a larger frame is "
+        "rejected and the session goes on",
+    )
     # Connections.
     http_keep_alive_s: float = Field(5.0, gt=0, description="an idle HTTP connection is closed after this long")
     http_header_timeout_s: float = Field(10.0, gt=0, description="time a client has to send a request's headers")
@@ -183,6 +205,11 @@ class ServiceSettings(BaseSettings):
                 f"max_request_bytes ({self.max_request_bytes}) is below max_image_bytes ({self.max_image_bytes}): "
                 "raise ADEN_MAX_REQUEST_BYTES or lower ADEN_MAX_IMAGE_BYTES"
             )
+        if self.stream_max_frame_bytes is not None and self.stream_max_frame_bytes > self.max_request_bytes:
+            raise ValueError(
+                f"stream_max_frame_bytes ({self.stream_max_frame_bytes}) is above max_request_bytes "
+                f"({self.max_request_bytes}), the bound of one gRPC message: lower ADEN_STREAM_MAX_FRAME_BYTES"
+            )
         if self.http_port and self.http_port == self.grpc_port:
             raise ValueError(f"http_port and grpc_port are both {self.http_port}: give them different ports")
         return self
@@ -215,6 +242,9 @@ class ServiceSettings(BaseSettings):
         if self.model_lanes is not None:
             return self.model_lanes
         return 2 if device == "cpu" and self.resolved_threads() >= 2 else 1
+
+    def resolved_stream_max_frame_bytes(self) -> int:
+        return self.stream_max_frame_bytes or self.max_image_bytes
 
     def resolved_preprocess_workers(self) -> int:
         return self.preprocess_workers or available_cpus()

@@ -9,6 +9,13 @@
 
 `AsyncRestClient` and `AsyncGrpcClient` have the same methods as coroutines; `connect()` picks one.
 Every failure is a `PoseServiceError` whose `code` is the service's error code (both transports).
+
+A capture session (gRPC only) streams frames and gets every frame's poses after each one:
+
+    with GrpcClient("127.0.0.1:50051") as client:
+        for update in client.stream("walkaround/", geometry=True):   # a folder, a video, or photos in order
+            print(update.frame_index, update.status, update.message)
+    final = update.estimate
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from service.client.results import (
     ModelRef,
     PoseEstimate,
     PoseServiceError,
+    StreamUpdate,
     Timing,
 )
 
@@ -40,6 +48,7 @@ __all__ = [
     "PoseEstimate",
     "PoseServiceError",
     "RestClient",
+    "StreamUpdate",
     "Timing",
     "connect",
 ]

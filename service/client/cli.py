@@ -3,6 +3,8 @@
 REST by default (--url, or ADEN_URL), gRPC with --grpc (--target, or ADEN_TARGET). --geometry has the
 photos' matches guide the ranking (and reports each photo's inlier matches); --json prints the answer as
 JSON; --plot draws the cameras and hypotheses; --export writes COLMAP or nerfstudio files.
+--stream sends a capture session instead (gRPC StreamPoses): a folder of frames (sorted by name), a video file,
+or frame files, one frame at a time; each frame's status is printed as it is answered, then the final poses.
 """
 
 from __future__ import annotations
@@ -11,15 +13,17 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from service.client.export import DEFAULT_FOV_DEG, FORMATS, export, intrinsics_of, read_colmap, read_nerfstudio
+from service.client.frames import frames_of
 from service.client.grpc_transport import DEFAULT_TARGET, GrpcClient
 from service.client.inputs import parse_boxes_text
 from service.client.rest import DEFAULT_URL, RestClient
-from service.client.results import ImageEstimate, PoseEstimate, PoseServiceError
+from service.client.results import ImageEstimate, PoseEstimate, PoseServiceError, StreamUpdate
 
 
 def _header(text: str) -> tuple[str, str]:
@@ -42,8 +46,37 @@ def _positive(kind):
     return parse
 
 
+def _intrinsics(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"give FX,FY,CX,CY in pixels, got {text!r}") from error
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"give 4 numbers FX,FY,CX,CY, got {text!r}")
+    return values
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("images", nargs="+", type=Path, help="2-10 photos of one object, in view order")
+    parser.add_argument(
+        "images",
+        nargs="+",
+        type=Path,
+        help="2-10 photos of one object, in view order; with --stream: a folder of frames, a video, or frame files",
+    )
+    parser.add_argument(
+        "--stream",
+        action="store_true",
+        help="a capture session over gRPC (StreamPoses): the frames one at a time, each frame's status as it is "
+        "answered, then every frame's poses; any number of frames up to the server's limit",
+    )
+    parser.add_argument(
+        "--intrinsics",
+        type=_intrinsics,
+        default=None,
+        metavar="FX,FY,CX,CY",
+        help="with --stream --geometry: every frame's camera intrinsics, pixels (default: EXIF, else a 60° field of "
+        "view)",
+    )
     parser.add_argument("--grpc", action="store_true", help="call the gRPC API instead of REST")
     parser.add_argument("--url", default=None, help=f"REST base url (ADEN_URL; default {DEFAULT_URL})")
     parser.add_argument("--target", default=None, help=f"gRPC host:port (ADEN_TARGET; default {DEFAULT_TARGET})")
@@ -152,12 +185,59 @@ def load_ground_truth(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
         raise PoseServiceError("bad_input", message) from error
 
 
-def _estimate(args: argparse.Namespace) -> PoseEstimate:
-    boxes = parse_boxes_text(args.boxes) if args.boxes is not None else None
+def _headers(args: argparse.Namespace) -> dict[str, str]:
     headers = dict(args.header)
     key = args.api_key or os.environ.get("ADEN_API_KEY")
     if key:
         headers["X-API-Key"] = key
+    return headers
+
+
+def format_update(update: StreamUpdate) -> str:
+    """One line per answered frame of a session: index, name, status, frames held, frames changed, the message."""
+    changed = ",".join(str(i) for i in update.changed_frames) or "-"
+    index = f"{update.frame_index}" if update.added else f"({update.frame_index})"
+    return (
+        f"frame {index:>6} {update.name[:28]:<28} {update.status:<11} {update.frame_count:>4} frames  "
+        f"changed {changed:<12} {update.message}"
+    )
+
+
+def _stream(args: argparse.Namespace) -> tuple[PoseEstimate, list[bytes]]:
+    """Streams the frames, printing each one's status (to stderr under --json); returns the final poses and, for
+    --plot and --export, the added frames' bytes."""
+    for flag, given in (("--url", args.url), ("--boxes", args.boxes), ("--ground-truth", args.ground_truth)):
+        if given:
+            raise PoseServiceError("bad_input", f"{flag} does not go with --stream (a gRPC capture session)")
+    out = sys.stderr if args.json else sys.stdout
+    sent: dict[str, bytes] = {}
+
+    def recorded() -> Iterator[tuple[str, bytes]]:  # the frames' bytes, kept for --plot and --export
+        for name, data in frames_of(args.images):
+            if args.plot or args.export:
+                sent[name] = data
+            yield name, data
+
+    target = args.target or os.environ.get("ADEN_TARGET") or DEFAULT_TARGET
+    last = None
+    with GrpcClient(target, metadata=_headers(args)) as client:
+        updates = client.stream(
+            recorded(),
+            top_k=args.top_k,
+            geometry=args.geometry,
+            intrinsics=args.intrinsics,
+            timeout_s=args.timeout,
+        )
+        for last in updates:
+            print(format_update(last), file=out, flush=True)
+    if last is None or not last.estimate.images:
+        raise PoseServiceError("bad_input", f"no frame of {' '.join(map(str, args.images))} was added to the session")
+    return last.estimate, [sent.get(image.name, b"") for image in last.estimate.images]
+
+
+def _estimate(args: argparse.Namespace) -> PoseEstimate:
+    boxes = parse_boxes_text(args.boxes) if args.boxes is not None else None
+    headers = _headers(args)
     request = {"boxes": boxes, "top_k": args.top_k, "timeout_s": args.timeout, "geometry": args.geometry}
     if args.grpc:
         if args.url:
@@ -174,12 +254,19 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.export and args.export[0] not in FORMATS:
             raise PoseServiceError("bad_input", f"--export FORMAT must be {' or '.join(FORMATS)}, got {args.export[0]}")
-        truth = load_ground_truth(args.ground_truth) if args.ground_truth else None
+        truth = load_ground_truth(args.ground_truth) if args.ground_truth and not args.stream else None
         if truth is not None and len(truth) != len(args.images):
             raise PoseServiceError("bad_input", f"--ground-truth has {len(truth)} poses for {len(args.images)} images")
-        estimate = _estimate(args)
+        if args.intrinsics is not None and not args.stream:
+            raise PoseServiceError("bad_input", "--intrinsics goes with --stream (a capture session's frames)")
+        if args.stream:
+            estimate, data = _stream(args)
+            if not args.json:
+                print()  # the frames' lines above, the final poses below
+        else:
+            estimate = _estimate(args)
+            data = [path.read_bytes() for path in args.images] if args.plot or args.export else []
         print(json.dumps(estimate.to_dict(), indent=2) if args.json else format_table(estimate))
-        data = [path.read_bytes() for path in args.images] if args.plot or args.export else []
         if args.plot:
             from service.client.plot import plot_estimate
 

@@ -1,15 +1,19 @@
-"""gRPC transport of the client: pose.v1.PoseService/EstimatePoses and grpc.health.v1, sync and async."""
+"""gRPC transport of the client: pose.v1.PoseService/EstimatePoses, StreamPoses (capture sessions) and
+grpc.health.v1, sync and async."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import collections
+import math
+from collections.abc import AsyncIterator, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from service.client.frames import frames_of
 from service.client.inputs import ImageInput, Request, bad_input, build_request
-from service.client.results import PoseEstimate, PoseServiceError, from_proto
+from service.client.results import PoseEstimate, PoseServiceError, StreamUpdate, from_proto
 from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 
@@ -78,6 +82,78 @@ def _check_timeout(timeout_s: float | None) -> None:
         raise bad_input(f"timeout must be > 0 seconds, got {timeout_s}")
 
 
+_FRAME_STATUSES = {
+    pb.FRAME_STATUS_ADDED: "added",
+    pb.FRAME_STATUS_NOT_REACHED: "not_reached",
+    pb.FRAME_STATUS_REJECTED: "rejected",
+}
+Intrinsics = tuple[float, float, float, float]
+
+
+def _intrinsics(value: Any) -> Intrinsics | None:
+    if value is None:
+        return None
+    numbers = isinstance(value, list | tuple) and len(value) == 4
+    numbers = numbers and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not numbers or not all(math.isfinite(v) for v in value) or value[0] <= 0 or value[1] <= 0:
+        raise bad_input(f"intrinsics must be (fx, fy, cx, cy), finite pixels with fx, fy > 0, got {value!r}")
+    fx, fy, cx, cy = (float(v) for v in value)
+    return fx, fy, cx, cy
+
+
+class _Session:
+    """A capture session's client side: each frame's message (the options on the first), and each answer matched
+    to its frame's name (the server answers every message, in order)."""
+
+    def __init__(
+        self, frames: Iterable[ImageInput] | Any, top_k: int | None, geometry: bool, intrinsics: Any, timeout_s: Any
+    ) -> None:
+        _check_timeout(timeout_s)
+        self.timeout_s = timeout_s
+        if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1):
+            raise bad_input(f"top_k must be a positive integer, got {top_k!r}")
+        if not isinstance(geometry, bool):
+            raise bad_input(f"geometry must be True or False, got {geometry!r}")
+        self.frames, self.top_k, self.geometry = frames, top_k, geometry
+        self.intrinsics = _intrinsics(intrinsics)
+        self.error: PoseServiceError | None = None  # a frame that could not be read: the stream ends there
+        self._sent: collections.deque[str] = collections.deque()
+        self._added: list[str] = []
+
+    def start(self, stub: pb_grpc.PoseServiceStub, metadata: list[tuple[str, str]]) -> Any:
+        """The call (sync or async, as the stub's channel), its messages read as gRPC sends them."""
+        return stub.StreamPoses(self.messages(), timeout=self.timeout_s, metadata=metadata)
+
+    def messages(self) -> Iterator[pb.StreamPosesRequest]:
+        try:
+            for index, (name, data) in enumerate(frames_of(self.frames)):
+                message = pb.StreamPosesRequest(image=pb.InputImage(data=data))
+                if index == 0:
+                    message.top_k, message.geometry = self.top_k or 0, self.geometry
+                if self.intrinsics is not None:
+                    fx, fy, cx, cy = self.intrinsics
+                    message.intrinsics.CopyFrom(pb.Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy))
+                self._sent.append(name)
+                yield message
+        except PoseServiceError as error:
+            self.error = error
+
+    def update(self, response: pb.StreamPosesResponse) -> StreamUpdate:
+        name = self._sent.popleft() if self._sent else f"frame{response.frame_index}"
+        status = _FRAME_STATUSES.get(response.status, "unspecified")
+        if status != "rejected":
+            self._added.append(name)
+        return StreamUpdate(
+            frame_index=int(response.frame_index),
+            name=name,
+            status=status,
+            message=response.status_message,
+            frame_count=int(response.frame_count),
+            changed_frames=[int(i) for i in response.changed_frames],
+            estimate=from_proto(response.poses, self._added),
+        )
+
+
 class GrpcClient:
     """Synchronous gRPC client: `with GrpcClient("host:50051") as client: client.estimate(["a.jpg", "b.jpg"])`.
 
@@ -123,6 +199,33 @@ class GrpcClient:
         except grpc.RpcError as error:
             raise _error(error, self.target) from error
         return from_proto(answer, request.names)
+
+    def stream(
+        self,
+        frames: Iterable[ImageInput] | Any,
+        top_k: int | None = None,
+        geometry: bool = False,
+        intrinsics: Any = None,
+        timeout_s: float | None = None,
+        request_id: str | None = None,
+    ) -> Iterator[StreamUpdate]:
+        """A capture session (pose.v1.PoseService/StreamPoses): yields each frame's StreamUpdate as it is answered.
+
+        frames: a folder of photos (sorted by name), a video file, or photo paths, bytes or PIL images in order,
+        read as they are sent. intrinsics: (fx, fy, cx, cy) of every frame, pixels, for the matches. timeout_s: a
+        deadline on the whole session (None: none; the server ends a session that sends no frame for its idle
+        timeout). The last update's `estimate` holds the final poses of every frame added."""
+        session = _Session(frames, top_k, geometry, intrinsics, timeout_s)
+        call = session.start(self._stub, _metadata(self._metadata, request_id))
+        try:
+            for response in call:
+                yield session.update(response)
+        except grpc.RpcError as error:
+            raise _error(error, self.target) from error
+        finally:
+            call.cancel()  # a caller that stops iterating ends the session (a no-op once it ended)
+        if session.error is not None:
+            raise session.error
 
     def ready(self) -> bool:
         try:
@@ -183,6 +286,29 @@ class AsyncGrpcClient:
         except grpc.RpcError as error:
             raise _error(error, self.target) from error
         return from_proto(answer, request.names)
+
+    async def stream(
+        self,
+        frames: Iterable[ImageInput] | Any,
+        top_k: int | None = None,
+        geometry: bool = False,
+        intrinsics: Any = None,
+        timeout_s: float | None = None,
+        request_id: str | None = None,
+    ) -> AsyncIterator[StreamUpdate]:
+        """`GrpcClient.stream` as an async generator (`async for update in client.stream(...)`); the frames are read
+        on the event loop, one at a time as they are sent."""
+        session = _Session(frames, top_k, geometry, intrinsics, timeout_s)
+        call = session.start(self._stub, _metadata(self._metadata, request_id))
+        try:
+            async for response in call:
+                yield session.update(response)
+        except grpc.RpcError as error:
+            raise _error(error, self.target) from error
+        finally:
+            call.cancel()
+        if session.error is not None:
+            raise session.error
 
     async def ready(self) -> bool:
         try:

@@ -34,6 +34,12 @@ class Request:
     geometry: bool = False  # the photos' matches guide the ranking (the server's `geometry` switch)
 
 
+def read_image(image: ImageInput, index: int) -> tuple[str, bytes]:
+    """(name, encoded bytes) of one photo: a path, the file's bytes or a PIL image (sent as PNG)."""
+    data, name = _read(image, index)
+    return name, data
+
+
 def _read(image: ImageInput, index: int) -> tuple[bytes, str]:
     if isinstance(image, str | Path):
         path = Path(image)

@@ -166,6 +166,9 @@ class ImageEstimate:
     # None from a server before modes.
     mass_within_15deg: float | None = None
     symmetric: bool | None = None
+    # In a capture session with geometry (StreamPoses): whether the matches connect this frame to the first (False:
+    # its pose is the model's alone). None otherwise.
+    geometry_reached: bool | None = None
 
     @property
     def best(self) -> Hypothesis:
@@ -230,9 +233,41 @@ class PoseEstimate:
                     "modes": [m.to_dict() for m in i.modes],
                     "mass_within_15deg": i.mass_within_15deg,
                     "symmetric": i.symmetric,
+                    **({"geometry_reached": i.geometry_reached} if i.geometry_reached is not None else {}),
                 }
                 for i in self.images
             ],
+        }
+
+
+FRAME_STATUSES = ("added", "not_reached", "rejected")
+
+
+@dataclass(frozen=True)
+class StreamUpdate:
+    """The answer to one frame of a capture session (gRPC StreamPoses): what became of the frame, and the poses of
+    every frame added so far (`estimate`, its images named after the frames, relative to the first frame)."""
+
+    frame_index: int  # the index the frame got, or would have got when rejected
+    name: str  # the frame's name (its file name, or the video's name and frame number)
+    status: str  # added, not_reached (added; the matches do not connect it to frame 0), rejected (not added)
+    message: str  # the status in words, with what to do about it
+    frame_count: int  # frames the session holds now
+    changed_frames: list[int]  # frames whose top rotation moved by more than 1 degree, the new frame included
+    estimate: PoseEstimate
+
+    @property
+    def added(self) -> bool:
+        return self.status != "rejected"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "frame_index": self.frame_index,
+            "name": self.name,
+            "status": self.status,
+            "message": self.message,
+            "frame_count": self.frame_count,
+            "changed_frames": self.changed_frames,
         }
 
 
@@ -327,6 +362,7 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
             ],
             mass_within_15deg=float(image.mass_within_15deg) if image.HasField("mass_within_15deg") else None,
             symmetric=bool(image.symmetric) if image.HasField("symmetric") else None,
+            geometry_reached=bool(image.geometry_reached) if image.HasField("geometry_reached") else None,
         )
         for n, image in enumerate(answer.images)
     ]

@@ -1,10 +1,22 @@
 from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
 from collections.abc import Iterable as _Iterable, Mapping as _Mapping
 from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
+
+class FrameStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    FRAME_STATUS_UNSPECIFIED: _ClassVar[FrameStatus]
+    FRAME_STATUS_ADDED: _ClassVar[FrameStatus]
+    FRAME_STATUS_NOT_REACHED: _ClassVar[FrameStatus]
+    FRAME_STATUS_REJECTED: _ClassVar[FrameStatus]
+FRAME_STATUS_UNSPECIFIED: FrameStatus
+FRAME_STATUS_ADDED: FrameStatus
+FRAME_STATUS_NOT_REACHED: FrameStatus
+FRAME_STATUS_REJECTED: FrameStatus
 
 class Box(_message.Message):
     __slots__ = ("x0", "y0", "x1", "y1")
@@ -65,20 +77,22 @@ class PoseMode(_message.Message):
     def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ..., spread_deg: _Optional[float] = ..., size: _Optional[int] = ...) -> None: ...
 
 class ImagePoses(_message.Message):
-    __slots__ = ("index", "hypotheses", "geometry_inliers", "modes", "mass_within_15deg", "symmetric")
+    __slots__ = ("index", "hypotheses", "geometry_inliers", "modes", "mass_within_15deg", "symmetric", "geometry_reached")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     HYPOTHESES_FIELD_NUMBER: _ClassVar[int]
     GEOMETRY_INLIERS_FIELD_NUMBER: _ClassVar[int]
     MODES_FIELD_NUMBER: _ClassVar[int]
     MASS_WITHIN_15DEG_FIELD_NUMBER: _ClassVar[int]
     SYMMETRIC_FIELD_NUMBER: _ClassVar[int]
+    GEOMETRY_REACHED_FIELD_NUMBER: _ClassVar[int]
     index: int
     hypotheses: _containers.RepeatedCompositeFieldContainer[Hypothesis]
     geometry_inliers: int
     modes: _containers.RepeatedCompositeFieldContainer[PoseMode]
     mass_within_15deg: float
     symmetric: bool
-    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ..., modes: _Optional[_Iterable[_Union[PoseMode, _Mapping]]] = ..., mass_within_15deg: _Optional[float] = ..., symmetric: _Optional[bool] = ...) -> None: ...
+    geometry_reached: bool
+    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ..., modes: _Optional[_Iterable[_Union[PoseMode, _Mapping]]] = ..., mass_within_15deg: _Optional[float] = ..., symmetric: _Optional[bool] = ..., geometry_reached: _Optional[bool] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "preset", "camera_convention")
@@ -117,3 +131,43 @@ class EstimatePosesResponse(_message.Message):
     timing: Timing
     confidence: float
     def __init__(self, request_id: _Optional[str] = ..., images: _Optional[_Iterable[_Union[ImagePoses, _Mapping]]] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., confidence: _Optional[float] = ...) -> None: ...
+
+class Intrinsics(_message.Message):
+    __slots__ = ("fx", "fy", "cx", "cy")
+    FX_FIELD_NUMBER: _ClassVar[int]
+    FY_FIELD_NUMBER: _ClassVar[int]
+    CX_FIELD_NUMBER: _ClassVar[int]
+    CY_FIELD_NUMBER: _ClassVar[int]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    def __init__(self, fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ...) -> None: ...
+
+class StreamPosesRequest(_message.Message):
+    __slots__ = ("image", "intrinsics", "top_k", "geometry")
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    INTRINSICS_FIELD_NUMBER: _ClassVar[int]
+    TOP_K_FIELD_NUMBER: _ClassVar[int]
+    GEOMETRY_FIELD_NUMBER: _ClassVar[int]
+    image: InputImage
+    intrinsics: Intrinsics
+    top_k: int
+    geometry: bool
+    def __init__(self, image: _Optional[_Union[InputImage, _Mapping]] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., top_k: _Optional[int] = ..., geometry: _Optional[bool] = ...) -> None: ...
+
+class StreamPosesResponse(_message.Message):
+    __slots__ = ("poses", "frame_count", "changed_frames", "frame_index", "status", "status_message")
+    POSES_FIELD_NUMBER: _ClassVar[int]
+    FRAME_COUNT_FIELD_NUMBER: _ClassVar[int]
+    CHANGED_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    STATUS_MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    poses: EstimatePosesResponse
+    frame_count: int
+    changed_frames: _containers.RepeatedScalarFieldContainer[int]
+    frame_index: int
+    status: FrameStatus
+    status_message: str
+    def __init__(self, poses: _Optional[_Union[EstimatePosesResponse, _Mapping]] = ..., frame_count: _Optional[int] = ..., changed_frames: _Optional[_Iterable[int]] = ..., frame_index: _Optional[int] = ..., status: _Optional[_Union[FrameStatus, str]] = ..., status_message: _Optional[str] = ...) -> None: ...

@@ -40,6 +40,11 @@ class PoseServiceStub:
                 request_serializer=pose_dot_v1_dot_pose__service__pb2.EstimatePosesRequest.SerializeToString,
                 response_deserializer=pose_dot_v1_dot_pose__service__pb2.EstimatePosesResponse.FromString,
                 _registered_method=True)
+        self.StreamPoses = channel.stream_stream(
+                '/pose.v1.PoseService/StreamPoses',
+                request_serializer=pose_dot_v1_dot_pose__service__pb2.StreamPosesRequest.SerializeToString,
+                response_deserializer=pose_dot_v1_dot_pose__service__pb2.StreamPosesResponse.FromString,
+                _registered_method=True)
 
 
 class PoseServiceServicer:
@@ -54,6 +59,19 @@ class PoseServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StreamPoses(self, request_iterator, context):
+        """StreamPoses is a capture session: the client sends the frames of a walk-around one message each, in order,
+        and after each frame the server answers with the poses of every frame so far relative to the first (one
+        response per request message, in order). With geometry on, each frame is matched with a few earlier ones and
+        every frame's rotation is re-averaged over those matches, so earlier frames' answers may change; the response
+        says which did. The stream ends with an error status on a fault of the session itself (too many frames, too
+        many sessions, no frame within the idle timeout, the server draining); a bad frame only gets a REJECTED
+        status and the session goes on. The call's deadline, when set, bounds the whole session.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PoseServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -61,6 +79,11 @@ def add_PoseServiceServicer_to_server(servicer, server):
                     servicer.EstimatePoses,
                     request_deserializer=pose_dot_v1_dot_pose__service__pb2.EstimatePosesRequest.FromString,
                     response_serializer=pose_dot_v1_dot_pose__service__pb2.EstimatePosesResponse.SerializeToString,
+            ),
+            'StreamPoses': grpc.stream_stream_rpc_method_handler(
+                    servicer.StreamPoses,
+                    request_deserializer=pose_dot_v1_dot_pose__service__pb2.StreamPosesRequest.FromString,
+                    response_serializer=pose_dot_v1_dot_pose__service__pb2.StreamPosesResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -91,6 +114,33 @@ class PoseService:
             '/pose.v1.PoseService/EstimatePoses',
             pose_dot_v1_dot_pose__service__pb2.EstimatePosesRequest.SerializeToString,
             pose_dot_v1_dot_pose__service__pb2.EstimatePosesResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StreamPoses(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/pose.v1.PoseService/StreamPoses',
+            pose_dot_v1_dot_pose__service__pb2.StreamPosesRequest.SerializeToString,
+            pose_dot_v1_dot_pose__service__pb2.StreamPosesResponse.FromString,
             options,
             channel_credentials,
             insecure,
