@@ -319,6 +319,21 @@ def test_sessions_are_refused_while_starting_or_draining(stub, views, server, mo
     assert session.error().code() == grpc.StatusCode.UNAVAILABLE
 
 
+def test_a_drain_ends_an_open_session(tiny_checkpoint, views):
+    running = ServerThread(settings_for(tiny_checkpoint)).start()
+    channel, own = grpc_stub(running.grpc_target)
+    session = Lockstep(own, metadata=())
+    assert session.send(views[0]).status == pb.FRAME_STATUS_ADDED
+    stopping = threading.Thread(target=running.stop)
+    stopping.start()  # SIGTERM's path: the session, waiting for its next frame, is ended by the server
+    error = session.error()
+    stopping.join(SAFETY_S)
+    channel.close()
+    assert error.code() == grpc.StatusCode.UNAVAILABLE
+    assert "shutting down" in error.details()
+    assert not stopping.is_alive()
+
+
 def test_the_stream_needs_an_api_key(stub, views):
     session = Lockstep(stub, metadata=())
     session.put(views[0])
