@@ -38,9 +38,9 @@ import numpy as np
 from model.modes import set_confidence
 from model.multiview.frame_answers import FrameAnswer, frame_answer
 from model.multiview.so3 import angle_deg
-from model.multiview.view_graph import FrameSupport
+from model.multiview.support import FrameSupport
 from model.postprocess import ImagePoses, reference_poses
-from model.two_view.epipolar import MIN_INLIERS
+from model.two_view.settings import MIN_INLIERS
 from service.awaiting import within
 from service.decoding import prepare_image
 from service.engine import PoseEngine, Timing, drop_jobs, first_k

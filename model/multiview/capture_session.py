@@ -7,8 +7,15 @@ vocabulary tree):
 - up to `loop_closures` keyframes (every `keyframe_every`-th frame) outside that window whose averaged rotation
   is within `loop_max_angle_deg` of the new frame's provisional one (chained from its best neighbour pair), the
   closest first: where the walk comes back near where it passed, these pairs tie the loop and stop the drift.
-A frame no neighbour reaches gets no provisional rotation and is matched with the newest keyframes instead, so a
-session can pick up again after a gap.
+A frame that no trusted pair connects to the first frame's component (its neighbours are lost too, or their
+pairs too weak: a dark, textureless object) gets no provisional rotation; it is matched instead with that
+component's keyframes in turn, `loop_closures` a frame, so the frames after a gap rejoin the first frame as soon as
+one of them overlaps a keyframe (on a walk-around at the latest where it comes back to its start).
+
+A loop-closure pair must be stronger than a neighbour pair (`loop_min_inliers`): it is often a bridge that no loop
+of three checks, and on a planar or symmetric object the far side of the walk matches the near side with a few
+inliers and a rotation 180 degrees off (a black book on data v2: 16 and 18 inliers, 172 and 178 degrees off, which
+turned every later frame around).
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import numpy as np
 
 from model.multiview.so3 import angle_deg
 from model.multiview.view_graph import ViewGraph
+from model.two_view.epipolar import MIN_INLIERS
 from model.two_view.features import ImageFeatures
 
 
@@ -28,6 +36,7 @@ class SessionPolicy:
     keyframe_every: int = 3
     loop_closures: int = 2
     loop_max_angle_deg: float = 60.0
+    loop_min_inliers: int = 2 * MIN_INLIERS
 
 
 @dataclass(frozen=True)
@@ -44,6 +53,7 @@ class CaptureSession:
     def __init__(self, policy: SessionPolicy | None = None, graph: ViewGraph | None = None) -> None:
         self.policy = policy or SessionPolicy()
         self.graph = graph or ViewGraph()
+        self._next_rejoin = 0  # the round robin over the first component's keyframes, for lost frames
 
     def __len__(self) -> int:
         return len(self.graph.frames)
@@ -55,7 +65,7 @@ class CaptureSession:
         matched = [(i, graph.match(i, new)) for i in reversed(window)]
         provisional = self._provisional(new, matched)
         for k in self._loop_candidates(new, window, provisional):
-            matched.append((k, graph.match(k, new)))
+            matched.append((k, graph.match(k, new, min_inliers=policy.loop_min_inliers)))
         moved = graph.solve()
         return FrameUpdate(new, [(i, p.inliers, p.trusted) for i, p in matched], moved)
 
@@ -76,11 +86,14 @@ class CaptureSession:
         keyframes = [k for k in range(0, new, policy.keyframe_every) if k not in window]
         if not keyframes or policy.loop_closures <= 0:
             return []
-        if provisional is None:  # lost: try the newest keyframes
-            return keyframes[-policy.loop_closures :]
         reached = [k for k in keyframes if graph.reached[k]]
         if not reached:
             return []
+        if provisional is None:  # lost: the first component's keyframes in turn
+            count = min(policy.loop_closures, len(reached))
+            picked = [reached[(self._next_rejoin + n) % len(reached)] for n in range(count)]
+            self._next_rejoin = (self._next_rejoin + count) % len(reached)
+            return picked
         angles = angle_deg(graph.rotations[reached], np.broadcast_to(provisional, (len(reached), 3, 3)))
         order = np.argsort(angles)
         return [reached[o] for o in order[: policy.loop_closures] if angles[o] <= policy.loop_max_angle_deg]

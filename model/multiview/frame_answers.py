@@ -19,7 +19,7 @@ import torch
 
 from model.geometry import matrix_to_quaternion
 from model.modes import image_modes, looks_symmetric, mass_within
-from model.multiview.view_graph import FrameSupport
+from model.multiview.support import FrameSupport
 from model.postprocess import ImagePoses, reference_poses
 
 # The averaged rotation's probability, logistic in its support: log(1 + inliers of its backing pairs) and the

@@ -19,20 +19,12 @@ import numpy as np
 
 from model.multiview.averaging import INLIER_RESIDUAL_DEG, PairRotation, average_rotations
 from model.multiview.so3 import angle_deg
+from model.multiview.support import FrameSupport
 from model.two_view.epipolar import MIN_INLIERS, PairGeometry
 from model.two_view.features import ImageFeatures
 from model.two_view.relative_pose import poselib_pair
 
 NO_HOMOGRAPHY_RULE = float("inf")
-
-
-@dataclass(frozen=True)
-class FrameSupport:
-    """What backs frame i's averaged rotation: the trusted pairs it is in whose residual under the solution is
-    within INLIER_RESIDUAL_DEG, and the inliers of those pairs."""
-
-    pairs: int = 0
-    inliers: int = 0
 
 
 @dataclass
@@ -52,13 +44,12 @@ class ViewGraph:
         self.frames.append(features)
         return len(self.frames) - 1
 
-    def match(self, i: int, j: int) -> PairGeometry:
-        """Fits and keeps the pair (i, j), i < j."""
+    def match(self, i: int, j: int, min_inliers: int | None = None) -> PairGeometry:
+        """Fits and keeps the pair (i, j), i < j; trusted with at least `min_inliers` (default: the graph's)."""
         if not 0 <= i < j < len(self.frames):
             raise ValueError(f"pair ({i}, {j}) is not two frames of {len(self.frames)} in order")
-        pair = poselib_pair(
-            self.frames[i], self.frames[j], min_inliers=self.min_inliers, max_homography_ratio=NO_HOMOGRAPHY_RULE
-        )
+        needed = self.min_inliers if min_inliers is None else min_inliers
+        pair = poselib_pair(self.frames[i], self.frames[j], min_inliers=needed, max_homography_ratio=NO_HOMOGRAPHY_RULE)
         self.pairs[(i, j)] = pair
         return pair
 

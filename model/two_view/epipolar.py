@@ -13,9 +13,9 @@ import numpy as np
 
 from model.two_view.features import ImageFeatures
 from model.two_view.matching import ratio_matches
+from model.two_view.settings import MIN_INLIERS
 
 MIN_MATCHES = 12  # fewer: no essential matrix is fitted
-MIN_INLIERS = 15  # fewer inliers: the pair is not trusted (its geometric term stays flat)
 THRESHOLD_PX = 1.5  # MAGSAC's inlier threshold, pixels
 # A pair whose matches a homography explains about as well as the essential matrix (homography inliers / essential
 # inliers at least this) is not trusted: its motion is a plane's or a backdrop's (a panned photo, a far wall, a

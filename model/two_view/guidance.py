@@ -1,19 +1,22 @@
 """Geometry-guided ranking (issue 18): ADen's hypotheses checked against the photos' matches.
 
-For image i of a set (i >= 2; image 1 is the reference) and the pair (image 1, image i):
-- every hypothesis's log-probability gains `weight` times its truncated Sampson log-likelihood under the pair's
-  inlier matches, a match it puts behind either camera counted as a mismatch (model/two_view/epipolar.py), so
+For image i of a set (i >= 2; image 1 is the reference) and its evidence (model/multiview/evidence.py: the rotation
+averaged over every trusted pair of the set, and the pairs of image i that agree with it; or, given one
+PairGeometry, the pair (image 1, image i) alone):
+- every hypothesis's log-probability gains `weight` times its truncated Sampson log-likelihood under the inlier
+  matches of each of those pairs (a pair (i, j) sees the relative rotation the hypothesis implies with image j's
+  averaged rotation), a match it puts behind either camera counted as a mismatch (model/two_view/epipolar.py), so
   hypotheses the matches refute sink. The model's log-probability
   is its logit over the checkpoint's temperature (model/calibration.py), so the logit gains temperature x weight x
   the log-likelihood: a calibrated model's flatter belief leaves the matches more say, and the weight means the
   same whatever scale a checkpoint's raw logits have;
-- the pair's essential-matrix rotation joins the hypotheses as a proposal, with the top hypothesis's translation
-  (the matches fix a translation's direction only, not the service's object-centric scale), scored by the
-  discriminator like the others.
-- then the top hypothesis is refined on the pair's inliers by a few robust Gauss-Newton steps
-  (model/two_view/refine.py).
-A pair with too few inliers is untrusted: its term is zero and its proposal gets probability 0, so the model's
-ranking stands unchanged.
+- the averaged rotation (with one pair: its essential-matrix rotation) joins the hypotheses as a proposal, with
+  the top hypothesis's translation (the matches fix a translation's direction only, not the service's
+  object-centric scale), scored by the discriminator like the others.
+- then the top hypothesis is refined on the pair (image 1, image i)'s inliers by a few robust Gauss-Newton steps
+  (model/two_view/refine.py), where the evidence is that one pair.
+An image without evidence (its pairs untrusted, or not connected to image 1) has a zero term and its proposal gets
+probability 0, so the model's ranking of it stands unchanged.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 import torch
 
 from model.geometry import matrix_to_quaternion
+from model.multiview.evidence import FrameEvidence, reference_evidence
 from model.two_view.epipolar import PairGeometry, rotation_log_likelihood
 from model.two_view.refine import refine_rotation
 from model.two_view.settings import GeometrySettings
@@ -33,14 +37,16 @@ from model.two_view.settings import GeometrySettings
 def guide(
     model,
     outputs: dict,
-    pairs: Sequence[Sequence[PairGeometry | None]],
+    pairs: Sequence[Sequence[PairGeometry | FrameEvidence | None]],
     settings: GeometrySettings | None = None,
     temperature: float = 1.0,
 ) -> dict:
-    """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: the pair (image 1, image i) of set
-    b, None for image 1 and padding; `temperature`: the one the ranking divides the logits by. Returns new outputs
-    with M + 1 hypotheses an image (the proposal last) and the guided logits; the other keys unchanged."""
+    """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: image i's FrameEvidence, or the
+    pair (image 1, image i) of set b, None for image 1, padding and images without evidence; `temperature`: the one
+    the ranking divides the logits by. Returns new outputs with M + 1 hypotheses an image (the proposal last) and
+    the guided logits; the other keys unchanged."""
     settings = settings or GeometrySettings()
+    pairs = [[as_evidence(item) for item in row] for row in pairs]
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
     logits = outputs["pred_logits"].float()
@@ -54,13 +60,14 @@ def guide(
     if implied:  # the top hypothesis's rotation, for its baseline
         top_r = rotations.gather(2, top[..., None].expand(b_size, n_size, 1, 3, 3))
     for b, row in enumerate(pairs):
-        for i, pair in enumerate(row):
-            if pair is not None and pair.trusted:
-                proposal_r[b, i, 0] = torch.as_tensor(pair.rotation, dtype=proposal_r.dtype)
+        for i, evidence in enumerate(row):
+            if evidence is not None:
+                proposal_r[b, i, 0] = torch.as_tensor(evidence.rotation, dtype=proposal_r.dtype)
                 trusted[b, i] = True
-                if implied:  # the proposal's translation implies the essential matrix's direction, top's baseline
+                reference = _reference_pair(evidence)
+                if implied and reference is not None:  # the essential matrix's direction, top's baseline
                     baseline = (proposal_t[b, i, 0] - top_r[b, i, 0] @ first_t).norm()
-                    direction = torch.as_tensor(pair.translation, dtype=proposal_t.dtype)
+                    direction = torch.as_tensor(reference.translation, dtype=proposal_t.dtype)
                     proposal_t[b, i, 0] = proposal_r[b, i, 0] @ first_t + baseline * direction
     proposal_logit = model.discriminator(outputs["features"].float(), proposal_r, proposal_t)  # (B, N, 1)
     all_r = torch.cat([rotations, proposal_r], dim=2)
@@ -68,15 +75,23 @@ def guide(
     all_logits = torch.cat([logits, proposal_logit.masked_fill(~trusted[..., None], float("-inf"))], dim=2)
     bonus = torch.zeros_like(all_logits)
     for b, row in enumerate(pairs):
-        for i, pair in enumerate(row):
-            if pair is not None and pair.trusted:
+        for i, evidence in enumerate(row):
+            if evidence is not None:
+                hypotheses = all_r[b, i].double().numpy()
+                reference = _reference_pair(evidence)
                 relative_t = None
-                if implied:  # X_i = R X_1 + (T - R T_1): the pair's translation each hypothesis implies
+                if implied and reference is not None:  # X_i = R X_1 + (T - R T_1): each hypothesis's translation
                     relative_t = (all_t[b, i] - all_r[b, i] @ first_t).double().numpy()
-                ll = rotation_log_likelihood(
-                    all_r[b, i].double().numpy(), pair, settings.sigma_px / pair.focal, translations=relative_t
+                ll = sum(
+                    rotation_log_likelihood(
+                        backing.relative(hypotheses),
+                        backing.pair,
+                        settings.sigma_px / backing.pair.focal,
+                        translations=relative_t,
+                    )
+                    for backing in evidence.pairs
                 )
-                bonus[b, i] = torch.from_numpy(ll).to(bonus.dtype)
+                bonus[b, i] = torch.from_numpy(np.asarray(ll)).to(bonus.dtype)
     guided_logits = all_logits + temperature * settings.weight * bonus
     # The model's own quaternions for its M hypotheses (a round trip through the matrix could flip a sign).
     all_q = torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2)
@@ -94,6 +109,18 @@ def guide(
     return guided
 
 
+def as_evidence(item: PairGeometry | FrameEvidence | None) -> FrameEvidence | None:
+    """An image's evidence: a FrameEvidence as it is, one PairGeometry (image 1, image i) as its own."""
+    if item is None or isinstance(item, FrameEvidence):
+        return item
+    return reference_evidence(item)
+
+
+def _reference_pair(evidence: FrameEvidence) -> PairGeometry | None:
+    """The pair (image 1, image i) when it is the image's only evidence (the one-pair path), else None."""
+    return evidence.reference_pair
+
+
 def _refine_top(rotations, quaternions, logits, pairs, settings: GeometrySettings):
     """The top hypothesis of every trusted image moved to fit its pair's inliers (refine_rotation), unless it is the
     proposal: the essential matrix's rotation is already MAGSAC++'s fit to the matches, and refining it again on a
@@ -102,8 +129,9 @@ def _refine_top(rotations, quaternions, logits, pairs, settings: GeometrySetting
     top = logits.argmax(-1)
     proposal = rotations.shape[2] - 1
     for b, row in enumerate(pairs):
-        for i, pair in enumerate(row):
-            if pair is not None and pair.trusted and int(top[b, i]) != proposal:
+        for i, evidence in enumerate(row):
+            pair = None if evidence is None else _reference_pair(evidence)
+            if pair is not None and int(top[b, i]) != proposal:
                 k = int(top[b, i])
                 start = rotations[b, i, k].double().numpy()
                 refined = refine_rotation(start, pair, settings.sigma_px)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 DEFAULT_WEIGHT = 0.2  # the best of 0.01, 0.05, 0.2 and 1.0 on data v2's val split (docs/geometry.md)
 DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
 GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matches alone
+MIN_INLIERS = 15  # fewer inliers: a pair is not trusted (its geometric term stays flat)
 # The features' bounds, served and evaluated alike (model/two_view/features.py's defaults): the long side SIFT sees
 # and the features it keeps. OpenCV's SIFT doubles its input before the first octave, so its cost grows with the
 # pixels, its descriptors' with the features, and brute-force matching with their square: at 224 px and 384 features
@@ -21,10 +22,12 @@ MAX_FEATURES = 384
 # The features of a capture session's frames and of the unary request's every-pair geometry (model/multiview):
 # the matcher's own resolution, many features and a low contrast threshold. On data v2's dense walk-arounds (320 px)
 # OpenCV's default threshold 0.04 kept a median of 54 keypoints a frame, 0.01 kept 260, and poselib's right
-# relative poses at 0-15 degree gaps rose from 65 % to 76 % (docs/capture.md).
+# relative poses at 0-15 degree gaps rose from 65 % to 76 %; on the three hardest objects (a black book, a yellow
+# book, a wooden shelf) 0.005 kept 350-550 keypoints a frame and more of their adjacent pairs right than 0.01
+# (docs/capture.md has the whole split at 0.005).
 SESSION_FEATURE_MAX_SIDE = 640
 SESSION_MAX_FEATURES = 2000
-SESSION_CONTRAST_THRESHOLD = 0.01
+SESSION_CONTRAST_THRESHOLD = 0.005
 
 
 @dataclass(frozen=True)
