@@ -41,11 +41,12 @@ from model.preprocess import (
 from model.two_view.settings import GeometrySettings
 
 if TYPE_CHECKING:  # OpenCV is imported only when a request asks for geometry
+    from model.multiview.evidence import FrameEvidence
     from model.two_view.epipolar import PairGeometry
 
-# Per set, the pairs (image 1, image i) of its images (index 0, image 1 itself, None), or None for a set
-# without geometry.
-SetPairs = Sequence["PairGeometry | None"] | None
+# Per set, each image's evidence from the matches (index 0, image 1 itself, None): its FrameEvidence over every
+# pair, or the pair (image 1, image i); None for a set without geometry.
+SetPairs = Sequence["FrameEvidence | PairGeometry | None"] | None
 
 MIN_IMAGES, MAX_IMAGES = 2, 10
 Runtime = Literal["torch", "onnxruntime"]
@@ -192,9 +193,10 @@ class PosePredictor:
         """Sets of prepared crops (N_b, 3, S, S) and crop parameters (N_b, 3) -> per set, per image poses.
 
         Crops are normalised floats, or uint8 pixels (the service's), normalised here.
-        geometry: None, or per set None or its N_b pairs (index 0 None, then the PairGeometry of (image 1,
-        image i)): those sets' hypotheses are guided by their matches (model/two_view/guidance.py) and each
-        image i >= 1 reports `geometry_inliers`; the other sets are ranked exactly as without geometry."""
+        geometry: None, or per set None or its N_b items (index 0 None, then image i's FrameEvidence from every
+        pair of the set, model/multiview/evidence.py, or the PairGeometry of (image 1, image i); None where the
+        matches do not reach it): those sets' hypotheses are guided by their matches (model/two_view/guidance.py)
+        and each image i >= 1 reports `geometry_inliers`; the other sets are ranked exactly as without geometry."""
         for crops, _ in sets:
             if not MIN_IMAGES <= len(crops) <= MAX_IMAGES:
                 raise ValueError(f"a set needs {MIN_IMAGES}-{MAX_IMAGES} images, got {len(crops)}")
@@ -228,8 +230,7 @@ class PosePredictor:
         sets: Sequence[tuple[torch.Tensor, torch.Tensor]],
     ) -> list[list[ImagePoses]]:
         """predict_prepared's ranking when some set has pairs: those sets guided, the others as they were."""
-        from model.two_view.epipolar import supporting_matches  # OpenCV: only when geometry is asked for
-        from model.two_view.guidance import guide
+        from model.two_view.guidance import evidence_support, guide  # OpenCV: only when geometry is asked for
 
         if "features" not in outputs:
             raise ValueError("geometry needs the fused features G, which this runtime's forward does not return")
@@ -255,11 +256,10 @@ class PosePredictor:
                 results.append(plain[b])
                 continue
             images = ranked[b]
-            for i in range(1, len(images)):
+            for i in range(1, len(images)):  # 0 where the matches do not reach the photo
                 pair = pairs[i]
-                if pair is not None:
-                    best = images[i].best_rotation.double().numpy()
-                    images[i].geometry_inliers = supporting_matches(best, pair)
+                best = images[i].best_rotation.double().numpy()
+                images[i].geometry_inliers = 0 if pair is None else evidence_support(best, pair)
             results.append(images)
         return results
 

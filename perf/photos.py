@@ -81,7 +81,8 @@ def jpeg_views(count: int, width: int = 640, height: int = 480, quality: int = 9
 def stereo_views(count: int, width: int = 640, height: int = 480, quality: int = 90) -> list[bytes]:
     """`count` JPEG views of width x height that overlap with parallax: the motorcycle stereo pair's left and right
     photos in turn, left first. Each right view's pair with the first is one a two-view solver trusts; a left
-    view is the first one again, which a homography explains, so that pair is not trusted."""
+    view is the first one again (the same pixels: its pair's rotation is the identity, trusted by the set's
+    every-pair geometry, service/geometry.py)."""
     left, right = (fit(photo, width, height) for photo in real_photos()[-2:])
     return [encode_jpeg(left if index % 2 == 0 else right, quality) for index in range(count)]
 

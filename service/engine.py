@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import dataclasses
 import enum
+import itertools
 import logging
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -23,7 +24,7 @@ from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, NEAR_DEG
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
-from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
+from model.two_view.settings import SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES
 from service.awaiting import within
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
@@ -31,7 +32,7 @@ from service.decode_threads import init_decode_thread
 from service.decoding import prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
 from service.geometry import available as geometry_available
-from service.geometry import match_pair, photo_features
+from service.geometry import match_set_pair, photo_evidence, session_features
 from service.metrics import Metrics
 from service.settings import ServiceSettings
 
@@ -99,7 +100,7 @@ class _Prepared:
     crops: torch.Tensor  # (N, 3, S, S)
     params: torch.Tensor  # (N, 3)
     top_k: int
-    pairs: list | None = None  # with geometry: [None, then the PairGeometry of (first photo, photo i) for i >= 1]
+    pairs: list | None = None  # with geometry: per photo its FrameEvidence (None: photo 1, or not reached)
 
 
 class PoseEngine:
@@ -334,7 +335,7 @@ class PoseEngine:
             ]
             if query.geometry:  # queued after the crops, so the pool's threads take the crops first
                 features = [
-                    loop.run_in_executor(self._pool, self._gated, photo_features, data, max_pixels, index)
+                    loop.run_in_executor(self._pool, self._gated, session_features, data, max_pixels, index)
                     for index, data in enumerate(query.images)
                 ]
             try:
@@ -367,27 +368,36 @@ class PoseEngine:
     async def _pairs(
         self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
     ) -> list[Any]:
-        """The photos' features (already queued), then the pairs (image 1, image i), one job a pair, in the pool,
-        each queued as soon as its two photos' features are found: the pool's threads match pairs while the last
-        features are still being found, where waiting for all of them left a thread idle for an odd photo out.
-        Their time, from the features' queueing to the last pair, is the geometry histogram's."""
+        """The photos' features (already queued), then every pair (i, j), one job a pair, in the pool, each queued
+        as soon as its two photos' features are found (the pool's threads match pairs while the last features are
+        still being found), then one job that averages the rotations over the trusted pairs and gives each photo
+        its evidence (service/geometry.py). Their time, from the features' queueing to the evidence, is the
+        geometry histogram's."""
         loop = asyncio.get_running_loop()
         matched: list[asyncio.Future] = []
+        averaged: list[asyncio.Future] = []
 
-        async def with_reference(other: asyncio.Future) -> Any:
-            reference, found = await features[0], await other
-            return await loop.run_in_executor(self._pool, self._gated, match_pair, reference, found)
+        async def pair_of(i: int, j: int) -> Any:
+            a, b = await features[i], await features[j]
+            return await loop.run_in_executor(self._pool, self._gated, match_set_pair, a, b)
 
         try:
-            matched = [asyncio.ensure_future(with_reference(other)) for other in features[1:]]
-            pairs = await within(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
+            keys = list(itertools.combinations(range(len(features)), 2))
+            matched = [asyncio.ensure_future(pair_of(i, j)) for i, j in keys]
+            fitted = await within(asyncio.gather(*matched), max(0.0, deadline - time.monotonic()))
+            averaged = [
+                loop.run_in_executor(
+                    self._pool, self._gated, photo_evidence, len(features), dict(zip(keys, fitted, strict=True))
+                )
+            ]
+            evidence = await within(averaged[0], max(0.0, deadline - time.monotonic()))
         except BaseException as error:
-            drop_jobs([*features, *matched])
+            drop_jobs([*features, *matched, *averaged])
             if isinstance(error, asyncio.TimeoutError):
                 raise _deadline_error(query, "while its photos were matched (geometry)") from error
             raise
         self.metrics.observe_geometry(time.monotonic() - started)
-        return [None, *pairs]
+        return evidence
 
     def describe(self) -> dict[str, Any]:
         """GET /v1/model: the model, its conventions and the limits a client must respect."""
@@ -422,8 +432,8 @@ class PoseEngine:
                 "values": list(GEOMETRY_VALUES if self.geometry_available else GEOMETRY_VALUES[:1]),
                 "default": GEOMETRY_VALUES[0],
                 "weight": self.predictor.geometry_settings.weight,
-                "feature_max_side": FEATURE_MAX_SIDE,
-                "max_features": MAX_FEATURES,
+                "feature_max_side": SESSION_FEATURE_MAX_SIDE,
+                "max_features": SESSION_MAX_FEATURES,
             },
             "probabilities": {
                 "temperature": self.info.temperature,

@@ -1,12 +1,15 @@
-"""The `geometry` switch of a request (issue 18): the photos' SIFT features and the matches of each pair.
+"""The `geometry` switch of a request (issues 18 and 30): the photos' SIFT features, every pair's relative pose, and
+the rotations averaged over the trusted pairs.
 
-A request with geometry on has each photo decoded a second time, whole and in grey, at most
-model/two_view/settings.py's FEATURE_MAX_SIDE pixels across (JPEGs shrunk by the decoder, service/decoding.py:
-decode_grey), its intrinsics from EXIF or the assumed field of view (model/two_view/intrinsics.py), and its SIFT
-features found; then each pair (image 1, image i) is matched and its essential matrix fitted. Both are jobs in the
-engine's decode threads (one a photo, then one a pair); the predictor uses the pairs to guide its ranking
-(model/inference.py: predict_prepared's `geometry`). OpenCV is imported on the first such request only, so
-a server without it still serves every request that leaves geometry off.
+A request with geometry on has each photo decoded a second time, whole and in grey, at most model/two_view/
+settings.py's SESSION_FEATURE_MAX_SIDE pixels across (JPEGs shrunk by the decoder, service/decoding.py), its
+intrinsics from EXIF or the assumed field of view (model/two_view/intrinsics.py), and its SIFT features found;
+then every pair (i, j) is matched and its relative pose fitted by poselib's LO-RANSAC (45 pairs for 10 photos),
+and the rotations are averaged over the trusted pairs, which gives each photo its evidence
+(model/multiview/evidence.py). A capture session's frames have the same features (session_features). All are jobs
+in the engine's decode threads (one a photo, one a pair, one for the averaging); the predictor uses the evidence to
+guide its ranking (model/inference.py: predict_prepared's `geometry`). OpenCV, poselib and scipy are imported on the
+first such request only, so a server without them still serves every request that leaves geometry off.
 """
 
 from __future__ import annotations
@@ -19,15 +22,14 @@ import numpy as np
 
 from model.two_view.intrinsics import DEFAULT_FOV_DEG, camera_matrix, focal_length_px
 from model.two_view.settings import (
-    FEATURE_MAX_SIDE,
-    MAX_FEATURES,
     SESSION_CONTRAST_THRESHOLD,
     SESSION_FEATURE_MAX_SIDE,
     SESSION_MAX_FEATURES,
 )
-from service.decoding import decode_grey, decode_grey_sized
+from service.decoding import decode_grey_sized
 
 if TYPE_CHECKING:
+    from model.multiview.evidence import FrameEvidence
     from model.two_view.epipolar import PairGeometry
     from model.two_view.features import ImageFeatures
 
@@ -45,19 +47,6 @@ def _opencv_single_threaded() -> None:
     import cv2
 
     cv2.setNumThreads(1)
-
-
-def photo_features(data: bytes, max_pixels: int, index: int, fov_deg: float = DEFAULT_FOV_DEG) -> ImageFeatures:
-    """Encoded bytes of image `index` -> its SIFT features, in pixels of the photo as decoded here (its
-    intrinsics in the same pixels). A ServiceError for a photo that cannot be decoded (prepare_image has
-    the same checks and is the one whose error a request reports)."""
-    _opencv_single_threaded()
-    from model.two_view.features import sift_features
-
-    grey, focal_35mm = decode_grey(data, FEATURE_MAX_SIDE, max_pixels, index)
-    height, width = grey.shape
-    intrinsics = camera_matrix(width, height, focal_length_px(width, height, focal_35mm, fov_deg))
-    return sift_features(grey, intrinsics, max_side=FEATURE_MAX_SIDE, max_features=MAX_FEATURES)
 
 
 def session_features(
@@ -86,9 +75,19 @@ def session_features(
     )
 
 
-def match_pair(reference: ImageFeatures, other: ImageFeatures) -> PairGeometry:
-    """The pair (image 1, image i): its ratio-test matches and essential matrix (model/two_view/epipolar.py)."""
+def match_set_pair(a: ImageFeatures, b: ImageFeatures) -> PairGeometry:
+    """The pair (photo i, photo j), i < j: its ratio-test matches and poselib's relative pose, trusted on inliers
+    alone (model/multiview/view_graph.py says why the homography rule is not applied across a set)."""
     _opencv_single_threaded()
-    from model.two_view.epipolar import pair_geometry
+    from model.multiview.view_graph import NO_HOMOGRAPHY_RULE
+    from model.two_view.relative_pose import poselib_pair
 
-    return pair_geometry(reference, other)
+    return poselib_pair(a, b, max_homography_ratio=NO_HOMOGRAPHY_RULE)
+
+
+def photo_evidence(count: int, pairs: dict[tuple[int, int], PairGeometry]) -> list[FrameEvidence | None]:
+    """A set's `count` photos and its fitted pairs {(i, j): pair} -> each photo's evidence (None for photo 1 and
+    for the photos the trusted pairs do not connect to it)."""
+    from model.multiview.evidence import set_evidence
+
+    return set_evidence(count, pairs)

@@ -59,7 +59,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False)
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
-    keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring"}
+    keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring", "by_gap_answers"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -147,6 +147,13 @@ def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, 
     assert parts["unanchored"]
     for row in parts["unanchored"].values():
         assert row["both"] == row["model"]
+    # By backdrop, every answer on the same pairs: averaging nothing is the identity too.
+    answers = guided["by_gap_answers"]["seen"]
+    assert answers
+    for buckets in answers.values():
+        for row in buckets.values():
+            assert row["averaged"] == row["matches"]
+            assert row["both"] == row["model"]
 
 
 def test_anchored_pairs_are_those_whose_two_images_the_matches_tie_to_image_1():
@@ -155,6 +162,9 @@ def test_anchored_pairs_are_those_whose_two_images_the_matches_tie_to_image_1():
     # Ordered pairs of 3 images, row-major without the diagonal: (1,2) (1,3) (2,1) (2,3) (3,1) (3,2).
     assert anchored_pairs([None, trusted, untrusted]).tolist() == [True, False, True, False, False, False]
     assert anchored_pairs([None, trusted, trusted]).all()
+    # A photo's evidence over every pair (model/multiview/evidence.py) anchors it; None (not reached) does not.
+    reached = SimpleNamespace(rotation=None, pairs=())
+    assert anchored_pairs([None, reached, None]).tolist() == [True, False, True, False, False, False]
 
 
 def test_splits_come_from_the_dataset_card_when_there_is_one(tmp_path):

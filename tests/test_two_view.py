@@ -191,23 +191,6 @@ def test_the_bonus_is_added_to_the_calibrated_log_probability():
     assert np.allclose(gain_4.numpy(), 4.0 * gain_1.numpy(), rtol=1e-4, atol=1e-4)
 
 
-def _small_predictor():
-    import torch
-
-    from model.aden import ADen
-    from model.config import cpu
-    from model.inference import PosePredictor
-
-    torch.manual_seed(0)
-    model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=50)).eval()
-    generator = torch.Generator().manual_seed(4)
-    sets = [
-        (torch.randint(0, 256, (n, 3, 64, 64), dtype=torch.uint8, generator=generator), torch.rand(n, 3))
-        for n in (2, 3)
-    ]
-    return PosePredictor(model), sets
-
-
 def _same_answer(got, want) -> None:
     import torch
 
@@ -220,9 +203,9 @@ def _same_answer(got, want) -> None:
 
 
 def test_the_predictor_guides_the_sets_that_bring_pairs_and_no_others():
-    from tests.two_view_pairs import synthetic_pair
+    from tests.two_view_pairs import small_predictor, synthetic_pair
 
-    predictor, sets = _small_predictor()
+    predictor, sets = small_predictor()
     plain = predictor.predict_prepared(sets, top_k=3)
     truth = _rotation([0.3, 1, 0.1], 25)
     guided = predictor.predict_prepared(sets, top_k=3, geometry=[[None, synthetic_pair(truth, [0.5, 0, 0.1])], None])
@@ -236,9 +219,9 @@ def test_the_predictor_guides_the_sets_that_bring_pairs_and_no_others():
 
 
 def test_pairs_without_enough_matches_leave_the_answer_exactly_as_it_was():
-    from tests.two_view_pairs import untrusted_pair
+    from tests.two_view_pairs import small_predictor, untrusted_pair
 
-    predictor, sets = _small_predictor()
+    predictor, sets = small_predictor()
     plain = predictor.predict_prepared(sets, top_k=4)
     pairs = [[None, untrusted_pair()], [None, untrusted_pair(), untrusted_pair()]]
     guided = predictor.predict_prepared(sets, top_k=4, geometry=pairs)

@@ -23,3 +23,21 @@ def untrusted_pair():
     from model.two_view.epipolar import PairGeometry
 
     return PairGeometry(np.zeros((0, 3)), np.zeros((0, 3)), None, None, 4)
+
+
+def small_predictor(counts=(2, 3)):
+    """An untrained ADen at 64 px with 50 hypotheses, and one set of random uint8 crops per count in `counts`."""
+    import torch
+
+    from model.aden import ADen
+    from model.config import cpu
+    from model.inference import PosePredictor
+
+    torch.manual_seed(0)
+    model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=50)).eval()
+    generator = torch.Generator().manual_seed(4)
+    sets = [
+        (torch.randint(0, 256, (n, 3, 64, 64), dtype=torch.uint8, generator=generator), torch.rand(n, 3))
+        for n in counts
+    ]
+    return PosePredictor(model), sets

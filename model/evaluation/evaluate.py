@@ -53,10 +53,16 @@ _PAIR_KEYS = (
     "mode_coverage",
     "symmetric_flag",
 )
-# With geometry on, each pair's errors under the three answers of one run, and whether the pair is anchored (both its
-# images image 1 or trusted in their pair with it): what the by-anchoring table splits (by_gap_anchoring).
-_ANCHORING_KEYS = ("rotation_model", "rotation_matches", "anchored")
-_ANSWERS = {"model": "rotation_model", "matches": "rotation_matches", "both": "rotation"}  # by_gap_anchoring's
+# With geometry on, each pair's errors under the four answers of one run (the model alone, each photo's pair with
+# image 1 alone, the rotations averaged over every pair alone, and the served combination), and whether the pair is
+# anchored (both its images image 1 or reached by the matches): what by_gap_answers and by_gap_anchoring split.
+_ANCHORING_KEYS = ("rotation_model", "rotation_matches", "rotation_averaged", "anchored")
+_ANSWERS = {
+    "model": "rotation_model",
+    "matches": "rotation_matches",
+    "averaged": "rotation_averaged",
+    "both": "rotation",
+}
 # CO3D v2's held-out categories (shared/reference/protocol.md); rendered sets name theirs in dataset_card.json.
 CO3D_UNSEEN = ("ball", "book", "couch", "frisbee", "hotdog", "kite", "remote", "sandwich", "skateboard", "suitcase")
 
@@ -172,7 +178,7 @@ def evaluate_category(
         matches = None
         if geometry != "off":  # OpenCV only when asked for
             from model.evaluation.geometry_eval import SequenceMatches
-            from model.two_view.guidance import guide, matches_alone
+            from model.two_view.guidance import averaged_alone, guide, matches_alone
 
             matches = SequenceMatches(Path(root), whole)
         with predictor.compute():  # fp32, or bf16 autocast (`aden evaluate --precision`)
@@ -192,11 +198,12 @@ def evaluate_category(
                 outputs = source(model, fused.float())
             outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
             pairs = [matches.to_reference(ids, n_max) for _, ids in chunk] if matches is not None else None
-            unguided = None
-            if geometry == "on":
+            unguided = evidence = None
+            if geometry == "on":  # as served: every pair of the set, the rotations averaged (service/geometry.py)
                 guidance = geometry_settings or GeometrySettings()
                 unguided = source.rank(predictor, outputs, mask)
-                outputs = guide(model, outputs, pairs, guidance, temperature=predictor.temperature)
+                evidence = [matches.evidence(ids, n_max) for _, ids in chunk]
+                outputs = guide(model, outputs, evidence, guidance, temperature=predictor.temperature)
             answers = source.rank(predictor, outputs, mask)
             truths = [
                 normalize_cameras(whole["rotations"][ids].double(), whole["translations"][ids].double())
@@ -223,12 +230,14 @@ def evaluate_category(
                 errors[n]["best_of_m"].append(best_of_m_errors(outputs["pred_rotations"][b, 1:n], gt_r[1:].float()))
                 for key, values in mode_figures(poses, gt_r, symmetry, axes).items():
                     errors[n][key].append(values)
-                if unguided is not None:
+                if unguided is not None and evidence is not None:
                     alone = torch.stack([p.best_rotation for p in unguided[b]])
                     matched = torch.from_numpy(matches_alone(pairs[b][:n])).float()
+                    averaged = torch.from_numpy(averaged_alone(evidence[b][:n])).float()
                     errors[n]["rotation_model"].append(pairwise_rotation_errors(alone, gt_r.float()))
                     errors[n]["rotation_matches"].append(pairwise_rotation_errors(matched, gt_r.float()))
-                    errors[n]["anchored"].append(anchored_pairs(pairs[b][:n]))
+                    errors[n]["rotation_averaged"].append(pairwise_rotation_errors(averaged, gt_r.float()))
+                    errors[n]["anchored"].append(anchored_pairs(evidence[b][:n]))
                 errors[n]["class"].append(symmetry_class(symmetry))
                 errors[n]["backdrop"].append(backdrop)
     return {n: _pooled(e) for n, e in errors.items() if e["rotation"]}
@@ -376,6 +385,7 @@ def evaluate(
         "by_gap": {},
         "by_gap_backdrop": {},
         "by_gap_anchoring": {},
+        "by_gap_answers": {},
     }
     for group, members in category_splits(root, list(per_category)).items():
         if not members:
@@ -392,6 +402,7 @@ def evaluate(
         results["by_gap_backdrop"][group] = _by_gap_backdrop(pooled, members, n_values)
         if geometry == "on":
             results["by_gap_anchoring"][group] = _by_gap_anchoring(pooled, members, n_values)
+            results["by_gap_answers"][group] = _by_gap_answers(pooled, members, n_values)
     return results
 
 
@@ -441,10 +452,31 @@ def _by_gap_anchoring(pooled: dict[str, dict], members: list[str], n_values: Seq
     return out
 
 
-def anchored_pairs(pairs: Sequence) -> torch.Tensor:
+def _by_gap_answers(pooled: dict[str, dict], members: list[str], n_values: Sequence[int]) -> dict:
+    """With geometry on: {backdrop: {bucket: {"pairs", "model", "matches", "averaged", "both"}}}, Acc@15 of every
+    class's pairs pooled over N and `members`, under each answer of the run (_ANSWERS), by what surrounds the object."""
+    rows_of: dict[str, list[dict]] = {}
+    for c in members:
+        for n in n_values:
+            for style, row in pooled[c].get(n, {}).get("by_backdrop", {}).items():
+                if "rotation_averaged" in row:
+                    rows_of.setdefault(style, []).append(row)
+    out: dict[str, dict] = {}
+    for style, rows in sorted(rows_of.items()):
+        gaps = torch.cat([r["prior"] for r in rows])
+        buckets: dict[str, dict] = {}
+        for answer, key in _ANSWERS.items():
+            for bucket, row in by_gap(torch.cat([r[key] for r in rows]), gaps).items():
+                buckets.setdefault(bucket, {"pairs": row["pairs"]})[answer] = row["rot_acc@15"]
+        out[style] = buckets
+    return out
+
+
+def anchored_pairs(evidence: Sequence) -> torch.Tensor:
     """(N (N - 1),) bool over a set's ordered pairs, in pairwise_rotation_errors' order: both images anchored to image
-    1 (image 1 itself, or its pair with image 1 trusted), so that the matches alone fix their relative rotation."""
-    anchored = torch.tensor([True] + [pair is not None and pair.trusted for pair in pairs[1:]])
+    1 (image 1 itself, or reached by the matches: its FrameEvidence, or its pair with image 1 trusted), so that the
+    matches alone fix their relative rotation."""
+    anchored = torch.tensor([True] + [item is not None and getattr(item, "trusted", True) for item in evidence[1:]])
     both = anchored[:, None] & anchored[None, :]
     return both[~torch.eye(len(anchored), dtype=torch.bool)]
 

@@ -6,7 +6,7 @@ coordinates to the second's, X_b = R X_a + t, so the essential matrix is E = [t]
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -46,6 +46,13 @@ class PairGeometry:
     @property
     def trusted(self) -> bool:
         return self.rotation is not None
+
+    def inverted(self) -> PairGeometry:
+        """The same pair seen from b to a (X_a = R^T X_b - R^T t)."""
+        if self.rotation is None or self.translation is None:
+            return replace(self, rays_a=self.rays_b, rays_b=self.rays_a)
+        r_t = self.rotation.T
+        return replace(self, rays_a=self.rays_b, rays_b=self.rays_a, rotation=r_t, translation=-r_t @ self.translation)
 
 
 def normalised(points: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:

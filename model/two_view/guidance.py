@@ -28,7 +28,7 @@ import torch
 
 from model.geometry import matrix_to_quaternion
 from model.multiview.evidence import FrameEvidence, reference_evidence
-from model.two_view.epipolar import PairGeometry, rotation_log_likelihood
+from model.two_view.epipolar import PairGeometry, rotation_log_likelihood, supporting_matches
 from model.two_view.refine import refine_rotation
 from model.two_view.settings import GeometrySettings
 
@@ -116,6 +116,14 @@ def as_evidence(item: PairGeometry | FrameEvidence | None) -> FrameEvidence | No
     return reference_evidence(item)
 
 
+def evidence_support(rotation: np.ndarray, evidence: PairGeometry | FrameEvidence) -> int:
+    """The inlier matches a photo's rotation explains, over every pair of its evidence (geometry_inliers)."""
+    frame = as_evidence(evidence)
+    if frame is None:
+        return 0
+    return sum(supporting_matches(backing.relative(rotation[None])[0], backing.pair) for backing in frame.pairs)
+
+
 def _reference_pair(evidence: FrameEvidence) -> PairGeometry | None:
     """The pair (image 1, image i) when it is the image's only evidence (the one-pair path), else None."""
     return evidence.reference_pair
@@ -148,4 +156,14 @@ def matches_alone(pairs: Sequence[PairGeometry | None]) -> np.ndarray:
     for i, pair in enumerate(pairs):
         if pair is not None and pair.trusted:
             out[i] = pair.rotation
+    return out
+
+
+def averaged_alone(evidence: Sequence[FrameEvidence | None]) -> np.ndarray:
+    """(N, 3, 3) rotations relative to image 1 from the matches averaged over every pair of the set only: each
+    reached image's averaged rotation, the identity elsewhere."""
+    out = np.tile(np.eye(3), (len(evidence), 1, 1))
+    for i, item in enumerate(evidence):
+        if item is not None:
+            out[i] = item.rotation
     return out

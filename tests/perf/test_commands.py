@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -206,14 +207,18 @@ def test_the_geometry_cost_section_names_the_photos_each_run_sent():
     assert photos_of(walk) == "the photos in `runs/walk/vase/images`"
 
 
-def test_stereo_views_overlap_with_image_1_on_every_other_view():
+def test_stereo_views_overlap_with_image_1():
     pytest.importorskip("cv2")
+    from model.multiview.so3 import angle_deg
     from perf.photos import stereo_views
-    from service.geometry import match_pair, photo_features
+    from service.geometry import match_set_pair, session_features
 
     views = stereo_views(4, 640, 480)
     assert views[0] == views[2]
     assert views[1] == views[3]
     assert views[0] != views[1]
-    features = [photo_features(view, 40_000_000, i) for i, view in enumerate(views)]
-    assert [match_pair(features[0], other).trusted for other in features[1:]] == [True, False, True]
+    features = [session_features(view, 40_000_000, i) for i, view in enumerate(views)]
+    pairs = [match_set_pair(features[0], other) for other in features[1:]]
+    assert all(pair.trusted for pair in pairs)  # the set's pairs keep no homography rule: a duplicate is trusted too
+    # The motorcycle pair is rectified: its rotation is the identity; a duplicate view's is too.
+    assert max(angle_deg(pair.rotation, np.eye(3)) for pair in pairs) < 0.5

@@ -173,7 +173,7 @@ def test_the_geometrys_intrinsics_follow_the_exports_rule(astronaut):
     exif.get_ifd(0x8769)[0xA405] = 50
     photos = [(save(astronaut.resize((900, 600)), "JPEG", exif=exif.tobytes()), 900), (save(astronaut, "PNG"), 512)]
     for data, width in photos:
-        found = geometry.photo_features(data, 10**8, 0)
+        found = geometry.session_features(data, 10**8, 0)
         k = intrinsics_of(data)  # what `aden estimate --export` writes for the same photo
         # The features are in the pixels of the photo as decoded for them (a JPEG shrunk by its decoder): the same
         # camera as the export's once scaled to the photo's own pixels.

@@ -163,9 +163,11 @@ def test_docs_and_model_describe_the_switch(shipped):
     described = httpx.get(shipped.url + "/v1/model", timeout=10).json()["geometry"]
     assert described["available"] is True
     assert described["values"] == ["off", "on"]
-    from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES  # what the evaluation measured, too
 
-    assert (described["feature_max_side"], described["max_features"]) == (FEATURE_MAX_SIDE, MAX_FEATURES)
+    from model.two_view.settings import SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES  # the evaluation's too
+
+    served = (SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES)
+    assert (described["feature_max_side"], described["max_features"]) == served
 
 
 def test_a_deadline_passed_while_matching_is_a_504_and_nothing_is_computed(shipped, stereo):
