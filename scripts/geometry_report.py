@@ -1,5 +1,6 @@
 """docs/geometry.md: Acc@15 by the angle between the views for the model alone, the photos' matches alone and the
-two together (issue 18), from three `aden evaluate --geometry off|only|on` runs on the same sequences.
+two together (issues 18 and 30), from an `aden evaluate --geometry on` run (its four answers on the same sets, by
+backdrop) and, where given, the `--geometry off` and `only` runs on the same sequences.
 
     python scripts/geometry_report.py --off runs/v2/geometry-off.json --only runs/v2/geometry-only.json \
         --on runs/v2/geometry-on.json --out docs/geometry.md
@@ -32,6 +33,48 @@ def table(results: dict[str, dict], key: str, group: str, cls: str, title: str) 
         cells = [f"{acc[m]:.1f}" for m in ("off", "only", "on")]
         lines.append(f"| {bucket} deg | {row['pairs']} | " + " | ".join(cells) + " |")
     return lines + [""], misses
+
+
+ANSWER_COLUMNS = (
+    ("model", "model alone"),
+    ("matches", "matches alone (pair with image 1)"),
+    ("averaged", "matches, averaged over every pair"),
+    ("both", "model + matches (served)"),
+)
+
+
+def answers_lines(on: dict) -> tuple[list[str], list[str]]:
+    """The geometry=on run's pairs under its four answers, by backdrop (by_gap_answers), and the buckets of the
+    scene backdrops where the served answer falls below the better of the model alone and the matches alone (the
+    bar of issue 30)."""
+    lines = [
+        "## Every pair of the set, by backdrop (issue 30)",
+        "",
+        "From the geometry=on run alone: the same pairs under its four answers. Matches alone: each image's "
+        "relative rotation to image 1 from their own pair (plain SIFT + poselib), the identity where that pair is "
+        "untrusted. Averaged: the rotations averaged over every trusted pair of the set (model/multiview/"
+        "averaging.py), the identity where no chain of trusted pairs reaches image 1. Served: ADen's hypotheses "
+        "and the averaged rotation, each scored against the image's pairs that agree with the solution "
+        "(model/multiview/evidence.py).",
+        "",
+    ]
+    misses = []
+    for group, styles in on.get("by_gap_answers", {}).items():
+        for style, buckets in styles.items():
+            lines += [
+                f"**{group} categories, {style} backdrop**",
+                "",
+                "| angle between views | pairs | " + " | ".join(name for _, name in ANSWER_COLUMNS) + " |",
+                "|---|---|" + "---|" * len(ANSWER_COLUMNS),
+            ]
+            for bucket, row in buckets.items():
+                cells = [f"{row[key]:.1f}" for key, _ in ANSWER_COLUMNS]
+                lines.append(f"| {bucket} deg | {row['pairs']} | " + " | ".join(cells) + " |")
+                better = max(row["model"], row["matches"])
+                if style == "room" and row["both"] < better:
+                    misses.append(f"{group} categories, {bucket} deg: {row['both']:.1f} < {better:.1f}")
+            lines.append("")
+    return lines, misses
 
 
 def trust_lines(trust: dict) -> list[str]:
@@ -158,8 +201,9 @@ def _count(results: dict, key: str) -> int:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for mode in ("off", "only", "on"):
-        parser.add_argument(f"--{mode}", type=Path, required=True)
+    parser.add_argument("--on", type=Path, required=True, help="aden evaluate --geometry on's JSON")
+    for mode in ("off", "only"):  # the three-run tables of issue 18, where given
+        parser.add_argument(f"--{mode}", type=Path, default=None)
     parser.add_argument(
         "--val", type=Path, nargs="*", default=[], metavar="FILE", help="--geometry on runs on val, one a weight"
     )
@@ -168,32 +212,47 @@ def main() -> int:
     parser.add_argument("--val-only", type=Path, default=None, help="the matches alone on the --val runs' sets")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    results = {m: json.loads(getattr(args, m).read_text()) for m in ("off", "only", "on")}
+    results = {m: json.loads(getattr(args, m).read_text()) for m in ("off", "only", "on") if getattr(args, m)}
     meta = results["on"]["meta"]
     lines = [
         "# Geometry-guided ranking: the model, the photos' matches, and both",
         "",
-        "Written by `scripts/geometry_report.py` from three `aden evaluate` runs; do not edit by hand. Top-1 "
+        "Written by `scripts/geometry_report.py` from `aden evaluate` runs; do not edit by hand. Top-1 "
         "rotation Acc@15 (%) of ordered image pairs, pooled over N = 2..8, by the true angle between the two views. "
-        "Matches alone: each image's essential-matrix rotation to image 1 (SIFT with the served bounds, "
-        "model/two_view/settings.py's FEATURE_MAX_SIDE and MAX_FEATURES; mutual ratio test; MAGSAC++), the "
-        "identity where too few inliers support one. Model + matches: ADen's hypotheses and the essential matrix's "
-        "rotation, ranked by the model's calibrated log-probability (the discriminator's logit over the checkpoint's "
-        "temperature) plus the weight times the truncated Sampson log-likelihood, a match the hypothesis puts "
-        "behind either camera counted as a mismatch "
-        f"(weight {meta.get('geometry_weight')}; a sweep of it on the validation split, where run, is at the end), "
-        "then the top hypothesis, unless it is the essential matrix's own rotation, refined on the pair's inliers by "
-        "robust Gauss-Newton steps (model/two_view/refine.py). "
-        "A pair is trusted when at least model/two_view/epipolar.py's MIN_INLIERS matches support its essential "
-        "matrix and a homography does not explain them about as well (its MAX_HOMOGRAPHY_RATIO, chosen on val: the "
-        "table at the end). The model alone, matches alone and both are compared on the same sets.",
+        "The matches are served geometry=on's (service/geometry.py): SIFT at model/two_view/settings.py's "
+        "SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES and SESSION_CONTRAST_THRESHOLD on each photo, every pair of "
+        "the set matched (mutual ratio test) and fitted by poselib's LO-RANSAC, a pair trusted with at least "
+        "MIN_INLIERS inliers (no homography rule across a set: model/multiview/view_graph.py), the rotations "
+        "averaged over the trusted pairs. Model + matches: ADen's hypotheses and the averaged rotation, ranked by "
+        "the model's calibrated log-probability (the discriminator's logit over the checkpoint's temperature) plus "
+        "the weight times the truncated Sampson log-likelihood under each of the image's agreeing pairs, a match "
+        "the hypothesis puts behind either camera counted as a mismatch "
+        f"(weight {meta.get('geometry_weight')}). The answers are compared on the same sets.",
         "",
         f"Model `{meta['checkpoint']}` on `{meta['data']}`, split {meta['split']}, first {meta['max_sequences']} "
         f"sequences of each category; {meta['hardware']}. Commands:",
         "",
-        *[f"- `{results[m]['meta']['command']}` ({results[m]['meta']['seconds']} s)" for m in ("off", "only", "on")],
+        *[f"- `{results[m]['meta']['command']}` ({results[m]['meta']['seconds']} s)" for m in results],
         "",
     ]
+    answers, answer_misses = answers_lines(results["on"])
+    lines += [
+        "## The bar (issue 30)",
+        "",
+        "- On the scene backdrops (room), model + matches at least the better of the model alone and the matches "
+        "alone in every bucket: "
+        + (
+            "**met**."
+            if not answer_misses
+            else f"**not met** in {len(answer_misses)}: " + "; ".join(answer_misses) + "."
+        ),
+        "",
+        *answers,
+    ]
+    if "off" not in results or "only" not in results:
+        args.out.write_text("\n".join(lines))
+        print("\n".join(lines))
+        return 0
     tables, misses = [], []
     for group in results["off"]["by_gap"]:
         for cls in ("well-posed", "symmetric"):
@@ -207,7 +266,7 @@ def main() -> int:
                 found, missed = table(results, "by_gap_backdrop", group, style, f"{group} categories, {style} backdrop")
                 backdrop_tables, backdrop_misses = backdrop_tables + found, backdrop_misses + missed
     lines += [
-        "## The bar (issue 18)",
+        "## The three runs (issue 18)",
         "",
         "- Model + matches at least the better of the two alone in every bucket: "
         + (

@@ -51,6 +51,17 @@ def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
     assert not any("unanchored pairs**" in line for line in lines)
 
 
+def test_the_every_pair_bar_counts_only_the_scene_backdrops_buckets():
+    report = _script("geometry_report")
+    low = {"pairs": 6, "model": 10.0, "matches": 40.0, "averaged": 45.0, "both": 35.0}
+    high = {**low, "both": 40.0}
+    run = {"by_gap_answers": {"unseen": {"room": {"0-30": low, "30-60": high}, "photo": {"0-30": low}}}}
+    lines, misses = report.answers_lines(run)
+    assert misses == ["unseen categories, 0-30 deg: 35.0 < 40.0"]  # the photo backdrop's bucket is not judged
+    assert "**unseen categories, room backdrop**" in lines
+    assert "| 0-30 deg | 6 | 10.0 | 40.0 | 45.0 | 35.0 |" in lines
+
+
 def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
     report = _script("symmetry_report")
     row = {key: 0.0 for key, _ in report.ROWS}
