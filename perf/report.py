@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from perf import geometry_cost_report, peer_report
+from perf import geometry_cost_report, peer_report, stream_report
 
 GOAL_FORWARD_MS = 50.0
 GOAL_E2E_RATIO = 1.25
@@ -28,6 +28,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--peer", type=Path, nargs="*", default=[], help="`aden loadtest --peer` JSON (issue 20)")
     parser.add_argument(
         "--geometry-cost", type=Path, nargs="*", default=[], help="`aden loadtest --alternate-geometry` JSON (issue 18)"
+    )
+    parser.add_argument(
+        "--stream", type=Path, nargs="*", default=[], help="perf/stream_bench.py JSON (issue 30's capture session)"
     )
     parser.add_argument("--out", type=Path, default=Path("docs/performance.md"))
 
@@ -304,6 +307,7 @@ def render(
     evals: Sequence[dict],
     peers: Sequence[dict] = (),
     geometry_costs: Sequence[dict] = (),
+    streams: Sequence[dict] = (),
 ) -> str:
     meta = bench["meta"]
     ref = bench.get("service_reference", {})
@@ -728,6 +732,7 @@ def render(
         )
     out += peer_report.section(peers, table, fmt)
     out += geometry_cost_report.section(geometry_costs, table, fmt)
+    out += stream_report.section(streams, table, fmt)
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -738,6 +743,7 @@ def run(args: argparse.Namespace) -> int:
     peers = [json.loads(p.read_text()) for p in args.peer]
     geometry_costs = [json.loads(p.read_text()) for p in args.geometry_cost]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(bench, loadtests, evals, peers, geometry_costs))
+    streams = [json.loads(p.read_text()) for p in args.stream]
+    args.out.write_text(render(bench, loadtests, evals, peers, geometry_costs, streams))
     print(f"wrote {args.out}")
     return 0
