@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 from model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
 from model.data.co3d import CO3DDataset  # noqa: E402
 from model.data.co3d_format import list_categories  # noqa: E402
+from model.hardware import describe_hardware  # noqa: E402
 from model.multiview.capture_session import CaptureSession  # noqa: E402
 from model.multiview.frame_answers import SupportModel, session_answers  # noqa: E402
 from model.multiview.so3 import angle_deg  # noqa: E402
@@ -139,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-side", type=int, default=SESSION_FEATURE_MAX_SIDE)
     parser.add_argument("--max-features", type=int, default=SESSION_MAX_FEATURES)
     parser.add_argument("--contrast", type=float, default=SESSION_CONTRAST_THRESHOLD)
+    parser.add_argument("--split", default="test", help="the render's split (a dense render of val: --splits val)")
     parser.add_argument("--sequences", nargs="*", help="only these sequences")
     parser.add_argument("--fit", action="store_true", help="refit the support probability and print it")
     parser.add_argument("--out", type=Path)
@@ -152,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     image_size = predictor.config.image_size if predictor is not None else 224
     results = []
     for category in list_categories(args.data):
-        dataset = CO3DDataset(args.data, [category], "test", image_size, 2, jitter=False, fixed_orders=True)
+        dataset = CO3DDataset(args.data, [category], args.split, image_size, 2, jitter=False, fixed_orders=True)
         for s, entry in enumerate(dataset.sequences):
             if args.sequences and entry.name not in args.sequences:
                 continue
@@ -167,10 +170,22 @@ def main(argv: list[str] | None = None) -> int:
             )
     summary = summarise(results)
     print(json.dumps(summary, indent=2))
+    meta = {
+        "command": "python scripts/capture_eval.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "hardware": describe_hardware(),
+        "model": "none (the identity where the matches do not reach)" if args.no_model else str(args.checkpoint),
+        "features": {"max_side": args.max_side, "max_features": args.max_features, "contrast": args.contrast},
+        "support": vars(SupportModel()),
+    }
+    document = {"meta": meta, "summary": summary, "sequences": results}
     if args.fit:
-        print("support fit:", fit_support(results))
+        fitted = fit_support(results)
+        print("support fit:", fitted)
+        document["support_fit"] = vars(fitted)
     if args.out:
-        args.out.write_text(json.dumps({"summary": summary, "sequences": results}, indent=1))
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(document, indent=1))
     return 0
 
 

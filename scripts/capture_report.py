@@ -1,0 +1,120 @@
+"""docs/capture.md: streamed dense walk-arounds (issue 30), from scripts/capture_eval.py's JSON.
+
+    python scripts/capture_report.py --run runs/capture/test.json --fit-run runs/capture/val.json \
+        --ablation "contrast 0.01=runs/capture/test-c0.01.json" --out docs/capture.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+GOAL_ACC15 = 0.90  # all pairs of frames after the last frame, mean over the walk-arounds
+GOAL_AUROC = 0.80  # the confidence (mass_within_15deg) for "top-1 within 15 degrees"
+
+
+def _pct(value: float) -> str:
+    return f"{100 * value:.1f} %"
+
+
+def summary_rows(label: str, document: dict) -> list[str]:
+    s = document["summary"]
+    return [
+        f"| {label} | {s['sequences']} | {_pct(s['acc15_all_pairs_mean'])} | {_pct(s['frames_reached'])} | "
+        f"{_pct(s['frame_top1_within_15'])} | {s['confidence_auroc']:.3f} | {s['update_ms_median']:.0f} / "
+        f"{s['update_ms_p90']:.0f} |"
+    ]
+
+
+SUMMARY_HEADER = [
+    "| run | walk-arounds | Acc@15, all pairs of frames (mean) | frames reached | frames' top-1 within 15 deg | "
+    "confidence AUROC | matching + averaging a frame, median / p90 (ms) |",
+    "|---|---|---|---|---|---|---|",
+]
+
+
+def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -> str:
+    meta, s = run["meta"], run["summary"]
+    acc_ok, auroc_ok = s["acc15_all_pairs_mean"] >= GOAL_ACC15, s["confidence_auroc"] >= GOAL_AUROC
+    lines = [
+        "# Capture sessions: dense walk-arounds streamed frame by frame",
+        "",
+        "Written by `scripts/capture_report.py` from `scripts/capture_eval.py` runs; do not edit by hand. Each "
+        "sequence of a dense render (held-out objects on a floor inside a papered room, 36 frames of 320x240 "
+        "about 10 degrees apart; `aden render DIR --procedural 0 --splits test --sequences-per-object 1 --frames 36 "
+        "--size 320 --scene-shares 1 0 0`) is fed to model/multiview's CaptureSession one frame at a time with the "
+        "render's intrinsics, as gRPC StreamPoses does: SIFT on the frame, matched with the last frames and a few "
+        "keyframes (loop closure), poselib's relative poses, the rotations averaged over the trusted pairs. After "
+        "the last frame each frame's answer is the served one (model/multiview/frame_answers.py): the averaged "
+        "rotation among ADen's hypotheses for [frame 0, frame] where the matches reach the frame, ADen's alone "
+        "elsewhere. Acc@15 counts every pair of frames (the relative rotation from their top-1 rotations); the "
+        "confidence is each frame's mass_within_15deg. The times here are the offline loop's (features, matching "
+        "and averaging, no decode and no model); the served per-frame update is in docs/performance.md.",
+        "",
+        f"Main run: `{meta['command']}`, {meta['date']}, {meta['hardware']}; model {meta['model']}; features "
+        f"{json.dumps(meta['features'])}; support probability {json.dumps(meta['support'])}.",
+        "",
+        "## The bars (issue 30)",
+        "",
+        f"- After the last frame, Acc@15 over all pairs of frames at least {_pct(GOAL_ACC15)}: "
+        f"{_pct(s['acc15_all_pairs_mean'])}, **{'met' if acc_ok else 'not met'}**.",
+        f"- The confidence's AUROC at least {GOAL_AUROC}: {s['confidence_auroc']:.3f}, "
+        f"**{'met' if auroc_ok else 'not met'}**.",
+        "",
+        *SUMMARY_HEADER,
+        *summary_rows("main", run),
+        *[row for label, document in ablations for row in summary_rows(label, document)],
+        "",
+    ]
+    if ablations:
+        lines += ["Other runs, one change each against the main run:", ""]
+        lines += [f"- {label}: `{document['meta']['command']}`" for label, document in ablations]
+        lines.append("")
+    if fit_run is not None and "support_fit" in fit_run:
+        fit = fit_run["support_fit"]
+        lines += [
+            "## The support probability",
+            "",
+            "The averaged rotation's probability is logistic in log(1 + the inliers of its agreeing pairs) and "
+            "their count, fit on the validation split's walk-arounds "
+            f"(`{fit_run['meta']['command']}`, {fit_run['summary']['sequences']} walk-arounds): bias "
+            f"{fit['bias']:.3f}, {fit['per_log_inliers']:.3f} per log inlier, {fit['per_pair']:.3f} per pair. "
+            "The main run above scores the test split with those constants.",
+            "",
+        ]
+    lines += [
+        "## Every walk-around",
+        "",
+        "| sequence | category | frames reached | Acc@15, all pairs | matching + averaging, median (ms) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in sorted(run["sequences"], key=lambda r: r["acc15_all_pairs"]):
+        update = sorted(r["update_s"])[len(r["update_s"]) // 2]
+        lines.append(
+            f"| {r['sequence']} | {r['category']} | {r['reached']} / {r['frames']} | "
+            f"{_pct(r['acc15_all_pairs'])} | {1000 * update:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True, help="the main scripts/capture_eval.py JSON")
+    parser.add_argument("--fit-run", type=Path, default=None, help="the --fit run the support constants came from")
+    parser.add_argument("--ablation", nargs="*", default=[], metavar="LABEL=FILE")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    ablations = []
+    for item in args.ablation:
+        label, _, path = item.partition("=")
+        ablations.append((label, json.loads(Path(path).read_text())))
+    fit_run = json.loads(args.fit_run.read_text()) if args.fit_run else None
+    text = render(json.loads(args.run.read_text()), fit_run, ablations)
+    args.out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
