@@ -1,0 +1,42 @@
+"""scripts/capture_report.py: docs/capture.md's verdicts come from the run's figures."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _report():
+    spec = importlib.util.spec_from_file_location("capture_report", ROOT / "scripts" / "capture_report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(acc: float, auroc: float) -> dict:
+    summary = {
+        "sequences": 2,
+        "acc15_all_pairs_mean": acc,
+        "frames_reached": 0.9,
+        "frame_top1_within_15": 0.8,
+        "confidence_auroc": auroc,
+        "update_ms_median": 100.0,
+        "update_ms_p90": 200.0,
+    }
+    meta = {"command": "capture_eval d", "date": "today", "hardware": "2 cores", "model": "m", "features": {}}
+    sequence = {"sequence": "book_0", "category": "book", "reached": 5, "frames": 36, "acc15_all_pairs": 0.079}
+    return {"meta": meta | {"support": {}}, "summary": summary, "sequences": [sequence | {"update_s": [0.1, 0.2]}]}
+
+
+def test_the_bars_are_judged_from_the_run():
+    report = _report()
+    text = report.render(_run(0.95, 0.85), None, [])
+    assert "Acc@15 over all pairs of frames at least 90.0 %: 95.0 %, **met**" in text
+    assert "0.850, **met**" in text
+    assert "| book_0 | book | 5 / 36 | 7.9 % | 200 |" in text
+    text = report.render(_run(0.899, 0.79), None, [("contrast 0.01", _run(0.5, 0.5))])
+    assert "89.9 %, **not met**" in text
+    assert "0.790, **not met**" in text
+    assert "| contrast 0.01 | 2 | 50.0 % |" in text
