@@ -176,6 +176,23 @@ def test_a_blank_frame_is_added_but_not_reached(stub, views, black):
     assert session.close() == []
 
 
+def test_a_frame_of_another_scene_is_not_reached_and_the_session_keeps_its_frames(stub, views):
+    other = encode(skdata.coffee()[:240, :320], "JPEG", quality=90)  # a real photo the walk never sees
+    session = Lockstep(stub)
+    session.send(views[0], geometry=True)
+    before = session.send(views[1])
+    assert before.status == pb.FRAME_STATUS_ADDED, before.status_message
+    stranger = session.send(other)
+    assert stranger.status == pb.FRAME_STATUS_NOT_REACHED, stranger.status_message
+    assert [image.geometry_reached for image in stranger.poses.images] == [True, True, False]
+    # Frame 1's pose is untouched by a frame that matches nothing.
+    assert list(stranger.poses.images[1].hypotheses[0].rotation) == list(before.poses.images[1].hypotheses[0].rotation)
+    after = session.send(views[2])
+    assert after.status == pb.FRAME_STATUS_ADDED, after.status_message
+    assert [image.geometry_reached for image in after.poses.images] == [True, True, False, True]
+    assert session.close() == []
+
+
 def test_a_duplicate_of_the_last_frame_is_rejected(stub, views):
     session = Lockstep(stub)
     session.send(views[0])
