@@ -25,15 +25,17 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
     out = [
         "## Geometry's cost: `geometry=on` against off, same server (issue 18)",
         "",
-        "One `aden serve`, each round the level with geometry off then on (SIFT at most "
-        "model/two_view/settings.py's FEATURE_MAX_SIDE pixels and MAX_FEATURES features, matching and MAGSAC in the "
-        "decode threads); the figure is the median over rounds of each round's p50 latency. Two kinds of photos: "
-        "different photographs (perf/photos.py), whose pairs find few matches, so the cost of the features, the "
-        "matching and the essential-matrix fits alone; and scikit-image's motorcycle stereo pair, left and right in "
-        "turn (perf/photos.py stereo_views), whose 4 pairs (left, right) of the 8 are trusted, so the cost also holds "
-        "the scoring of every hypothesis against their matches and the refinement, in the model's call. The host "
-        "speed probe is perf/bench.py's fixed Python loop (lower is faster): a shared host's speed can change "
-        "within an hour with nothing showing in its load, and a slow host inflates geometry's cost with it.",
+        "One `aden serve`, each round the level with geometry off then on (SIFT on each photo at most "
+        "model/two_view/settings.py's SESSION_FEATURE_MAX_SIDE pixels and SESSION_MAX_FEATURES features in the "
+        "decode threads, then every pair of the set matched, poselib's LO-RANSAC relative poses, the rotations "
+        "averaged over the trusted pairs and each photo ranked against its evidence: model/multiview); the figure "
+        "is the median over rounds of each round's p50 latency. Two kinds of photos: different photographs "
+        "(perf/photos.py), whose pairs find few matches, so the cost of the features, the matching and the "
+        "relative-pose fits alone; and scikit-image's motorcycle stereo pair, left and right in turn "
+        "(perf/photos.py stereo_views), whose pairs are trusted, so the cost also holds the averaging and the "
+        "scoring of every hypothesis against the evidence. The host speed probe is perf/bench.py's fixed Python "
+        "loop (lower is faster): a shared host's speed can change within an hour with nothing showing in its "
+        "load, and a slow host inflates geometry's cost with it.",
         "",
     ]
     rows_out, goals = [], []

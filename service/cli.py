@@ -92,7 +92,9 @@ def settings_from_args(args: argparse.Namespace):
     """ServiceSettings from parsed `aden serve` flags: the flags given override the ADEN_* environment."""
     from service.settings import ServiceSettings
 
-    return ServiceSettings(**{k: v for k, v in vars(args).items() if k != "command" and v is not None})
+    return ServiceSettings(
+        **{k: v for k, v in vars(args).items() if k not in ("command", "command_line") and v is not None}
+    )
 
 
 def settings_from_flags(argv: list[str]):

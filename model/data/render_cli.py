@@ -315,8 +315,12 @@ def _card(args, entries, results: list[dict], timing: tuple[float, float], worke
         "format": "CO3D v2 layout; cameras PyTorch3D (X_cam = X_world @ R + T), intrinsics ndc_isotropic",
         "look": args.look,
         "seed": args.seed,
-        "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"},
-        "command": "aden " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["render"] else None,
+        "arguments": {
+            k: (str(v) if isinstance(v, Path) else v)
+            for k, v in vars(args).items()
+            if k not in ("func", "command_line")
+        },
+        "command": getattr(args, "command_line", None),
         "categories": {
             "seen": sorted(categories - unseen),
             "unseen (test split only)": sorted(unseen & categories),

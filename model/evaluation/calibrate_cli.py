@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -81,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         "orders": args.orders,
         "n": args.n,
         "source_checkpoint": str(args.checkpoint),
-        "command": "aden " + " ".join(sys.argv[1:]),
+        "command": args.command_line,
         "hardware": describe_hardware(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -112,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         GeometrySettings(weight=args.geometry_weight, translation=args.geometry_translation),
     )
     results["meta"] = {
-        "command": "aden " + " ".join(sys.argv[1:]),
+        "command": args.command_line,
         "checkpoint": str(args.checkpoint),
         "model": predictor.config.name,
         "ranking": args.ranking,

@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import os
-import sys
 from pathlib import Path
 
 import torch
@@ -143,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_seconds=60.0 * args.max_minutes,
     )
-    recipe = {"command": "aden train " + " ".join(sys.argv[2:]), "data": str(args.data), "seed": args.seed}
+    recipe = {"command": args.command_line, "data": str(args.data), "seed": args.seed}
     final = train(
         model,
         ADenCriterion(loss_config),

@@ -193,9 +193,9 @@ def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_co
     start, end = document["meta"]["host_speed_probe_ms"]  # the host's speed, and the bounds the server used
     assert min(start, end) > 0
     assert f"host speed probe {start} / {end} ms" in text
-    from model.two_view.settings import FEATURE_MAX_SIDE, MAX_FEATURES
+    from model.two_view.settings import SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES
 
-    assert f"features at {FEATURE_MAX_SIDE} px, at most {MAX_FEATURES}" in text
+    assert f"features at {SESSION_FEATURE_MAX_SIDE} px, at most {SESSION_MAX_FEATURES}" in text
 
 
 def test_the_geometry_cost_section_names_the_photos_each_run_sent():

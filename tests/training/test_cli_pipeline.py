@@ -1,20 +1,17 @@
 """`aden train` -> `aden evaluate` -> `aden report` as a user chains them, on the CO3D fixture."""
 
 import json
-import subprocess
-import sys
 
+import pytest
 from safetensors.torch import load_file
 
+from model.cli import main
 from tests.data.co3d_fixture import write_fixture
 
 
 def aden(*args):
-    result = subprocess.run(
-        [sys.executable, "-m", "model.cli", *map(str, args)], capture_output=True, text=True, timeout=300, check=False
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    return result
+    # In this process, as tests/data/test_render_cli.py runs `aden render`: six commands, each a torch import less.
+    assert main(list(map(str, args))) in (0, None)
 
 
 def test_train_evaluate_report(tmp_path):
@@ -64,11 +61,9 @@ def test_train_evaluate_report(tmp_path):
     assert json.loads(grid_results.read_text())["meta"]["hypotheses"] == "grid:200"
 
 
-def test_bad_loss_override_is_refused_with_a_message(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "model.cli", "train", "--data", str(write_fixture(tmp_path / "co3d")),
-         "--out", str(tmp_path / "run"), "--preset", "tiny", "--loss", '{"generator_topk": 0}'],
-        capture_output=True, text=True, timeout=300, check=False,
-    )  # fmt: skip
-    assert result.returncode != 0
-    assert "generator_topk" in result.stderr
+def test_bad_loss_override_is_refused_with_a_message(tmp_path, capsys):
+    with pytest.raises(SystemExit) as refused:
+        main(["train", "--data", str(write_fixture(tmp_path / "co3d")), "--out", str(tmp_path / "run"),
+              "--preset", "tiny", "--loss", '{"generator_topk": 0}'])  # fmt: skip
+    assert refused.value.code not in (0, None)
+    assert "generator_topk" in str(refused.value.code) + capsys.readouterr().err
