@@ -115,9 +115,13 @@ def stream_sequence(root: Path, whole: dict, predictor, args) -> dict:
     }
 
 
-def fit_support(results: list[dict]) -> SupportModel:
-    """Logistic regression (Newton steps) of "averaged rotation within 15 degrees" on the support of the frames
-    after the first that the matches reach."""
+SUPPORT_RIDGE = 1.0  # the L2 penalty on the two slopes: on a split with few wrong frames the data is nearly
+# separable, and unpenalised Newton steps run the slopes off to extremes that say nothing about a new object
+
+
+def fit_support(results: list[dict], ridge: float = SUPPORT_RIDGE) -> SupportModel:
+    """Logistic regression (Newton steps, L2-penalised slopes) of "averaged rotation within 15 degrees" on the
+    support of the frames after the first that the matches reach."""
     x, y = [], []
     for r in results:
         for f in range(1, r["frames"]):
@@ -125,11 +129,12 @@ def fit_support(results: list[dict]) -> SupportModel:
                 x.append([1.0, np.log1p(r["support_inliers"][f]), r["support_pairs"][f]])
                 y.append(r["averaged_error_deg"][f] < 15.0)
     x, y = np.array(x), np.array(y, dtype=float)
+    penalty = np.diag([1e-6, ridge, ridge])
     w = np.zeros(3)
     for _ in range(50):
         p = 1.0 / (1.0 + np.exp(-x @ w))
-        hessian = x.T @ (x * (p * (1 - p))[:, None]) + 1e-6 * np.eye(3)
-        w -= np.linalg.solve(hessian, x.T @ (p - y))
+        hessian = x.T @ (x * (p * (1 - p))[:, None]) + penalty
+        w -= np.linalg.solve(hessian, x.T @ (p - y) + penalty @ w)
     return SupportModel(*map(float, w))
 
 

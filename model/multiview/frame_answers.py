@@ -23,10 +23,12 @@ from model.multiview.support import FrameSupport
 from model.postprocess import ImagePoses, reference_poses
 
 # The averaged rotation's probability, logistic in its support: log(1 + inliers of its backing pairs) and the
-# pair count. Fit on the dense walk-around split's frames (scripts/capture_eval.py --fit, docs/capture.md).
-SUPPORT_BIAS = -4.0
-SUPPORT_PER_LOG_INLIERS = 1.2
-SUPPORT_PER_PAIR = 0.3
+# pair count. Fit on the val split's dense walk-arounds (`make capture-eval`: scripts/capture_eval.py --fit, slopes
+# L2-penalised; docs/capture.md). The pair count's slope is negative because the inliers are summed over the pairs:
+# the same inliers spread over more pairs back each pair less.
+SUPPORT_BIAS = -12.05
+SUPPORT_PER_LOG_INLIERS = 2.96
+SUPPORT_PER_PAIR = -0.51
 MAX_SUPPORT_PROBABILITY = 0.995  # ADen keeps a say: a wrong loop closure can back a frame with many inliers
 
 
