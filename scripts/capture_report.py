@@ -77,7 +77,8 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
             "## The support probability",
             "",
             "The averaged rotation's probability is logistic in log(1 + the inliers of its agreeing pairs) and "
-            "their count, fit on the validation split's walk-arounds "
+            "their count, fit on the validation split's walk-arounds with the two slopes L2-penalised "
+            "(scripts/capture_eval.py's SUPPORT_RIDGE: a split with few wrong frames is nearly separable) "
             f"(`{fit_run['meta']['command']}`, {fit_run['summary']['sequences']} walk-arounds): bias "
             f"{fit['bias']:.3f}, {fit['per_log_inliers']:.3f} per log inlier, {fit['per_pair']:.3f} per pair. "
             "The main run above scores the test split with those constants.",

@@ -40,3 +40,24 @@ def test_the_bars_are_judged_from_the_run():
     assert "89.9 %, **not met**" in text
     assert "0.790, **not met**" in text
     assert "| contrast 0.01 | 2 | 50.0 % |" in text
+
+
+def test_the_support_fit_stays_finite_and_rises_with_inliers_on_a_separable_split():
+    spec = importlib.util.spec_from_file_location("capture_eval", ROOT / "scripts" / "capture_eval.py")
+    capture_eval = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(capture_eval)
+    from model.multiview.support import FrameSupport
+
+    # Frames backed by many inliers are right, those backed by few wrong: unpenalised, the slopes would diverge.
+    inliers = [20, 30, 40, 50, 400, 600, 800, 1000]
+    run = {
+        "frames": 9,
+        "reached_mask": [True] * 9,
+        "support_pairs": [0] + [2] * 8,
+        "support_inliers": [0, *inliers],
+        "averaged_error_deg": [0.0] + [40.0] * 4 + [2.0] * 4,
+    }
+    fitted = capture_eval.fit_support([run])
+    assert 0 < fitted.per_log_inliers < 5, fitted  # unpenalised: 10.2, and the pair slope -20
+    few, many = (fitted.probability(FrameSupport(inliers=n, pairs=2)) for n in (30, 800))
+    assert few < 0.5 < many
