@@ -34,6 +34,30 @@ SUMMARY_HEADER = [
 ]
 
 
+def failures(run: dict) -> list[str]:
+    """The walk-arounds below the bar, by how they fail: the matches do not reach some frames (the chain broke and
+    no loop closure rejoined it), or they reach every frame and some rotations are wrong (wrong pairs accepted)."""
+    below = [r for r in run["sequences"] if r["acc15_all_pairs"] < GOAL_ACC15]
+    if not below:
+        return []
+    broken = [r for r in below if r["reached"] < r["frames"]]
+    wrong = [r for r in below if r["reached"] == r["frames"]]
+
+    def names(rows: list[dict]) -> str:
+        return ", ".join(f"{r['sequence']} ({_pct(r['acc15_all_pairs'])})" for r in rows) or "none"
+
+    return [
+        "## What fails",
+        "",
+        f"{len(below)} of {len(run['sequences'])} walk-arounds are below {_pct(GOAL_ACC15)} on their own.",
+        "",
+        f"- The chain breaks, and the frames after the break keep ADen's answer: {names(broken)}.",
+        f"- Every frame reached, some rotations wrong (weak pairs accepted where nothing contradicts them): "
+        f"{names(wrong)}.",
+        "",
+    ]
+
+
 def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -> str:
     meta, s = run["meta"], run["summary"]
     acc_ok, auroc_ok = s["acc15_all_pairs_mean"] >= GOAL_ACC15, s["confidence_auroc"] >= GOAL_AUROC
@@ -84,6 +108,7 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
             "The main run above scores the test split with those constants.",
             "",
         ]
+    lines += failures(run)
     lines += [
         "## Every walk-around",
         "",

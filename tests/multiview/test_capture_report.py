@@ -36,6 +36,8 @@ def test_the_bars_are_judged_from_the_run():
     assert "Acc@15 over all pairs of frames at least 90.0 %: 95.0 %, **met**" in text
     assert "0.850, **met**" in text
     assert "| book_0 | book | 5 / 36 | 7.9 % | 200 |" in text
+    assert "- The chain breaks, and the frames after the break keep ADen's answer: book_0 (7.9 %)." in text
+    assert "some rotations wrong (weak pairs accepted where nothing contradicts them): none." in text
     text = report.render(_run(0.899, 0.79), None, [("contrast 0.01", _run(0.5, 0.5))])
     assert "89.9 %, **not met**" in text
     assert "0.790, **not met**" in text
