@@ -346,11 +346,15 @@ LEARN_ARGS ?=
 # Outside the work tree (laid anew by a new stretch of work): the render and the stem cache last while the machine does.
 LEARN_HOME ?= $(HOME)/.cache/aden-learn
 learn-e2e: install
-	test -f $(LEARN_HOME)/render-v2/dataset_card.json || $(MAKE) data-v2-render DATA_V2=$(LEARN_HOME)/render-v2
+	test -f $(LEARN_HOME)/render-v2/dataset_card.json || $(MAKE) data-v2-render DATA_V2=$(LEARN_HOME)/render-v2 \
+		DATA_V2_SPLITS="--splits train val"
 	ADEN_LEARN_HOME=$(LEARN_HOME) $(BIN)/python scripts/learn_e2e.py $(LEARN_ARGS)
+# The run reads only the training and val splits: rendering those alone (the same sequences a full render makes)
+# spares a fresh machine the test splits' third of the render.
+DATA_V2_SPLITS ?=
 data-v2-render: robosuite-assets
 	rm -rf $(DATA_V2)
-	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)
+	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS) $(DATA_V2_SPLITS)
 # The budget table of docs/learning.md: training images a second of each way to train the backbone here.
 train-budget: install
 	$(BIN)/python scripts/train_budget.py --loader $(DATA_V2) --out docs/learning/train_budget.json --markdown docs/learning.md
