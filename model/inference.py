@@ -8,6 +8,7 @@ has it) and the backbone's memory layout.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from model.fast_path import (
     store_bf16,
     use_channels_last,
 )
+from model.hardware import bf16_supported
 from model.onnx_runtime import OnnxRuntimeForward
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import (
@@ -49,8 +51,20 @@ if TYPE_CHECKING:  # OpenCV is imported only when a request asks for geometry
 SetPairs = Sequence["FrameEvidence | PairGeometry | None"] | None
 
 MIN_IMAGES, MAX_IMAGES = 2, 10
-Runtime = Literal["torch", "onnxruntime"]
-RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
+Runtime = Literal["auto", "torch", "onnxruntime"]
+RUNTIMES: tuple[str, ...] = ("auto", "torch", "onnxruntime")
+
+
+def resolve_runtime(runtime: str, device: torch.device, precision: str, compile: bool, backbone: str) -> str:
+    """ "auto" -> ONNX Runtime for the fp32 CPU forward of a MobileNetV2 model (the one exported and tested) where
+    the CPU has no native bf16 (it ran the shipped model's 9-image forward in under half torch's time on the
+    AVX2-only AMD EPYC: docs/performance.md); torch elsewhere (bf16 autocast where native, a GPU, torch.compile,
+    another backbone, or onnxruntime not installed)."""
+    if runtime != "auto":
+        return runtime
+    fp32_cpu = device.type == "cpu" and not compile and precision in ("auto", "fp32")
+    exportable = backbone == "mobilenet_v2" and importlib.util.find_spec("onnxruntime") is not None
+    return "onnxruntime" if fp32_cpu and exportable and not bf16_supported() else "torch"
 
 
 class PosePredictor:
@@ -61,8 +75,9 @@ class PosePredictor:
     weights stored in bf16): the same function, fewer passes over memory; the model is then inference-only.
     compile: torch.compile each part with dynamic shapes (model/fast_path.py: compile_model); the first forward
     of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
-    runtime: "torch", or "onnxruntime": the fp32 forward exported at construction and run by ONNX Runtime on
-    the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are folded.
+    runtime: "torch", or "onnxruntime": the fp32 forward exported at construction (or read from `onnx_cache`)
+    and run by ONNX Runtime on the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are
+    folded; "auto": resolve_runtime.
     geometry_settings: how strongly the photos' matches guide the ranking when a set comes with its pairs
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
@@ -81,6 +96,7 @@ class PosePredictor:
         runtime: Runtime = "torch",
         geometry_settings: GeometrySettings | None = None,
         temperature: float = 1.0,
+        onnx_cache: Path | None = None,
     ) -> None:
         if not (math.isfinite(temperature) and temperature > 0):
             raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
@@ -89,6 +105,7 @@ class PosePredictor:
         self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
             raise ValueError(f"unknown runtime {runtime!r}; choose one of {RUNTIMES}")
+        runtime = resolve_runtime(runtime, self.device, precision, compile, model.config.backbone)
         if runtime == "onnxruntime":
             if self.device.type != "cpu" or compile or precision not in ("auto", "fp32"):
                 raise ValueError(
@@ -114,7 +131,7 @@ class PosePredictor:
         self._onnx = None
         if runtime == "onnxruntime":
             sizes = range(MIN_IMAGES, MAX_IMAGES + 1)
-            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes)
+            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache)
 
     @classmethod
     def from_checkpoint(
@@ -126,6 +143,7 @@ class PosePredictor:
         fold_norms: bool = True,
         compile: bool = False,
         runtime: Runtime = "torch",
+        onnx_cache: Path | None = None,
     ) -> PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
@@ -139,6 +157,7 @@ class PosePredictor:
             compile=compile,
             runtime=runtime,
             temperature=temperature,
+            onnx_cache=onnx_cache,
         )
 
     @classmethod

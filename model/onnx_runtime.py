@@ -1,21 +1,27 @@
 """ONNX Runtime as the model's runtime: the fp32 forward exported once, then run by its CPU provider.
 
-Opt-in (`aden serve --runtime onnxruntime`). On the development machine one set ran 1.1-1.6x faster than
-the adopted torch path with ORT's spin-waiting on, and about as fast without it (spinning starved the
-decode threads under load); batches of several sets ran slower (docs/performance.md). The export is made
-from the loaded checkpoint when the predictor is built, so it can never drift from the weights it serves;
-tests compare it with the torch forward.
+The service's runtime where the CPU has no native bf16 (`aden serve --runtime auto`, the default:
+model/inference.py resolve_runtime); opt-in elsewhere. On the earlier Intel host (AMX) one set ran 1.1-1.6x faster
+than the torch path with ORT's spin-waiting on, and about as fast without it (spinning starved the decode threads
+under load); batches of several sets ran slower (docs/performance.md). The export is made from the loaded
+checkpoint, so it can never drift from the weights it serves; tests compare it with the torch forward.
 
-A graph takes (B, N, 3, S, S) crops, (B, N, 3) crop parameters and the (B, N) mask of real images. B is
-dynamic; N is not: the TorchScript tracer bakes the sequence length into nn.MultiheadAttention's reshapes
-(an export with N dynamic, made at N=3, refused N=5), so there is one graph per N the service accepts,
-about 2 s of export each for the shipped model. Unlike ADen.encode a graph runs the backbone on padded
-slots too (a bool-indexed gather is not worth its export risk): each image's feature depends on that image
-alone and the fusion never attends to padded keys, so the real images' outputs are unchanged.
+A graph takes (B, N, 3, S, S) crops, (B, N, 3) crop parameters and the (B, N) mask of real images. B is dynamic; N
+is not: the TorchScript tracer bakes the sequence length into nn.MultiheadAttention's reshapes (an export with N
+dynamic, made at N=3, refused N=5), so there is one graph per N the service accepts, about 2 s of export each for
+the shipped model, nine of them. So the graphs are cached on disk
+(`cache_dir`, by the server next to the checkpoint) under a key of everything they are made from: the weights as
+folded, the config, the model package's source and torch's version. A server on an unchanged checkpoint is ready in
+seconds; a changed one exports anew. Unlike ADen.encode a graph runs the backbone on padded slots too (a bool-
+indexed gather is not worth its export risk): each image's feature depends on that image alone and the fusion never
+attends to padded keys, so the real images' outputs are unchanged.
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
 import tempfile
 import warnings
 from collections.abc import Iterable
@@ -25,6 +31,9 @@ import torch
 from torch import nn
 
 from model.aden import ADen
+
+log = logging.getLogger(__name__)
+MODEL_SOURCE = Path(__file__).resolve().parent  # the model package: its code shapes the traced graph
 
 # The fused features G too: geometry-guided ranking (model/two_view/guidance.py) scores its proposal with them.
 OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits", "features")
@@ -75,10 +84,11 @@ class OnnxRuntimeForward:
     """The exported forward in ONNX Runtime sessions, one per set size in `views`: (images, crop_params, mask)
     -> the prediction dict.
 
-    Needs onnxruntime (`pip install -e .[serve]`); `threads`: its intra-op threads (the CPU quota).
+    Needs onnxruntime (`pip install -e .[serve]`); `threads`: its intra-op threads (the CPU quota); `cache_dir`:
+    where the graphs are kept between starts (None, or a folder that cannot be written: exported each time).
     """
 
-    def __init__(self, model: ADen, threads: int, views: Iterable[int]) -> None:
+    def __init__(self, model: ADen, threads: int, views: Iterable[int], cache_dir: Path | None = None) -> None:
         try:
             import onnxruntime
         except ImportError as error:
@@ -90,9 +100,15 @@ class OnnxRuntimeForward:
         # threads, so batches shrank to one request under load (measured: c=16 ran 9-image batches).
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions = {}
-        with tempfile.TemporaryDirectory() as folder:  # a session keeps its graph in memory
+        self.exported: list[int] = []  # the set sizes exported now (not read from the cache)
+        key = graph_key(model)
+        with tempfile.TemporaryDirectory() as scratch:  # a session keeps its graph in memory
+            folder = _writable(cache_dir) or Path(scratch)
             for n in views:
-                path = export_onnx(model, Path(folder) / f"aden-{n}.onnx", n)
+                path = folder / f"aden-{key}-{n}.onnx"
+                if not path.is_file():
+                    _export_atomically(model, path, n)
+                    self.exported.append(n)
                 self.sessions[n] = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
     def __call__(self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor) -> dict:
@@ -106,3 +122,41 @@ class OnnxRuntimeForward:
         }
         outputs = self.sessions[views].run(list(OUTPUTS), feed)
         return {name: torch.from_numpy(value) for name, value in zip(OUTPUTS, outputs, strict=True)}
+
+
+def graph_key(model: ADen) -> str:
+    """A digest of what the exported graphs are made from: the model's tensors (as folded), its config, the model
+    package's source and torch's version."""
+    digest = hashlib.sha256(f"{torch.__version__} {model.config!r}".encode())
+    for name, tensor in model.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    for source in sorted(MODEL_SOURCE.rglob("*.py")):
+        digest.update(source.relative_to(MODEL_SOURCE).as_posix().encode())
+        digest.update(source.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _writable(folder: Path | None) -> Path | None:
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".probe-"):
+            return folder
+    except OSError as error:
+        log.warning("ONNX graph cache %s is not writable (%s): exporting without it", folder, error)
+        return None
+
+
+def _export_atomically(model: ADen, path: Path, views: int) -> None:
+    """Exports to a temporary name in the same folder, then renames: a reader never sees half a graph, and two
+    servers starting at once each write a whole one."""
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-", suffix=".tmp")
+    os.close(handle)
+    try:
+        export_onnx(model, Path(temporary), views)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)

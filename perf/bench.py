@@ -21,7 +21,7 @@ from model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
 from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
-from model.inference import PosePredictor
+from model.inference import RUNTIMES, PosePredictor
 from perf import alternatives, contention, photos, profile, suites
 from perf.stats import matmul_roofline
 
@@ -52,6 +52,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--head-preset", choices=sorted(PRESETS), default="cpu", help="preset of the heads comparison")
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT, help="the served model")
     parser.add_argument("--service-precision", choices=PRECISION_CHOICES, default="auto", help="as `aden serve`")
+    parser.add_argument(
+        "--service-runtime", choices=RUNTIMES, default="auto", help="as `aden serve` (the service reference's runtime)"
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: the CPU quota)")
     parser.add_argument("--views", type=int, default=9, help="images per request of the service reference")
     parser.add_argument("--max-sets", type=int, default=3, help="sets per model call of the throughput table")
@@ -204,6 +207,9 @@ def run(args: argparse.Namespace) -> int:
         results["compiled_forward"] = alternatives.compiled_forward(
             lambda: load_checkpoint(args.checkpoint), args.n, args.repeats, args.max_seconds
         )
+    # The runtime `aden serve` runs (auto: onnxruntime on a CPU without native bf16), its graphs cached where the
+    # server keeps them. The stage-by-stage profile stays on torch: an ONNX graph has no stages to time.
+    served_runtime = {"runtime": args.service_runtime, "onnx_cache": args.checkpoint.parent / ".onnx-cache"}
     if "profile" not in args.skip:
         log("the served forward, stage by stage")
         predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
@@ -212,11 +218,14 @@ def run(args: argparse.Namespace) -> int:
         )
     if "service" not in args.skip:
         log("service reference")
-        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
+        predictor = PosePredictor(
+            served, precision=args.service_precision, channels_last=True, fold_norms=True, **served_runtime
+        )
         jpegs = photos.jpeg_views(args.views, 640, 480)
         results["service_reference"] = {
             "checkpoint": str(args.checkpoint),
             "preset": predictor.config.name,
+            "runtime": predictor.runtime,
             **suites.service_reference(
                 predictor, jpegs, available_cpus(), args.repeats, args.max_seconds, args.max_sets
             ),
@@ -224,7 +233,9 @@ def run(args: argparse.Namespace) -> int:
 
     if "contention" not in args.skip:
         log("contention: the model call beside decoding")
-        predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
+        predictor = PosePredictor(
+            served, precision=args.service_precision, channels_last=True, fold_norms=True, **served_runtime
+        )
         results["contention"] = contention.contention(
             predictor,
             photos.jpeg_views(args.views, 640, 480),

@@ -368,7 +368,7 @@ def render(
     if onnx9 is not None and "median_ms" in onnx9:
         goals.append(
             [
-                "same, on ONNX Runtime (opt-in: ADEN_RUNTIME=onnxruntime), fast-path table",
+                "same, on ONNX Runtime (the service's default where the CPU has no native bf16), fast-path table",
                 f"{fmt(onnx9['median_ms'])} ms (fp32)",
                 f"<= {GOAL_FORWARD_MS:.0f} ms",
                 verdict(onnx9["median_ms"] <= GOAL_FORWARD_MS),

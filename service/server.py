@@ -65,6 +65,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
             settings.channels_last,
             compile=settings.compile,
             runtime=settings.runtime,
+            onnx_cache=Path(settings.onnx_cache) if settings.onnx_cache else path.parent / ".onnx-cache",
         )
     except FileNotFoundError as error:
         raise StartupError(

@@ -68,10 +68,16 @@ class ServiceSettings(BaseSettings):
         description="torch.compile the model with dynamic shapes: a faster forward (docs/performance.md) for about "
         "a minute of compiling during the warm-up, before the server reports ready",
     )
-    runtime: Literal["torch", "onnxruntime"] = Field(
-        "torch",
-        description="what runs the forward: torch (bf16 where native), or onnxruntime (the fp32 forward exported "
-        "at start, CPU only; measured against torch in docs/performance.md)",
+    runtime: Literal["auto", "torch", "onnxruntime"] = Field(
+        "auto",
+        description="what runs the forward: torch (bf16 where native), onnxruntime (the fp32 forward exported "
+        "at start, or read from the graph cache, CPU only; measured against torch in docs/performance.md), or auto: "
+        "onnxruntime on a CPU without native bf16, torch elsewhere",
+    )
+    onnx_cache: str | None = Field(
+        None,
+        description="where the onnxruntime runtime keeps its exported graphs between starts (default: "
+        "'.onnx-cache' next to the checkpoint; a folder that cannot be written: exported at every start)",
     )
     # Batcher.
     loop: Literal["asyncio", "uvloop"] = Field(

@@ -1,6 +1,13 @@
+import os
+
 import pytest
 import torch
 from hypothesis import settings
+
+# The service's default runtime on a CPU without native bf16 is onnxruntime (model/inference.py resolve_runtime),
+# whose first start on a checkpoint exports nine graphs. The suite's many servers on fresh checkpoints run torch;
+# tests/test_onnx_runtime.py serves the default and the export cache.
+os.environ.setdefault("ADEN_RUNTIME", "torch")
 
 # Property tests run a fixed number of examples with no deadline: this machine is shared and noisy.
 settings.register_profile("default", max_examples=60, deadline=None, derandomize=True)

@@ -76,12 +76,53 @@ def test_onnx_runtime_refuses_what_it_cannot_run():
         PosePredictor(small_mobilenet(), runtime="tensorrt")
 
 
+def test_auto_picks_onnxruntime_only_for_the_fp32_cpu_forward_of_mobilenet(monkeypatch):
+    import model.inference as inference
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(inference, "bf16_supported", lambda: False)
+    assert inference.resolve_runtime("auto", cpu, "auto", False, "mobilenet_v2") == "onnxruntime"
+    assert inference.resolve_runtime("auto", cpu, "auto", True, "mobilenet_v2") == "torch"  # torch.compile
+    assert inference.resolve_runtime("auto", cpu, "bf16", False, "mobilenet_v2") == "torch"
+    assert inference.resolve_runtime("auto", torch.device("cuda"), "auto", False, "mobilenet_v2") == "torch"
+    assert inference.resolve_runtime("auto", cpu, "auto", False, "tiny_cnn") == "torch"  # not exported
+    assert inference.resolve_runtime("torch", cpu, "auto", False, "mobilenet_v2") == "torch"
+    monkeypatch.setattr(inference, "bf16_supported", lambda: True)  # AMX: torch's bf16 autocast
+    assert inference.resolve_runtime("auto", cpu, "auto", False, "mobilenet_v2") == "torch"
+
+
+def test_the_graph_cache_serves_an_unchanged_model_and_exports_a_changed_one(tmp_path):
+    from model.onnx_runtime import OnnxRuntimeForward
+
+    cache = tmp_path / "graphs"
+    first = OnnxRuntimeForward(small_mobilenet(), threads=1, views=[2, 3], cache_dir=cache)
+    assert first.exported == [2, 3]
+    assert len(list(cache.glob("aden-*.onnx"))) == 2
+    again = OnnxRuntimeForward(small_mobilenet(), threads=1, views=[2, 3], cache_dir=cache)
+    assert again.exported == []  # read from the cache, not exported
+    inputs = (torch.rand(1, 3, 3, 64, 64), torch.rand(1, 3, 3), torch.ones(1, 3, dtype=torch.bool))
+    torch.testing.assert_close(first(*inputs)["pred_logits"], again(*inputs)["pred_logits"])
+    changed = small_mobilenet()
+    with torch.no_grad():
+        changed.generator.queries.weight.add_(0.1)
+    tuned = OnnxRuntimeForward(changed, threads=1, views=[3], cache_dir=cache)
+    assert tuned.exported == [3]  # other weights: another key, a new graph
+    assert not torch.allclose(tuned(*inputs)["pred_logits"], first(*inputs)["pred_logits"])
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a folder")
+    # A folder that cannot be made (its parent is a file; permissions would not stop root): exported, still served.
+    fallback = OnnxRuntimeForward(small_mobilenet(), threads=1, views=[3], cache_dir=a_file / "graphs")
+    assert fallback.exported == [3]
+    torch.testing.assert_close(fallback(*inputs)["pred_logits"], first(*inputs)["pred_logits"])
+
+
 def test_a_server_on_the_onnxruntime_runtime_answers(tmp_path):
     checkpoint = save_checkpoint(tmp_path / "small.safetensors", small_mobilenet())
     server = ServerThread(settings_for(checkpoint, runtime="onnxruntime")).start()
     try:
         described = httpx.get(f"{server.url}/v1/model", timeout=10).json()
         assert (described["runtime"], described["precision"]) == ("onnxruntime", "fp32")
+        assert len(list((tmp_path / ".onnx-cache").glob("aden-*.onnx"))) == 9  # next to the checkpoint: N = 2..10
         files = [("images", (f"{i}.jpg", data, "image/jpeg")) for i, data in enumerate(jpeg_views(3, 96, 72))]
         answer = httpx.post(f"{server.url}/v1/poses", files=files, data={"top_k": "2"}, timeout=30)
         assert answer.status_code == 200, answer.text
