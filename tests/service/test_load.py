@@ -158,6 +158,11 @@ def capacity(capacity_server) -> float:
     return len(results) / elapsed
 
 
+# A load test: its bounds are latencies (the server sheds within 50 ms at p99), so it runs with `make reliability`
+# (docs/reliability.md's figures) and `make test-slow`, not in the default suite, where a loaded machine decides
+# them (p99 66 ms once with a training run beside it). The default suite's overload test holds the model with an
+# event and checks the exact split and one answer each (test_overload_and_deadlines.py).
+@pytest.mark.slow
 def test_overload_sheds_fast_and_answers_every_request_once(capacity_server, capacity, figures):
     rate, seconds = 4 * capacity, 6.0
     before = answered(capacity_server)

@@ -30,7 +30,8 @@ AUTH = (("x-api-key", KEY),)
 MAX_FRAMES = 5
 MAX_SESSIONS = 2
 FRAME_BYTES = 200_000
-SAFETY_S = 60  # a deadline that only stops a broken test from hanging; no ordering depends on it
+SAFETY_S = 600  # a deadline that only stops a broken test from hanging; no ordering depends on it (a walk-around
+# of SIFT at 640 px took over 60 s on 2 cores loaded by a training run)
 
 
 @pytest.fixture(scope="module")
