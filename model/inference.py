@@ -57,8 +57,8 @@ RUNTIMES: tuple[str, ...] = ("auto", "torch", "onnxruntime")
 
 def resolve_runtime(runtime: str, device: torch.device, precision: str, compile: bool, backbone: str) -> str:
     """ "auto" -> ONNX Runtime for the fp32 CPU forward of a MobileNetV2 model (the one exported and tested) where
-    the CPU has no native bf16 (it ran the shipped model's 9-image forward in under half torch's time on the
-    AVX2-only AMD EPYC: docs/performance.md); torch elsewhere (bf16 autocast where native, a GPU, torch.compile,
+    the CPU has no native bf16 (the shipped model's 9-image call, alternated with torch's on the AVX2-only AMD
+    EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded); torch elsewhere (bf16 autocast where native, a GPU, torch.compile,
     another backbone, or onnxruntime not installed)."""
     if runtime != "auto":
         return runtime
