@@ -58,8 +58,8 @@ RUNTIMES: tuple[str, ...] = ("auto", "torch", "onnxruntime")
 def resolve_runtime(runtime: str, device: torch.device, precision: str, compile: bool, backbone: str) -> str:
     """ "auto" -> ONNX Runtime for the fp32 CPU forward of a MobileNetV2 model (the one exported and tested) where
     the CPU has no native bf16 (the shipped model's 9-image call, alternated with torch's on the AVX2-only AMD
-    EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded); torch elsewhere (bf16 autocast where native, a GPU, torch.compile,
-    another backbone, or onnxruntime not installed)."""
+    EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded); torch elsewhere (bf16
+    autocast where native, a GPU, torch.compile, another backbone, or onnxruntime not installed)."""
     if runtime != "auto":
         return runtime
     fp32_cpu = device.type == "cpu" and not compile and precision in ("auto", "fp32")

@@ -671,6 +671,8 @@ def render(
             "(means per request; inference per batch). The load generator runs on the same machine as the server: its "
             "CPU per request is the last column.",
             "",
+            f"Measured on {m.get('client_hardware', 'an unrecorded host')}, {m.get('date', 'undated')}.",
+            "",
         ]
         rows = []
         for r in document["levels"]:
@@ -724,6 +726,17 @@ def render(
             "(`--max-sequences`), so small differences are within sampling noise of a few pairs. 'service crops': "
             "the photo files cropped as the service does (`--preprocess service`: its decoding, snapped square "
             "and torch's resize), where the other rows use the training recipe's Pillow crop.",
+            "",
+            "Measured on "
+            + "; ".join(
+                sorted(
+                    {
+                        f"{e['meta'].get('hardware', 'an unrecorded host')}, {e['meta'].get('date', '')[:10]}"
+                        for e in evals
+                    }
+                )
+            )
+            + ".",
             "",
         ]
         out += table(
