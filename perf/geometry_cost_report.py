@@ -72,7 +72,45 @@ def section(documents: Sequence[dict], table, fmt) -> list[str]:
     out += table(
         ["photos", "images", "concurrency", "p50 off (rounds, ms)", "p50 on (rounds, ms)", "on - off (ms)"], rows_out
     )
+    breakdown = breakdown_rows(documents)
+    if breakdown:
+        out += [
+            "",
+            "Where a request's time goes, from the server's /metrics over each level (means per request, the model "
+            "call per batch; medians over rounds). The features of each photo start in the decode threads as it "
+            "is decoded; the matching and fitting of every pair follow; the model's call, with the scoring "
+            "against the evidence, comes after.",
+            "",
+        ]
+        out += table(
+            ["photos", "geometry", "request (ms)", "decode (ms)", "features + pairs (ms)", "model call (ms)"],
+            breakdown,
+        )
     return out
+
+
+def breakdown_rows(documents: Sequence[dict]) -> list[list]:
+    """Per run and geometry setting at c=1: the medians over rounds of the server's stage means."""
+    rows = []
+    for document in documents:
+        levels = [r for r in document["levels"] if r["mode"] == "closed" and r["concurrency"] == 1]
+        if not any("geometry" in r.get("server", {}) for r in levels):
+            continue  # a run from before the server split had the geometry stage
+        for geometry in ("off", "on"):
+            chosen = [r["server"] for r in levels if r.get("geometry") == geometry]
+            if not chosen:
+                continue
+
+            def median_of(stage: str, chosen=chosen) -> float:
+                values = [s.get(stage, {}).get("mean_ms", math.nan) for s in chosen]
+                values = [v for v in values if not math.isnan(v)]
+                return statistics.median(values) if values else math.nan
+
+            rows.append(
+                [photos_of(document["meta"]), geometry, median_of("request"), median_of("preprocess"),
+                 median_of("geometry"), median_of("inference_per_batch")]
+            )  # fmt: skip
+    return rows
 
 
 def photos_of(meta: dict) -> str:

@@ -19,6 +19,7 @@ Samples = dict[tuple[str, tuple[tuple[str, str], ...]], float]
 STAGES = {
     "queue": "aden_queue_wait_seconds",
     "preprocess": "aden_preprocess_duration_seconds",
+    "geometry": "aden_geometry_duration_seconds",  # geometry=on: features, every pair matched and fitted
     "inference_per_batch": "aden_inference_duration_seconds",
 }
 

@@ -185,6 +185,9 @@ def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_co
     assert [(r["round"], r["geometry"]) for r in rows] == [(0, "off"), (0, "on"), (1, "off"), (1, "on")]
     for row in rows:
         assert row["requests"] == row["ok"] == 3, row["errors"]
+        # The server's geometry stage counts the requests that asked for it, and only those.
+        counted = row["server"]["geometry"]["count"]
+        assert counted >= 3 if row["geometry"] == "on" else counted == 0, (row["geometry"], counted)
     from perf import geometry_cost_report, report
 
     text = "\n".join(geometry_cost_report.section([document], report.table, report.fmt))
@@ -196,6 +199,8 @@ def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_co
     from model.two_view.settings import SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES
 
     assert f"features at {SESSION_FEATURE_MAX_SIDE} px, at most {SESSION_MAX_FEATURES}" in text
+    assert "| photos | geometry | request (ms) | decode (ms) | features + pairs (ms) | model call (ms) |" in text
+    assert "| different photographs, 320x240 | on |" in text
 
 
 def test_the_geometry_cost_section_names_the_photos_each_run_sent():
