@@ -124,6 +124,11 @@ class OnnxRuntimeForward:
         return {name: torch.from_numpy(value) for name, value in zip(OUTPUTS, outputs, strict=True)}
 
 
+def default_cache_dir(checkpoint: Path) -> Path:
+    """Where the server (and `aden bench`'s service reference) keep a checkpoint's graphs: beside it."""
+    return Path(checkpoint).parent / ".onnx-cache"
+
+
 def graph_key(model: ADen) -> str:
     """A digest of what the exported graphs are made from: the model's tensors (as folded), its config, the model
     package's source and torch's version."""

@@ -22,6 +22,7 @@ from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import RUNTIMES, PosePredictor
+from model.onnx_runtime import default_cache_dir
 from perf import alternatives, contention, photos, profile, suites
 from perf.stats import matmul_roofline
 
@@ -209,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         )
     # The runtime `aden serve` runs (auto: onnxruntime on a CPU without native bf16), its graphs cached where the
     # server keeps them. The stage-by-stage profile stays on torch: an ONNX graph has no stages to time.
-    served_runtime = {"runtime": args.service_runtime, "onnx_cache": args.checkpoint.parent / ".onnx-cache"}
+    served_runtime = {"runtime": args.service_runtime, "onnx_cache": default_cache_dir(args.checkpoint)}
     if "profile" not in args.skip:
         log("the served forward, stage by stage")
         predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)

@@ -97,20 +97,16 @@ def breakdown_rows(documents: Sequence[dict]) -> list[list]:
         if not any("geometry" in r.get("server", {}) for r in levels):
             continue  # a run from before the server split had the geometry stage
         for geometry in ("off", "on"):
-            chosen = [r["server"] for r in levels if r.get("geometry") == geometry]
-            if not chosen:
-                continue
-
-            def median_of(stage: str, chosen=chosen) -> float:
-                values = [s.get(stage, {}).get("mean_ms", math.nan) for s in chosen]
-                values = [v for v in values if not math.isnan(v)]
-                return statistics.median(values) if values else math.nan
-
-            rows.append(
-                [photos_of(document["meta"]), geometry, median_of("request"), median_of("preprocess"),
-                 median_of("geometry"), median_of("inference_per_batch")]
-            )  # fmt: skip
+            servers = [r["server"] for r in levels if r.get("geometry") == geometry]
+            if servers:
+                stages = ("request", "preprocess", "geometry", "inference_per_batch")
+                rows.append([photos_of(document["meta"]), geometry, *(_median_mean_ms(servers, s) for s in stages)])
     return rows
+
+
+def _median_mean_ms(servers: Sequence[dict], stage: str) -> float:
+    values = [v for v in (s.get(stage, {}).get("mean_ms", math.nan) for s in servers) if not math.isnan(v)]
+    return statistics.median(values) if values else math.nan
 
 
 def photos_of(meta: dict) -> str:

@@ -27,6 +27,7 @@ from PIL import Image
 from model.checkpoint import read_metadata
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
 from model.inference import PosePredictor
+from model.onnx_runtime import default_cache_dir
 from service.engine import ModelInfo, PoseEngine
 from service.grpc_service import Health, build_grpc_server
 from service.metrics import Metrics
@@ -65,7 +66,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
             settings.channels_last,
             compile=settings.compile,
             runtime=settings.runtime,
-            onnx_cache=Path(settings.onnx_cache) if settings.onnx_cache else path.parent / ".onnx-cache",
+            onnx_cache=Path(settings.onnx_cache) if settings.onnx_cache else default_cache_dir(path),
         )
     except FileNotFoundError as error:
         raise StartupError(
