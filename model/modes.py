@@ -78,25 +78,23 @@ def greedy_assignment(
     representatives[i, k]: the hypothesis index of mode k, -1 where image i has fewer modes. Every hypothesis is
     grouped, exactly as the one-mode-at-a-time loop would: in probability order, a hypothesis represents a mode iff
     no earlier representative lies within merge_deg of it, and each hypothesis joins the earliest representative
-    near it. A calibrated, flat softmax has hundreds of modes, so that rule runs as one pass over the ranks on
-    bitsets (_greedy_pass): about a microsecond a hypothesis, where tensor ops cost more per call than the
-    whole pass.
+    near it. A calibrated, flat softmax has a hundred modes and more, so the representatives are found on
+    bitsets (_greedy_pass), where a tensor op per mode would cost more per call than the whole pass.
     """
     count, m = probabilities.shape
     order = probabilities.argsort(dim=-1, descending=True, stable=True)  # rank -> hypothesis
     ranked = quaternions.gather(1, order[..., None].expand(-1, -1, 4)).float()
-    cos_half = math.cos(math.radians(merge_deg) / 2)
-    mode_of_rank = torch.empty(count, m, dtype=torch.long)
+    # |<q, q'>| >= cos(angle / 2), no acos, every image in one product. torch's, not numpy's: numpy's BLAS keeps a
+    # thread pool of its own, which fights the model's OpenMP team for the cores.
+    near = torch.bmm(ranked, ranked.transpose(1, 2)).abs_() >= math.cos(math.radians(merge_deg) / 2)
+    near.diagonal(dim1=1, dim2=2).fill_(True)  # itself, whatever rounding says
+    near_np = near.numpy()
+    mode_of_rank = np.empty((count, m), dtype=np.int64)
     kept_ranks = []
-    for i in range(count):  # one image at a time: its (M, M) neighbour matrix stays in cache
-        # |<q, q'>| >= cos(angle / 2), no acos. torch's product, not numpy's: numpy's BLAS keeps a thread pool of
-        # its own, which fights the model's OpenMP team for the cores.
-        near = (ranked[i] @ ranked[i].T).abs_() >= cos_half
-        near.diagonal().fill_(True)  # itself, whatever rounding says
-        modes, kept = _greedy_pass(near.numpy())
-        mode_of_rank[i] = torch.from_numpy(modes)
+    for i in range(count):
+        mode_of_rank[i], kept = _greedy_pass(near_np[i])
         kept_ranks.append(kept)
-    assignment = torch.empty(count, m, dtype=torch.long).scatter_(1, order, mode_of_rank)
+    assignment = torch.empty(count, m, dtype=torch.long).scatter_(1, order, torch.from_numpy(mode_of_rank))
     representatives = torch.full((count, max(len(k) for k in kept_ranks)), -1, dtype=torch.long)
     for i, kept in enumerate(kept_ranks):
         representatives[i, : len(kept)] = order[i, kept]
@@ -104,27 +102,25 @@ def greedy_assignment(
 
 
 def _greedy_pass(near: np.ndarray) -> tuple[np.ndarray, list[int]]:
-    """(M, M) bool neighbours by rank -> (each rank's mode (M,), the representatives' ranks ascending), in one pass
-    over the ranks. Each row is a Python int bitset (bit j: rank j is near), so one AND of M bits checks a rank
-    against every representative so far. A rank with none near it represents a new mode; any other joins the
-    earliest near it (its lowest set bit): no later representative can be nearer in the order, since everything
-    ranked above a representative was assigned before it was chosen."""
+    """(M, M) bool neighbours by rank -> (each rank's mode (M,), the representatives' ranks ascending).
+
+    `covered`, a Python int bitset, holds every rank near a representative so far: the next representative is
+    its lowest clear bit (every rank above a representative was covered before it was chosen), so the loop runs
+    once a mode, not once a hypothesis. Each rank then joins the earliest representative near it: the first True
+    down its column of the representatives' rows."""
     m = len(near)
     width = (m + 7) // 8
     packed = np.packbits(near, axis=1, bitorder="little").tobytes()
-    rows = [int.from_bytes(packed[r * width : (r + 1) * width], "little") for r in range(m)]
-    chosen, kept = 0, []
-    mode_of_rank = [0] * m
-    mode_of_representative: dict[int, int] = {}
-    for rank, row in enumerate(rows):
-        hits = row & chosen
-        if hits:
-            mode_of_rank[rank] = mode_of_representative[(hits & -hits).bit_length() - 1]
-        else:
-            chosen |= 1 << rank
-            mode_of_representative[rank] = mode_of_rank[rank] = len(kept)
-            kept.append(rank)
-    return np.array(mode_of_rank, dtype=np.int64), kept
+    everything = (1 << m) - 1
+    covered, rank, kept = 0, 0, []
+    while True:
+        kept.append(rank)
+        covered |= int.from_bytes(packed[rank * width : (rank + 1) * width], "little")
+        free = everything & ~covered
+        if not free:
+            break
+        rank = (free & -free).bit_length() - 1
+    return near[kept].argmax(axis=0), kept
 
 
 def mass_within(quaternions: torch.Tensor, probabilities: torch.Tensor, degrees: float = NEAR_DEG) -> torch.Tensor:
