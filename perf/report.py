@@ -11,9 +11,11 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from perf import geometry_cost_report, peer_report, stream_report
+from perf import geometry_cost_report, peer_report, profile_report, stream_report
 
-GOAL_FORWARD_MS = 50.0
+# The forward's bound: issue 6's 50 ms was set with bf16 on a CPU that has it natively; issue 32's 60 ms holds
+# where the forward runs in fp32 (no AMX or AVX512-BF16).
+GOAL_FORWARD_MS = {"bf16": 50.0, "fp32": 60.0}
 GOAL_E2E_RATIO = 1.25
 GOAL_THROUGHPUT_SHARE = 0.85
 GOAL_DECODE_MS = 25.0
@@ -353,15 +355,27 @@ def render(
     out.append("")
 
     # Goals.
-    out += ["## Goals (issue 6)", ""]
+    out += ["## Goals (issues 6 and 32)", ""]
     goals = []
+    goal_ms = GOAL_FORWARD_MS["fp32" if served == "fp32" else "bf16"]
+    served_forward = ref.get("forward", {}).get("median_ms")
+    if served_forward is not None:
+        goals.append(
+            [
+                f"the served forward, {ref.get('views', 9)} images ({ref.get('runtime', 'torch')}, {served}; "
+                "service reference: preprocessed crops in, ranked poses out)",
+                f"{fmt(served_forward)} ms",
+                f"<= {goal_ms:.0f} ms",
+                verdict(served_forward <= goal_ms),
+            ]
+        )
     cpu9 = forward_at(bench, "cpu", 9, 500, served)
     goals.append(
         [
             "cpu preset, 9 images, model forward median",
             f"{fmt(cpu9 and cpu9['median_ms'])} ms ({served})",
-            f"<= {GOAL_FORWARD_MS:.0f} ms",
-            verdict(None if cpu9 is None else cpu9["median_ms"] <= GOAL_FORWARD_MS),
+            f"<= {goal_ms:.0f} ms",
+            verdict(None if cpu9 is None else cpu9["median_ms"] <= goal_ms),
         ]
     )
     onnx9 = next((r for r in bench.get("fast_path", []) if r["name"].startswith("ONNX Runtime")), None)
@@ -370,8 +384,8 @@ def render(
             [
                 "same, on ONNX Runtime (the service's default where the CPU has no native bf16), fast-path table",
                 f"{fmt(onnx9['median_ms'])} ms (fp32)",
-                f"<= {GOAL_FORWARD_MS:.0f} ms",
-                verdict(onnx9["median_ms"] <= GOAL_FORWARD_MS),
+                f"<= {GOAL_FORWARD_MS['fp32']:.0f} ms",
+                verdict(onnx9["median_ms"] <= GOAL_FORWARD_MS["fp32"]),
             ]
         )
     compiled9 = compiled_at(bench, 9)
@@ -381,8 +395,8 @@ def render(
                 "same, with torch.compile (opt-in: ADEN_COMPILE=true)",
                 f"{fmt(compiled9['compiled']['median_ms'])} ms (eager {fmt(compiled9['eager']['median_ms'])} ms "
                 "in the same run)",
-                f"<= {GOAL_FORWARD_MS:.0f} ms",
-                verdict(compiled9["compiled"]["median_ms"] <= GOAL_FORWARD_MS),
+                f"<= {goal_ms:.0f} ms",
+                verdict(compiled9["compiled"]["median_ms"] <= goal_ms),
             ]
         )
     for transport in ("rest", "grpc"):
@@ -487,6 +501,7 @@ def render(
             for r in bench["roofline"].values()
         ],
     )
+    out += profile_report.section(bench, table, fmt)
 
     # Forward sweeps.
     if bench.get("forward"):

@@ -126,7 +126,15 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     text = report.read_text()
     assert "| same, with torch.compile (opt-in: ADEN_COMPILE=true) | 40.0 ms (eager 55.0 ms in the same run)" in text
     assert "compiled 8 graphs in 60.0 s; the N below added 0 more" in text
-    assert "## Goals (issue 6)" in text
+    assert "## Goals (issues 6 and 32)" in text
+    runtime, precision = results["service_reference"]["runtime"], results["service_reference"]["precision"]
+    bound = 60 if precision == "fp32" else 50  # issue 32's bound in fp32, issue 6's with native bf16
+    views = results["service_reference"]["views"]
+    assert f"| the served forward, {views} images ({runtime}, {precision}; " in text
+    assert f"| <= {bound} ms |" in text
+    assert "## Where the time goes: the served forward stage by stage, against the fp32 roofline" in text
+    whole = stages["whole call"]
+    assert f"| whole call | {whole['median_ms']:,.1f} | {whole['p90_ms']:,.1f} | {whole['gflop']:.3f} |" in text
     assert "do not edit by hand" in text
     assert "400x300 JPEG" in text
     assert "(the draft decode alone:" in text
