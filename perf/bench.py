@@ -202,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
             threads,
             args.compile,
             args.onnx,
+            bf16_native=native_bf16,
         )
     if args.compile and "fast_path" not in args.skip:
         log("torch.compile against the adopted path, N sweep")

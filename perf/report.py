@@ -78,7 +78,8 @@ def forward_at(bench: dict, preset: str, n: int, m: int, precision: str) -> dict
 def alternatives_notes(bench: dict) -> list[str]:
     """One line each on torch.compile and ONNX Runtime against the adopted path, from the fast-path table."""
     rows = {r["name"]: r for r in bench.get("fast_path", [])}
-    adopted = next((r for name, r in rows.items() if name.endswith("(adopted)")), None)
+    adopted = next((r for name, r in rows.items() if name.endswith("adopted)")), None)
+    native = bench["meta"].get("bf16_native", True)
     notes = []
     for name, r in rows.items():
         if adopted is None or "median_ms" not in adopted:
@@ -91,14 +92,18 @@ def alternatives_notes(bench: dict) -> list[str]:
             )
         elif name.startswith("ONNX Runtime"):
             figure = f"{fmt(r['median_ms'])} ms" if "median_ms" in r else f"not measured ({r.get('error', '-')})"
+            role = (
+                "opt-in here (`aden serve --runtime onnxruntime`): the adopted path's bf16 is native on this CPU"
+                if native
+                else "the service's default on this CPU (`--runtime auto`: no native bf16, so both paths run fp32)"
+            )
             notes.append(
-                f"- ONNX Runtime (opt-in: `aden serve --runtime onnxruntime`, ADEN_RUNTIME=onnxruntime; the fp32 "
-                f"forward exported from the checkpoint at start, one graph per set size): {figure} against "
-                f"{fmt(adopted['median_ms'])} ms for the adopted path, in fp32 where the adopted path needs bf16, "
-                f"after {fmt(r.get('setup_s'))} s of export and session start. Not the default: its load-test table "
-                "and service-reference lines below set it against the default server's, it is a second inference "
-                "path (tests/test_onnx_runtime.py keeps it equal to torch's), and it is exported with torch's "
-                "deprecated TorchScript exporter (its torch.export-based successor fails on this graph in torch 2.13)."
+                f"- ONNX Runtime, {role}. The fp32 forward is exported from the checkpoint, one graph per set size, "
+                f"cached beside it: {figure} against {fmt(adopted['median_ms'])} ms for the adopted torch path, "
+                f"after {fmt(r.get('setup_s'))} s of export and session start (a restart on the same checkpoint "
+                "skips the export). tests/test_onnx_runtime.py keeps it equal to torch's; it is exported with "
+                "torch's deprecated TorchScript exporter (its torch.export-based successor fails on this graph in "
+                "torch 2.13)."
             )
     return notes
 

@@ -237,11 +237,14 @@ def fast_path_ablation(
     threads: int,
     compile: bool,
     onnx: bool = False,
+    bf16_native: bool = True,
 ) -> list[dict]:
     """One change at a time on the served model, 9 images: each row's median against the first row's.
 
-    The adopted path: inference_mode, factored heads, channels_last, BatchNorm folded, bf16 autocast of the
-    backbone and fusion with bf16-stored conv weights (where native; heads in fp32), threads = the CPU quota.
+    The adopted torch path: inference_mode, factored heads, channels_last, BatchNorm folded, threads = the CPU
+    quota, and where the CPU has native bf16 (bf16_native) bf16 autocast of the backbone and fusion with
+    bf16-stored conv weights (heads in fp32). Without it the bf16 rows are left out (emulated bf16 runs 20-400x
+    slower, and nothing serves it) and ONNX Runtime's row is the service's default (runtime auto).
     """
     rows: list[dict] = []
 
@@ -291,25 +294,32 @@ def fast_path_ablation(
 
         return make
 
-    adopted = mk("bf16", channels_last=True, fold=True)
+    precision = "bf16" if bf16_native else "fp32"
+    adopted = mk(precision, channels_last=True, fold=True)
     measure("before: fp32, NCHW, plain heads, no_grad", mk(plain=True), grad_mode="no_grad")
     measure("+ inference_mode", mk(plain=True))
     measure("+ factored heads (exact)", mk())
     measure("+ channels_last", mk(channels_last=True))
-    measure("+ BatchNorm folded into the convs (exact)", mk(channels_last=True, fold=True))
-    measure("+ bf16 backbone and fusion, bf16-stored conv weights (adopted)", adopted)
-    measure("adopted without folding (autocast casts the weights every call)", mk("bf16", channels_last=True))
-    measure("adopted, NCHW", mk("bf16", fold=True))
-    measure("bf16 everywhere, heads too (not adopted: ranking)", mk("bf16-all", channels_last=True, fold=True))
+    if bf16_native:
+        measure("+ BatchNorm folded into the convs (exact)", mk(channels_last=True, fold=True))
+        measure("+ bf16 backbone and fusion, bf16-stored conv weights (adopted)", adopted)
+        measure("adopted without folding (autocast casts the weights every call)", mk("bf16", channels_last=True))
+        measure("adopted, NCHW", mk("bf16", fold=True))
+        measure("bf16 everywhere, heads too (not adopted: ranking)", mk("bf16-all", channels_last=True, fold=True))
+    else:
+        measure("+ BatchNorm folded into the convs (exact; the torch path, adopted)", adopted)
     if threads > 1:
         measure("adopted, 1 thread", adopted, n_threads=1)
-    measure("adopted, input 128 px (needs retraining)", lambda: _smaller_input(checkpoint_model(), 128))
+    measure("adopted, input 128 px (needs retraining)", lambda: _smaller_input(checkpoint_model(), 128, precision))
     if compile:
-        measure("adopted + torch.compile, dynamic shapes (opt-in: ADEN_COMPILE)", lambda: _compiled(checkpoint_model()))
+        measure(
+            "adopted + torch.compile, dynamic shapes (opt-in: ADEN_COMPILE)",
+            lambda: _compiled(checkpoint_model(), precision),
+        )
     if onnx:
+        role = "opt-in: ADEN_RUNTIME=onnxruntime" if bf16_native else "the service's default here: runtime auto"
         measure_call(
-            "ONNX Runtime, fp32, whole forward (opt-in: ADEN_RUNTIME=onnxruntime)",
-            lambda: onnx_runtime_forward(checkpoint_model(), views),
+            f"ONNX Runtime, fp32, whole forward ({role})", lambda: onnx_runtime_forward(checkpoint_model(), views)
         )
     baseline = rows[0].get("median_ms")
     for row in rows:
@@ -318,13 +328,13 @@ def fast_path_ablation(
     return rows
 
 
-def _smaller_input(model: ADen, size: int) -> PosePredictor:
+def _smaller_input(model: ADen, size: int, precision: str) -> PosePredictor:
     """The same network fed size x size crops: faster, but the checkpoint was trained at its own size, so
     this row is a figure of the option, not an adopted setting (it would need retraining and re-evaluation)."""
     model.config = model.config.replace(image_size=size)
-    return PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True)
+    return PosePredictor(model, precision=precision, channels_last=True, fold_norms=True)
 
 
-def _compiled(model: ADen) -> PosePredictor:
+def _compiled(model: ADen, precision: str) -> PosePredictor:
     """The adopted path, each part torch.compile'd with dynamic shapes (model/fast_path.py: compile_model)."""
-    return PosePredictor(model, precision="bf16", channels_last=True, fold_norms=True, compile=True)
+    return PosePredictor(model, precision=precision, channels_last=True, fold_norms=True, compile=True)

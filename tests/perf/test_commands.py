@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from model.aden import ADen
-from model.checkpoint import save_checkpoint
+from model.checkpoint import load_checkpoint, save_checkpoint
 from model.cli import main
 from model.config import tiny
 from model.fast_path import resolve_precision
 from model.hardware import bf16_supported
+from perf import suites
 from tests.service.conftest import ServerThread, settings_for
 
 
@@ -77,6 +78,21 @@ def test_loadtest_counts_refusals_by_status(server, tmp_path):
     assert row["ok"] == 0
     assert row["errors"] == {"connection": 2}
     assert "server" not in row  # no /metrics to read
+
+
+def test_the_fast_path_table_leaves_bf16_out_where_the_cpu_lacks_it(checkpoint):
+    # Either host: without native bf16 the torch path adopted is fp32 folded, and no emulated bf16 row is timed.
+    rows = suites.fast_path_ablation(
+        lambda: load_checkpoint(checkpoint), views=2, repeats=1, max_seconds=0.1, threads=1, compile=False,
+        bf16_native=False,
+    )  # fmt: skip
+    names = [r["name"] for r in rows]
+    assert not any("bf16" in name for name in names)
+    assert [n for n in names if n.endswith("adopted)")] == [
+        "+ BatchNorm folded into the convs (exact; the torch path, adopted)"
+    ]
+    assert "adopted, input 128 px (needs retraining)" in names
+    assert all("median_ms" in r for r in rows), [r.get("error") for r in rows]
 
 
 def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
