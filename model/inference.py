@@ -9,6 +9,7 @@ has it) and the backbone's memory layout.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -40,6 +41,7 @@ from model.preprocess import (
     normalize_pixels_into,
     square_box,
 )
+from model.runtime_choice import faster_runtime
 from model.two_view.settings import GeometrySettings
 
 if TYPE_CHECKING:  # OpenCV is imported only when a request asks for geometry
@@ -50,16 +52,18 @@ if TYPE_CHECKING:  # OpenCV is imported only when a request asks for geometry
 # pair, or the pair (image 1, image i); None for a set without geometry.
 SetPairs = Sequence["FrameEvidence | PairGeometry | None"] | None
 
+log = logging.getLogger(__name__)
 MIN_IMAGES, MAX_IMAGES = 2, 10
 Runtime = Literal["auto", "torch", "onnxruntime"]
 RUNTIMES: tuple[str, ...] = ("auto", "torch", "onnxruntime")
 
 
 def resolve_runtime(runtime: str, device: torch.device, precision: str, compile: bool, backbone: str) -> str:
-    """ "auto" -> ONNX Runtime for the fp32 CPU forward of a MobileNetV2 model (the one exported and tested) where
-    the CPU has no native bf16 (the shipped model's 9-image call, alternated with torch's on the AVX2-only AMD
-    EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded); torch elsewhere (bf16
-    autocast where native, a GPU, torch.compile, another backbone, or onnxruntime not installed)."""
+    """What the CPU's flags allow: "auto" -> ONNX Runtime for the fp32 CPU forward of a MobileNetV2 model (the one
+    exported and tested) where the CPU has no native bf16 (the shipped model's 9-image call, alternated with
+    torch's on the AVX2-only AMD EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded);
+    torch elsewhere (bf16 autocast where native, a GPU, torch.compile, another backbone, or onnxruntime not
+    installed). The predictor then keeps ONNX Runtime only if it is measured faster (model/runtime_choice.py)."""
     if runtime != "auto":
         return runtime
     fp32_cpu = device.type == "cpu" and not compile and precision in ("auto", "fp32")
@@ -77,7 +81,7 @@ class PosePredictor:
     of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
     runtime: "torch", or "onnxruntime": the fp32 forward exported at construction (or read from `onnx_cache`)
     and run by ONNX Runtime on the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are
-    folded; "auto": resolve_runtime.
+    folded; "auto": resolve_runtime, then the faster of the two where it chose ONNX Runtime (measured here).
     geometry_settings: how strongly the photos' matches guide the ranking when a set comes with its pairs
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
@@ -105,6 +109,7 @@ class PosePredictor:
         self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
             raise ValueError(f"unknown runtime {runtime!r}; choose one of {RUNTIMES}")
+        requested = runtime
         runtime = resolve_runtime(runtime, self.device, precision, compile, model.config.backbone)
         if runtime == "onnxruntime":
             if self.device.type != "cpu" or compile or precision not in ("auto", "fp32"):
@@ -129,9 +134,13 @@ class PosePredictor:
             compile_model(self.model)
         self.runtime: Runtime = runtime
         self._onnx = None
+        # runtime auto: each runtime's measured ms for one set of 9 (empty when nothing was measured).
+        self.runtime_timings_ms: dict[str, float] = {}
         if runtime == "onnxruntime":
             sizes = range(MIN_IMAGES, MAX_IMAGES + 1)
             self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache)
+            if requested == "auto":
+                self._keep_the_faster_runtime()
 
     @classmethod
     def from_checkpoint(
@@ -174,6 +183,27 @@ class PosePredictor:
         flip the discriminator's top-1 choice on about 1 image in 5, model/fast_path.py)."""
         return compute_context(self.precision if self.precision == "bf16-all" else "fp32", self.device)
 
+    def _keep_the_faster_runtime(self) -> None:
+        """runtime auto, where the CPU's flags chose ONNX Runtime: keep it only if one set of 9 runs faster on it
+        than on torch, timed here (model/runtime_choice.py); else serve torch."""
+        size = self.config.image_size
+        generator = torch.Generator().manual_seed(0)
+        images = torch.randn(1, MAX_IMAGES - 1, 3, size, size, generator=generator)
+        params = torch.tensor([0.0, 0.0, 2.0]).expand(1, MAX_IMAGES - 1, 3)
+        mask = torch.ones(1, MAX_IMAGES - 1, dtype=torch.bool)
+        onnx = self._onnx
+        assert onnx is not None
+        calls = {
+            "onnxruntime": lambda: onnx(images, params, mask),
+            "torch": lambda: self._torch_forward(images, params, mask),
+        }
+        with torch.inference_mode():
+            choice, self.runtime_timings_ms = faster_runtime(calls)
+        timings = ", ".join(f"{name} {ms:.1f} ms" for name, ms in self.runtime_timings_ms.items())
+        log.info("runtime auto: %s for a set of %d; serving %s", timings, MAX_IMAGES - 1, choice)
+        if choice == "torch":
+            self._onnx, self.runtime = None, "torch"
+
     def forward(
         self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor | None = None
     ) -> dict[str, torch.Tensor | None]:
@@ -182,6 +212,11 @@ class PosePredictor:
             mask = torch.ones(images.shape[:2], dtype=torch.bool)
         if self._onnx is not None:
             return self._onnx(images, crop_params, mask)
+        return self._torch_forward(images, crop_params, mask)
+
+    def _torch_forward(
+        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor
+    ) -> dict[str, torch.Tensor | None]:
         images = images.to(self.device)
         if self.channels_last:
             # (B, N, 3, S, S) has no channels-last format of its own: lay each (3, S, S) crop out as NHWC.

@@ -228,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
             "checkpoint": str(args.checkpoint),
             "preset": predictor.config.name,
             "runtime": predictor.runtime,
+            "runtime_timings_ms": predictor.runtime_timings_ms,  # runtime auto's measured choice, if it made one
             **suites.service_reference(
                 predictor, jpegs, available_cpus(), args.repeats, args.max_seconds, args.max_sets
             ),

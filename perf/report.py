@@ -108,6 +108,15 @@ def alternatives_notes(bench: dict) -> list[str]:
     return notes
 
 
+def runtime_choice_note(ref: dict) -> str:
+    """How runtime auto chose, where it measured (model/runtime_choice.py)."""
+    timings = ref.get("runtime_timings_ms") or {}
+    if not timings:
+        return ""
+    measured = ", ".join(f"{name} {fmt(ms)} ms" for name, ms in timings.items())
+    return f" (runtime auto timed one set of 9 at start: {measured}; it serves the faster)"
+
+
 def preprocess_notes(bench: dict) -> list[str]:
     """What torch's resize in the decode threads changed, from the preprocessing rows (same run, alternating)."""
     notes = []
@@ -640,7 +649,8 @@ def render(
             "## Service reference: one request without a transport",
             "",
             f"{ref['views']} JPEGs of 640x480 decoded in a pool of {ref['workers']} threads (as the engine does), "
-            f"then one model call with ranking; {ref['preset']} checkpoint, {ref['precision']}.",
+            f"then one model call with ranking; {ref['preset']} checkpoint, {ref['precision']}, runtime "
+            f"{ref.get('runtime', 'torch')}{runtime_choice_note(ref)}.",
             "",
         ]
         out += table(

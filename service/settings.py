@@ -72,7 +72,7 @@ class ServiceSettings(BaseSettings):
         "auto",
         description="what runs the forward: torch (bf16 where native), onnxruntime (the fp32 forward exported "
         "at start, or read from the graph cache, CPU only; measured against torch in docs/performance.md), or auto: "
-        "onnxruntime on a CPU without native bf16, torch elsewhere",
+        "onnxruntime on a CPU without native bf16 where it is measured faster at start, torch elsewhere",
     )
     onnx_cache: str | None = Field(
         None,

@@ -131,3 +131,22 @@ def test_a_server_on_the_onnxruntime_runtime_answers(tmp_path):
         assert all(len(image["hypotheses"]) == 2 for image in images[1:])
     finally:
         server.stop()
+
+
+def test_auto_keeps_onnxruntime_only_where_it_is_measured_faster(monkeypatch, tmp_path):
+    from model import inference
+
+    monkeypatch.setattr(inference, "bf16_supported", lambda: False)  # the flags allow ONNX Runtime on any host
+    measured = PosePredictor(small_mobilenet(), runtime="auto", onnx_cache=tmp_path)
+    assert measured.runtime in ("onnxruntime", "torch")
+    assert sorted(measured.runtime_timings_ms) == ["onnxruntime", "torch"]
+    assert all(ms > 0 for ms in measured.runtime_timings_ms.values())
+    sets = [(torch.randint(0, 256, (3, 3, 64, 64), dtype=torch.uint8), torch.rand(3, 3))]
+    want = PosePredictor(small_mobilenet(), fold_norms=True).predict_prepared(sets, top_k=3)[0]
+    for verdict in ("torch", "onnxruntime"):
+        monkeypatch.setattr(inference, "faster_runtime", lambda calls, v=verdict: (v, dict.fromkeys(calls, 1.0)))
+        predictor = PosePredictor(small_mobilenet(), runtime="auto", onnx_cache=tmp_path)  # graphs from the cache
+        assert predictor.runtime == verdict
+        assert (predictor._onnx is None) == (verdict == "torch")
+        for a, b in zip(predictor.predict_prepared(sets, top_k=3)[0], want, strict=True):
+            torch.testing.assert_close(a.probabilities, b.probabilities, atol=1e-4, rtol=1e-4)

@@ -136,6 +136,9 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
         "rows": [{"n": 9, "precision": "bf16", "eager": {**timing, "median_ms": 55.0}, "compiled": timing,
                   "speedup": 55 / 40}],
     }  # fmt: skip
+    # runtime auto's choice as a MobileNetV2 checkpoint on a CPU without native bf16 records it.
+    assert results["service_reference"]["runtime_timings_ms"] == {}  # the tiny CNN: torch, nothing measured
+    results["service_reference"]["runtime_timings_ms"] = {"onnxruntime": 55.0, "torch": 62.0}
     bench.write_text(json.dumps(results))
     report = tmp_path / "performance.md"
     assert main(["perf-report", "--bench", str(bench), "--out", str(report)]) == 0
@@ -143,6 +146,9 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert "| same, with torch.compile (opt-in: ADEN_COMPILE=true) | 40.0 ms (eager 55.0 ms in the same run)" in text
     assert "compiled 8 graphs in 60.0 s; the N below added 0 more" in text
     assert "## Goals (issues 6 and 32)" in text
+    assert (
+        "(runtime auto timed one set of 9 at start: onnxruntime 55.0 ms, torch 62.0 ms; it serves the faster)" in text
+    )
     runtime, precision = results["service_reference"]["runtime"], results["service_reference"]["precision"]
     bound = 60 if precision == "fp32" else 50  # issue 32's bound in fp32, issue 6's with native bf16
     views = results["service_reference"]["views"]
