@@ -499,6 +499,10 @@ def render(
         "- The heads stay fp32: bf16 heads (bf16-all below) change the discriminator's top-1 among near-equal logits.",
         "- Exact rewrites: the generator's first layer split per image and per query, two discriminator layers folded",
         "  into one, the backbone's frozen BatchNorms folded into its convolutions (fast-path table).",
+        "- On a CPU without native bf16 (issue 32) the service runs ONNX Runtime's fp32 graph where it is measured",
+        "  faster at start (runtime auto), and the modes' greedy grouping loops once a mode instead of once a",
+        "  hypothesis: the calibrated softmax is flat, so hundreds of hypotheses share about a hundred modes",
+        "  (model/modes.py; the ranking row of the stage profile below).",
     ]
     out += contention_notes(bench)
     out += preprocess_notes(bench)
