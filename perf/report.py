@@ -108,6 +108,28 @@ def alternatives_notes(bench: dict) -> list[str]:
     return notes
 
 
+# The run's own share of the 1-minute load at the end of a step (minutes long, so the average covers it), beyond
+# the cores: the bench is one process; a load test is the server (its model team and decode threads, overloaded on
+# purpose at c=16 and 32) and the client beside it (measured: 2.9 at the end of `make performance`'s load test on
+# 2 cores with nothing else running). Above that, others ran too. The start's average still remembers the minute
+# before, so only the end's counts.
+OWN_LOAD = {"bench": 0.75, "load test": 1.5}
+
+
+def machine_quiet(meta: dict, loadtests: Sequence[dict]) -> tuple[bool, list, set[str]]:
+    """(quiet, each step's (name, start, end) load averages, the other heavy processes seen) of a bench and its
+    load tests."""
+    cores = meta.get("affinity_cores", 2)
+    others = set(meta.get("other_heavy_processes", []) + meta.get("other_heavy_processes_at_end", []))
+    loads = [("bench", meta.get("load_average_at_start"), meta.get("load_average_at_end"))]
+    for document in loadtests:
+        m = document["meta"]
+        others |= set(m.get("other_heavy_processes_at_start", []) + m.get("other_heavy_processes_at_end", []))
+        loads.append(("load test", m.get("load_average_at_start"), m.get("load_average_at_end")))
+    quiet = not others and all(end is not None and end[0] < cores + OWN_LOAD[name] for name, _, end in loads)
+    return quiet, loads, others
+
+
 def runtime_choice_note(ref: dict) -> str:
     """How runtime auto chose, where it measured (model/runtime_choice.py)."""
     timings = ref.get("runtime_timings_ms") or {}
@@ -344,16 +366,7 @@ def render(
     for result in evals:
         m = result["meta"]
         out.append(f"- Accuracy: `{m['command']}`, {m['date']} ({m['seconds']} s).")
-    cores = meta.get("affinity_cores", 2)
-    others = set(meta.get("other_heavy_processes", []) + meta.get("other_heavy_processes_at_end", []))
-    loads = [("bench", meta.get("load_average_at_start"), meta.get("load_average_at_end"))]
-    for document in loadtests:
-        m = document["meta"]
-        others |= set(m.get("other_heavy_processes_at_start", []) + m.get("other_heavy_processes_at_end", []))
-        loads.append(("load test", m.get("load_average_at_start"), m.get("load_average_at_end")))
-    # The run itself keeps about `cores` busy: a 1-minute load above cores + 0.75 at the end of a step (minutes
-    # long, so the average covers it) means others ran too. The start's average still remembers the minute before.
-    quiet = not others and all(end is not None and end[0] < cores + 0.75 for _, _, end in loads)
+    quiet, loads, others = machine_quiet(meta, loadtests)
     state = "quiet" if quiet else "LOADED: figures are not representative; rerun on an idle machine"
     described = "; ".join(f"{name} {start} -> {end}" for name, start, end in loads)
     seen = f"; other heavy processes seen: {sorted(others)}" if others else ""
