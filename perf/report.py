@@ -130,6 +130,15 @@ def machine_quiet(meta: dict, loadtests: Sequence[dict]) -> tuple[bool, list, se
     return quiet, loads, others
 
 
+def other_host(evals: Sequence[dict], cpu: str) -> str:
+    """ " (measured on HOST, DATE)" where the accuracy runs were not made on the bench's CPU, else "": a goal row
+    must say when its figure comes from another machine."""
+    hosts = {(e["meta"].get("hardware", "?").split(" (")[0], e["meta"].get("date", "?")[:10]) for e in evals}
+    if not cpu or all(host == cpu for host, _ in hosts):
+        return ""
+    return " (measured on " + "; ".join(f"{host}, {date}" for host, date in sorted(hosts)) + ")"
+
+
 def runtime_choice_note(ref: dict) -> str:
     """How runtime auto chose, where it measured (model/runtime_choice.py)."""
     timings = ref.get("runtime_timings_ms") or {}
@@ -399,7 +408,7 @@ def render(
     cpu9 = forward_at(bench, "cpu", 9, 500, served)
     goals.append(
         [
-            "cpu preset, 9 images, model forward median",
+            "cpu preset, 9 images, torch forward median (the forward sweep: random weights, no ranking)",
             f"{fmt(cpu9 and cpu9['median_ms'])} ms ({served})",
             f"<= {goal_ms:.0f} ms",
             verdict(None if cpu9 is None else cpu9["median_ms"] <= goal_ms),
@@ -474,10 +483,11 @@ def render(
             ]
         )
     acc_rows, worst = accuracy_rows(evals)
+    elsewhere = other_host(evals, meta.get("cpu", ""))
     if "bf16" in worst:
         goals.append(
             [
-                "bf16 Acc@5 vs fp32 (mean over N, worst split)",
+                "bf16 Acc@5 vs fp32 (mean over N, worst split)" + elsewhere,
                 f"{worst['bf16']:.2f} points (largest single-N gap {worst['bf16:max_over_n']:.2f})",
                 f"<= {GOAL_ACC_POINTS} points",
                 verdict(worst["bf16"] <= GOAL_ACC_POINTS),
@@ -487,7 +497,7 @@ def render(
     if served in worst:
         goals.append(
             [
-                "bf16 on the service's crops (its decoding and resize) Acc@5 vs fp32 on the recipe's",
+                "bf16 on the service's crops (its decoding and resize) Acc@5 vs fp32 on the recipe's" + elsewhere,
                 f"{worst[served]:.2f} points (largest single-N gap {worst[served + ':max_over_n']:.2f})",
                 f"<= {GOAL_ACC_POINTS} points",
                 verdict(worst[served] <= GOAL_ACC_POINTS),

@@ -194,13 +194,19 @@ def service_reference(
 
     crops, params = preprocess()
     try:
-        pre = summarise_ms(time_calls(preprocess, repeats=repeats, max_seconds=max_seconds))
-        forward = summarise_ms(
-            time_calls(lambda: predictor.predict_prepared([(crops, params)]), repeats=repeats, max_seconds=max_seconds)
+        # Round-robin: this shared host's speed moves within a minute, and a slow stretch then hits all three
+        # alike instead of one (measured: one run's forward alone 74.5 ms median against 54.6 ms for the same
+        # call a minute later, timed one after the other).
+        samples = time_alternating(
+            {
+                "preprocess": preprocess,
+                "forward": lambda: predictor.predict_prepared([(crops, params)]),
+                "preprocess_plus_forward": lambda: predictor.predict_prepared([preprocess()]),
+            },
+            repeats=repeats,
+            max_seconds=max_seconds,
         )
-        both = summarise_ms(
-            time_calls(lambda: predictor.predict_prepared([preprocess()]), repeats=repeats, max_seconds=max_seconds)
-        )
+        pre, forward, both = (summarise_ms(samples[k]) for k in ("preprocess", "forward", "preprocess_plus_forward"))
     finally:
         pool.shutdown()
     throughput = []

@@ -1,9 +1,9 @@
 """docs/performance.md's verdict on the machine's state (perf/report.py machine_quiet): a load test's own load is
-not someone else's."""
+not someone else's; and a goal row measured on another machine says so (other_host)."""
 
 from __future__ import annotations
 
-from perf.report import machine_quiet
+from perf.report import machine_quiet, other_host
 
 
 def bench_meta(end: float, others: list[str] | None = None) -> dict:
@@ -33,3 +33,11 @@ def test_a_busy_bench_an_overloaded_host_or_another_process_do():
     quiet, _, others = machine_quiet(bench_meta(1.7), [loadtest(2.0, ["aden train (pid 7)"])])
     assert not quiet
     assert others == {"aden train (pid 7)"}
+
+
+def test_a_figure_from_another_machine_names_it():
+    xeon = "Intel(R) Xeon(R) Processor (2 cores, 1 torch threads)"
+    evals = [{"meta": {"hardware": xeon, "date": "2026-12-14T01:00"}}]
+    assert other_host(evals, "AMD EPYC") == " (measured on Intel(R) Xeon(R) Processor, 2026-12-14)"
+    assert other_host(evals, "Intel(R) Xeon(R) Processor") == ""
+    assert other_host([], "AMD EPYC") == ""
