@@ -84,11 +84,12 @@ def greedy_assignment(
     count, m = probabilities.shape
     order = probabilities.argsort(dim=-1, descending=True, stable=True)  # rank -> hypothesis
     ranked = quaternions.gather(1, order[..., None].expand(-1, -1, 4)).float()
-    # |<q, q'>| >= cos(angle / 2), no acos, every image in one product. torch's, not numpy's: numpy's BLAS keeps a
-    # thread pool of its own, which fights the model's OpenMP team for the cores.
-    near = torch.bmm(ranked, ranked.transpose(1, 2)).abs_() >= math.cos(math.radians(merge_deg) / 2)
-    near.diagonal(dim1=1, dim2=2).fill_(True)  # itself, whatever rounding says
-    near_np = near.numpy()
+    # |<q, q'>| >= cos(angle / 2), no acos, every image in one product. The product is torch's, not numpy's: numpy's
+    # BLAS keeps a thread pool of its own, which fights the model's OpenMP team for the cores. The threshold is
+    # numpy's: its elementwise comparison ran about 3x faster than torch's here (and uses no BLAS).
+    dots = torch.bmm(ranked, ranked.transpose(1, 2)).numpy()
+    near_np = np.abs(dots, out=dots) >= math.cos(math.radians(merge_deg) / 2)
+    near_np[:, np.arange(m), np.arange(m)] = True  # itself, whatever rounding says
     mode_of_rank = np.empty((count, m), dtype=np.int64)
     kept_ranks = []
     for i in range(count):
@@ -152,37 +153,34 @@ def image_modes(
     angles = rotation_angle_deg(quaternions, rep_of_member)
     spread = torch.zeros(count, slots).scatter_add_(1, slot, probabilities * angles)
     spread = torch.where(mass > 0, spread / mass.clamp(min=torch.finfo(mass.dtype).tiny), torch.zeros_like(spread))
-    order = mass.masked_fill(reps < 0, -1.0).argsort(dim=-1, descending=True, stable=True)
-    results = []
-    for i in range(count):
-        ranked = order[i][:max_modes]
-        keep = ranked[(mass[i, ranked] >= min_probability) & (reps[i, ranked] >= 0)]
-        if len(keep) == 0:  # the top mode always, even below the floor
-            keep = ranked[:1]
-        index = reps[i, keep]
-        results.append(
-            Modes(
-                rotations[i, index],
-                quaternions[i, index],
-                translations[i, index],
-                mass[i, keep],
-                spread[i, keep],
-                sizes[i, keep],
-            )
-        )
-    return results
+    # The kept modes of every image at once: the max_modes heaviest, those of them at least min_probability (the
+    # top mode always). Sorted by mass with the empty slots at -1, so the kept ones are a prefix of each row.
+    by_mass = mass.masked_fill(reps < 0, -1.0)
+    order = by_mass.argsort(dim=-1, descending=True, stable=True)[:, :max_modes]
+    kept = (by_mass.gather(1, order) >= min_probability).sum(-1).clamp(min=1).tolist()
+    index = reps.gather(1, order).clamp(min=0)
+    fields = (
+        rotations[rows, index],
+        quaternions[rows, index],
+        translations[rows, index],
+        mass.gather(1, order),
+        spread.gather(1, order),
+        sizes.gather(1, order),
+    )
+    return [Modes(*(field[i, :n] for field in fields)) for i, n in enumerate(kept)]
 
 
 def looks_symmetric(modes: Modes) -> bool:
     """The module's rule: a second answer of comparable mass, far from the first."""
-    if len(modes) < 2:
+    masses = modes.probabilities.tolist()  # at most max_modes floats: plain Python, no tensor op per test
+    top = masses[0] if masses else 0.0
+    comparable = [
+        k for k, mass in enumerate(masses[1:], 1) if mass >= SYMMETRY_RATIO * top and mass >= SYMMETRY_MIN_PROBABILITY
+    ]
+    if not comparable:
         return False
-    top = modes.probabilities[0]
-    comparable = (modes.probabilities[1:] >= SYMMETRY_RATIO * top) & (
-        modes.probabilities[1:] >= SYMMETRY_MIN_PROBABILITY
-    )
-    far = rotation_angle_deg(modes.quaternions[1:], modes.quaternions[:1]) >= SYMMETRY_MIN_SEPARATION_DEG
-    return bool((comparable & far).any())
+    others = modes.quaternions[comparable]
+    return bool((rotation_angle_deg(others, modes.quaternions[:1]) >= SYMMETRY_MIN_SEPARATION_DEG).any())
 
 
 def set_confidence(masses: Sequence[float]) -> float:

@@ -98,6 +98,10 @@ def rank_hypotheses(
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
     quaternions = outputs["pred_quaternions"].float()
+    # Every image's top k in one gather each: an image's answer is then a view, not three index ops of its own.
+    top_rotations = rotations.take_along_dim(index[..., None, None], dim=2)
+    top_quaternions = quaternions.take_along_dim(index[..., None], dim=2)
+    top_translations = translations.take_along_dim(index[..., None], dim=2)
     if mask is None:
         mask = torch.ones(probabilities.shape[:2], dtype=torch.bool)
     # Every non-reference image of every set at once: modes and masses are computed in one vectorised pass.
@@ -112,12 +116,12 @@ def rank_hypotheses(
     for b, n in enumerate(counts):
         images = [reference_poses()]
         for i in range(1, n):
-            sel, found = index[b, i], next(modes)
+            found = next(modes)
             images.append(
                 ImagePoses(
-                    rotations[b, i, sel],
-                    quaternions[b, i, sel],
-                    translations[b, i, sel],
+                    top_rotations[b, i],
+                    top_quaternions[b, i],
+                    top_translations[b, i],
                     top_probabilities[b, i],
                     modes=found,
                     mass_within_15deg=next(masses),
