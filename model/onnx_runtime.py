@@ -93,12 +93,7 @@ class OnnxRuntimeForward:
             import onnxruntime
         except ImportError as error:
             raise RuntimeError("the onnxruntime runtime needs onnxruntime: pip install -e '.[serve]'") from error
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        # No spin-waiting between runs: spinning threads kept the cores from the service's low-priority decode
-        # threads, so batches shrank to one request under load (measured: c=16 ran 9-image batches).
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options = served_session_options(threads)
         self.sessions = {}
         self.exported: list[int] = []  # the set sizes exported now (not read from the cache)
         key = graph_key(model)
@@ -122,6 +117,22 @@ class OnnxRuntimeForward:
         }
         outputs = self.sessions[views].run(list(OUTPUTS), feed)
         return {name: torch.from_numpy(value) for name, value in zip(OUTPUTS, outputs, strict=True)}
+
+
+def served_session_options(threads: int, config: dict[str, str] | None = None):
+    """The service's ONNX Runtime session options: `threads` intra-op threads, one inter-op, no spin-waiting; with
+    `config`, session config entries on top (perf/ort_options.py tries others against these)."""
+    import onnxruntime
+
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    # No spin-waiting: spinning threads kept the cores from the service's low-priority decode threads, so batches
+    # shrank to one request under load (measured: c=16 ran 9-image batches); spinning within runs only bought
+    # nothing on one set here (docs/performance.md, "ONNX Runtime options").
+    for key, value in {"session.intra_op.allow_spinning": "0", **(config or {})}.items():
+        options.add_session_config_entry(key, value)
+    return options
 
 
 def default_cache_dir(checkpoint: Path) -> Path:

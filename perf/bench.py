@@ -23,7 +23,7 @@ from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import RUNTIMES, PosePredictor
 from model.onnx_runtime import default_cache_dir
-from perf import alternatives, contention, photos, profile, suites
+from perf import alternatives, contention, ort_options, photos, profile, suites
 from perf.stats import matmul_roofline
 
 DEFAULT_N = list(range(2, 11))
@@ -208,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
         log("torch.compile against the adopted path, N sweep")
         results["compiled_forward"] = alternatives.compiled_forward(
             lambda: load_checkpoint(args.checkpoint), args.n, args.repeats, args.max_seconds
+        )
+    if args.onnx and "fast_path" not in args.skip:
+        log("ONNX Runtime options against the served session")
+        results["ort_options"] = ort_options.ort_options(
+            load_checkpoint(args.checkpoint), args.views, threads, args.repeats, args.max_seconds
         )
     # The runtime `aden serve` runs (auto: onnxruntime on a CPU without native bf16), its graphs cached where the
     # server keeps them. The stage-by-stage profile stays on torch: an ONNX graph has no stages to time.

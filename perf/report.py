@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from perf import geometry_cost_report, peer_report, profile_report, stream_report
+from perf import geometry_cost_report, ort_options_report, peer_report, profile_report, stream_report
 
 # The forward's bound: issue 6's 50 ms was set with bf16 on a CPU that has it natively; issue 32's 60 ms holds
 # where the forward runs in fp32 (no AMX or AVX512-BF16).
@@ -644,6 +644,7 @@ def render(
             ],
         )
 
+    out += ort_options_report.section(bench, table, fmt)
     compiled = bench.get("compiled_forward")
     if compiled:
         out += [
