@@ -13,7 +13,6 @@ Used by scripts/observability_probe.py (whose spatial arm projects the same way)
 from __future__ import annotations
 
 import argparse
-from collections import Counter
 from pathlib import Path
 
 import torch
@@ -36,13 +35,7 @@ def build(
     fit_pca_projection(model.backbone, mean, basis)
     dataset = CO3DDataset(data, None, split, image_size, (2, 2), jitter=False)
     if per_category is not None:  # the first sequences of each category (a bounded test set)
-        counts: Counter[str] = Counter()
-        kept = []
-        for entry in dataset.sequences:
-            counts[entry.category] += 1
-            if counts[entry.category] <= per_category:
-                kept.append(entry)
-        dataset.sequences = kept
+        dataset.keep_first_sequences(per_category)
     return build_stem_cache(dataset, model, STEM_BLOCKS, num_variants=1, seed=0, workers=1)
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -236,6 +237,18 @@ class CO3DDataset(Dataset):
             for entry in self.sequences:
                 given = (orders or {}).get(entry.name)
                 self.orders.append(given[:num_orders] if given else make_test_orders(entry, num_orders, seed))
+
+    def keep_first_sequences(self, per_category: int) -> None:
+        """Only the first `per_category` sequences of each category, in index order (a bounded subset)."""
+        counts: Counter[str] = Counter()
+        keep = []
+        for i, entry in enumerate(self.sequences):
+            counts[entry.category] += 1
+            if counts[entry.category] <= per_category:
+                keep.append(i)
+        self.sequences = [self.sequences[i] for i in keep]
+        if self.orders:
+            self.orders = [self.orders[i] for i in keep]
 
     def __len__(self) -> int:
         return len(self.sequences) * (self.num_orders if self.fixed_orders else 1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -148,3 +150,15 @@ def test_bbox_cache_is_written_and_reused(root, tmp_path):
     first = build_index(root, CATEGORY, "train", bbox_cache=cache)
     assert cache.is_file()
     assert build_index(root, CATEGORY, "train", bbox_cache=cache) == first
+
+
+def test_keep_first_sequences_keeps_each_categorys_first_ones_and_their_orders(root):
+    ds = CO3DDataset(root, [CATEGORY], split="test", image_size=32, num_images=2)
+    entry, orders = ds.sequences[0], ds.orders[0]
+    names = [("a", "cat_a"), ("b", "cat_b"), ("c", "cat_a"), ("d", "cat_a"), ("e", "cat_b")]
+    ds.sequences = [dataclasses.replace(entry, name=n, category=c) for n, c in names]
+    ds.orders = [[[k]] for k in range(len(names))]  # tells the kept orders apart
+    ds.keep_first_sequences(2)
+    assert [s.name for s in ds.sequences] == ["a", "b", "c", "e"]
+    assert ds.orders == [[[0]], [[1]], [[2]], [[4]]]
+    assert orders  # the fixture's test split has fixed orders, which the filter must keep aligned
