@@ -19,10 +19,11 @@ import math
 
 import torch
 import torch.nn.functional as F
-from matcher_feature_cache import CHANNELS, DenseDescriptors
+from matcher_feature_cache import DenseDescriptors
 
 from model.data.co3d import CO3DDataset
 
+MATCHERS = ("disk", "xfeat")
 CELL = 8
 DEGREES, SCALE, DARKEN, NOISE = 15.0, 0.9, 0.6, 0.1
 
@@ -139,7 +140,7 @@ def main() -> int:
     print("| features | weights | synthetic: near the truth | two views: near the epipolar line |")
     print("|---|---|---|---|")
     with torch.inference_mode():
-        for kind in sorted(CHANNELS):
+        for kind in MATCHERS:
             for pretrained, name in ((True, "wheel"), (False, "random init"), (None, "chance (random positions)")):
                 torch.manual_seed(0)
                 synth, epi = scores(kind, pretrained, items)
