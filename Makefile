@@ -312,6 +312,7 @@ probe-xfeat: install
 		--features xfeat --out data/cache/v2_test20_xfeat.safetensors
 	$(PROBE) --data $(DATA_V2) --train-cache data/cache/v2_train_xfeat.safetensors \
 		--test-cache data/cache/v2_test20_xfeat.safetensors --steps 6000 --out docs/learning/observability_probe_xfeat.json
+	$(BIN)/python scripts/matcher_probe_report.py --markdown docs/learning.md
 # DISK's 128-d map costs about 0.34 s a crop here (16.6 h for the whole training split), so it is probed on the first
 # 20 sequences of each category, beside ImageNet's 19-block maps and XFeat's on the same crops (about 1 h of a core).
 probe-disk: install
@@ -321,6 +322,7 @@ probe-disk: install
 		$(PROBE) --data $(DATA_V2) --train-cache data/cache/v2_train20_$$f.safetensors \
 		--test-cache data/cache/v2_test20_$$f.safetensors --steps 6000 \
 		--out docs/learning/observability_probe_subset20_$$f.json || exit 1; done
+	$(BIN)/python scripts/matcher_probe_report.py --markdown docs/learning.md
 learn-v2: install data/cache/v2_train_pca64.safetensors data/cache/v2_test_seen_pca64.safetensors
 	$(BIN)/aden train --data $(DATA_V2) --out $(V2_RUN)-warmup $(V2_COMMON) --model '{$(V2_MODEL), "num_hypotheses": 1}' \
 		--pca-basis data/cache/v2_train_pca64.basis.safetensors --loss '{"objective": "regression", $(LEARN_SMOOTH)}' \
