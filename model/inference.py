@@ -31,7 +31,7 @@ from model.fast_path import (
     use_channels_last,
 )
 from model.hardware import bf16_supported
-from model.onnx_runtime import OnnxRuntimeForward
+from model.onnx_runtime import OnnxRuntimeForward, OnnxSpin
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import (
     BoxXYXY,
@@ -101,6 +101,7 @@ class PosePredictor:
         geometry_settings: GeometrySettings | None = None,
         temperature: float = 1.0,
         onnx_cache: Path | None = None,
+        onnx_spin: OnnxSpin = "off",
     ) -> None:
         if not (math.isfinite(temperature) and temperature > 0):
             raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
@@ -138,7 +139,7 @@ class PosePredictor:
         self.runtime_timings_ms: dict[str, float] = {}
         if runtime == "onnxruntime":
             sizes = range(MIN_IMAGES, MAX_IMAGES + 1)
-            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache)
+            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache, onnx_spin)
             if requested == "auto":
                 self._keep_the_faster_runtime()
 
@@ -153,6 +154,7 @@ class PosePredictor:
         compile: bool = False,
         runtime: Runtime = "torch",
         onnx_cache: Path | None = None,
+        onnx_spin: OnnxSpin = "off",
     ) -> PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
@@ -167,6 +169,7 @@ class PosePredictor:
             runtime=runtime,
             temperature=temperature,
             onnx_cache=onnx_cache,
+            onnx_spin=onnx_spin,
         )
 
     @classmethod

@@ -26,6 +26,7 @@ import tempfile
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Literal
 
 import torch
 from torch import nn
@@ -34,6 +35,16 @@ from model.aden import ADen
 
 log = logging.getLogger(__name__)
 MODEL_SOURCE = Path(__file__).resolve().parent  # the model package: its code shapes the traced graph
+
+# Spin-waiting of ORT's intra-op threads: off (the default), or within runs only, stopped when the last concurrent run
+# returns (session.force_spinning_stop): the decode threads, gated off during model calls (service/cpu_gate.py),
+# still find the cores free between them.
+OnnxSpin = Literal["off", "within-runs"]
+ONNX_SPIN: tuple[OnnxSpin, ...] = ("off", "within-runs")
+SPIN_CONFIG: dict[str, dict[str, str]] = {
+    "off": {},
+    "within-runs": {"session.intra_op.allow_spinning": "1", "session.force_spinning_stop": "1"},
+}
 
 # The fused features G too: geometry-guided ranking (model/two_view/guidance.py) scores its proposal with them.
 OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits", "features")
@@ -88,12 +99,21 @@ class OnnxRuntimeForward:
     where the graphs are kept between starts (None, or a folder that cannot be written: exported each time).
     """
 
-    def __init__(self, model: ADen, threads: int, views: Iterable[int], cache_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        model: ADen,
+        threads: int,
+        views: Iterable[int],
+        cache_dir: Path | None = None,
+        spin: OnnxSpin = "off",
+    ) -> None:
         try:
             import onnxruntime
         except ImportError as error:
             raise RuntimeError("the onnxruntime runtime needs onnxruntime: pip install -e '.[serve]'") from error
-        options = served_session_options(threads)
+        if spin not in ONNX_SPIN:
+            raise ValueError(f"unknown onnx spin {spin!r}; choose one of {ONNX_SPIN}")
+        options = served_session_options(threads, SPIN_CONFIG[spin])
         self.sessions = {}
         self.exported: list[int] = []  # the set sizes exported now (not read from the cache)
         key = graph_key(model)

@@ -22,12 +22,12 @@ from PIL import Image
 from model.aden import ADen
 from model.fast_path import fold_batchnorm
 from model.inference import PosePredictor
-from model.onnx_runtime import OUTPUTS, export_onnx, served_session_options
+from model.onnx_runtime import OUTPUTS, SPIN_CONFIG, export_onnx, served_session_options
 from perf.photos import jpeg_views
 from perf.stats import summarise_ms, time_alternating
 
 SERVED = "served: no spin-waiting"
-SPIN_IN_RUNS = {"session.intra_op.allow_spinning": "1", "session.force_spinning_stop": "1"}
+SPIN_IN_RUNS = SPIN_CONFIG["within-runs"]  # the service's opt-in (ADEN_ONNX_SPIN=within-runs)
 SPIN_ALWAYS = {"session.intra_op.allow_spinning": "1"}
 
 

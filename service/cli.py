@@ -17,6 +17,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
     ("runtime", str, "auto (onnxruntime on a CPU without native bf16, else torch), torch, onnxruntime (ADEN_RUNTIME)"),
     ("onnx_cache", str, "onnxruntime's graph cache (ADEN_ONNX_CACHE; default: .onnx-cache beside the checkpoint)"),
+    ("onnx_spin", str, "onnxruntime's threads spin-wait: off, or within-runs (ADEN_ONNX_SPIN; default off)"),
     ("threads", int, "torch intra-op threads (ADEN_THREADS; default: the CPU quota)"),
     ("model_lanes", int, "model calls at once, 1 or 2 (ADEN_MODEL_LANES; default 2 on a multi-core CPU)"),
     ("preprocess_workers", int, "decode/crop threads (ADEN_PREPROCESS_WORKERS)"),

@@ -67,6 +67,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
             compile=settings.compile,
             runtime=settings.runtime,
             onnx_cache=Path(settings.onnx_cache) if settings.onnx_cache else default_cache_dir(path),
+            onnx_spin=settings.onnx_spin,
         )
     except FileNotFoundError as error:
         raise StartupError(

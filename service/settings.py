@@ -79,6 +79,11 @@ class ServiceSettings(BaseSettings):
         description="where the onnxruntime runtime keeps its exported graphs between starts (default: "
         "'.onnx-cache' next to the checkpoint; a folder that cannot be written: exported at every start)",
     )
+    onnx_spin: Literal["off", "within-runs"] = Field(
+        "off",
+        description="spin-waiting of onnxruntime's threads: off, or within a model call only (stopped when it "
+        "returns, so the decode threads find the cores free between calls; measured in docs/performance.md)",
+    )
     # Batcher.
     loop: Literal["asyncio", "uvloop"] = Field(
         "asyncio",

@@ -69,6 +69,24 @@ def test_each_graph_serves_its_own_set_size_only():
         forward(torch.zeros(1, 5, 3, 64, 64), torch.zeros(1, 5, 3), torch.ones(1, 5, dtype=torch.bool))
 
 
+def test_spinning_within_runs_is_set_on_every_session_and_changes_no_output():
+    from model.onnx_runtime import OnnxRuntimeForward
+
+    model = small_mobilenet()
+    still = OnnxRuntimeForward(model, threads=1, views=[2, 3])
+    spinning = OnnxRuntimeForward(model, threads=1, views=[2, 3], spin="within-runs")
+    for n, session in spinning.sessions.items():
+        options = session.get_session_options()
+        assert options.get_session_config_entry("session.intra_op.allow_spinning") == "1"
+        assert options.get_session_config_entry("session.force_spinning_stop") == "1"  # not between calls
+        served = still.sessions[n].get_session_options()
+        assert served.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    inputs = torch.rand(1, 3, 3, 64, 64), torch.rand(1, 3, 3), torch.ones(1, 3, dtype=torch.bool)
+    assert torch.equal(spinning(*inputs)["pred_logits"], still(*inputs)["pred_logits"])
+    with pytest.raises(ValueError, match="unknown onnx spin 'always'"):
+        OnnxRuntimeForward(model, threads=1, views=[2], spin="always")
+
+
 def test_onnx_runtime_refuses_what_it_cannot_run():
     with pytest.raises(ValueError, match="fp32 forward on the CPU"):
         PosePredictor(small_mobilenet(), precision="bf16", runtime="onnxruntime")

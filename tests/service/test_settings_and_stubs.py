@@ -59,3 +59,16 @@ def test_connection_bounds_from_the_environment_and_flags(monkeypatch):
     assert (settings.http_linger_s, settings.http_linger_bytes) == (5.0, 1_000_000)
     with pytest.raises(ValidationError, match="grpc_max_connections"):
         ServiceSettings(grpc_max_connections=0)
+
+
+def test_onnx_spin_from_the_environment_and_flags(monkeypatch):
+    assert ServiceSettings().onnx_spin == "off"
+    monkeypatch.setenv("ADEN_ONNX_SPIN", "within-runs")
+    assert ServiceSettings().onnx_spin == "within-runs"
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    flagged = {k: v for k, v in vars(parser.parse_args(["--onnx-spin", "off"])).items() if v is not None}
+    assert ServiceSettings(**flagged).onnx_spin == "off"
+    monkeypatch.setenv("ADEN_ONNX_SPIN", "always")
+    with pytest.raises(ValidationError, match="onnx_spin"):
+        ServiceSettings()
