@@ -40,11 +40,11 @@ MODEL_SOURCE = Path(__file__).resolve().parent  # the model package: its code sh
 # returns (session.force_spinning_stop): the decode threads, gated off during model calls (service/cpu_gate.py),
 # still find the cores free between them.
 OnnxSpin = Literal["off", "within-runs"]
-ONNX_SPIN: tuple[OnnxSpin, ...] = ("off", "within-runs")
 SPIN_CONFIG: dict[str, dict[str, str]] = {
     "off": {},
     "within-runs": {"session.intra_op.allow_spinning": "1", "session.force_spinning_stop": "1"},
 }
+ONNX_SPIN = tuple(SPIN_CONFIG)
 
 # The fused features G too: geometry-guided ranking (model/two_view/guidance.py) scores its proposal with them.
 OUTPUTS = ("pred_quaternions", "pred_rotations", "pred_translations", "pred_logits", "features")
@@ -147,9 +147,9 @@ def served_session_options(threads: int, config: dict[str, str] | None = None):
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
-    # No spin-waiting: spinning threads kept the cores from the service's low-priority decode threads, so batches
-    # shrank to one request under load (measured: c=16 ran 9-image batches); spinning within runs only bought
-    # nothing on one set here (docs/performance.md, "ONNX Runtime options").
+    # No spin-waiting by default: spinning threads kept the cores from the service's low-priority decode threads,
+    # so batches shrank to one request under load (measured: c=16 ran 9-image batches). Spinning within runs only
+    # is opt-in until a load test weighs its one-set gain (docs/performance.md, "ONNX Runtime options").
     for key, value in {"session.intra_op.allow_spinning": "0", **(config or {})}.items():
         options.add_session_config_entry(key, value)
     return options

@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.script_module import load_script
 
 
 def _gap_results(model: float, matches: float, both: float) -> dict:
@@ -28,7 +19,7 @@ def _gap_results(model: float, matches: float, both: float) -> dict:
 
 
 def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matches():
-    report = _script("geometry_report")
+    report = load_script("geometry_report")
     _, misses = report.table(_gap_results(20.0, 30.0, 25.0), "by_gap", "seen", "well-posed", "seen, well-posed")
     assert misses == ["seen, well-posed, 0-30 deg: 25.0 < 30.0"]
     _, misses = report.table(_gap_results(20.0, 30.0, 30.0), "by_gap", "seen", "well-posed", "seen, well-posed")
@@ -41,7 +32,7 @@ def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matche
 
 
 def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
-    report = _script("geometry_report")
+    report = load_script("geometry_report")
     assert report.anchoring_lines({"by_gap_anchoring": {"seen": {}}}) == []  # geometry off: no such split
     row = {"pairs": 4, "model": 1.0, "matches": 50.0, "both": 75.0}
     parts = {"anchored": {"0-30": row}, "unanchored": {}}
@@ -52,7 +43,7 @@ def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
 
 
 def test_the_every_pair_bar_counts_only_the_scene_backdrops_buckets():
-    report = _script("geometry_report")
+    report = load_script("geometry_report")
     low = {"pairs": 6, "model": 10.0, "matches": 40.0, "averaged": 45.0, "both": 35.0}
     high = {**low, "both": 40.0}
     run = {"by_gap_answers": {"unseen": {"room": {"0-30": low, "30-60": high}, "photo": {"0-30": low}}}}
@@ -63,7 +54,7 @@ def test_the_every_pair_bar_counts_only_the_scene_backdrops_buckets():
 
 
 def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
-    report = _script("symmetry_report")
+    report = load_script("symmetry_report")
     row = {key: 0.0 for key, _ in report.ROWS}
     table = {"2": {**row, "sets": 3, "rot_acc@15": 10.0, "mode_coverage": 40.0}}
     table["4"] = {**row, "sets": 1, "rot_acc@15": 50.0, "mode_coverage": 100.0}
@@ -75,7 +66,7 @@ def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
 
 
 def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_path):
-    report = _script("geometry_report")
+    report = load_script("geometry_report")
     paths = {}
     for name, accuracy in (("off", 20.0), ("only", 30.0), ("w0.2", 25.0), ("w1.0", 30.0)):
         result = _gap_results(accuracy, accuracy, accuracy)["on"]

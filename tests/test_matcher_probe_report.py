@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.script_module import load_script
 
 
 def _report():
-    spec = importlib.util.spec_from_file_location("matcher_probe_report", ROOT / "scripts" / "matcher_probe_report.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("matcher_probe_report")
 
 
 def _probe_record(spatial15: float) -> dict:

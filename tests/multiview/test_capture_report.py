@@ -2,17 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.script_module import load_script
 
 
 def _report():
-    spec = importlib.util.spec_from_file_location("capture_report", ROOT / "scripts" / "capture_report.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("capture_report")
 
 
 def _run(acc: float, auroc: float) -> dict:
@@ -45,9 +39,7 @@ def test_the_bars_are_judged_from_the_run():
 
 
 def test_the_support_fit_stays_finite_and_rises_with_inliers_on_a_separable_split():
-    spec = importlib.util.spec_from_file_location("capture_eval", ROOT / "scripts" / "capture_eval.py")
-    capture_eval = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(capture_eval)
+    capture_eval = load_script("capture_eval")
     from model.multiview.support import FrameSupport
 
     # Frames backed by many inliers are right, those backed by few wrong: unpenalised, the slopes would diverge.
