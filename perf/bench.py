@@ -23,7 +23,7 @@ from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import RUNTIMES, PosePredictor
 from model.onnx_runtime import default_cache_dir
-from perf import alternatives, contention, ort_options, photos, profile, suites
+from perf import alternatives, contention, ort_options, ort_profile, photos, profile, suites
 from perf.stats import matmul_roofline
 
 DEFAULT_N = list(range(2, 11))
@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
             load_checkpoint(args.checkpoint), args.views, threads, args.repeats, args.max_seconds
         )
     # The runtime `aden serve` runs (auto: onnxruntime on a CPU without native bf16), its graphs cached where the
-    # server keeps them. The stage-by-stage profile stays on torch: an ONNX graph has no stages to time.
+    # server keeps them. The stage-by-stage profile times torch's modules; with --onnx, ORT's profiler the graph's.
     served_runtime = {"runtime": args.service_runtime, "onnx_cache": default_cache_dir(args.checkpoint)}
     if "profile" not in args.skip:
         log("the served forward, stage by stage")
@@ -223,6 +223,15 @@ def run(args: argparse.Namespace) -> int:
         results["profile"] = profile.profile_forward(
             predictor, args.views, peaks["fp32"], args.repeats, args.max_seconds
         )
+        if args.onnx:  # the graph the service runs on such a CPU, by ORT's own profiler
+            log("the served ONNX graph, stage by stage")
+            results["ort_profile"] = ort_profile.profile_graph(
+                load_checkpoint(args.checkpoint),
+                args.views,
+                threads,
+                {row["stage"]: row["gflop"] for row in results["profile"]},
+                peaks["fp32"],
+            )
     if "service" not in args.skip:
         log("service reference")
         predictor = PosePredictor(

@@ -167,18 +167,58 @@ def preprocess_notes(bench: dict) -> list[str]:
     ]
 
 
+def with_and_without(loadtests: Sequence[dict], flag: str) -> tuple[dict | None, dict | None]:
+    """The load test of the server's defaults and the one of the server run with `flag`."""
+    default = next((d for d in loadtests if not d["meta"].get("serve_args")), None)
+    flagged = next((d for d in loadtests if flag in (d["meta"].get("serve_args") or "")), None)
+    return default, flagged
+
+
+def row(document: dict, transport: str, concurrency: int) -> dict | None:
+    """A load test's closed-loop level at `concurrency` over `transport`, if it ran one."""
+    found = level([document], transport, concurrency)
+    return found[0] if found else None
+
+
+def spin_notes(loadtests: Sequence[dict]) -> list[str]:
+    """ONNX Runtime's spin-waiting within runs (opt-in) against the default under load, from their two load tests:
+    c=1 latency and the server's inference per batch, c=16 images/s. Adopted only where both levels gain."""
+    default, spin = with_and_without(loadtests, "--onnx-spin within-runs")
+    if default is None or spin is None:
+        return []
+    parts, gains = [], []
+    for transport in ("rest", "grpc"):
+        one, one_spin = row(default, transport, 1), row(spin, transport, 1)
+        many, many_spin = row(default, transport, 16), row(spin, transport, 16)
+        if one and one_spin:
+            infer = [r.get("server", {}).get("inference_per_batch", {}).get("mean_ms") for r in (one_spin, one)]
+            parts.append(
+                f"{transport.upper()} c=1 p50 {fmt(one_spin['latency_ms']['p50'])} ms against "
+                f"{fmt(one['latency_ms']['p50'])} ms (inference {fmt(infer[0])} against {fmt(infer[1])} ms)"
+            )
+            gains.append(one_spin["latency_ms"]["p50"] < one["latency_ms"]["p50"])
+        if many and many_spin:
+            parts.append(
+                f"{transport.upper()} c=16 {fmt(many_spin['images_per_s'])} images/s against "
+                f"{fmt(many['images_per_s'])}"
+            )
+            gains.append(many_spin["images_per_s"] > many["images_per_s"])
+    if not parts:
+        return []
+    verdict = "it gains at every level measured" if all(gains) else "it does not gain at every level, so it stays off"
+    return [
+        "- ONNX Runtime's spin-waiting within runs (`--onnx-spin within-runs`, ADEN_ONNX_SPIN) against the default "
+        f"(no spinning), its own load test below: {'; '.join(parts)}; {verdict} (separate load tests: their "
+        "end-to-end times differ by the drift above)."
+    ]
+
+
 def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
     """The incoming batch window (the default) against the fixed one, from their two load tests: the server's
     queue wait at c=1 and the batch size at c=16 (the server split; end-to-end times move with the drift)."""
-    default = next((d for d in loadtests if not d["meta"].get("serve_args")), None)
-    fixed = next((d for d in loadtests if "--batch-window fixed" in (d["meta"].get("serve_args") or "")), None)
+    default, fixed = with_and_without(loadtests, "--batch-window fixed")
     if default is None or fixed is None:
         return []
-
-    def row(document: dict, transport: str, concurrency: int) -> dict | None:
-        found = level([document], transport, concurrency)
-        return found[0] if found else None
-
     parts = []
     for transport in ("rest", "grpc"):
         one, one_fixed = row(default, transport, 1), row(fixed, transport, 1)
@@ -530,6 +570,7 @@ def render(
     out += contention_notes(bench)
     out += preprocess_notes(bench)
     out += batch_window_notes(loadtests)
+    out += spin_notes(loadtests)
     out += alternatives_notes(bench)
     out.append("")
 
@@ -543,6 +584,7 @@ def render(
         ],
     )
     out += profile_report.section(bench, table, fmt)
+    out += profile_report.ort_section(bench, table, fmt)
 
     # Forward sweeps.
     if bench.get("forward"):

@@ -142,3 +142,30 @@ def test_the_batch_window_and_resize_notes_quote_their_runs():
     (note,) = preprocess_notes({"preprocess": rows})
     assert "640x480 2.0 ms against 2.3 ms" in note
     assert preprocess_notes({}) == []
+
+
+def test_the_spin_note_adopts_spinning_only_where_every_level_gains():
+    from perf.report import spin_notes
+
+    def level(concurrency: int, p50: float, infer: float, images_per_s: float) -> dict:
+        return {
+            "transport": "rest",
+            "mode": "closed",
+            "concurrency": concurrency,
+            "images_per_s": images_per_s,
+            "latency_ms": {"p50": p50},
+            "server": {"inference_per_batch": {"mean_ms": infer}},
+        }
+
+    def loadtest(serve_args: str | None, c1: tuple, c16: tuple) -> dict:
+        return {"meta": {"serve_args": serve_args}, "levels": [level(1, *c1), level(16, *c16)]}
+
+    default = loadtest(None, (90.0, 70.0, 80.0), (1200.0, 300.0, 120.0))
+    slower_under_load = loadtest("--onnx-spin within-runs", (85.0, 66.0, 85.0), (1400.0, 340.0, 100.0))
+    (note,) = spin_notes([default, slower_under_load])
+    assert "REST c=1 p50 85.0 ms against 90.0 ms (inference 66.0 against 70.0 ms)" in note
+    assert "REST c=16 100.0 images/s against 120.0" in note
+    assert "so it stays off" in note
+    faster = loadtest("--onnx-spin within-runs", (85.0, 66.0, 85.0), (1100.0, 280.0, 130.0))
+    assert "it gains at every level measured" in spin_notes([default, faster])[0]
+    assert spin_notes([default]) == []
