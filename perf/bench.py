@@ -60,6 +60,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--views", type=int, default=9, help="images per request of the service reference")
     parser.add_argument("--max-sets", type=int, default=3, help="sets per model call of the throughput table")
     parser.add_argument(
+        "--service-repeats",
+        type=int,
+        default=60,
+        help="alternated rounds of the service reference (its median is the served-forward goal's figure: this host's "
+        "speed moves within a minute, and 15 rounds' medians were measured 25 ms apart)",
+    )
+    parser.add_argument(
         "--compile", action="store_true", help="also measure torch.compile (ADEN_COMPILE; about a minute to compile)"
     )
     parser.add_argument(
@@ -244,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
             "runtime": predictor.runtime,
             "runtime_timings_ms": predictor.runtime_timings_ms,  # runtime auto's measured choice, if it made one
             **suites.service_reference(
-                predictor, jpegs, available_cpus(), args.repeats, args.max_seconds, args.max_sets
+                predictor, jpegs, available_cpus(), args.service_repeats, 4 * args.max_seconds, args.max_sets
             ),
         }
 

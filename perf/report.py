@@ -167,6 +167,18 @@ def preprocess_notes(bench: dict) -> list[str]:
     ]
 
 
+def served_forward_context(ref: dict) -> str:
+    """How the served-forward figure was taken, and the same call back to back (the throughput table's one set)."""
+    samples = ref.get("forward", {}).get("samples")
+    one_set = next((t for t in ref.get("throughput", []) if t.get("sets") == 1), None)
+    parts = []
+    if samples:
+        parts.append(f"median of {samples} calls, each after the request's decoding")
+    if one_set:
+        parts.append(f"back to back, without decoding between: {fmt(one_set['median_ms'])} ms")
+    return f" ({'; '.join(parts)})" if parts else ""
+
+
 def with_and_without(loadtests: Sequence[dict], flag: str) -> tuple[dict | None, dict | None]:
     """The load test of the server's defaults and the one of the server run with `flag`."""
     default = next((d for d in loadtests if not d["meta"].get("serve_args")), None)
@@ -440,7 +452,7 @@ def render(
             [
                 f"the served forward, {ref.get('views', 9)} images ({ref.get('runtime', 'torch')}, {served}; "
                 "service reference: preprocessed crops in, ranked poses out)",
-                f"{fmt(served_forward)} ms",
+                f"{fmt(served_forward)} ms" + served_forward_context(ref),
                 f"<= {goal_ms:.0f} ms",
                 verdict(served_forward <= goal_ms),
             ]

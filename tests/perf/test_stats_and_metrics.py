@@ -169,3 +169,13 @@ def test_the_spin_note_adopts_spinning_only_where_every_level_gains():
     faster = loadtest("--onnx-spin within-runs", (85.0, 66.0, 85.0), (1100.0, 280.0, 130.0))
     assert "it gains at every level measured" in spin_notes([default, faster])[0]
     assert spin_notes([default]) == []
+
+
+def test_the_served_forward_says_how_it_was_taken():
+    from perf.report import served_forward_context
+
+    ref = {"forward": {"samples": 60, "median_ms": 58.0}, "throughput": [{"sets": 1, "median_ms": 53.6}]}
+    assert served_forward_context(ref) == (
+        " (median of 60 calls, each after the request's decoding; back to back, without decoding between: 53.6 ms)"
+    )
+    assert served_forward_context({}) == ""
