@@ -129,6 +129,7 @@ def crop_and_resize(image: Image.Image, square: BoxXYXY, size: int) -> torch.Ten
 
 _MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
 _STD = np.array(IMAGENET_STD, dtype=np.float32)
+_MEAN_CHW, _STD_CHW = _MEAN.reshape(3, 1, 1), _STD.reshape(3, 1, 1)
 
 
 def normalize(image: Image.Image | np.ndarray) -> torch.Tensor:
@@ -157,11 +158,15 @@ def normalize_pixels(pixels: torch.Tensor) -> torch.Tensor:
 
 def normalize_pixels_into(out: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
     """normalize_pixels written into `out` (float32, pixels' shape), the same arithmetic in place: one buffer
-    instead of four temporaries, 1.0 against 3.3 ms for 9 crops of 224 px on 2 threads (measured)."""
-    shape = (3, 1, 1)
-    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(shape)
-    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(shape)
-    return out.copy_(pixels).div_(255.0).sub_(mean).div_(std)
+    instead of four temporaries, 1.0 against 3.3 ms for 9 crops of 224 px on 2 threads (measured).
+
+    In numpy, on the calling thread: torch's in-place ops woke its OpenMP team, whose threads then spin-wait on
+    the cores while the ONNX Runtime call that follows starts its own (the served call measured 1.1 ms slower)."""
+    array = out.numpy()
+    np.divide(pixels.numpy(), np.float32(255.0), out=array, dtype=np.float32)
+    array -= _MEAN_CHW
+    array /= _STD_CHW
+    return out
 
 
 def stack_crops(crops: Sequence[torch.Tensor]) -> torch.Tensor:
