@@ -578,6 +578,8 @@ def render(
         "  faster at start (runtime auto), and the modes' greedy grouping loops once a mode instead of once a",
         "  hypothesis: the calibrated softmax is flat, so hundreds of hypotheses share about a hundred modes",
         "  (model/modes.py; the ranking row of the stage profile below).",
+        "- The model thread normalises a request's crops in numpy (model/preprocess.py): torch's in-place ops woke",
+        "  its OpenMP team, whose threads then spin-waited on the cores beside ONNX Runtime's own (the same bits).",
     ]
     out += contention_notes(bench)
     out += preprocess_notes(bench)
