@@ -158,7 +158,7 @@ def normalize_pixels(pixels: torch.Tensor) -> torch.Tensor:
 
 def normalize_pixels_into(out: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
     """normalize_pixels written into `out` (float32, pixels' shape), the same arithmetic in place: one buffer
-    instead of four temporaries, 1.0 against 3.3 ms for 9 crops of 224 px on 2 threads (measured).
+    instead of four temporaries.
 
     In numpy, on the calling thread: torch's in-place ops woke its OpenMP team, whose threads then spin-wait on
     the cores while the ONNX Runtime call that follows starts its own (the served call measured 1.1 ms slower)."""

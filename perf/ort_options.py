@@ -58,16 +58,21 @@ def fidelity(served: list[np.ndarray], other: list[np.ndarray]) -> dict[str, flo
     }
 
 
+def served_graph(model: ADen, folder: Path, views: int) -> tuple[Path, dict[str, np.ndarray]]:
+    """The served graph for sets of `views`, exported as the server exports it (BatchNorms folded), into `folder`,
+    and the feed of one set of real photos for it."""
+    feed = photo_set(PosePredictor(model), views)
+    fold_batchnorm(model.backbone)
+    return export_onnx(model.eval(), folder / "served.onnx", views), feed
+
+
 def ort_options(model: ADen, views: int, threads: int, repeats: int, max_seconds: float) -> list[dict]:
     """One row per session: median / p90 ms, the served session's median over it, and the fidelity figures."""
     import onnxruntime
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
-    predictor = PosePredictor(model)
-    feed = photo_set(predictor, views)
-    fold_batchnorm(model.backbone)  # as the server exports it
     with tempfile.TemporaryDirectory() as scratch:
-        graph = export_onnx(model.eval(), Path(scratch) / "served.onnx", views)
+        graph, feed = served_graph(model, Path(scratch), views)
         int8 = Path(scratch) / "int8.onnx"
         quantize_dynamic(graph, int8, op_types_to_quantize=["MatMul", "Gemm"], weight_type=QuantType.QInt8)
         variants = {

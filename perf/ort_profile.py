@@ -18,10 +18,8 @@ from collections import defaultdict
 from pathlib import Path
 
 from model.aden import ADen
-from model.fast_path import fold_batchnorm
-from model.inference import PosePredictor
-from model.onnx_runtime import export_onnx, served_session_options
-from perf.ort_options import photo_set
+from model.onnx_runtime import served_session_options
+from perf.ort_options import served_graph
 
 STAGES = ("backbone", "fusion", "generator", "discriminator")
 # Modules the exporter names apart from the stage that holds them in torch (ADen.fuse encodes the crops).
@@ -78,7 +76,6 @@ def summarise(events: list[dict], warmup: int) -> dict:
         totals.append(sum(ms for _, _, ms in kernels))
     run_walls = [e["dur"] / 1000 for e in events if e.get("cat") == "Session" and e["name"] == "model_run"][warmup:]
     return {
-        "runs": len(runs),
         "stage_ms": {s: statistics.median(v) for s, v in per_stage.items()},
         "class_ms": {f"{s}/{k}": statistics.median(v) for (s, k), v in per_class.items()},
         "kernels_ms": statistics.median(totals),
@@ -93,11 +90,9 @@ def profile_graph(
     other split, GFLOP from the torch profile's count, GFLOP/s, share of the roofline, floor ms) and the run."""
     import onnxruntime
 
-    feed = photo_set(PosePredictor(model), views)
-    fold_batchnorm(model.backbone)  # as the server exports it
     warmup = 3
     with tempfile.TemporaryDirectory() as scratch:
-        graph = export_onnx(model.eval(), Path(scratch) / "served.onnx", views)
+        graph, feed = served_graph(model, Path(scratch), views)
         options = served_session_options(threads)
         options.enable_profiling = True
         options.profile_file_prefix = str(Path(scratch) / "profile")

@@ -186,7 +186,7 @@ def with_and_without(loadtests: Sequence[dict], flag: str) -> tuple[dict | None,
     return default, flagged
 
 
-def row(document: dict, transport: str, concurrency: int) -> dict | None:
+def closed_level(document: dict, transport: str, concurrency: int) -> dict | None:
     """A load test's closed-loop level at `concurrency` over `transport`, if it ran one."""
     found = level([document], transport, concurrency)
     return found[0] if found else None
@@ -200,8 +200,8 @@ def spin_notes(loadtests: Sequence[dict]) -> list[str]:
         return []
     parts, gains = [], []
     for transport in ("rest", "grpc"):
-        one, one_spin = row(default, transport, 1), row(spin, transport, 1)
-        many, many_spin = row(default, transport, 16), row(spin, transport, 16)
+        one, one_spin = closed_level(default, transport, 1), closed_level(spin, transport, 1)
+        many, many_spin = closed_level(default, transport, 16), closed_level(spin, transport, 16)
         if one and one_spin:
             infer = [r.get("server", {}).get("inference_per_batch", {}).get("mean_ms") for r in (one_spin, one)]
             parts.append(
@@ -233,8 +233,8 @@ def batch_window_notes(loadtests: Sequence[dict]) -> list[str]:
         return []
     parts = []
     for transport in ("rest", "grpc"):
-        one, one_fixed = row(default, transport, 1), row(fixed, transport, 1)
-        many, many_fixed = row(default, transport, 16), row(fixed, transport, 16)
+        one, one_fixed = closed_level(default, transport, 1), closed_level(fixed, transport, 1)
+        many, many_fixed = closed_level(default, transport, 16), closed_level(fixed, transport, 16)
         queue = [r.get("server", {}).get("queue", {}).get("mean_ms") for r in (one, one_fixed) if r]
         if len(queue) == 2 and None not in queue:
             parts.append(f"{transport.upper()} c=1 queue wait {fmt(queue[0])} ms against {fmt(queue[1])} ms")
