@@ -456,6 +456,7 @@ learn-e2e-test: install
 			--out $$out || exit 1; \
 		$(E2E_TEST_EVAL) --split $$split --checkpoint model/weights/learn_e2e.safetensors \
 			--out $(E2E_TEST_OUT)/aden-$$split.json || exit 1; done
+	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --markdown docs/learning.md
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.
 # LEARNING_RUNS: the recipe search's runs (LABEL=RUN_DIR), tabulated from their TensorBoard logs.
 LEARNING_RUNS ?= "warm start (regression, M = 1)=$(OVERFIT_RUN)-warmup" "ADen from the warm start=$(OVERFIT_RUN)"

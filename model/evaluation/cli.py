@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from model.checkpoint import SHIPPED_CHECKPOINT
+from model.checkpoint import SHIPPED_CHECKPOINT, read_metadata
 from model.data.co3d_format import list_categories
 from model.evaluation.evaluate import HypothesisSource, evaluate
 from model.evaluation.report import markdown_table
@@ -113,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
     results["meta"] = {
         "command": args.command_line,
         "checkpoint": str(args.checkpoint),
+        "trained": trained_provenance(args.checkpoint),
         "model": predictor.config.name,
         "ranking": args.ranking,
         "precision": predictor.precision,
@@ -142,3 +143,13 @@ def run(args: argparse.Namespace) -> int:
         title = f"{args.checkpoint.name} on {args.data.name} ({args.split})"
         print(f"reliability diagram: {reliability_diagram(results['calibration'], args.reliability, title)}")
     return 0
+
+
+def trained_provenance(checkpoint: Path) -> dict[str, str]:
+    """How far the checkpoint was trained (its objective, steps and, for a long run, phase and hours): a checkpoint
+    path such as model/weights/learn_e2e.safetensors is replaced as its run goes on, so the result says which."""
+    meta = read_metadata(checkpoint)
+    out = {k: meta[k] for k in ("phase", "train_steps", "train_hours") if k in meta}
+    if "loss_config" in meta:
+        out["objective"] = json.loads(meta["loss_config"]).get("objective", "")
+    return out

@@ -26,6 +26,7 @@ def test_train_evaluate_report(tmp_path):
     results = json.loads(results_path.read_text())
     assert set(results["seen"]) == {"2", "3"}
     assert results["meta"]["checkpoint"] == str(checkpoint)
+    assert results["meta"]["trained"] == {"train_steps": "3", "objective": "aden"}  # which state of a replaced path
     table = results_path.with_suffix(".md").read_text()
     main_table, by_symmetry = table.split("### seen categories, unlabelled objects", 1)  # the fixture has no labels
     assert main_table.count("| rot_acc@") == 4

@@ -1,0 +1,52 @@
+"""scripts/e2e_test_report.py: issue 29's goals judged on pooled, N-averaged test figures."""
+
+from __future__ import annotations
+
+import json
+
+from tests.script_module import load_script
+
+
+def _rows(acc: float, sets: int, prior: float = 0.0) -> dict:
+    row = {"rot_acc@15": acc, "sym_rot_acc@15": acc, "prior_sym_rot_acc@15": prior, "sets": sets}
+    return {str(n): dict(row) for n in range(2, 9)}
+
+
+def _results(split: str, seen: float, unseen: float, steps: str, symmetric: tuple[float, float] = (80.0, 90.0)):
+    sym, prior = symmetric
+    return {
+        "symmetry": {
+            "seen": {"well-posed": _rows(seen, 30), "symmetric": _rows(sym, 10, prior)},
+            "unseen": {"well-posed": _rows(unseen, 10), "symmetric": _rows(sym, 10, prior)},
+        },
+        "meta": {"command": f"aden evaluate --split {split}", "trained": {"train_steps": steps}},
+    }
+
+
+def test_pooling_weighs_each_category_group_by_its_sets():
+    report = load_script("e2e_test_report")
+    seen, unseen = _rows(40.0, 30), _rows(20.0, 10)
+    assert report.pooled_over_n([seen, unseen]) == 35.0  # (40 * 30 + 20 * 10) / 40, the same at every N
+    unseen["2"]["sets"] = 0  # a set-less N counts only the group that has sets there
+    assert abs(report.pooled_over_n([seen, unseen]) - (40.0 + 6 * 35.0) / 7) < 1e-9
+
+
+def test_goals_are_judged_for_aden_against_the_warm_start(tmp_path):
+    report = load_script("e2e_test_report")
+    files = {
+        "warmup-test.json": _results("test", 37.0, 29.0, "7955"),
+        "warmup-test_seen.json": _results("test_seen", 42.0, 42.0, "7955"),
+        "aden-test.json": _results("test", 40.0, 20.0, "3000", symmetric=(95.0, 90.0)),
+        "aden-test_seen.json": _results("test_seen", 44.0, 44.0, "3000"),
+    }
+    for name, results in files.items():
+        (tmp_path / name).write_text(json.dumps(results))
+    text = report.section(tmp_path)
+    assert "held-out objects, well-posed, at least 30 %: 35.0 % against 30 %: met" in text
+    assert "at least 45 %: 44.0 % against 45 %: not met" in text
+    assert "regression's on held-out objects: 35.0 against 35.0 %: met" in text  # 37 * 3/4 + 29 / 4 = 35
+    assert "regression's on new sequences: 44.0 against 42.0 %: met" in text
+    assert "held-out objects: symmetry-aware top-1 at least the identity prior's: 95.0 against 90.0 %: met" in text
+    assert "new sequences: symmetry-aware top-1 at least the identity prior's: 80.0 against 90.0 %: not met" in text
+    assert "| step 3000 |" in text
+    assert text.count("aden evaluate --split") == 4
