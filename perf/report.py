@@ -25,6 +25,9 @@ GOAL_CONCURRENCY = 16
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bench", type=Path, required=True, help="`aden bench` JSON")
+    parser.add_argument(
+        "--bench-repeats", type=Path, nargs="*", default=[], help="other runs of the same bench (the goal row's median)"
+    )
     parser.add_argument("--loadtest", type=Path, nargs="*", default=[], help="`aden loadtest` JSON files")
     parser.add_argument("--eval", type=Path, nargs="*", default=[], help="`aden evaluate` JSON of fp32, bf16, ...")
     parser.add_argument("--peer", type=Path, nargs="*", default=[], help="`aden loadtest --peer` JSON (issue 20)")
@@ -167,8 +170,9 @@ def preprocess_notes(bench: dict) -> list[str]:
     ]
 
 
-def served_forward_context(ref: dict) -> str:
-    """How the served-forward figure was taken, and the same call back to back (the throughput table's one set)."""
+def served_forward_context(ref: dict, runs_note: str = "") -> str:
+    """How the served-forward figure was taken, the same call back to back (the throughput table's one set), and
+    the other runs of the bench when there are some."""
     samples = ref.get("forward", {}).get("samples")
     one_set = next((t for t in ref.get("throughput", []) if t.get("sets") == 1), None)
     parts = []
@@ -176,7 +180,27 @@ def served_forward_context(ref: dict) -> str:
         parts.append(f"median of {samples} calls, each after the request's decoding")
     if one_set:
         parts.append(f"back to back, without decoding between: {fmt(one_set['median_ms'])} ms")
-    return f" ({'; '.join(parts)})" if parts else ""
+    return f" ({'; '.join(parts)}{runs_note})" if parts or runs_note else ""
+
+
+def served_forward_runs(bench: dict, repeats: Sequence[dict]) -> tuple[float | None, str]:
+    """The served forward over this bench and the other runs of it kept beside (`--bench-repeats`): the median of
+    the runs' medians, and each run's figure with the fp32 matmul speed its own roofline step measured, since this
+    host's speed moves by tens of percent between runs an hour apart."""
+    runs = [r for r in (bench, *repeats) if r.get("service_reference", {}).get("forward", {}).get("median_ms")]
+    if not runs:
+        return None, ""
+    medians = sorted(r["service_reference"]["forward"]["median_ms"] for r in runs)
+    if len(runs) == 1:
+        return medians[0], ""
+    middle = len(medians) // 2
+    median = medians[middle] if len(medians) % 2 else (medians[middle - 1] + medians[middle]) / 2
+    described = []
+    for r in runs:
+        roofline = r.get("roofline", {}).get("fp32", {}).get("gflops_median")
+        speed = f", fp32 matmul {fmt(roofline, 0)} GFLOP/s" if roofline else ""
+        described.append(f"{fmt(r['service_reference']['forward']['median_ms'])} ms at {r['meta']['date']}{speed}")
+    return median, f"; the median of {len(runs)} runs' medians: {'; '.join(described)}"
 
 
 def with_and_without(loadtests: Sequence[dict], flag: str) -> tuple[dict | None, dict | None]:
@@ -407,6 +431,7 @@ def render(
     peers: Sequence[dict] = (),
     geometry_costs: Sequence[dict] = (),
     streams: Sequence[dict] = (),
+    repeats: Sequence[dict] = (),
 ) -> str:
     meta = bench["meta"]
     ref = bench.get("service_reference", {})
@@ -418,6 +443,11 @@ def render(
         "do not edit by hand. Regenerate: `make performance` (or the commands below).",
         "",
         f"- Bench: `{meta['command']}`, {meta['date']}, {meta['seconds']} s.",
+        *(
+            f"- Another run of the bench (the served forward's goal row only): `{r['meta']['command']}`, "
+            f"{r['meta']['date']}."
+            for r in repeats
+        ),
         f"- Hardware: {meta['hardware']}; CPU quota {fmt(meta.get('cgroup_cpu_quota'))}, flags "
         f"{', '.join(meta.get('cpu_flags', []))}; bf16 native: {meta.get('bf16_native')}; torch {meta['torch']}.",
     ]
@@ -446,13 +476,13 @@ def render(
     out += ["## Goals (issues 6 and 32)", ""]
     goals = []
     goal_ms = GOAL_FORWARD_MS["fp32" if served == "fp32" else "bf16"]
-    served_forward = ref.get("forward", {}).get("median_ms")
+    served_forward, runs_note = served_forward_runs(bench, repeats)
     if served_forward is not None:
         goals.append(
             [
                 f"the served forward, {ref.get('views', 9)} images ({ref.get('runtime', 'torch')}, {served}; "
                 "service reference: preprocessed crops in, ranked poses out)",
-                f"{fmt(served_forward)} ms" + served_forward_context(ref),
+                f"{fmt(served_forward)} ms" + served_forward_context(ref, runs_note),
                 f"<= {goal_ms:.0f} ms",
                 verdict(served_forward <= goal_ms),
             ]
@@ -871,6 +901,7 @@ def run(args: argparse.Namespace) -> int:
     geometry_costs = [json.loads(p.read_text()) for p in args.geometry_cost]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     streams = [json.loads(p.read_text()) for p in args.stream]
-    args.out.write_text(render(bench, loadtests, evals, peers, geometry_costs, streams))
+    repeats = [json.loads(p.read_text()) for p in args.bench_repeats]
+    args.out.write_text(render(bench, loadtests, evals, peers, geometry_costs, streams, repeats))
     print(f"wrote {args.out}")
     return 0

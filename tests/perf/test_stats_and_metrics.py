@@ -179,3 +179,26 @@ def test_the_served_forward_says_how_it_was_taken():
         " (median of 60 calls, each after the request's decoding; back to back, without decoding between: 53.6 ms)"
     )
     assert served_forward_context({}) == ""
+
+
+def test_the_served_forward_is_the_median_of_every_runs_median():
+    from perf.report import served_forward_runs
+
+    def bench(median: float, date: str, gflops: float) -> dict:
+        return {
+            "meta": {"date": date},
+            "service_reference": {"forward": {"median_ms": median}},
+            "roofline": {"fp32": {"gflops_median": gflops}},
+        }
+
+    one = bench(74.0, "10:45", 116.0)
+    assert served_forward_runs(one, []) == (74.0, "")
+    value, note = served_forward_runs(one, [bench(52.6, "08:57", 157.0)])
+    assert value == (74.0 + 52.6) / 2
+    assert note == (
+        "; the median of 2 runs' medians: 74.0 ms at 10:45, fp32 matmul 116 GFLOP/s; "
+        "52.6 ms at 08:57, fp32 matmul 157 GFLOP/s"
+    )
+    value, _ = served_forward_runs(one, [bench(52.6, "08:57", 157.0), bench(58.0, "11:00", 150.0)])
+    assert value == 58.0  # odd count: the middle run, not the mean
+    assert served_forward_runs({"meta": {}}, []) == (None, "")
