@@ -18,31 +18,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from model.evaluation.pooled import class_figure, class_table, pooled_over_n  # noqa: E402
 from model.evaluation.sections import splice_section  # noqa: E402
 
 SECTION = "e2e-test"
-MODELS = {"warmup": "warm start (pose regression, M = 1)", "aden": "ADen (M = 500, discriminator's top-1)"}
+RANKING_SECTION = "e2e-ranking"
+MODELS = {
+    "warmup": "warm start (pose regression, M = 1)",
+    "aden": "ADen (M = 500, ranked by the discriminator: the paper's)",
+    "aden-mm": "ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples)",
+}
+ADEN_MODELS = ("aden", "aden-mm")
 HELD_OUT_GOAL = 30.0
 SEEN_OBJECTS_GOAL = 45.0
-METRIC = "rot_acc@15"
-
-
-def pooled_over_n(tables: list[dict], metric: str = METRIC) -> float | None:
-    """The mean over N of the metric pooled over the sets of every table (N -> row with "sets")."""
-    tables = [t for t in tables if t]
-    if not tables:
-        return None
-    means = []
-    for n in tables[0]:
-        rows = [t[n] for t in tables if n in t and t[n]["sets"] > 0]
-        sets = sum(r["sets"] for r in rows)
-        if sets:
-            means.append(sum(r[metric] * r["sets"] for r in rows) / sets)
-    return sum(means) / len(means) if means else None
-
-
-def class_table(results: dict, group: str, symmetry_class: str) -> dict:
-    return results["symmetry"].get(group, {}).get(symmetry_class, {})
 
 
 def figures(held_out: dict | None, seen_objects: dict | None) -> dict[str, float | None]:
@@ -87,6 +75,33 @@ def verdict(value: float | None, goal: float) -> str:
     return f"{value:.1f} % against {goal:.0f} %: {'met' if value >= goal else 'not met'}"
 
 
+def goal_lines(aden: dict, warmup: dict) -> list[str]:
+    lines = [
+        f"- held-out objects, well-posed, at least {HELD_OUT_GOAL:.0f} %: "
+        f"{verdict(aden.get('held-out'), HELD_OUT_GOAL)}",
+        f"- new sequences of training objects, well-posed, at least {SEEN_OBJECTS_GOAL:.0f} %: "
+        f"{verdict(aden.get('new sequences'), SEEN_OBJECTS_GOAL)}",
+    ]
+    for key, label in (("held-out", "held-out objects"), ("new sequences", "new sequences")):
+        if aden.get(key) is not None and warmup.get(key) is not None:
+            met = "met" if aden[key] >= warmup[key] else "not met"
+            lines.append(
+                f"- top-1 at least the regression's on {label}: {aden[key]:.1f} against {warmup[key]:.1f} %: {met}"
+            )
+    for prefix, label in (("held-out", "held-out objects"), ("new sequences", "new sequences")):
+        sym, prior = (
+            aden.get(f"{prefix} symmetric, symmetry-aware"),
+            aden.get(f"{prefix} symmetric prior, symmetry-aware"),
+        )
+        if sym is not None and prior is not None:
+            met = "met" if sym >= prior else "not met"
+            lines.append(
+                f"- symmetric objects, {label}: symmetry-aware top-1 at least the identity prior's: "
+                f"{sym:.1f} against {prior:.1f} %: {met}"
+            )
+    return lines
+
+
 def section(evals: Path) -> str:
     rows, found, commands = {}, {}, []
     for model in MODELS:
@@ -122,45 +137,58 @@ def section(evals: Path) -> str:
         lines.append(
             f"| {MODELS[model]} | {trained(found[model])} | " + " | ".join(cell(figs.get(c)) for c in columns) + " |"
         )
-    lines += ["", 'Goals (the issue\'s "Done when"), for ADen:', ""]
-    aden, warmup = rows.get("aden", {}), rows.get("warmup", {})
-    lines.append(
-        f"- held-out objects, well-posed, at least {HELD_OUT_GOAL:.0f} %: "
-        f"{verdict(aden.get('held-out'), HELD_OUT_GOAL)}"
-    )
-    lines.append(
-        f"- new sequences of training objects, well-posed, at least {SEEN_OBJECTS_GOAL:.0f} %: "
-        f"{verdict(aden.get('new sequences'), SEEN_OBJECTS_GOAL)}"
-    )
-    for key, label in (("held-out", "held-out objects"), ("new sequences", "new sequences")):
-        if aden.get(key) is not None and warmup.get(key) is not None:
-            met = "met" if aden[key] >= warmup[key] else "not met"
-            lines.append(
-                f"- ADen's top-1 at least the regression's on {label}: "
-                f"{aden[key]:.1f} against {warmup[key]:.1f} %: {met}"
-            )
-    for prefix, label in (("held-out", "held-out objects"), ("new sequences", "new sequences")):
-        model_sym, prior = (
-            aden.get(f"{prefix} symmetric, symmetry-aware"),
-            aden.get(f"{prefix} symmetric prior, symmetry-aware"),
-        )
-        if model_sym is not None and prior is not None:
-            met = "met" if model_sym >= prior else "not met"
-            lines.append(
-                f"- symmetric objects, {label}: symmetry-aware top-1 at least the identity prior's: "
-                f"{model_sym:.1f} against {prior:.1f} %: {met}"
-            )
+    warmup = rows.get("warmup", {})
+    for model in (m for m in ADEN_MODELS if m in rows):
+        lines += ["", f'Goals (the issue\'s "Done when") for {MODELS[model]}:', ""]
+        lines += goal_lines(rows[model], warmup)
     lines += ["", "Commands:", ""] + [f"- `{c}`" for c in commands]
+    return "\n".join(lines)
+
+
+def ranking_section(evals: Path) -> str:
+    """One checkpoint on one val sample, ranked in each way `aden evaluate` offers (make learn-e2e-ranking)."""
+    results = sorted((json.loads(p.read_text()) for p in evals.glob("*.json")), key=lambda r: r["meta"]["command"])
+    lines = [
+        "### Ranking the same hypotheses: ADen's discriminator against the density of its own samples",
+        "",
+        "Written by `scripts/e2e_test_report.py` (`make learn-e2e-ranking`): one ADen checkpoint, one val sample (the"
+        " run's: 4 sequences a category, 2 orders), the same generated hypotheses ranked in each way; Acc@15 (%),"
+        " the mean over N = 2..8 of each N pooled over a class's sets. discriminator: its logits (the paper's);"
+        " kde: the density of the generated set at each of its samples, equal weights; mm: the same density with the"
+        " discriminator's softmax as the weights; --hypotheses m: only the first m queries' hypotheses.",
+        "",
+        "| ranking | hypotheses | trained | well-posed top-1 | well-posed top-5 | well-posed best of M |"
+        " symmetric, symmetry-aware top-1 | symmetric prior, symmetry-aware | rank ms / set |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        meta = r["meta"]
+        figs = [class_figure(r, "well-posed", k) for k in ("rot_acc@15", "top5_acc@15", "best_of_m_acc@15")]
+        figs += [class_figure(r, "symmetric", k) for k in ("sym_rot_acc@15", "prior_sym_rot_acc@15")]
+        rank_ms = r.get("rank_ms_per_set")
+        lines.append(
+            f"| {meta['ranking']} | {meta['hypotheses']} | {trained(r)} | "
+            + " | ".join(cell(f) for f in figs)
+            + f" | {cell(rank_ms)} |"
+        )
+    lines += ["", "Commands:", ""] + [f"- `{r['meta']['command']}`" for r in results]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evals", type=Path, default=ROOT / "docs" / "learning" / "e2e-test")
+    parser.add_argument("--ranking-evals", type=Path, default=None, help="make learn-e2e-ranking's evaluations")
     parser.add_argument("--markdown", type=Path, default=ROOT / "docs" / "learning.md")
     args = parser.parse_args(argv)
+    text = args.markdown.read_text()
     body = section(args.evals)
-    args.markdown.write_text(splice_section(args.markdown.read_text(), SECTION, body))
+    text = splice_section(text, SECTION, body)
+    if args.ranking_evals is not None:
+        ranking = ranking_section(args.ranking_evals)
+        text = splice_section(text, RANKING_SECTION, ranking)
+        body += "\n\n" + ranking
+    args.markdown.write_text(text)
     print(body)
     return 0
 

@@ -50,3 +50,8 @@ def test_goals_are_judged_for_aden_against_the_warm_start(tmp_path):
     assert "new sequences: symmetry-aware top-1 at least the identity prior's: 80.0 against 90.0 %: not met" in text
     assert "| step 3000 |" in text
     assert text.count("aden evaluate --split") == 4
+    assert "ranked by MM" not in text  # no such evaluation: no row, no goals
+    (tmp_path / "aden-mm-test.json").write_text(json.dumps(_results("test", 50.0, 30.0, "3000")))
+    text = report.section(tmp_path)
+    assert "for ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples):" in text
+    assert "45.0 against 35.0 %: met" in text  # MM's own goals: 50 * 3/4 + 30 / 4 = 45, held-out only
