@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -190,11 +191,9 @@ def served_forward_runs(bench: dict, repeats: Sequence[dict]) -> tuple[float | N
     runs = [r for r in (bench, *repeats) if r.get("service_reference", {}).get("forward", {}).get("median_ms")]
     if not runs:
         return None, ""
-    medians = sorted(r["service_reference"]["forward"]["median_ms"] for r in runs)
+    median = statistics.median(r["service_reference"]["forward"]["median_ms"] for r in runs)
     if len(runs) == 1:
-        return medians[0], ""
-    middle = len(medians) // 2
-    median = medians[middle] if len(medians) % 2 else (medians[middle - 1] + medians[middle]) / 2
+        return median, ""
     described = []
     for r in runs:
         roofline = r.get("roofline", {}).get("fp32", {}).get("gflops_median")

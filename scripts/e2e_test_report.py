@@ -3,7 +3,8 @@
     python scripts/e2e_test_report.py --evals docs/learning/e2e-test --markdown docs/learning.md
 
 Reads `<model>-test.json` (held-out objects, seen and unseen categories) and `<model>-test_seen.json` (new sequences
-of training objects) for the models `warmup` (the run's pose-regression warm start) and `aden`. Top-1 Acc@15 is
+of training objects) for the models `warmup` (the run's pose-regression warm start), `aden` and `aden-mm` (its
+hypotheses ranked by MM), and, with --ranking-evals, one checkpoint's val sample ranked every way. Top-1 Acc@15 is
 averaged over N = 2..8, each N pooled over the sets of a symmetry class; "all held-out" pools the seen and unseen
 categories' sets.
 """
@@ -35,19 +36,15 @@ SEEN_OBJECTS_GOAL = 45.0
 
 def figures(held_out: dict | None, seen_objects: dict | None) -> dict[str, float | None]:
     out: dict[str, float | None] = {}
+    for prefix, results in (("held-out", held_out), ("new sequences", seen_objects)):
+        if results is None:
+            continue
+        out[prefix] = class_figure(results, "well-posed")
+        out[f"{prefix} symmetric, symmetry-aware"] = class_figure(results, "symmetric", "sym_rot_acc@15")
+        out[f"{prefix} symmetric prior, symmetry-aware"] = class_figure(results, "symmetric", "prior_sym_rot_acc@15")
     if held_out is not None:
-        seen, unseen = (class_table(held_out, g, "well-posed") for g in ("seen", "unseen"))
-        out["held-out seen categories"] = pooled_over_n([seen])
-        out["held-out unseen categories"] = pooled_over_n([unseen])
-        out["held-out"] = pooled_over_n([seen, unseen])
-        symmetric = [class_table(held_out, g, "symmetric") for g in ("seen", "unseen")]
-        out["held-out symmetric, symmetry-aware"] = pooled_over_n(symmetric, "sym_rot_acc@15")
-        out["held-out symmetric prior, symmetry-aware"] = pooled_over_n(symmetric, "prior_sym_rot_acc@15")
-    if seen_objects is not None:
-        out["new sequences"] = pooled_over_n([class_table(seen_objects, g, "well-posed") for g in ("seen", "unseen")])
-        symmetric = [class_table(seen_objects, g, "symmetric") for g in ("seen", "unseen")]
-        out["new sequences symmetric, symmetry-aware"] = pooled_over_n(symmetric, "sym_rot_acc@15")
-        out["new sequences symmetric prior, symmetry-aware"] = pooled_over_n(symmetric, "prior_sym_rot_acc@15")
+        for group in ("seen", "unseen"):
+            out[f"held-out {group} categories"] = pooled_over_n([class_table(held_out, group, "well-posed")])
     return out
 
 
