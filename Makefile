@@ -461,7 +461,8 @@ learn-e2e-test: install
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 # The committed ADen model's hypotheses on the run's val sample ranked in every way `aden evaluate` offers (issue 29,
-# item 3: does the discriminator pick what the generator covers?), ~2 min each on 2 cores.
+# item 3: does the discriminator pick what the generator covers?), ~2 min each on 2 cores; then MM scored at the
+# discriminator's top K candidates only against the full MM, on one forward (scripts/mm_candidates_study.py).
 E2E_RANKING_OUT := docs/learning/e2e-ranking
 E2E_VAL_EVAL = $(BIN)/aden evaluate --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 --orders 2 \
 	--checkpoint model/weights/learn_e2e.safetensors
@@ -469,6 +470,8 @@ learn-e2e-ranking: install
 	mkdir -p $(E2E_RANKING_OUT)
 	for m in 1 100 250; do $(E2E_VAL_EVAL) --hypotheses $$m --out $(E2E_RANKING_OUT)/val-m$$m.json || exit 1; done
 	for r in discriminator kde mm; do $(E2E_VAL_EVAL) --ranking $$r --out $(E2E_RANKING_OUT)/val-$$r.json || exit 1; done
+	$(BIN)/python scripts/mm_candidates_study.py --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 \
+		--checkpoint model/weights/learn_e2e.safetensors --out $(E2E_RANKING_OUT)/mm-candidates.json
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.

@@ -56,27 +56,40 @@ def reference_poses(dtype: torch.dtype = torch.float32) -> ImagePoses:
 
 @torch.no_grad()
 def hypothesis_log_scores(
-    outputs: dict, ranking: Ranking = "discriminator", bandwidth: float = 0.13, temperature: float = 1.0
+    outputs: dict,
+    ranking: Ranking = "discriminator",
+    bandwidth: float = 0.13,
+    temperature: float = 1.0,
+    candidates: int | None = None,
 ) -> torch.Tensor:
     """Unnormalised log-probabilities (B, N, M) of each hypothesis under the chosen ranking.
 
     discriminator: its logits / temperature (the paper's, calibrated). kde / mm: the density of the generated set
     evaluated at each of its own samples (the supplement's inference ablation); MM weights are the discriminator's
     tempered softmax; the KDE has no logits to temper.
+    candidates (mm only): the density is evaluated at the discriminator's top `candidates` hypotheses alone, still
+    against all M components, and the others get probability 0: K x M distances an image instead of M x M.
     """
     if not (math.isfinite(temperature) and temperature > 0):
         raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+    if candidates is not None and candidates < 1:
+        raise ValueError(f"candidates must be >= 1, got {candidates}")
     logits = outputs["pred_logits"] / temperature
     if ranking == "discriminator":
         return logits
     quaternions = outputs["pred_quaternions"]
-    distances = pairwise_quaternion_distance(quaternions, quaternions)  # (B, N, M, M)
     if ranking == "kde":
-        return kde_log_density(distances, bandwidth)
+        return kde_log_density(pairwise_quaternion_distance(quaternions, quaternions), bandwidth)
     if ranking == "mm":
         scales = outputs.get("pred_log_scales")
         log_scales = scales if scales is not None else math.log(bandwidth)
-        return mixture_log_density(distances, torch.log_softmax(logits, dim=-1), log_scales)
+        log_weights = torch.log_softmax(logits, dim=-1)
+        if candidates is None or candidates >= logits.shape[-1]:
+            return mixture_log_density(pairwise_quaternion_distance(quaternions, quaternions), log_weights, log_scales)
+        index = logits.topk(candidates, dim=-1).indices  # (B, N, K)
+        queries = quaternions.take_along_dim(index[..., None], dim=2)
+        density = mixture_log_density(pairwise_quaternion_distance(queries, quaternions), log_weights, log_scales)
+        return torch.full_like(logits, -math.inf).scatter(-1, index, density)
     raise ValueError(f"unknown ranking {ranking!r}; use discriminator, kde or mm")
 
 
@@ -88,11 +101,13 @@ def rank_hypotheses(
     ranking: Ranking = "discriminator",
     bandwidth: float = 0.13,
     temperature: float = 1.0,
+    candidates: int | None = None,
 ) -> list[list[ImagePoses]]:
     """Per set, per real image: the top_k hypotheses by probability (softmax over all M), and the modes of all M."""
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
-    probabilities = torch.softmax(hypothesis_log_scores(outputs, ranking, bandwidth, temperature).float(), dim=-1)
+    scores = hypothesis_log_scores(outputs, ranking, bandwidth, temperature, candidates)
+    probabilities = torch.softmax(scores.float(), dim=-1)
     k = min(top_k, probabilities.shape[-1])
     top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
     rotations = outputs["pred_rotations"].float()

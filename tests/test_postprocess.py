@@ -71,3 +71,24 @@ def test_kde_ranking_prefers_the_densest_cluster_over_isolated_samples():
 def test_unknown_ranking_is_refused():
     with pytest.raises(ValueError, match="unknown ranking"):
         hypothesis_log_scores(fake_outputs(), "vote")
+
+
+def test_mm_at_candidates_is_the_full_mm_there_and_zero_elsewhere():
+    outputs = fake_outputs(m=40, seed=3)
+    full = hypothesis_log_scores(outputs, "mm", temperature=0.7)
+    scores = hypothesis_log_scores(outputs, "mm", temperature=0.7, candidates=8)
+    candidates = outputs["pred_logits"].topk(8, dim=-1).indices
+    assert torch.allclose(scores.gather(-1, candidates), full.gather(-1, candidates), atol=1e-5)
+    assert (scores.isinf().sum(-1) == 40 - 8).all()
+    ranked = rank_hypotheses(outputs, top_k=3, ranking="mm", temperature=0.7, candidates=8)
+    image = ranked[0][1]
+    # The answers are candidates, and the modes hold all the mass: the others carry none.
+    chosen = [int(((outputs["pred_rotations"][0, 1] - r).abs().amax((-1, -2)) == 0).nonzero()) for r in image.rotations]
+    assert set(chosen) <= set(candidates[0, 1].tolist())
+    assert image.modes is not None
+    assert image.modes.probabilities.sum().item() <= 1.0 + 1e-5
+    assert torch.equal(image.modes.rotations[0], image.best_rotation)
+    # As many candidates as hypotheses is the full MM.
+    assert torch.equal(hypothesis_log_scores(outputs, "mm", candidates=40), hypothesis_log_scores(outputs, "mm"))
+    with pytest.raises(ValueError, match="candidates"):
+        hypothesis_log_scores(outputs, "mm", candidates=0)
