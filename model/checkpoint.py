@@ -1,13 +1,16 @@
 """Checkpoints as safetensors: the weights plus the `ModelConfig` that built them, in the file's metadata.
 
 A calibrated checkpoint also carries `temperature` (the discriminator's softmax temperature, model/calibration.py)
-and `calibration` (JSON: how it was fitted); without them the temperature is 1, the raw softmax.
+and `calibration` (JSON: how it was fitted); without them the temperature is 1, the raw softmax. A checkpoint that
+is served with another ranking carries `ranking` (JSON: which, at how many candidates, its own fitted temperature
+and how it was fitted); without it the discriminator ranks, as in the paper.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -18,7 +21,8 @@ from model.aden import ADen
 from model.config import ModelConfig
 
 FORMAT = "aden-checkpoint/1"
-TEMPERATURE_KEY, CALIBRATION_KEY = "temperature", "calibration"
+TEMPERATURE_KEY, CALIBRATION_KEY, RANKING_KEY = "temperature", "calibration", "ranking"
+DENSITY_RANKINGS = ("kde", "mm")
 # A checkpoint that leaves out its frozen backbone stem (the first k MobileNetV2 blocks, never trained) stores k here;
 # those weights load from the ImageNet wheel they came from, so the file holds only what training changed.
 FROZEN_STEM_KEY = "frozen_stem_blocks"
@@ -131,6 +135,54 @@ def write_calibrated(source: str | Path, out: str | Path, temperature: float, ca
     meta = read_metadata(source)
     tensors = load_file(str(source))
     meta.update({TEMPERATURE_KEY: repr(float(temperature)), CALIBRATION_KEY: json.dumps(calibration, sort_keys=True)})
+    return _write_atomically(out, tensors, meta)
+
+
+@dataclass(frozen=True)
+class RankingChoice:
+    """How a checkpoint's hypotheses are ranked when served (model/postprocess.py): a density ranking, the number
+    of the discriminator's candidates it scores (None: all M) and the temperature fitted for it."""
+
+    ranking: str
+    candidates: int | None
+    temperature: float
+
+
+def ranking_of(meta: dict[str, str]) -> RankingChoice | None:
+    """The stored ranking of a checkpoint's metadata; None when the discriminator ranks (no record)."""
+    text = meta.get(RANKING_KEY)
+    if text is None:
+        return None
+    try:
+        record = json.loads(text)
+        choice = RankingChoice(record["ranking"], record.get("candidates"), float(record["temperature"]))
+    except (ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"checkpoint metadata {RANKING_KEY}={text!r} is not a ranking record: {error}") from error
+    _check_ranking(choice)
+    return choice
+
+
+def read_ranking(path: str | Path) -> RankingChoice | None:
+    return ranking_of(read_metadata(path))
+
+
+def _check_ranking(choice: RankingChoice) -> None:
+    if choice.ranking not in DENSITY_RANKINGS:
+        raise ValueError(f"a stored ranking must be one of {DENSITY_RANKINGS}, got {choice.ranking!r}")
+    if choice.candidates is not None and not (isinstance(choice.candidates, int) and choice.candidates >= 1):
+        raise ValueError(f"a stored ranking's candidates must be an integer >= 1, got {choice.candidates!r}")
+    if not (math.isfinite(choice.temperature) and choice.temperature > 0):
+        raise ValueError(f"a stored ranking's temperature must be a finite number > 0, got {choice.temperature}")
+
+
+def write_ranking(source: str | Path, out: str | Path, choice: RankingChoice, calibration: dict) -> Path:
+    """A copy of `source` served with `choice` (its fit's record beside it); the weights and the discriminator's
+    own temperature unchanged. `out` may be `source` itself."""
+    _check_ranking(choice)
+    meta = read_metadata(source)
+    tensors = load_file(str(source))
+    record = {**asdict(choice), "calibration": calibration}
+    meta[RANKING_KEY] = json.dumps(record, sort_keys=True)
     return _write_atomically(out, tensors, meta)
 
 

@@ -19,7 +19,7 @@ import torch
 from PIL import Image
 
 from model.aden import ADen
-from model.checkpoint import load_checkpoint, read_temperature
+from model.checkpoint import load_checkpoint, read_ranking, read_temperature
 from model.config import get_preset
 from model.fast_path import (
     Precision,
@@ -86,6 +86,11 @@ class PosePredictor:
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
     logits / temperature; from_checkpoint takes the checkpoint's (1, the raw softmax, when it has none).
+    ranking, candidates, density_temperature: a density ranking ("kde", "mm") scores the generated set's density
+    (at the discriminator's top `candidates`, or all M), divided by density_temperature; from_checkpoint takes the
+    checkpoint's stored ranking (model/checkpoint.py RankingChoice), the discriminator's when it has none. Sets
+    guided by their photos' matches are ranked by the discriminator's guided logits whatever the ranking: the
+    guidance is a logit bonus, tuned on that ranking.
     """
 
     def __init__(
@@ -102,10 +107,16 @@ class PosePredictor:
         temperature: float = 1.0,
         onnx_cache: Path | None = None,
         onnx_spin: OnnxSpin = "off",
+        candidates: int | None = None,
+        density_temperature: float = 1.0,
     ) -> None:
-        if not (math.isfinite(temperature) and temperature > 0):
-            raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+        for name, value in (("temperature", temperature), ("density_temperature", density_temperature)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        if candidates is not None and candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.temperature = float(temperature)
+        self.candidates, self.density_temperature = candidates, float(density_temperature)
         self.device = torch.device(device)
         self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
@@ -159,6 +170,7 @@ class PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
         temperature = read_temperature(path)
+        stored = read_ranking(path)
         return cls(
             model,
             device,
@@ -170,6 +182,9 @@ class PosePredictor:
             temperature=temperature,
             onnx_cache=onnx_cache,
             onnx_spin=onnx_spin,
+            ranking="discriminator" if stored is None else stored.ranking,  # type: ignore[arg-type]
+            candidates=None if stored is None else stored.candidates,
+            density_temperature=1.0 if stored is None else stored.temperature,
         )
 
     @classmethod
@@ -230,9 +245,22 @@ class PosePredictor:
         with self.heads_compute():
             return self.model.heads(features.float())
 
-    def rank(self, outputs: dict, mask: torch.Tensor, top_k: int) -> list[list[ImagePoses]]:
-        """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking and temperature."""
-        return rank_hypotheses(outputs, mask, top_k, self.ranking, temperature=self.temperature)
+    def rank(
+        self, outputs: dict, mask: torch.Tensor, top_k: int, ranking: Ranking | None = None
+    ) -> list[list[ImagePoses]]:
+        """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking (or `ranking`) and
+        that ranking's temperature."""
+        ranking = ranking or self.ranking
+        if ranking == "discriminator":
+            return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature)
+        return rank_hypotheses(
+            outputs, mask, top_k, ranking, temperature=self.density_temperature, candidates=self.candidates
+        )
+
+    @property
+    def ranking_temperature(self) -> float:
+        """The temperature the probabilities of unguided sets are divided by: that of this predictor's ranking."""
+        return self.temperature if self.ranking == "discriminator" else self.density_temperature
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""
@@ -302,7 +330,7 @@ class PosePredictor:
                 )
             padded.append(pairs + [None] * (n_max - len(pairs)))
         guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=self.temperature)
-        ranked = self.rank(guided, mask, top_k)
+        ranked = self.rank(guided, mask, top_k, "discriminator")
         plain = None
         if any(pairs is None for pairs in geometry):  # the sets without geometry: exactly as without it
             plain = self.rank(outputs, mask, top_k)

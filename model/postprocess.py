@@ -2,8 +2,10 @@
 
 Image 1 is the canonical frame by definition: its answer is the identity rotation and translation
 [0, 0, 1] with probability 1 (one mode, all the mass), whatever the network said about it.
-Probabilities are the softmax of the discriminator's logits divided by a temperature (1: the raw softmax; a
-checkpoint calibrated by `aden calibrate` stores its own, model/calibration.py).
+Probabilities are the softmax of the ranking's scores divided by a temperature: the discriminator's logits (the
+paper's), or MM's log density of the generated set (the supplement's, scored at the discriminator's top candidates
+as the service does). 1 is the raw softmax; a checkpoint calibrated by `aden calibrate` stores its own
+(model/calibration.py).
 """
 
 from __future__ import annotations
@@ -64,9 +66,10 @@ def hypothesis_log_scores(
 ) -> torch.Tensor:
     """Unnormalised log-probabilities (B, N, M) of each hypothesis under the chosen ranking.
 
-    discriminator: its logits / temperature (the paper's, calibrated). kde / mm: the density of the generated set
-    evaluated at each of its own samples (the supplement's inference ablation); MM weights are the discriminator's
-    tempered softmax; the KDE has no logits to temper.
+    discriminator: its logits (the paper's). kde / mm: the log density of the generated set evaluated at each of its
+    own samples (the supplement's inference ablation); MM's weights are the discriminator's raw softmax.
+    temperature: divides the scores of any ranking (model/calibration.py fits it per ranking), so it changes the
+    probabilities, never their order.
     candidates (mm only): the density is evaluated at the discriminator's top `candidates` hypotheses alone, still
     against all M components, and the others get probability 0: K x M distances an image instead of M x M.
     """
@@ -74,7 +77,11 @@ def hypothesis_log_scores(
         raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
     if candidates is not None and candidates < 1:
         raise ValueError(f"candidates must be >= 1, got {candidates}")
-    logits = outputs["pred_logits"] / temperature
+    return _raw_log_scores(outputs, ranking, bandwidth, candidates) / temperature
+
+
+def _raw_log_scores(outputs: dict, ranking: Ranking, bandwidth: float, candidates: int | None) -> torch.Tensor:
+    logits = outputs["pred_logits"]
     if ranking == "discriminator":
         return logits
     quaternions = outputs["pred_quaternions"]

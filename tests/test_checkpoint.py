@@ -8,11 +8,14 @@ from safetensors.torch import load_file
 
 from model.aden import ADen
 from model.checkpoint import (
+    RankingChoice,
     load_checkpoint,
     read_metadata,
+    read_ranking,
     read_temperature,
     save_checkpoint,
     write_calibrated,
+    write_ranking,
 )
 from model.config import ModelConfig, tiny
 from model.inference import PosePredictor
@@ -75,6 +78,32 @@ def test_the_temperature_round_trips_beside_unchanged_weights(tmp_path):
 def test_a_bad_stored_temperature_is_refused(tmp_path, stored):
     path = save_checkpoint(tmp_path / "bad.safetensors", ADen(tiny().model), {"temperature": stored})
     with pytest.raises(ValueError, match="temperature"):
+        PosePredictor.from_checkpoint(path)
+
+
+def test_a_stored_ranking_round_trips_and_the_predictor_ranks_by_it(tmp_path):
+    source = write_calibrated(
+        save_checkpoint(tmp_path / "raw.safetensors", ADen(tiny().model)), tmp_path / "t.st", 2.0, {}
+    )
+    assert read_ranking(source) is None
+    assert PosePredictor.from_checkpoint(source).ranking == "discriminator"
+    out = write_ranking(source, tmp_path / "mm.safetensors", RankingChoice("mm", 50, 0.25), {"split": "val"})
+    assert read_ranking(out) == RankingChoice("mm", 50, 0.25)
+    assert json.loads(read_metadata(out)["ranking"])["calibration"] == {"split": "val"}
+    predictor = PosePredictor.from_checkpoint(out)
+    assert (predictor.ranking, predictor.candidates, predictor.density_temperature) == ("mm", 50, 0.25)
+    assert predictor.temperature == 2.0  # the discriminator's own, for sets guided by geometry
+    assert predictor.ranking_temperature == 0.25
+    with pytest.raises(ValueError, match="one of"):
+        write_ranking(source, out, RankingChoice("discriminator", None, 1.0), {})
+    with pytest.raises(ValueError, match="candidates"):
+        write_ranking(source, out, RankingChoice("mm", 0, 1.0), {})
+
+
+@pytest.mark.parametrize("stored", ['{"ranking": "mm"}', '{"ranking": "mm", "temperature": -1}', "mm"])
+def test_a_bad_stored_ranking_is_refused(tmp_path, stored):
+    path = save_checkpoint(tmp_path / "bad.safetensors", ADen(tiny().model), {"ranking": stored})
+    with pytest.raises(ValueError, match="ranking"):
         PosePredictor.from_checkpoint(path)
 
 

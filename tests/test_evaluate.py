@@ -60,6 +60,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
     keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring", "by_gap_answers"}
+    keys |= {"ranking", "candidates", "density_temperature"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -105,14 +106,22 @@ def test_the_calibration_record_counts_every_non_reference_image_at_each_tempera
     assert "| calibrated | 3 |" in markdown_table(results)
 
 
-def test_calibrate_fits_stores_and_evaluate_draws_the_reliability_diagram(root, tmp_path):
-    from model.checkpoint import read_metadata, read_temperature, save_checkpoint
-    from model.cli import main
+@pytest.fixture
+def many_random_hypotheses(tmp_path):
+    """A checkpoint of M = 3000 random hypotheses: most images have one within 15 degrees of the truth, which the
+    fit needs."""
+    from model.checkpoint import save_checkpoint
 
-    # M = 3000 random hypotheses: most images have one within 15 degrees of the truth, which the fit needs.
     torch.manual_seed(1)
     model = ADen(cpu().model.replace(pretrained_backbone=False, image_size=64, num_hypotheses=3000))
-    source = save_checkpoint(tmp_path / "model.safetensors", model)
+    return save_checkpoint(tmp_path / "model.safetensors", model)
+
+
+def test_calibrate_fits_stores_and_evaluate_draws_the_reliability_diagram(root, tmp_path, many_random_hypotheses):
+    from model.checkpoint import read_metadata, read_temperature
+    from model.cli import main
+
+    source = many_random_hypotheses
     out = tmp_path / "calibrated.safetensors"
     common = ["--data", str(root), "--n", "2", "3", "--orders", "2"]
     assert main(["calibrate", *common, "--split", "test", "--checkpoint", str(source), "--out", str(out)]) == 0
@@ -128,6 +137,29 @@ def test_calibrate_fits_stores_and_evaluate_draws_the_reliability_diagram(root, 
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     evaluated = json.loads((tmp_path / "eval.json").read_text())
     assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
+
+
+def test_calibrate_fits_an_mm_ranking_that_evaluate_then_ranks_by(root, tmp_path, many_random_hypotheses):
+    from model.checkpoint import read_ranking, read_temperature
+    from model.cli import main
+
+    source, out = many_random_hypotheses, tmp_path / "mm.safetensors"
+    common = ["--data", str(root), "--n", "2", "3", "--orders", "2"]
+    argv = ["calibrate", *common, "--split", "test", "--checkpoint", str(source), "--out", str(out)]
+    assert main([*argv, "--ranking", "mm", "--candidates", "2500"]) == 0
+    record = json.loads((tmp_path / "mm.calibration.json").read_text())
+    assert (record["ranking"], record["candidates"]) == ("mm", 2500)
+    stored = read_ranking(out)
+    assert stored is not None
+    assert (stored.ranking, stored.candidates, stored.temperature) == ("mm", 2500, record["temperature"])
+    assert read_temperature(out) == 1.0  # the discriminator's is left as it was
+    assert record["nll_calibrated"] <= record["nll_raw"]
+    assert main(["evaluate", *common, "--checkpoint", str(out), "--out", str(tmp_path / "eval.json")]) == 0
+    evaluated = json.loads((tmp_path / "eval.json").read_text())
+    assert (evaluated["meta"]["ranking"], evaluated["meta"]["candidates"]) == ("mm", 2500)
+    assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
+    with pytest.raises(SystemExit, match="candidates"):
+        main([*argv, "--candidates", "5"])
 
 
 def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, predictor):

@@ -1,4 +1,8 @@
-"""`aden calibrate`: fit the discriminator's softmax temperature on held-out sets and store it in a checkpoint.
+"""`aden calibrate`: fit a ranking's softmax temperature on held-out sets and store it in a checkpoint.
+
+--ranking discriminator (the default) fits the discriminator's temperature (`temperature` in the metadata); a
+density ranking (--ranking mm --candidates K) fits its own and stores the choice (`ranking`, model/checkpoint.py),
+which the predictor, and so the service, then ranks by.
 
 The sets are the evaluation protocol's (fixed orders, N = 2..8) on --split of --data; the objective is
 model/calibration.py's (the negative log-likelihood of the probability the model puts within 15 degrees of the
@@ -15,7 +19,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from model.calibration import CALIBRATION_DEG, TEMPERATURE_RANGE, fit_temperature, region_nll
-from model.checkpoint import SHIPPED_CHECKPOINT, write_calibrated
+from model.checkpoint import SHIPPED_CHECKPOINT, RankingChoice, write_calibrated, write_ranking
 from model.data.co3d_format import list_categories
 from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.evaluate import evaluate
@@ -23,7 +27,8 @@ from model.hardware import describe_hardware
 from model.inference import PosePredictor
 
 OBJECTIVE = (
-    f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); images with no hypothesis that close left out"
+    f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); "
+    "images with no scored hypothesis that close left out"
 )
 
 
@@ -39,16 +44,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, nargs="+", default=list(range(2, 9)), help="set sizes (paper: 2..8)")
     parser.add_argument("--orders", type=int, default=5, help="fixed orders per sequence (protocol: 5)")
     parser.add_argument("--max-sequences", type=int, default=None, help="first sequences per category only")
+    parser.add_argument("--ranking", choices=("discriminator", "kde", "mm"), default="discriminator")
+    parser.add_argument(
+        "--candidates", type=int, default=None, help="a density ranking scores the discriminator's top K only"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
+    if args.candidates is not None and (args.ranking == "discriminator" or args.candidates < 1):
+        raise SystemExit("error: --candidates (>= 1) goes with a density ranking (--ranking mm or kde)")
     started = time.time()
     predictor = PosePredictor.from_checkpoint(args.checkpoint)
-    stored = predictor.temperature
-    predictor.temperature = 1.0  # the fit starts from the raw logits, whatever the checkpoint held
-    recorder = CalibrationRecorder({"raw": 1.0}, keep_logits=True)
+    predictor.ranking, predictor.candidates = args.ranking, args.candidates
+    stored = predictor.ranking_temperature
+    # The fit starts from the raw scores, whatever the checkpoint held.
+    predictor.temperature = predictor.density_temperature = 1.0
+    recorder = CalibrationRecorder({"raw": 1.0}, keep_logits=True, ranking=args.ranking, candidates=args.candidates)
     categories = args.categories or list_categories(args.data)
     results = evaluate(
         predictor,
@@ -62,8 +75,11 @@ def run(args: argparse.Namespace) -> int:
     )
     logits, inside = recorder.fit_inputs()
     temperature, used = fit_temperature(logits, inside)
+    inside = inside & logits.isfinite()
     usable = inside.any(-1)
     record = {
+        "ranking": args.ranking,
+        "candidates": args.candidates,
         "temperature": temperature,
         "objective": OBJECTIVE,
         "search_range": list(TEMPERATURE_RANGE),
@@ -85,13 +101,17 @@ def run(args: argparse.Namespace) -> int:
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),
     }
-    write_calibrated(args.checkpoint, args.out, temperature, record)
+    if args.ranking == "discriminator":
+        write_calibrated(args.checkpoint, args.out, temperature, record)
+    else:
+        write_ranking(args.checkpoint, args.out, RankingChoice(args.ranking, args.candidates, temperature), record)
     summary = {**record, "raw_calibration": results["calibration"].get("raw", {})}
     target = args.json or args.out.with_suffix(".calibration.json")
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(summary, indent=2))
     print(
-        f"temperature {temperature:.4g} (NLL {record['nll_raw']:.4f} -> {record['nll_calibrated']:.4f} over "
+        f"{args.ranking} temperature {temperature:.4g} "
+        f"(NLL {record['nll_raw']:.4f} -> {record['nll_calibrated']:.4f} over "
         f"{used} of {record['images']} images of {args.split}); wrote {args.out} and {target}"
     )
     return 0

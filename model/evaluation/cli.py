@@ -27,7 +27,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--categories", nargs="*", default=None, help="default: every category in --data")
     parser.add_argument("--n", type=int, nargs="+", default=list(range(2, 9)), help="set sizes (paper: 2..8)")
     parser.add_argument("--orders", type=int, default=5, help="fixed orders per sequence (protocol: 5)")
-    parser.add_argument("--ranking", choices=("discriminator", "kde", "mm"), default="discriminator")
+    parser.add_argument(
+        "--ranking",
+        choices=("discriminator", "kde", "mm"),
+        default=None,
+        help="default: the checkpoint's stored ranking (the discriminator's when it has none)",
+    )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=None,
+        help="a density ranking scores the discriminator's top K only (default: the checkpoint's with its ranking, "
+        "else all M)",
+    )
     hypotheses = parser.add_mutually_exclusive_group()
     hypotheses.add_argument("--hypotheses", type=int, default=None, help="score only the first M generated ones")
     hypotheses.add_argument("--grid", type=int, default=None, help="score a super-Fibonacci grid of K rotations")
@@ -85,14 +97,19 @@ def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
     predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
-    predictor.ranking = args.ranking
+    if args.ranking is not None and args.ranking != predictor.ranking:  # another ranking: all M, raw softmax
+        predictor.ranking, predictor.candidates, predictor.density_temperature = args.ranking, None, 1.0
+    if args.candidates is not None:
+        if predictor.ranking == "discriminator" or args.candidates < 1:
+            raise SystemExit("error: --candidates (>= 1) goes with a density ranking (--ranking mm or kde)")
+        predictor.candidates = args.candidates
     categories = args.categories or list_categories(args.data)
     started = time.time()
     if args.hypotheses is not None and not 1 <= args.hypotheses <= predictor.config.num_hypotheses:
         raise SystemExit(f"error: --hypotheses must be in 1..{predictor.config.num_hypotheses}")
     if args.grid is not None and args.grid < 1:
         raise SystemExit("error: --grid must be >= 1")
-    if args.reliability is not None and (args.ranking != "discriminator" or args.grid is not None):
+    if args.reliability is not None and (predictor.ranking != "discriminator" or args.grid is not None):
         raise SystemExit("error: --reliability needs the discriminator's ranking of generated hypotheses")
     grid = RotationGrid(args.grid) if args.grid else None
     source = HypothesisSource(args.hypotheses, grid)
@@ -115,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint": str(args.checkpoint),
         "trained": trained_provenance(args.checkpoint),
         "model": predictor.config.name,
-        "ranking": args.ranking,
+        "ranking": predictor.ranking,
+        "candidates": predictor.candidates,
+        "density_temperature": predictor.density_temperature,
         "precision": predictor.precision,
         "preprocess": args.preprocess,
         "hypotheses": source.describe(),

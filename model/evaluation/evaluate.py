@@ -33,6 +33,7 @@ from model.evaluation.metrics import (
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor
+from model.postprocess import Ranking
 from model.two_view.settings import GeometrySettings
 
 TOP_K = 5  # hypotheses per image kept for the best-of-top-k figure
@@ -113,9 +114,9 @@ class HypothesisSource:
         self.head_sets += features.shape[0]
         return outputs
 
-    def rank(self, predictor: PosePredictor, outputs: dict, mask: torch.Tensor) -> list:
+    def rank(self, predictor: PosePredictor, outputs: dict, mask: torch.Tensor, ranking: Ranking | None = None) -> list:
         started = time.perf_counter()
-        answers = predictor.rank(outputs, mask, TOP_K)
+        answers = predictor.rank(outputs, mask, TOP_K, ranking)
         self.rank_seconds += time.perf_counter() - started
         return answers
 
@@ -204,7 +205,8 @@ def evaluate_category(
                 unguided = source.rank(predictor, outputs, mask)
                 evidence = [matches.evidence(ids, n_max) for _, ids in chunk]
                 outputs = guide(model, outputs, evidence, guidance, temperature=predictor.temperature)
-            answers = source.rank(predictor, outputs, mask)
+            # Guided sets are ranked by their guided logits, as served (model/inference.py).
+            answers = source.rank(predictor, outputs, mask, "discriminator" if geometry == "on" else None)
             truths = [
                 normalize_cameras(whole["rotations"][ids].double(), whole["translations"][ids].double())
                 for _, ids in chunk
@@ -342,16 +344,19 @@ def evaluate(
     `preprocess="service"` crops the photo files as the service does (CO3DDataset, served_crop).
     `split`: "test"; "val" (calibration and early stopping on held-out objects); "train" (the overfitting check).
     "calibration": ECE and reliability bins of the raw softmax and of the predictor's temperature (when it has
-    one), for the discriminator's ranking of generated hypotheses (model/evaluation/calibration_eval.py);
+    one), in the ranking the answers came from, for generated hypotheses (model/evaluation/calibration_eval.py);
     `recorder` replaces the default one (`aden calibrate` keeps the logits).
     """
     root = Path(root)
     source = source or HypothesisSource()
-    if recorder is None and predictor.ranking == "discriminator" and source.grid is None:
+    if recorder is None and source.grid is None:
+        # The probabilities as served: guided sets by the discriminator, the others by the predictor's ranking.
+        ranking = "discriminator" if geometry == "on" else predictor.ranking
+        stored = predictor.temperature if ranking == "discriminator" else predictor.density_temperature
         temperatures = {"raw": 1.0}
-        if predictor.temperature != 1.0:
-            temperatures["calibrated"] = predictor.temperature
-        recorder = CalibrationRecorder(temperatures)
+        if stored != 1.0:
+            temperatures["calibrated"] = stored
+        recorder = CalibrationRecorder(temperatures, ranking=ranking, candidates=predictor.candidates)
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     pooled: dict[str, dict] = {}
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
@@ -378,6 +383,9 @@ def evaluate(
         "head_ms_per_set": 1000 * source.head_seconds / max(1, source.head_sets),
         "rank_ms_per_set": 1000 * source.rank_seconds / max(1, source.head_sets),
         "temperature": predictor.temperature,
+        "ranking": predictor.ranking,
+        "candidates": predictor.candidates,
+        "density_temperature": predictor.density_temperature,
         "calibration": recorder.summary() if recorder is not None else {},
         "split": split,
         "geometry": geometry,

@@ -12,7 +12,7 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
-from model.checkpoint import write_calibrated
+from model.checkpoint import RankingChoice, write_calibrated, write_ranking
 from model.geometry import CAMERA_CONVENTION
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.metrics import FAMILIES
@@ -192,6 +192,27 @@ def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint,
         # The same ranking, each log-ratio to the top divided by T = 4.
         assert np.allclose(np.log(pt / pt[0]), np.log(pa / pa[0]) / 4.0, atol=1e-4)
         assert t["modes"][0]["probability"] != pytest.approx(a["modes"][0]["probability"], abs=1e-6)
+
+
+def test_the_server_ranks_by_the_checkpoints_stored_mm_ranking(server, tiny_checkpoint, photos, tmp_path):
+    choice = RankingChoice("mm", 6, 0.5)
+    stored = write_ranking(tiny_checkpoint, tmp_path / "tiny-mm.safetensors", choice, {"test": "end to end"})
+    running = ServerThread(settings_for(stored, max_queue_delay_ms=0)).start()
+    try:
+        images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
+        answer = post_poses(running.url, images, top_k=10).json()
+        described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
+    finally:
+        running.stop()
+    assert (described["ranking"], described["candidates"], described["temperature"]) == ("mm", 6, 0.5)
+    assert described["calibrated"] is True
+    assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["ranking"] == "discriminator"
+    for image in answer["images"][1:]:
+        probabilities = [h["probability"] for h in image["hypotheses"]]
+        # MM scores the discriminator's 6 candidates only: the mass is theirs, the 4 after them carry none.
+        assert len(probabilities) == 10
+        assert sum(probabilities[:6]) == pytest.approx(1.0, abs=1e-5)
+        assert probabilities[6:] == [0.0] * 4
 
 
 async def _burst(server, photos, count: int):
