@@ -253,6 +253,11 @@ class PosePredictor:
         ranking = ranking or self.ranking
         if ranking == "discriminator":
             return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature)
+        if self.config.predict_mixture_scale and outputs.get("pred_log_scales") is None:
+            # The ONNX graph does not export the scales: MM would silently fall back to one bandwidth.
+            raise ValueError(
+                f"{ranking} ranking needs this model's predicted scales, which this runtime does not return"
+            )
         return rank_hypotheses(
             outputs, mask, top_k, ranking, temperature=self.density_temperature, candidates=self.candidates
         )

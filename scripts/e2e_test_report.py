@@ -28,8 +28,9 @@ MODELS = {
     "warmup": "warm start (pose regression, M = 1)",
     "aden": "ADen (M = 500, ranked by the discriminator: the paper's)",
     "aden-mm": "ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples)",
+    "shipped": "the shipped model (ADen, MM at the discriminator's top candidates, calibrated: `make ship-e2e`)",
 }
-ADEN_MODELS = ("aden", "aden-mm")
+ADEN_MODELS = ("aden", "aden-mm", "shipped")
 HELD_OUT_GOAL = 30.0
 SEEN_OBJECTS_GOAL = 45.0
 
@@ -144,7 +145,7 @@ def section(evals: Path) -> str:
 
 def ranking_section(evals: Path) -> str:
     """One checkpoint on one val sample, ranked in each way `aden evaluate` offers (make learn-e2e-ranking)."""
-    results = sorted((json.loads(p.read_text()) for p in evals.glob("*.json")), key=lambda r: r["meta"]["command"])
+    results = sorted((json.loads(p.read_text()) for p in evals.glob("val-*.json")), key=lambda r: r["meta"]["command"])
     lines = [
         "### Ranking the same hypotheses: ADen's discriminator against the density of its own samples",
         "",
@@ -169,7 +170,31 @@ def ranking_section(evals: Path) -> str:
             + f" | {cell(rank_ms)} |"
         )
     lines += ["", "Commands:", ""] + [f"- `{r['meta']['command']}`" for r in results]
+    study = load(evals / "mm-candidates.json")
+    if study is not None:
+        lines += ["", *candidates_lines(study)]
     return "\n".join(lines)
+
+
+def candidates_lines(study: dict) -> list[str]:
+    """scripts/mm_candidates_study.py's table: MM scored at the discriminator's top K only, against the full MM."""
+    meta = study["meta"]
+    lines = [
+        "MM at fewer points (`scripts/mm_candidates_study.py`, one forward of the same val sample; every class of"
+        f" object, {next(iter(study['rankings'].values()))['images']} images; {meta['threads']} thread(s), beside the"
+        " training run). *candidates K*: the density at the discriminator's top K hypotheses only, against all M"
+        " components (the others get probability 0); *components K*: the mixture of the top K components alone, at"
+        " all M. Acc@15 of each image's top-1 to the truth; how often its top-1 is within 1° of the full MM's; the"
+        " median time to score a batch of up to 16 sets.",
+        "",
+        "| ranking | Acc@15 (%) | top-1 as the full MM's (%) | ms / batch |",
+        "|---|---|---|---|",
+    ]
+    for label, row in study["rankings"].items():
+        lines.append(
+            f"| {label} | {row['acc15']:.1f} | {row['agrees_with_mm']:.1f} | {row['median_ms_per_batch']:.1f} |"
+        )
+    return [*lines, "", f"Command: `{meta['command']}` ({meta['hardware']})"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -147,3 +147,16 @@ def test_a_trained_stem_is_never_left_out_and_a_missing_trained_tensor_is_refuse
     save_file(tensors, str(path), metadata=read_metadata(path))
     with pytest.raises(ValueError, match="1 tensors missing"):
         load_checkpoint(path)
+
+
+def test_a_density_ranking_refuses_outputs_that_lost_the_models_predicted_scales():
+    model = ADen(tiny().model.replace(predict_mixture_scale=True)).eval()
+    predictor = PosePredictor(model, ranking="mm", candidates=4)
+    images, crops = torch.randn(1, 3, 3, 32, 32), torch.randn(1, 3, 3)
+    with torch.no_grad():
+        outputs = model(images, crops)
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    assert len(predictor.rank(outputs, mask, 2)[0]) == 3  # the scales are there: ranked
+    del outputs["pred_log_scales"]  # as the ONNX graph returns them
+    with pytest.raises(ValueError, match="predicted scales"):
+        predictor.rank(outputs, mask, 2)

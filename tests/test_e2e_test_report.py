@@ -55,3 +55,27 @@ def test_goals_are_judged_for_aden_against_the_warm_start(tmp_path):
     text = report.section(tmp_path)
     assert "for ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples):" in text
     assert "45.0 against 35.0 %: met" in text  # MM's own goals: 50 * 3/4 + 30 / 4 = 45, held-out only
+
+
+def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tmp_path):
+    report = load_script("e2e_test_report")
+    evaluation = _results("val", 40.0, 40.0, "4260")
+    for group in evaluation["symmetry"].values():
+        for rows in group.values():
+            for row in rows.values():
+                row.update({"top5_acc@15": 60.0, "best_of_m_acc@15": 99.0})
+    evaluation["meta"].update(ranking="mm", hypotheses="generator")
+    (tmp_path / "val-mm.json").write_text(json.dumps(evaluation))
+    study = {
+        "rankings": {
+            "mm": {"acc15": 50.4, "agrees_with_mm": 100.0, "images": 3136, "median_ms_per_batch": 802.6},
+            "mm candidates 50": {"acc15": 50.4, "agrees_with_mm": 96.7, "images": 3136, "median_ms_per_batch": 19.4},
+        },
+        "meta": {"command": "python scripts/mm_candidates_study.py", "threads": 1, "hardware": "2 cores"},
+    }
+    (tmp_path / "mm-candidates.json").write_text(json.dumps(study))
+    text = report.ranking_section(tmp_path)
+    assert "| mm | generator | step 4260 | 40.0 |" in text
+    assert "| mm candidates 50 | 50.4 | 96.7 | 19.4 |" in text
+    assert "3136 images; 1 thread(s)" in text
+    assert "Command: `python scripts/mm_candidates_study.py` (2 cores)" in text
