@@ -7,8 +7,7 @@ held-out sets. That is the log score of a proper scoring rule (the model's proba
 truth), so a model that knows where the truth is cannot gain by reporting anything but its belief. An image with
 no hypothesis within 15 degrees of the truth has the same (infinite) loss at every T and is left out of the fit.
 
-T = 1 is the raw softmax; T > 1 flattens it (an over-confident model), T < 1 sharpens it. The same fit serves a
-density ranking (model/postprocess.py: MM's log density in place of the logits), whose unscored hypotheses are -inf.
+T = 1 is the raw softmax; T > 1 flattens it (an over-confident model), T < 1 sharpens it.
 """
 
 from __future__ import annotations
@@ -74,7 +73,6 @@ def fit_temperature(
 
     A grid over log T finds the basin (the loss need not be convex in T when several hypotheses are inside), then a
     golden-section search refines it to about 1e-4 in log T."""
-    inside = inside & logits.isfinite()  # a hypothesis a density ranking did not score has probability 0 at every T
     usable = inside.any(-1)
     logits, inside = logits[usable], inside[usable]
     if len(logits) == 0:

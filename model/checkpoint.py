@@ -2,8 +2,8 @@
 
 A calibrated checkpoint also carries `temperature` (the discriminator's softmax temperature, model/calibration.py)
 and `calibration` (JSON: how it was fitted); without them the temperature is 1, the raw softmax. A checkpoint that
-is served with another ranking carries `ranking` (JSON: which, at how many candidates, its own fitted temperature
-and how it was fitted); without it the discriminator ranks, as in the paper.
+is served with another ranking carries `ranking` (JSON: which, and at how many of the discriminator's candidates);
+without it the discriminator ranks, as in the paper. The probabilities are the discriminator's either way.
 """
 
 from __future__ import annotations
@@ -140,12 +140,11 @@ def write_calibrated(source: str | Path, out: str | Path, temperature: float, ca
 
 @dataclass(frozen=True)
 class RankingChoice:
-    """How a checkpoint's hypotheses are ranked when served (model/postprocess.py): a density ranking, the number
-    of the discriminator's candidates it scores (None: all M) and the temperature fitted for it."""
+    """How a checkpoint's hypotheses are ranked when served (model/postprocess.py): a density ranking and the number
+    of the discriminator's candidates it scores (None: all M)."""
 
     ranking: str
     candidates: int | None
-    temperature: float
 
 
 def ranking_of(meta: dict[str, str]) -> RankingChoice | None:
@@ -155,7 +154,7 @@ def ranking_of(meta: dict[str, str]) -> RankingChoice | None:
         return None
     try:
         record = json.loads(text)
-        choice = RankingChoice(record["ranking"], record.get("candidates"), float(record["temperature"]))
+        choice = RankingChoice(record["ranking"], record.get("candidates"))
     except (ValueError, KeyError, TypeError) as error:
         raise ValueError(f"checkpoint metadata {RANKING_KEY}={text!r} is not a ranking record: {error}") from error
     _check_ranking(choice)
@@ -171,18 +170,14 @@ def _check_ranking(choice: RankingChoice) -> None:
         raise ValueError(f"a stored ranking must be one of {DENSITY_RANKINGS}, got {choice.ranking!r}")
     if choice.candidates is not None and not (isinstance(choice.candidates, int) and choice.candidates >= 1):
         raise ValueError(f"a stored ranking's candidates must be an integer >= 1, got {choice.candidates!r}")
-    if not (math.isfinite(choice.temperature) and choice.temperature > 0):
-        raise ValueError(f"a stored ranking's temperature must be a finite number > 0, got {choice.temperature}")
 
 
-def write_ranking(source: str | Path, out: str | Path, choice: RankingChoice, calibration: dict) -> Path:
-    """A copy of `source` served with `choice` (its fit's record beside it); the weights and the discriminator's
-    own temperature unchanged. `out` may be `source` itself."""
+def write_ranking(source: str | Path, out: str | Path, choice: RankingChoice) -> Path:
+    """A copy of `source` served with `choice`; the weights and the temperature unchanged. `out` may be `source`."""
     _check_ranking(choice)
     meta = read_metadata(source)
     tensors = load_file(str(source))
-    record = {**asdict(choice), "calibration": calibration}
-    meta[RANKING_KEY] = json.dumps(record, sort_keys=True)
+    meta[RANKING_KEY] = json.dumps(asdict(choice), sort_keys=True)
     return _write_atomically(out, tensors, meta)
 
 

@@ -86,10 +86,10 @@ class PosePredictor:
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
     logits / temperature; from_checkpoint takes the checkpoint's (1, the raw softmax, when it has none).
-    ranking, candidates, density_temperature: a density ranking ("kde", "mm") scores the generated set's density
-    (at the discriminator's top `candidates`, or all M), divided by density_temperature; from_checkpoint takes the
-    checkpoint's stored ranking (model/checkpoint.py RankingChoice), the discriminator's when it has none. Sets
-    guided by their photos' matches are ranked by the discriminator's guided logits whatever the ranking: the
+    ranking, candidates: a density ranking ("kde", "mm") orders the hypotheses by the generated set's density (at
+    the discriminator's top `candidates`, or all M); the probabilities stay the discriminator's. from_checkpoint
+    takes the checkpoint's stored ranking (model/checkpoint.py RankingChoice), the discriminator's when it has none.
+    Sets guided by their photos' matches are ranked by the discriminator's guided logits whatever the ranking: the
     guidance is a logit bonus, tuned on that ranking.
     """
 
@@ -108,15 +108,13 @@ class PosePredictor:
         onnx_cache: Path | None = None,
         onnx_spin: OnnxSpin = "off",
         candidates: int | None = None,
-        density_temperature: float = 1.0,
     ) -> None:
-        for name, value in (("temperature", temperature), ("density_temperature", density_temperature)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        if not (math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
         if candidates is not None and candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.temperature = float(temperature)
-        self.candidates, self.density_temperature = candidates, float(density_temperature)
+        self.candidates = candidates
         self.device = torch.device(device)
         self.geometry_settings = geometry_settings or GeometrySettings()
         if runtime not in RUNTIMES:
@@ -184,7 +182,6 @@ class PosePredictor:
             onnx_spin=onnx_spin,
             ranking="discriminator" if stored is None else stored.ranking,  # type: ignore[arg-type]
             candidates=None if stored is None else stored.candidates,
-            density_temperature=1.0 if stored is None else stored.temperature,
         )
 
     @classmethod
@@ -248,8 +245,8 @@ class PosePredictor:
     def rank(
         self, outputs: dict, mask: torch.Tensor, top_k: int, ranking: Ranking | None = None
     ) -> list[list[ImagePoses]]:
-        """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking (or `ranking`) and
-        that ranking's temperature."""
+        """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking (or `ranking`), with
+        the discriminator's probabilities at this predictor's temperature."""
         ranking = ranking or self.ranking
         if ranking == "discriminator":
             return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature)
@@ -258,14 +255,7 @@ class PosePredictor:
             raise ValueError(
                 f"{ranking} ranking needs this model's predicted scales, which this runtime does not return"
             )
-        return rank_hypotheses(
-            outputs, mask, top_k, ranking, temperature=self.density_temperature, candidates=self.candidates
-        )
-
-    @property
-    def ranking_temperature(self) -> float:
-        """The temperature the probabilities of unguided sets are divided by: that of this predictor's ranking."""
-        return self.temperature if self.ranking == "discriminator" else self.density_temperature
+        return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature, candidates=self.candidates)
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""
@@ -337,15 +327,15 @@ class PosePredictor:
         guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=self.temperature)
         ranked = self.rank(guided, mask, top_k, "discriminator")
         plain = None
-        if any(pairs is None for pairs in geometry):  # the sets without geometry: exactly as without it
-            plain = self.rank(outputs, mask, top_k)
+        if any(pairs is None for pairs in geometry) or self.ranking != "discriminator":
+            plain = self.rank(outputs, mask, top_k)  # the sets and photos without geometry: exactly as without it
         results = []
         for b, pairs in enumerate(geometry):
             if pairs is None:
                 assert plain is not None
                 results.append(plain[b])
                 continue
-            images = ranked[b]
+            images = ranked[b] if plain is None else guided_or_plain(ranked[b], plain[b], guided["geometry_trusted"][b])
             for i in range(1, len(images)):  # 0 where the matches do not reach the photo
                 pair = pairs[i]
                 best = images[i].best_rotation.double().numpy()
@@ -364,6 +354,12 @@ class PosePredictor:
         crops = torch.stack([c for c, _ in prepared])
         params = torch.stack([p for _, p in prepared])
         return self.predict_prepared([(crops, params)], top_k)[0]
+
+
+def guided_or_plain(guided: list[ImagePoses], plain: list[ImagePoses], trusted: torch.Tensor) -> list[ImagePoses]:
+    """One set's photos: those with trusted geometry as the discriminator's guided logits rank them, the others as
+    without geometry (under a density ranking the two differ; under the discriminator's they are the same)."""
+    return [guided[i] if bool(trusted[i]) else plain[i] for i in range(len(guided))]
 
 
 class _HeadsOn:

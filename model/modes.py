@@ -70,9 +70,15 @@ def rotation_angle_deg(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
 
 
 def greedy_assignment(
-    quaternions: torch.Tensor, probabilities: torch.Tensor, merge_deg: float = MERGE_DEG
+    quaternions: torch.Tensor,
+    probabilities: torch.Tensor,
+    merge_deg: float = MERGE_DEG,
+    order: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(I, M, 4) unit quaternions, (I, M) probabilities -> (assignment (I, M), representatives (I, K)).
+
+    `order` (I, M), rank -> hypothesis, replaces the probability order (a density ranking orders the hypotheses by
+    its own scores while the probabilities stay the discriminator's).
 
     assignment[i, j]: the greedy mode of hypothesis j (0 = the first found, that of the most probable hypothesis);
     representatives[i, k]: the hypothesis index of mode k, -1 where image i has fewer modes. Every hypothesis is
@@ -82,7 +88,8 @@ def greedy_assignment(
     bitsets (_greedy_pass), where a tensor op per mode would cost more per call than the whole pass.
     """
     count, m = probabilities.shape
-    order = probabilities.argsort(dim=-1, descending=True, stable=True)  # rank -> hypothesis
+    if order is None:
+        order = probabilities.argsort(dim=-1, descending=True, stable=True)  # rank -> hypothesis
     ranked = quaternions.gather(1, order[..., None].expand(-1, -1, 4)).float()
     # |<q, q'>| >= cos(angle / 2), no acos, every image in one product. The product is torch's, not numpy's: numpy's
     # BLAS keeps a thread pool of its own, which fights the model's OpenMP team for the cores. The threshold is
@@ -124,10 +131,16 @@ def _greedy_pass(near: np.ndarray) -> tuple[np.ndarray, list[int]]:
     return near[kept].argmax(axis=0), kept
 
 
-def mass_within(quaternions: torch.Tensor, probabilities: torch.Tensor, degrees: float = NEAR_DEG) -> torch.Tensor:
-    """(I,) the probability of the hypotheses within `degrees` of each image's most probable one."""
+def mass_within(
+    quaternions: torch.Tensor,
+    probabilities: torch.Tensor,
+    degrees: float = NEAR_DEG,
+    best: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """(I,) the probability of the hypotheses within `degrees` of each image's best one: its most probable, or the
+    index `best` (I,) a density ranking chose."""
     rows = torch.arange(len(probabilities))
-    top = quaternions[rows, probabilities.argmax(-1)]
+    top = quaternions[rows, probabilities.argmax(-1) if best is None else best]
     return (probabilities * _within(quaternions, top, degrees)).sum(-1)
 
 
@@ -139,12 +152,14 @@ def image_modes(
     merge_deg: float = MERGE_DEG,
     max_modes: int = MAX_MODES,
     min_probability: float = MIN_MODE_PROBABILITY,
+    order: torch.Tensor | None = None,
 ) -> list[Modes]:
-    """Per image (I of them, M hypotheses each: (I, M, 4), (I, M, 3, 3), (I, M, 3), (I, M)), its modes."""
+    """Per image (I of them, M hypotheses each: (I, M, 4), (I, M, 3, 3), (I, M, 3), (I, M)), its modes; `order`: see
+    greedy_assignment."""
     count = len(probabilities)
     if count == 0:
         return []
-    slot, reps = greedy_assignment(quaternions, probabilities, merge_deg)
+    slot, reps = greedy_assignment(quaternions, probabilities, merge_deg, order)
     slots = reps.shape[1]
     mass = torch.zeros(count, slots).scatter_add_(1, slot, probabilities)
     sizes = torch.zeros(count, slots, dtype=torch.long).scatter_add_(1, slot, torch.ones_like(slot))

@@ -1,11 +1,13 @@
-"""From network outputs to what a user reads: per image, hypotheses ranked by probability, and their modes.
+"""From network outputs to what a user reads: per image, hypotheses ranked, with probabilities, and their modes.
 
 Image 1 is the canonical frame by definition: its answer is the identity rotation and translation
 [0, 0, 1] with probability 1 (one mode, all the mass), whatever the network said about it.
-Probabilities are the softmax of the ranking's scores divided by a temperature: the discriminator's logits (the
-paper's), or MM's log density of the generated set (the supplement's, scored at the discriminator's top candidates
-as the service does). 1 is the raw softmax; a checkpoint calibrated by `aden calibrate` stores its own
-(model/calibration.py).
+Probabilities are always the softmax of the discriminator's logits divided by its temperature (1: the raw softmax;
+a checkpoint calibrated by `aden calibrate` stores its own, model/calibration.py). The ranking orders them: the
+discriminator (the paper's: by probability), or a density of the generated set (the supplement's KDE / MM; MM scored
+at the discriminator's top candidates, as the service does). Under MM the best answer is the centre of the densest
+region of the discriminator's belief rather than its single highest logit, and mass_within_15deg is the belief
+backing that answer; the probabilities then need not descend down the list.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ class ImagePoses:
     rotations: torch.Tensor  # (K, 3, 3)
     quaternions: torch.Tensor  # (K, 4) xyzw
     translations: torch.Tensor  # (K, 3)
-    probabilities: torch.Tensor  # (K,) in [0, 1], descending
+    probabilities: torch.Tensor  # (K,) in [0, 1]: the discriminator's, in the ranking's order
     # The image's modes over all M hypotheses (model/modes.py), most probable first.
     modes: Modes | None = None
     # The probability of the hypotheses within 15 degrees of the top-1, and whether the modes look symmetric.
@@ -64,14 +66,12 @@ def hypothesis_log_scores(
     temperature: float = 1.0,
     candidates: int | None = None,
 ) -> torch.Tensor:
-    """Unnormalised log-probabilities (B, N, M) of each hypothesis under the chosen ranking.
+    """The scores (B, N, M) each hypothesis is ranked by, divided by `temperature` (which never changes the order).
 
     discriminator: its logits (the paper's). kde / mm: the log density of the generated set evaluated at each of its
     own samples (the supplement's inference ablation); MM's weights are the discriminator's raw softmax.
-    temperature: divides the scores of any ranking (model/calibration.py fits it per ranking), so it changes the
-    probabilities, never their order.
     candidates (mm only): the density is evaluated at the discriminator's top `candidates` hypotheses alone, still
-    against all M components, and the others get probability 0: K x M distances an image instead of M x M.
+    against all M components, and the others are unscored (-inf): K x M distances an image instead of M x M.
     """
     if not (math.isfinite(temperature) and temperature > 0):
         raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
@@ -100,6 +100,13 @@ def _raw_log_scores(outputs: dict, ranking: Ranking, bandwidth: float, candidate
     raise ValueError(f"unknown ranking {ranking!r}; use discriminator, kde or mm")
 
 
+def ranking_order(scores: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """(B, N, M) rank -> hypothesis: the scored hypotheses by score, then the unscored (-inf) ones by logit."""
+    by_logit = logits.argsort(dim=-1, descending=True, stable=True)
+    ranked = scores.take_along_dim(by_logit, dim=-1)  # in logit order, so that ties below keep it
+    return by_logit.take_along_dim(ranked.argsort(dim=-1, descending=True, stable=True), dim=-1)
+
+
 @torch.no_grad()
 def rank_hypotheses(
     outputs: dict,
@@ -110,13 +117,22 @@ def rank_hypotheses(
     temperature: float = 1.0,
     candidates: int | None = None,
 ) -> list[list[ImagePoses]]:
-    """Per set, per real image: the top_k hypotheses by probability (softmax over all M), and the modes of all M."""
+    """Per set, per real image: the ranking's top_k hypotheses with their probabilities (the discriminator's tempered
+    softmax over all M), and the modes of all M."""
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
-    scores = hypothesis_log_scores(outputs, ranking, bandwidth, temperature, candidates)
-    probabilities = torch.softmax(scores.float(), dim=-1)
+    if not (math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+    probabilities = torch.softmax(outputs["pred_logits"].float() / temperature, dim=-1)
     k = min(top_k, probabilities.shape[-1])
-    top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
+    order = None  # rank -> hypothesis; None: by probability
+    if ranking == "discriminator":
+        top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
+    else:
+        scores = hypothesis_log_scores(outputs, ranking, bandwidth, candidates=candidates)
+        order = ranking_order(scores, outputs["pred_logits"])
+        index = order[..., :k]
+        top_probabilities = probabilities.take_along_dim(index, dim=-1)
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
     quaternions = outputs["pred_quaternions"].float()
@@ -132,8 +148,10 @@ def rank_hypotheses(
     sets = torch.tensor([b for b, _ in where], dtype=torch.long)
     views = torch.tensor([i for _, i in where], dtype=torch.long)
     picked = quaternions[sets, views], rotations[sets, views], translations[sets, views], probabilities[sets, views]
-    modes = iter(image_modes(*picked))
-    masses = iter(mass_within(picked[0], picked[3]).tolist())
+    picked_order = None if order is None else order[sets, views]
+    modes = iter(image_modes(*picked, order=picked_order))
+    best = None if picked_order is None else picked_order[:, 0]
+    masses = iter(mass_within(picked[0], picked[3], best=best).tolist())
     results = []
     for b, n in enumerate(counts):
         images = [reference_poses()]

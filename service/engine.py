@@ -55,11 +55,10 @@ class ModelInfo:
     precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
     runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
     temperature: float = 1.0  # the checkpoint's softmax temperature (model/calibration.py; 1: the raw softmax)
-    # How photos without geometry are ranked (model/postprocess.py): the discriminator, or MM at its top candidates,
-    # with that ranking's own temperature. Sets guided by geometry are ranked by the discriminator (`temperature`).
+    # How photos without geometry are ranked (model/postprocess.py): the discriminator, or MM at its top candidates;
+    # the probabilities are the discriminator's either way. Sets guided by geometry are ranked by the discriminator.
     ranking: str = "discriminator"
     candidates: int | None = None
-    ranking_temperature: float = 1.0
     min_images: int = MIN_IMAGES
     max_images: int = MAX_IMAGES
 
@@ -443,9 +442,8 @@ class PoseEngine:
             "probabilities": {
                 "ranking": self.info.ranking,
                 "candidates": self.info.candidates,
-                "temperature": self.info.ranking_temperature,
-                "calibrated": self.info.ranking_temperature != 1.0,
-                "geometry_temperature": self.info.temperature,
+                "temperature": self.info.temperature,
+                "calibrated": self.info.temperature != 1.0,
                 "mode_merge_deg": MERGE_DEG,
                 "max_modes": MAX_MODES,
                 "min_mode_probability": MIN_MODE_PROBABILITY,

@@ -30,7 +30,10 @@ class Mode(BaseModel):
 
 class ImageResult(BaseModel):
     index: int = Field(description="position of the photo in the request, from 0")
-    hypotheses: list[Hypothesis] = Field(description="sorted by probability, descending")
+    hypotheses: list[Hypothesis] = Field(
+        description="best first, in the model's ranking (GET /v1/model: probabilities.ranking): by probability, "
+        "descending, for the discriminator's; by MM's density at its top candidates for mm"
+    )
     modes: list[Mode] = Field(
         default_factory=list,
         description=f"all M hypotheses grouped greedily: the most probable unassigned one takes every unassigned "

@@ -88,7 +88,6 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         temperature=predictor.temperature,
         ranking=predictor.ranking,
         candidates=predictor.candidates,
-        ranking_temperature=predictor.ranking_temperature,
         camera_convention=CAMERA_CONVENTION,
         quaternion_order=QUATERNION_ORDER,
     )

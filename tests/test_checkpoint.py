@@ -82,25 +82,21 @@ def test_a_bad_stored_temperature_is_refused(tmp_path, stored):
 
 
 def test_a_stored_ranking_round_trips_and_the_predictor_ranks_by_it(tmp_path):
-    source = write_calibrated(
-        save_checkpoint(tmp_path / "raw.safetensors", ADen(tiny().model)), tmp_path / "t.st", 2.0, {}
-    )
+    raw = save_checkpoint(tmp_path / "raw.safetensors", ADen(tiny().model))
+    source = write_calibrated(raw, tmp_path / "t.safetensors", 2.0, {})
     assert read_ranking(source) is None
     assert PosePredictor.from_checkpoint(source).ranking == "discriminator"
-    out = write_ranking(source, tmp_path / "mm.safetensors", RankingChoice("mm", 50, 0.25), {"split": "val"})
-    assert read_ranking(out) == RankingChoice("mm", 50, 0.25)
-    assert json.loads(read_metadata(out)["ranking"])["calibration"] == {"split": "val"}
+    out = write_ranking(source, tmp_path / "mm.safetensors", RankingChoice("mm", 50))
+    assert read_ranking(out) == RankingChoice("mm", 50)
     predictor = PosePredictor.from_checkpoint(out)
-    assert (predictor.ranking, predictor.candidates, predictor.density_temperature) == ("mm", 50, 0.25)
-    assert predictor.temperature == 2.0  # the discriminator's own, for sets guided by geometry
-    assert predictor.ranking_temperature == 0.25
+    assert (predictor.ranking, predictor.candidates, predictor.temperature) == ("mm", 50, 2.0)
     with pytest.raises(ValueError, match="one of"):
-        write_ranking(source, out, RankingChoice("discriminator", None, 1.0), {})
+        write_ranking(source, out, RankingChoice("discriminator", None))
     with pytest.raises(ValueError, match="candidates"):
-        write_ranking(source, out, RankingChoice("mm", 0, 1.0), {})
+        write_ranking(source, out, RankingChoice("mm", 0))
 
 
-@pytest.mark.parametrize("stored", ['{"ranking": "mm"}', '{"ranking": "mm", "temperature": -1}', "mm"])
+@pytest.mark.parametrize("stored", ['{"candidates": 5}', '{"ranking": "mm", "candidates": -1}', "mm"])
 def test_a_bad_stored_ranking_is_refused(tmp_path, stored):
     path = save_checkpoint(tmp_path / "bad.safetensors", ADen(tiny().model), {"ranking": stored})
     with pytest.raises(ValueError, match="ranking"):

@@ -60,7 +60,7 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
     keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring", "by_gap_answers"}
-    keys |= {"ranking", "candidates", "density_temperature"}
+    keys |= {"ranking", "candidates"}
     assert set(results) == keys
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
@@ -139,25 +139,25 @@ def test_calibrate_fits_stores_and_evaluate_draws_the_reliability_diagram(root, 
     assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
 
 
-def test_calibrate_fits_an_mm_ranking_that_evaluate_then_ranks_by(root, tmp_path, many_random_hypotheses):
-    from model.checkpoint import read_ranking, read_temperature
+def test_calibrate_stores_an_mm_ranking_that_evaluate_then_ranks_by(root, tmp_path, many_random_hypotheses):
+    from model.checkpoint import RankingChoice, read_ranking, read_temperature
     from model.cli import main
 
     source, out = many_random_hypotheses, tmp_path / "mm.safetensors"
     common = ["--data", str(root), "--n", "2", "3", "--orders", "2"]
     argv = ["calibrate", *common, "--split", "test", "--checkpoint", str(source), "--out", str(out)]
-    assert main([*argv, "--ranking", "mm", "--candidates", "2500"]) == 0
+    assert main([*argv, "--ranking", "mm", "--candidates", "50"]) == 0
     record = json.loads((tmp_path / "mm.calibration.json").read_text())
-    assert (record["ranking"], record["candidates"]) == ("mm", 2500)
-    stored = read_ranking(out)
-    assert stored is not None
-    assert (stored.ranking, stored.candidates, stored.temperature) == ("mm", 2500, record["temperature"])
-    assert read_temperature(out) == 1.0  # the discriminator's is left as it was
-    assert record["nll_calibrated"] <= record["nll_raw"]
+    assert (record["ranking"], record["candidates"]) == ("mm", 50)
+    assert read_ranking(out) == RankingChoice("mm", 50)
+    assert read_temperature(out) == record["temperature"] > 0  # the discriminator's, the probabilities' own
     assert main(["evaluate", *common, "--checkpoint", str(out), "--out", str(tmp_path / "eval.json")]) == 0
     evaluated = json.loads((tmp_path / "eval.json").read_text())
-    assert (evaluated["meta"]["ranking"], evaluated["meta"]["candidates"]) == ("mm", 2500)
+    assert (evaluated["meta"]["ranking"], evaluated["meta"]["candidates"]) == ("mm", 50)
     assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
+    argv[-1] = str(tmp_path / "other.safetensors")
+    assert main([*argv, "--ranking", "discriminator"]) == 0
+    assert read_ranking(tmp_path / "other.safetensors") is None
     with pytest.raises(SystemExit, match="candidates"):
         main([*argv, "--candidates", "5"])
 

@@ -5,8 +5,14 @@ import math
 import pytest
 import torch
 
-from model.geometry import matrix_to_quaternion, quaternion_to_matrix, random_rotations
-from model.postprocess import hypothesis_log_scores, rank_hypotheses
+from model.geometry import (
+    matrix_to_quaternion,
+    pairwise_quaternion_distance,
+    quaternion_to_matrix,
+    random_rotations,
+)
+from model.modes import greedy_assignment
+from model.postprocess import hypothesis_log_scores, rank_hypotheses, ranking_order
 
 
 def fake_outputs(batch=2, views=3, m=20, seed=0):
@@ -73,22 +79,51 @@ def test_unknown_ranking_is_refused():
         hypothesis_log_scores(fake_outputs(), "vote")
 
 
-def test_mm_at_candidates_is_the_full_mm_there_and_zero_elsewhere():
+def test_mm_at_candidates_is_the_full_mm_there_and_unscored_elsewhere():
     outputs = fake_outputs(m=40, seed=3)
-    full = hypothesis_log_scores(outputs, "mm", temperature=0.7)
-    scores = hypothesis_log_scores(outputs, "mm", temperature=0.7, candidates=8)
+    full = hypothesis_log_scores(outputs, "mm")
+    scores = hypothesis_log_scores(outputs, "mm", candidates=8)
     candidates = outputs["pred_logits"].topk(8, dim=-1).indices
     assert torch.allclose(scores.gather(-1, candidates), full.gather(-1, candidates), atol=1e-5)
     assert (scores.isinf().sum(-1) == 40 - 8).all()
-    ranked = rank_hypotheses(outputs, top_k=3, ranking="mm", temperature=0.7, candidates=8)
-    image = ranked[0][1]
-    # The answers are candidates, and the modes hold all the mass: the others carry none.
-    chosen = [int(((outputs["pred_rotations"][0, 1] - r).abs().amax((-1, -2)) == 0).nonzero()) for r in image.rotations]
-    assert set(chosen) <= set(candidates[0, 1].tolist())
-    assert image.modes is not None
-    assert image.modes.probabilities.sum().item() <= 1.0 + 1e-5
-    assert torch.equal(image.modes.rotations[0], image.best_rotation)
     # As many candidates as hypotheses is the full MM.
-    assert torch.equal(hypothesis_log_scores(outputs, "mm", candidates=40), hypothesis_log_scores(outputs, "mm"))
+    assert torch.equal(hypothesis_log_scores(outputs, "mm", candidates=40), full)
     with pytest.raises(ValueError, match="candidates"):
         hypothesis_log_scores(outputs, "mm", candidates=0)
+
+
+def test_mm_orders_the_answers_and_the_discriminator_gives_their_probabilities():
+    outputs = fake_outputs(m=40, seed=3)
+    # Image (0, 1): five hypotheses within a few degrees of one rotation, each a little less likely to the
+    # discriminator than one stray hypothesis: MM prefers the cluster, the discriminator the stray.
+    centre = random_rotations(1, generator=torch.Generator().manual_seed(9))[0]
+    small = quaternion_to_matrix(torch.tensor([[0.0, 0.0, math.sin(0.02), math.cos(0.02)]]) * torch.ones(5, 1))
+    outputs["pred_rotations"][0, 1, :5] = small @ centre
+    outputs["pred_quaternions"] = matrix_to_quaternion(outputs["pred_rotations"])
+    outputs["pred_logits"][0, 1, :5], outputs["pred_logits"][0, 1, 30] = 4.0, 4.5
+    scores = hypothesis_log_scores(outputs, "mm", candidates=8)
+    probabilities = (outputs["pred_logits"] / 0.7).softmax(-1)
+    ranked = rank_hypotheses(outputs, top_k=12, ranking="mm", temperature=0.7, candidates=8)
+    for b, images in enumerate(ranked):
+        for i, image in enumerate(images[1:], start=1):
+            order = scores[b, i].argsort(descending=True)[:8]
+            # The 8 candidates first, in MM's order; then the others by the discriminator.
+            assert torch.equal(image.rotations[:8], outputs["pred_rotations"][b, i, order])
+            rest = probabilities[b, i].clone()
+            rest[order] = -1.0
+            assert torch.equal(image.rotations[8:], outputs["pred_rotations"][b, i, rest.topk(4).indices])
+            assert torch.allclose(image.probabilities, probabilities[b, i, [*order, *rest.topk(4).indices]])
+            # The belief backing the answer is the discriminator's mass near MM's best, not near its own top-1.
+            near = pairwise_quaternion_distance(
+                outputs["pred_quaternions"][b, i, order[:1]], outputs["pred_quaternions"][b, i]
+            )
+            mass = probabilities[b, i][near[0] < math.radians(15)].sum().item()
+            assert image.mass_within_15deg == pytest.approx(mass, abs=1e-5)
+    # The modes are grouped in the ranking's order: MM's best represents the first mode found.
+    quaternions = outputs["pred_quaternions"].flatten(0, 1)
+    order = ranking_order(scores, outputs["pred_logits"]).flatten(0, 1)
+    _, representatives = greedy_assignment(quaternions, probabilities.flatten(0, 1), order=order)
+    assert torch.equal(representatives[:, 0], order[:, 0])
+    _, by_probability = greedy_assignment(quaternions, probabilities.flatten(0, 1))
+    assert by_probability[1, 0] == 30  # image (0, 1): the discriminator's stray
+    assert order[1, 0] < 5  # MM's pick is in the cluster

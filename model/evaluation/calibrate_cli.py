@@ -1,8 +1,8 @@
 """`aden calibrate`: fit a ranking's softmax temperature on held-out sets and store it in a checkpoint.
 
---ranking discriminator (the default) fits the discriminator's temperature (`temperature` in the metadata); a
-density ranking (--ranking mm --candidates K) fits its own and stores the choice (`ranking`, model/checkpoint.py),
-which the predictor, and so the service, then ranks by.
+The temperature is the discriminator's (its softmax gives the probabilities under every ranking). --ranking mm
+--candidates K also stores that ranking in the checkpoint (`ranking`, model/checkpoint.py), which the predictor, and
+so the service, then ranks by; the record's reliability figures are then those of its answers.
 
 The sets are the evaluation protocol's (fixed orders, N = 2..8) on --split of --data; the objective is
 model/calibration.py's (the negative log-likelihood of the probability the model puts within 15 degrees of the
@@ -27,8 +27,7 @@ from model.hardware import describe_hardware
 from model.inference import PosePredictor
 
 OBJECTIVE = (
-    f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); "
-    "images with no scored hypothesis that close left out"
+    f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); images with no hypothesis that close left out"
 )
 
 
@@ -58,9 +57,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.time()
     predictor = PosePredictor.from_checkpoint(args.checkpoint)
     predictor.ranking, predictor.candidates = args.ranking, args.candidates
-    stored = predictor.ranking_temperature
-    # The fit starts from the raw scores, whatever the checkpoint held.
-    predictor.temperature = predictor.density_temperature = 1.0
+    stored = predictor.temperature
+    predictor.temperature = 1.0  # the fit starts from the raw logits, whatever the checkpoint held
     recorder = CalibrationRecorder({"raw": 1.0}, keep_logits=True, ranking=args.ranking, candidates=args.candidates)
     categories = args.categories or list_categories(args.data)
     results = evaluate(
@@ -75,7 +73,6 @@ def run(args: argparse.Namespace) -> int:
     )
     logits, inside = recorder.fit_inputs()
     temperature, used = fit_temperature(logits, inside)
-    inside = inside & logits.isfinite()
     usable = inside.any(-1)
     record = {
         "ranking": args.ranking,
@@ -101,16 +98,15 @@ def run(args: argparse.Namespace) -> int:
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),
     }
-    if args.ranking == "discriminator":
-        write_calibrated(args.checkpoint, args.out, temperature, record)
-    else:
-        write_ranking(args.checkpoint, args.out, RankingChoice(args.ranking, args.candidates, temperature), record)
+    write_calibrated(args.checkpoint, args.out, temperature, record)
+    if args.ranking != "discriminator":
+        write_ranking(args.out, args.out, RankingChoice(args.ranking, args.candidates))
     summary = {**record, "raw_calibration": results["calibration"].get("raw", {})}
     target = args.json or args.out.with_suffix(".calibration.json")
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(summary, indent=2))
     print(
-        f"{args.ranking} temperature {temperature:.4g} "
+        f"temperature {temperature:.4g} ({args.ranking} ranking) "
         f"(NLL {record['nll_raw']:.4f} -> {record['nll_calibrated']:.4f} over "
         f"{used} of {record['images']} images of {args.split}); wrote {args.out} and {target}"
     )

@@ -1,10 +1,10 @@
 """What `aden evaluate` and `aden calibrate` record about the probabilities, per non-reference image of each set.
 
-In one ranking (the discriminator's, or a density ranking's), at each temperature asked for (the raw softmax, the
-checkpoint's): the top-1's confidence, mass_within_15deg,
+With the answers of one ranking (the discriminator's, or a density ranking's), at each temperature asked for (the
+raw softmax, the checkpoint's): the top-1's confidence, mass_within_15deg,
 against whether the top-1 lies within 15 degrees of the truth; and the top mode's probability against whether its
-representative does (model/modes.py, the service's own code path). For the temperature fit, also the ranking's raw
-scores and which hypotheses lie within 15 degrees of the truth (model/calibration.py).
+representative does (model/modes.py, the service's own code path). For the temperature fit, also the raw logits and
+which hypotheses lie within 15 degrees of the truth (model/calibration.py).
 """
 
 from __future__ import annotations
@@ -16,15 +16,14 @@ import torch
 
 from model.calibration import CALIBRATION_DEG, ECE_BINS, expected_calibration_error, reliability_bins
 from model.geometry import geodesic_distance
-from model.postprocess import Ranking, hypothesis_log_scores, rank_hypotheses
+from model.postprocess import Ranking, rank_hypotheses
 
 _LIMIT = math.radians(CALIBRATION_DEG)
 
 
 class CalibrationRecorder:
-    """`temperatures`: label -> T (e.g. {"raw": 1.0, "calibrated": 2.3}) of `ranking` (model/postprocess.py, at
-    `candidates` for a density ranking); `keep_logits` keeps that ranking's raw scores (the discriminator's: its
-    logits) for the fit."""
+    """`temperatures`: label -> T (e.g. {"raw": 1.0, "calibrated": 2.3}); the answers come from `ranking`
+    (model/postprocess.py, at `candidates` for a density ranking); `keep_logits` keeps the raw logits for the fit."""
 
     def __init__(
         self,
@@ -38,7 +37,7 @@ class CalibrationRecorder:
         self.ranking, self.candidates = ranking, candidates
         keys = ("confidence", "top1_correct", "mode_probability", "mode_correct")
         self.rows: dict[str, dict[str, list[torch.Tensor]]] = {label: {k: [] for k in keys} for label in temperatures}
-        self.scores: list[torch.Tensor] = []
+        self.logits: list[torch.Tensor] = []
         self.inside: list[torch.Tensor] = []
 
     def add(self, outputs: dict, mask: torch.Tensor, truths: Sequence[torch.Tensor]) -> None:
@@ -60,19 +59,17 @@ class CalibrationRecorder:
                 row["top1_correct"].append(geodesic_distance(best, truth[1:].float()) < _LIMIT)
                 row["mode_correct"].append(geodesic_distance(modes, truth[1:].float()) < _LIMIT)
         if self.keep_logits:
-            scores = hypothesis_log_scores(outputs, self.ranking, candidates=self.candidates)
             for b, truth in enumerate(truths):
                 n = len(truth)
-                self.scores.append(scores[b, 1:n].float())
+                self.logits.append(outputs["pred_logits"][b, 1:n].float())
                 rotations = outputs["pred_rotations"][b, 1:n].float()
                 self.inside.append(geodesic_distance(rotations, truth[1:, None].float()) < _LIMIT)
 
     def fit_inputs(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(I, M) raw scores (-inf where a density ranking did not score a hypothesis) and (I, M) near-truth flags
-        of every recorded image."""
-        if not self.scores:
+        """(I, M) raw logits and (I, M) near-truth flags of every recorded image."""
+        if not self.logits:
             raise ValueError("nothing recorded: no set was evaluated")
-        return torch.cat(self.scores), torch.cat(self.inside)
+        return torch.cat(self.logits), torch.cat(self.inside)
 
     def summary(self, bins: int = ECE_BINS) -> dict:
         """Per label: its temperature, the image count, and for "top1" and "mode": ECE, mean confidence, accuracy

@@ -97,8 +97,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
     predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
-    if args.ranking is not None and args.ranking != predictor.ranking:  # another ranking: all M, raw softmax
-        predictor.ranking, predictor.candidates, predictor.density_temperature = args.ranking, None, 1.0
+    if args.ranking is not None and args.ranking != predictor.ranking:  # another ranking: at all M
+        predictor.ranking, predictor.candidates = args.ranking, None
     if args.candidates is not None:
         if predictor.ranking == "discriminator" or args.candidates < 1:
             raise SystemExit("error: --candidates (>= 1) goes with a density ranking (--ranking mm or kde)")
@@ -134,7 +134,6 @@ def run(args: argparse.Namespace) -> int:
         "model": predictor.config.name,
         "ranking": predictor.ranking,
         "candidates": predictor.candidates,
-        "density_temperature": predictor.density_temperature,
         "precision": predictor.precision,
         "preprocess": args.preprocess,
         "hypotheses": source.describe(),

@@ -32,7 +32,7 @@ from model.evaluation.metrics import (
 )
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
-from model.inference import PosePredictor
+from model.inference import PosePredictor, guided_or_plain
 from model.postprocess import Ranking
 from model.two_view.settings import GeometrySettings
 
@@ -205,8 +205,12 @@ def evaluate_category(
                 unguided = source.rank(predictor, outputs, mask)
                 evidence = [matches.evidence(ids, n_max) for _, ids in chunk]
                 outputs = guide(model, outputs, evidence, guidance, temperature=predictor.temperature)
-            # Guided sets are ranked by their guided logits, as served (model/inference.py).
             answers = source.rank(predictor, outputs, mask, "discriminator" if geometry == "on" else None)
+            if unguided is not None:  # as served: photos without trusted geometry ranked as without it
+                trusted = outputs["geometry_trusted"]
+                answers = [
+                    guided_or_plain(a, u, trusted[b]) for b, (a, u) in enumerate(zip(answers, unguided, strict=True))
+                ]
             truths = [
                 normalize_cameras(whole["rotations"][ids].double(), whole["translations"][ids].double())
                 for _, ids in chunk
@@ -352,10 +356,9 @@ def evaluate(
     if recorder is None and source.grid is None:
         # The probabilities as served: guided sets by the discriminator, the others by the predictor's ranking.
         ranking = "discriminator" if geometry == "on" else predictor.ranking
-        stored = predictor.temperature if ranking == "discriminator" else predictor.density_temperature
         temperatures = {"raw": 1.0}
-        if stored != 1.0:
-            temperatures["calibrated"] = stored
+        if predictor.temperature != 1.0:
+            temperatures["calibrated"] = predictor.temperature
         recorder = CalibrationRecorder(temperatures, ranking=ranking, candidates=predictor.candidates)
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     pooled: dict[str, dict] = {}
@@ -385,7 +388,6 @@ def evaluate(
         "temperature": predictor.temperature,
         "ranking": predictor.ranking,
         "candidates": predictor.candidates,
-        "density_temperature": predictor.density_temperature,
         "calibration": recorder.summary() if recorder is not None else {},
         "split": split,
         "geometry": geometry,

@@ -195,24 +195,25 @@ def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint,
 
 
 def test_the_server_ranks_by_the_checkpoints_stored_mm_ranking(server, tiny_checkpoint, photos, tmp_path):
-    choice = RankingChoice("mm", 6, 0.5)
-    stored = write_ranking(tiny_checkpoint, tmp_path / "tiny-mm.safetensors", choice, {"test": "end to end"})
+    stored = write_ranking(tiny_checkpoint, tmp_path / "tiny-mm.safetensors", RankingChoice("mm", 6))
     running = ServerThread(settings_for(stored, max_queue_delay_ms=0)).start()
     try:
         images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
         answer = post_poses(running.url, images, top_k=10).json()
+        plain = post_poses(server.url, images, top_k=10).json()
         described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
     finally:
         running.stop()
-    assert (described["ranking"], described["candidates"], described["temperature"]) == ("mm", 6, 0.5)
-    assert described["calibrated"] is True
+    assert (described["ranking"], described["candidates"]) == ("mm", 6)
     assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["ranking"] == "discriminator"
-    for image in answer["images"][1:]:
-        probabilities = [h["probability"] for h in image["hypotheses"]]
-        # MM scores the discriminator's 6 candidates only: the mass is theirs, the 4 after them carry none.
-        assert len(probabilities) == 10
-        assert sum(probabilities[:6]) == pytest.approx(1.0, abs=1e-5)
-        assert probabilities[6:] == [0.0] * 4
+    for mm, discriminator in zip(answer["images"][1:], plain["images"][1:], strict=True):
+        probabilities = [h["probability"] for h in mm["hypotheses"]]
+        # MM orders the discriminator's 6 most probable first, then the rest by the discriminator: the same 10
+        # hypotheses with the same probabilities as the discriminator's own answer, in another order.
+        assert min(probabilities[:6]) >= max(probabilities[6:])
+        assert sorted(probabilities, reverse=True) == pytest.approx(
+            [h["probability"] for h in discriminator["hypotheses"]]
+        )
 
 
 async def _burst(server, photos, count: int):
