@@ -464,22 +464,18 @@ learn-e2e-test: install
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 # Issue 29: the shipped model from the learn-e2e run's committed checkpoint (model/weights/learn_e2e.safetensors; its
-# metadata records the step): the discriminator's temperature (photos guided by geometry are ranked by it), then MM's
-# at the discriminator's top SHIP_CANDIDATES (scripts/mm_candidates_study.py chose 50), both fitted on the run's val
-# sample of held-out objects (learn-e2e's render); then its test splits, as learn-e2e-test scores the others (~25 min
-# on 2 cores, once the splits are rendered).
+# metadata records the step), ranked by MM at the discriminator's top SHIP_CANDIDATES (scripts/mm_candidates_study.py
+# chose 50), the discriminator's temperature fitted on the run's val sample of held-out objects (learn-e2e's render);
+# then its test splits, as learn-e2e-test scores the others (~25 min on 2 cores, once the splits are rendered).
 SHIP_CANDIDATES ?= 50
-SHIP_RUN := $(LEARN_HOME)/ship
 SHIP_FITS := docs/learning/ship
 SHIP_FIT = $(BIN)/aden calibrate --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 --orders 2
 ship-e2e: install
 	test -f $(E2E_TEST_DATA)/dataset_card.json || $(BIN)/aden render $(E2E_TEST_DATA) --procedural 19184 \
 		--sequences-per-object 8 $(DATA_V2_ARGS) --splits test test_seen
-	mkdir -p $(SHIP_RUN) $(SHIP_FITS) $(E2E_TEST_OUT)
-	$(SHIP_FIT) --checkpoint model/weights/learn_e2e.safetensors --out $(SHIP_RUN)/discriminator.safetensors \
-		--json $(SHIP_FITS)/fit-discriminator.json
-	$(SHIP_FIT) --checkpoint $(SHIP_RUN)/discriminator.safetensors --ranking mm --candidates $(SHIP_CANDIDATES) \
-		--out model/weights/aden_cpu.safetensors --json $(SHIP_FITS)/fit-mm.json
+	mkdir -p $(SHIP_FITS) $(E2E_TEST_OUT)
+	$(SHIP_FIT) --checkpoint model/weights/learn_e2e.safetensors --ranking mm --candidates $(SHIP_CANDIDATES) \
+		--out model/weights/aden_cpu.safetensors --json $(SHIP_FITS)/fit.json
 	for split in test test_seen; do $(E2E_TEST_EVAL) --split $$split --checkpoint model/weights/aden_cpu.safetensors \
 		--out $(E2E_TEST_OUT)/shipped-$$split.json || exit 1; done
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
