@@ -139,8 +139,32 @@ def section(evals: Path) -> str:
     for model in (m for m in ADEN_MODELS if m in rows):
         lines += ["", f'Goals (the issue\'s "Done when") for {MODELS[model]}:', ""]
         lines += goal_lines(rows[model], warmup)
+    shipped = [(split, load(evals / f"shipped-{split}.json")) for split in ("test", "test_seen")]
+    if any(results is not None for _, results in shipped):
+        lines += ["", *confidence_lines(shipped)]
     lines += ["", "Commands:", ""] + [f"- `{c}`" for c in commands]
     return "\n".join(lines)
+
+
+def confidence_lines(shipped: list[tuple[str, dict | None]]) -> list[str]:
+    """How well the shipped model's confidence (mass_within_15deg of its top-1) says when the top-1 is right."""
+    lines = [
+        "The shipped model's confidence (`mass_within_15deg` of its top-1, every class of object; 15-bin ECE"
+        ' against "top-1 within 15° of the truth", `aden evaluate`\'s calibration section):',
+        "",
+        "| split | temperature | ECE | mean confidence | top-1 accuracy | images |",
+        "|---|---|---|---|---|---|",
+    ]
+    for split, results in shipped:
+        if results is None:
+            continue
+        for label, entry in results["calibration"].items():
+            top1 = entry["top1"]
+            lines.append(
+                f"| {split} ({label}) | {entry['temperature']:.3g} | {top1['ece']:.3f} | "
+                f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {entry['images']} |"
+            )
+    return lines
 
 
 def ranking_section(evals: Path) -> str:

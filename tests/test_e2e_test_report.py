@@ -79,3 +79,18 @@ def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tm
     assert "| mm candidates 50 | 50.4 | 96.7 | 19.4 |" in text
     assert "3136 images; 1 thread(s)" in text
     assert "Command: `python scripts/mm_candidates_study.py` (2 cores)" in text
+
+
+def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records(tmp_path):
+    report = load_script("e2e_test_report")
+    shipped = _results("test", 40.0, 30.0, "5051")
+    top1 = {"ece": 0.0421, "mean_confidence": 0.586, "accuracy": 0.592}
+    shipped["calibration"] = {
+        "raw": {"temperature": 1.0, "images": 3136, "top1": {**top1, "ece": 0.2}},
+        "calibrated": {"temperature": 3.2386, "images": 3136, "top1": top1},
+    }
+    (tmp_path / "shipped-test.json").write_text(json.dumps(shipped))
+    text = report.section(tmp_path)
+    assert "| test (calibrated) | 3.24 | 0.042 | 0.586 | 0.592 | 3136 |" in text
+    assert "| test (raw) | 1 | 0.200 |" in text
+    assert "for the shipped model" in text
