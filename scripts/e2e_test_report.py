@@ -207,9 +207,9 @@ def candidates_lines(study: dict) -> list[str]:
         "MM at fewer points (`scripts/mm_candidates_study.py`, one forward of the same val sample; every class of"
         f" object, {next(iter(study['rankings'].values()))['images']} images; {meta['threads']} thread(s), beside the"
         " training run). *candidates K*: the density at the discriminator's top K hypotheses only, against all M"
-        " components (the others get probability 0); *components K*: the mixture of the top K components alone, at"
-        " all M. Acc@15 of each image's top-1 to the truth; how often its top-1 is within 1° of the full MM's; the"
-        " median time to score a batch of up to 16 sets.",
+        " components (the others are ranked after them, by the discriminator); *components K*: the mixture of the"
+        " top K components alone, at all M. Acc@15 of each image's top-1 to the truth; how often its top-1 is"
+        " within 1° of the full MM's; the median time to score a batch of up to 16 sets.",
         "",
         "| ranking | Acc@15 (%) | top-1 as the full MM's (%) | ms / batch |",
         "|---|---|---|---|",
