@@ -152,19 +152,31 @@ def confidence_lines(shipped: list[tuple[str, dict | None]]) -> list[str]:
         "The shipped model's confidence (`mass_within_15deg` of its top-1, every class of object; 15-bin ECE"
         ' against "top-1 within 15° of the truth", `aden evaluate`\'s calibration section):',
         "",
-        "| split | temperature | ECE | mean confidence | top-1 accuracy | images |",
-        "|---|---|---|---|---|---|",
+        "| split | temperature | ECE | mean confidence | top-1 accuracy | accuracy where confidence < 0.2 |"
+        " accuracy where confidence >= 0.8 | images |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for split, results in shipped:
         if results is None:
             continue
         for label, entry in results["calibration"].items():
             top1 = entry["top1"]
+            low = binned_accuracy(top1["bins"], lambda b: b["upper"] <= 0.2 + 1e-9)
+            high = binned_accuracy(top1["bins"], lambda b: b["lower"] >= 0.8 - 1e-9)
             lines.append(
                 f"| {split} ({label}) | {entry['temperature']:.3g} | {top1['ece']:.3f} | "
-                f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {entry['images']} |"
+                f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {low} | {high} | {entry['images']} |"
             )
     return lines
+
+
+def binned_accuracy(bins: list[dict], keep) -> str:
+    """The top-1 accuracy pooled over the reliability bins `keep` selects, with their image count."""
+    chosen = [b for b in bins if keep(b) and b["count"]]
+    count = sum(b["count"] for b in chosen)
+    if not count:
+        return "-"
+    return f"{sum(b['count'] * b['accuracy'] for b in chosen) / count:.3f} ({count})"
 
 
 def ranking_section(evals: Path) -> str:

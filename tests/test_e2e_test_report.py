@@ -84,13 +84,19 @@ def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tm
 def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records(tmp_path):
     report = load_script("e2e_test_report")
     shipped = _results("test", 40.0, 30.0, "5051")
-    top1 = {"ece": 0.0421, "mean_confidence": 0.586, "accuracy": 0.592}
+    bins = [
+        {"lower": k / 15, "upper": (k + 1) / 15, "count": 0, "confidence": None, "accuracy": None} for k in range(15)
+    ]
+    bins[0].update(count=30, accuracy=0.1)
+    bins[2].update(count=10, accuracy=0.3)
+    bins[14].update(count=20, accuracy=0.95)
+    top1 = {"ece": 0.0421, "mean_confidence": 0.586, "accuracy": 0.592, "bins": bins}
     shipped["calibration"] = {
         "raw": {"temperature": 1.0, "images": 3136, "top1": {**top1, "ece": 0.2}},
         "calibrated": {"temperature": 3.2386, "images": 3136, "top1": top1},
     }
     (tmp_path / "shipped-test.json").write_text(json.dumps(shipped))
     text = report.section(tmp_path)
-    assert "| test (calibrated) | 3.24 | 0.042 | 0.586 | 0.592 | 3136 |" in text
+    assert "| test (calibrated) | 3.24 | 0.042 | 0.586 | 0.592 | 0.150 (40) | 0.950 (20) | 3136 |" in text
     assert "| test (raw) | 1 | 0.200 |" in text
     assert "for the shipped model" in text
