@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
+from model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint, read_ranking
 from model.config import PRESETS
 from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
@@ -224,6 +224,10 @@ def run(args: argparse.Namespace) -> int:
     # The runtime `aden serve` runs (auto: onnxruntime on a CPU without native bf16), its graphs cached where the
     # server keeps them. The stage-by-stage profile times torch's modules; with --onnx, ORT's profiler the graph's.
     served_runtime = {"runtime": args.service_runtime, "onnx_cache": default_cache_dir(args.checkpoint)}
+    # The served ranking too: MM at its candidates costs more than the discriminator's top-k.
+    stored = read_ranking(args.checkpoint) if served is not None else None
+    if stored is not None:
+        served_runtime.update(ranking=stored.ranking, candidates=stored.candidates)
     if "profile" not in args.skip:
         log("the served forward, stage by stage")
         predictor = PosePredictor(served, precision=args.service_precision, channels_last=True, fold_norms=True)
@@ -248,6 +252,8 @@ def run(args: argparse.Namespace) -> int:
         results["service_reference"] = {
             "checkpoint": str(args.checkpoint),
             "preset": predictor.config.name,
+            "ranking": predictor.ranking,
+            "candidates": predictor.candidates,
             "runtime": predictor.runtime,
             "runtime_timings_ms": predictor.runtime_timings_ms,  # runtime auto's measured choice, if it made one
             **suites.service_reference(
