@@ -29,6 +29,9 @@ MODELS = {
     "aden": "ADen (M = 500, ranked by the discriminator: the paper's)",
     "aden-mm": "ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples)",
     "shipped": "the shipped model (ADen, MM at the discriminator's top candidates, calibrated: `make ship-e2e`)",
+    "grid500": "the shipped model's discriminator scoring a uniform grid of 500 rotations (first 2 test sequences a"
+    " category: `make learn-e2e-grid`)",
+    "grid50000": "the same on a grid of 50,000 rotations (the same sequences)",
 }
 ADEN_MODELS = ("aden", "aden-mm", "shipped")
 HELD_OUT_GOAL = 30.0

@@ -155,6 +155,9 @@ def test_calibrate_stores_an_mm_ranking_that_evaluate_then_ranks_by(root, tmp_pa
     evaluated = json.loads((tmp_path / "eval.json").read_text())
     assert (evaluated["meta"]["ranking"], evaluated["meta"]["candidates"]) == ("mm", 50)
     assert evaluated["calibration"]["calibrated"]["temperature"] == record["temperature"]
+    grid = ["evaluate", *common, "--checkpoint", str(out), "--grid", "20", "--out", str(tmp_path / "grid.json")]
+    assert main(grid) == 0  # a grid has no density of samples: its discriminator ranks it
+    assert json.loads((tmp_path / "grid.json").read_text())["meta"]["ranking"] == "discriminator"
     argv[-1] = str(tmp_path / "other.safetensors")
     assert main([*argv, "--ranking", "discriminator"]) == 0
     assert read_ranking(tmp_path / "other.safetensors") is None

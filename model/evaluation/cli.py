@@ -99,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
     predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
     if args.ranking is not None and args.ranking != predictor.ranking:  # another ranking: at all M
         predictor.ranking, predictor.candidates = args.ranking, None
+    if args.grid is not None and args.ranking is None:  # a uniform grid has no density of samples to rank by
+        predictor.ranking, predictor.candidates = "discriminator", None
     if args.candidates is not None:
         if predictor.ranking == "discriminator" or args.candidates < 1:
             raise SystemExit("error: --candidates (>= 1) goes with a density ranking (--ranking mm or kde)")
