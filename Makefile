@@ -482,10 +482,12 @@ ship-e2e: install
 		--markdown docs/learning.md
 # Issue 29, item 5: the paper's comparison on data v2's held-out objects, the shipped model's discriminator scoring a
 # uniform (super-Fibonacci) grid of 500 and of 50,000 rotations instead of its generator's hypotheses, on the first
-# E2E_GRID_SEQUENCES test sequences a category (the 50,000 grid costs 100x the heads).
+# E2E_GRID_SEQUENCES test sequences a category. The 50,000 grid costs 100x the heads: the 500 grid's took 93 ms a set
+# on 1 thread beside training, so this sample's ~900 sets would take about 2 h on this host (not run yet).
 E2E_GRID_SEQUENCES ?= 2
+E2E_GRIDS ?= 500 50000
 learn-e2e-grid: install
-	for k in 500 50000; do $(BIN)/aden evaluate --data $(E2E_TEST_DATA) --max-sequences $(E2E_GRID_SEQUENCES) --orders 2 \
+	for k in $(E2E_GRIDS); do $(BIN)/aden evaluate --data $(E2E_TEST_DATA) --max-sequences $(E2E_GRID_SEQUENCES) --orders 2 \
 		--split test --checkpoint model/weights/aden_cpu.safetensors --grid $$k --out $(E2E_TEST_OUT)/grid$$k-test.json \
 		|| exit 1; done
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
