@@ -60,27 +60,17 @@ def reference_poses(dtype: torch.dtype = torch.float32) -> ImagePoses:
 
 @torch.no_grad()
 def hypothesis_log_scores(
-    outputs: dict,
-    ranking: Ranking = "discriminator",
-    bandwidth: float = 0.13,
-    temperature: float = 1.0,
-    candidates: int | None = None,
+    outputs: dict, ranking: Ranking = "discriminator", bandwidth: float = 0.13, candidates: int | None = None
 ) -> torch.Tensor:
-    """The scores (B, N, M) each hypothesis is ranked by, divided by `temperature` (which never changes the order).
+    """The scores (B, N, M) each hypothesis is ranked by (a temperature would not change their order).
 
     discriminator: its logits (the paper's). kde / mm: the log density of the generated set evaluated at each of its
     own samples (the supplement's inference ablation); MM's weights are the discriminator's raw softmax.
     candidates (mm only): the density is evaluated at the discriminator's top `candidates` hypotheses alone, still
     against all M components, and the others are unscored (-inf): K x M distances an image instead of M x M.
     """
-    if not (math.isfinite(temperature) and temperature > 0):
-        raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
     if candidates is not None and candidates < 1:
         raise ValueError(f"candidates must be >= 1, got {candidates}")
-    return _raw_log_scores(outputs, ranking, bandwidth, candidates) / temperature
-
-
-def _raw_log_scores(outputs: dict, ranking: Ranking, bandwidth: float, candidates: int | None) -> torch.Tensor:
     logits = outputs["pred_logits"]
     if ranking == "discriminator":
         return logits

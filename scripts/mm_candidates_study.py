@@ -41,9 +41,9 @@ LIMIT = math.radians(15.0)
 AGREE = math.radians(1.0)
 
 
-def components_log_scores(outputs: dict, count: int, temperature: float) -> torch.Tensor:
+def components_log_scores(outputs: dict, count: int) -> torch.Tensor:
     """The mixture of the discriminator's top `count` components (renormalised), evaluated at all M hypotheses."""
-    logits = outputs["pred_logits"] / temperature
+    logits = outputs["pred_logits"]
     index = logits.topk(count, dim=-1).indices
     quaternions = outputs["pred_quaternions"]
     kept = quaternions.take_along_dim(index[..., None], dim=2)
@@ -54,22 +54,22 @@ def components_log_scores(outputs: dict, count: int, temperature: float) -> torc
 
 
 def rankings(counts: list[int]) -> dict:
-    """label -> (outputs, temperature) -> (B, N, M) scores."""
+    """label -> outputs -> (B, N, M) scores."""
     table = {
-        "discriminator": lambda o, t: hypothesis_log_scores(o, "discriminator", temperature=t),
-        "mm": lambda o, t: hypothesis_log_scores(o, "mm", temperature=t),
+        "discriminator": lambda o: hypothesis_log_scores(o, "discriminator"),
+        "mm": lambda o: hypothesis_log_scores(o, "mm"),
     }
     for k in counts:
-        table[f"mm candidates {k}"] = lambda o, t, k=k: hypothesis_log_scores(o, "mm", temperature=t, candidates=k)
-        table[f"mm components {k}"] = lambda o, t, k=k: components_log_scores(o, k, t)
+        table[f"mm candidates {k}"] = lambda o, k=k: hypothesis_log_scores(o, "mm", candidates=k)
+        table[f"mm components {k}"] = lambda o, k=k: components_log_scores(o, k)
     return table
 
 
 class StudyRecorder:
     """evaluate()'s recorder hook: every batch of sets ranked every way, each top-1 compared with the truth."""
 
-    def __init__(self, counts: list[int], temperature: float) -> None:
-        self.rankings, self.temperature = rankings(counts), temperature
+    def __init__(self, counts: list[int]) -> None:
+        self.rankings = rankings(counts)
         self.correct: dict[str, list[torch.Tensor]] = {label: [] for label in self.rankings}
         self.agree: dict[str, list[torch.Tensor]] = {label: [] for label in self.rankings}
         self.milliseconds: dict[str, list[float]] = {label: [] for label in self.rankings}
@@ -79,7 +79,7 @@ class StudyRecorder:
         best: dict[str, torch.Tensor] = {}
         for label, score in self.rankings.items():
             started = time.perf_counter()
-            top = score(outputs, self.temperature).argmax(-1)  # (B, N)
+            top = score(outputs).argmax(-1)  # (B, N)
             self.milliseconds[label].append(1000 * (time.perf_counter() - started))
             best[label] = rotations.take_along_dim(top[..., None, None, None], dim=2)[:, :, 0]
         for label, chosen in best.items():
@@ -111,7 +111,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     predictor = PosePredictor.from_checkpoint(args.checkpoint)
-    recorder = StudyRecorder(args.counts, predictor.temperature)
+    recorder = StudyRecorder(args.counts)
     evaluate(
         predictor,
         args.data,

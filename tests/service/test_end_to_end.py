@@ -172,16 +172,23 @@ def test_modes_come_back_for_a_symmetric_and_an_asymmetric_object(server, render
         assert all(isinstance(image["symmetric"], bool) for image in body["images"])
 
 
-def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint, photos, tmp_path):
-    calibrated = write_calibrated(tiny_checkpoint, tmp_path / "tiny-t4.safetensors", 4.0, {"test": "end to end"})
-    running = ServerThread(settings_for(calibrated, max_queue_delay_ms=0)).start()
+def _beside_the_server(server, checkpoint, photos, top_k: int) -> tuple[dict, dict, dict]:
+    """The same three photos answered by a second server on `checkpoint` and by `server`, and the second's
+    probabilities as GET /v1/model describes them."""
+    running = ServerThread(settings_for(checkpoint, max_queue_delay_ms=0)).start()
     try:
         images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
-        raw = post_poses(server.url, images, top_k=5).json()
-        tempered = post_poses(running.url, images, top_k=5).json()
+        other = post_poses(running.url, images, top_k=top_k).json()
+        plain = post_poses(server.url, images, top_k=top_k).json()
         described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
     finally:
         running.stop()
+    return other, plain, described
+
+
+def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint, photos, tmp_path):
+    calibrated = write_calibrated(tiny_checkpoint, tmp_path / "tiny-t4.safetensors", 4.0, {"test": "end to end"})
+    tempered, raw, described = _beside_the_server(server, calibrated, photos, top_k=5)
     assert described["temperature"] == 4.0
     assert described["calibrated"] is True
     assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["calibrated"] is False
@@ -196,14 +203,7 @@ def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint,
 
 def test_the_server_ranks_by_the_checkpoints_stored_mm_ranking(server, tiny_checkpoint, photos, tmp_path):
     stored = write_ranking(tiny_checkpoint, tmp_path / "tiny-mm.safetensors", RankingChoice("mm", 6))
-    running = ServerThread(settings_for(stored, max_queue_delay_ms=0)).start()
-    try:
-        images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
-        answer = post_poses(running.url, images, top_k=10).json()
-        plain = post_poses(server.url, images, top_k=10).json()
-        described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
-    finally:
-        running.stop()
+    answer, plain, described = _beside_the_server(server, stored, photos, top_k=10)
     assert (described["ranking"], described["candidates"]) == ("mm", 6)
     assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["ranking"] == "discriminator"
     for mm, discriminator in zip(answer["images"][1:], plain["images"][1:], strict=True):
