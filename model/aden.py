@@ -48,17 +48,26 @@ class ADen(nn.Module):
         )
 
     def encode(
-        self, images: torch.Tensor, crop_params: torch.Tensor, mask: torch.Tensor, start_block: int = 0
+        self,
+        images: torch.Tensor,
+        crop_params: torch.Tensor,
+        mask: torch.Tensor,
+        start_block: int = 0,
+        matcher_maps: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Fused per-image features G (B, N, D).
 
         With start_block = k > 0, `images` are cached backbone stem maps (B, N, C, h, w), the output of
-        `backbone.stem(crops, k)`, and only the rest of the backbone runs (frozen-stem training).
+        `backbone.stem(crops, k)`, and only the rest of the backbone runs (frozen-stem training); a model with
+        `matcher_features` then takes the crops' cached matcher maps (B, N, C', g, g) too.
         """
         batch, views = images.shape[:2]
         # Only real images go through the backbone: padding costs nothing and cannot leak.
         real = images[mask]
-        features = self.backbone(real, start_block) if start_block else self.backbone(real)  # (V, F) or (V, T, F)
+        if matcher_maps is not None:
+            features = self.backbone(real, start_block, matcher_maps[mask])
+        else:  # (V, F) or (V, T, F)
+            features = self.backbone(real, start_block) if start_block else self.backbone(real)
         tokens = features.new_zeros(batch, views, *features.shape[1:])
         tokens[mask] = features
         return self.fuse(tokens, crop_params, mask)
@@ -114,10 +123,11 @@ class ADen(nn.Module):
         mask: torch.Tensor | None = None,
         start_block: int = 0,
         hypotheses_grad: bool = True,
+        matcher_maps: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor | None]:
         if mask is None:
             mask = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
-        return self.heads(self.encode(images, crop_params, mask, start_block), hypotheses_grad)
+        return self.heads(self.encode(images, crop_params, mask, start_block, matcher_maps), hypotheses_grad)
 
 
 @torch.no_grad()

@@ -39,8 +39,12 @@ def save_checkpoint(path: str | Path, model: ADen, metadata: dict[str, str] | No
 
 
 def stem_keys(model: ADen, blocks: int) -> set[str]:
-    """State-dict keys of the first `blocks` backbone blocks (MobileNetV2's `features[:blocks]`)."""
-    return {f"backbone.net.features.{key}" for key in model.backbone.net.features[:blocks].state_dict()}
+    """State-dict keys of what a trained checkpoint leaves to the wheels: the first `blocks` backbone blocks
+    (MobileNetV2's `features[:blocks]`, from the ImageNet wheel) and the frozen matcher (`matcher_features`, from
+    its own wheel), which no training changes."""
+    keys = {f"backbone.net.features.{key}" for key in model.backbone.net.features[:blocks].state_dict()}
+    matcher = getattr(model.backbone, "matcher", None)
+    return keys | ({f"backbone.matcher.{key}" for key in matcher.state_dict()} if matcher is not None else set())
 
 
 def save_trained_checkpoint(
@@ -55,7 +59,10 @@ def save_trained_checkpoint(
     imagenet = ADen(model.config.replace(pretrained_backbone=True, backbone_weights=None)).state_dict()
     changed = [k for k in sorted(frozen) if not torch.equal(state[k].cpu(), imagenet[k])]
     if changed:  # leaving them out would silently replace trained weights by ImageNet's at load
-        raise ValueError(f"the first {frozen_stem_blocks} blocks are not ImageNet's (e.g. {changed[:3]})")
+        raise ValueError(
+            f"the first {frozen_stem_blocks} blocks are not ImageNet's, or the matcher not its wheel's "
+            f"(e.g. {changed[:3]})"
+        )
     tensors = {k: v.detach().float().contiguous().cpu() for k, v in state.items() if k not in frozen}
     meta = {"format": FORMAT, "config": json.dumps(model.config.to_dict()), **(metadata or {})}
     return _write_atomically(path, tensors, {**meta, FROZEN_STEM_KEY: str(frozen_stem_blocks)})

@@ -142,11 +142,45 @@ def section(evals: Path) -> str:
     for model in (m for m in ADEN_MODELS if m in rows):
         lines += ["", f'Goals (the issue\'s "Done when") for {MODELS[model]}:', ""]
         lines += goal_lines(rows[model], warmup)
+    lines += symmetric_sample_lines(evals)
     shipped = [(split, load(evals / f"shipped-{split}.json")) for split in ("test", "test_seen")]
     if any(results is not None for _, results in shipped):
         lines += ["", *confidence_lines(shipped)]
     lines += ["", "Commands:", ""] + [f"- `{c}`" for c in commands]
     return "\n".join(lines)
+
+
+SPLIT_NAMES = {"test": "held-out objects", "test_seen": "new sequences"}
+
+
+def symmetric_sample_lines(evals: Path) -> list[str]:
+    """The symmetric goal on `make e2e-symmetric`'s larger sample: symmetric objects' sequences only."""
+    found = {
+        (model, split): load(evals / f"{model}-symmetric-{split}.json")
+        for model in ("shipped", "warmup")
+        for split in SPLIT_NAMES
+    }
+    if all(results is None for results in found.values()):
+        return []
+    lines = [
+        "",
+        "Symmetric objects on a larger sample (`make e2e-symmetric`: the first sequences of symmetric objects"
+        " only, up to 24 a category, 2 orders; the 8 sequences a category above hold few):",
+        "",
+        "| model | split | sets an N | symmetric, symmetry-aware | identity prior, symmetry-aware | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (model, split), results in found.items():
+        if results is None:
+            continue
+        sym = class_figure(results, "symmetric", "sym_rot_acc@15")
+        prior = class_figure(results, "symmetric", "prior_sym_rot_acc@15")
+        tables = [class_table(results, group, "symmetric") for group in ("seen", "unseen")]
+        sets = sum(t["2"]["sets"] for t in tables if "2" in t)
+        verdict = "-" if sym is None or prior is None else ("met" if sym >= prior else "not met")
+        label = MODELS[model].split(" (")[0]
+        lines.append(f"| {label} | {SPLIT_NAMES[split]} | {sets} | {cell(sym)} | {cell(prior)} | {verdict} |")
+    return lines
 
 
 def confidence_lines(shipped: list[tuple[str, dict | None]]) -> list[str]:

@@ -19,8 +19,8 @@ import math
 
 import torch
 import torch.nn.functional as F
-from matcher_feature_cache import DenseDescriptors
 
+from model.backbones.matcher_maps import DenseDescriptors
 from model.data.co3d import CO3DDataset
 
 MATCHERS = ("disk", "xfeat")

@@ -66,10 +66,12 @@ def rankings(counts: list[int]) -> dict:
 
 
 class StudyRecorder:
-    """evaluate()'s recorder hook: every batch of sets ranked every way, each top-1 compared with the truth."""
+    """evaluate()'s recorder hook: every batch of sets ranked every way of `table` (label -> outputs -> scores),
+    each top-1 compared with the truth and with the `reference` ranking's."""
 
-    def __init__(self, counts: list[int]) -> None:
-        self.rankings = rankings(counts)
+    def __init__(self, table: dict, reference: str = "mm") -> None:
+        self.rankings = table
+        self.reference = reference
         self.correct: dict[str, list[torch.Tensor]] = {label: [] for label in self.rankings}
         self.agree: dict[str, list[torch.Tensor]] = {label: [] for label in self.rankings}
         self.milliseconds: dict[str, list[float]] = {label: [] for label in self.rankings}
@@ -86,7 +88,8 @@ class StudyRecorder:
             for b, truth in enumerate(truths):
                 n = len(truth)
                 self.correct[label].append(geodesic_distance(chosen[b, 1:n], truth[1:].float()) < LIMIT)
-                self.agree[label].append(geodesic_distance(chosen[b, 1:n], best["mm"][b, 1:n]) < AGREE)
+                agree = geodesic_distance(chosen[b, 1:n], best[self.reference][b, 1:n]) < AGREE
+                self.agree[label].append(agree)
 
     def summary(self) -> dict:
         return {
@@ -100,18 +103,11 @@ class StudyRecorder:
         }
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", type=Path, required=True)
-    parser.add_argument("--checkpoint", type=Path, required=True)
-    parser.add_argument("--split", default="val")
-    parser.add_argument("--max-sequences", type=int, default=4)
-    parser.add_argument("--orders", type=int, default=2)
-    parser.add_argument("--counts", type=int, nargs="+", default=[25, 50, 100, 200])
-    parser.add_argument("--out", type=Path, required=True)
-    args = parser.parse_args()
+def run_study(args: argparse.Namespace, table_of, reference: str) -> dict:
+    """One forward of the sample (--data, --split, --max-sequences, --orders) ranked every way of
+    `table_of(predictor)`, each against `reference`: the record both MM studies write."""
     predictor = PosePredictor.from_checkpoint(args.checkpoint)
-    recorder = StudyRecorder(args.counts)
+    recorder = StudyRecorder(table_of(predictor), reference)
     evaluate(
         predictor,
         args.data,
@@ -121,7 +117,7 @@ def main() -> int:
         split=args.split,
         recorder=recorder,  # type: ignore[arg-type]
     )
-    result = {
+    return {
         "rankings": recorder.summary(),
         "meta": {
             "command": " ".join(sys.argv),
@@ -134,6 +130,25 @@ def main() -> int:
             "hardware": describe_hardware(),
         },
     }
+
+
+def study_parser(description: str) -> argparse.ArgumentParser:
+    """The sample and checkpoint arguments of run_study, and --out."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--max-sequences", type=int, default=4)
+    parser.add_argument("--orders", type=int, default=2)
+    parser.add_argument("--out", type=Path, required=True)
+    return parser
+
+
+def main() -> int:
+    parser = study_parser(__doc__)
+    parser.add_argument("--counts", type=int, nargs="+", default=[25, 50, 100, 200])
+    args = parser.parse_args()
+    result = run_study(args, lambda predictor: rankings(args.counts), "mm")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     for label, row in result["rankings"].items():

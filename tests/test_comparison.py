@@ -167,3 +167,34 @@ def test_curves_split_by_test_set_and_a_model_with_another_m_is_a_point_of_its_o
         label for label in curves if label.startswith("ADen ") and label != "ADen (generated), all test sequences"
     ]
     assert curves[own] == [(1000, 7.0, 1.0)]  # the M = 500 ablation is not drawn
+
+
+def test_the_served_ranking_is_compared_split_by_split_with_the_classes_of_data_v2(runs):
+    def v2(run, split, well_posed, symmetric, prior, ranking="mm", candidates=50):
+        row = {"rot_acc@15": well_posed, "sym_rot_acc@15": symmetric, "prior_sym_rot_acc@15": prior, "sets": 4}
+        classes = {"well-posed": {"2": row}, "symmetric": {"2": row}}
+        meta = {**run["meta"], "split": split, "ranking": ranking, "candidates": candidates}
+        return {**run, "symmetry": {"seen": classes}, "meta": meta}
+
+    aden, regression = runs[0], runs[2]
+    served = [v2(aden, "test", 40.0, 90.0, 80.0), v2(aden, "test_seen", 45.0, 90.0, 80.0)]
+    baselines = [v2(regression, "test", 35.0, 85.0, 80.0, "discriminator", None)]
+    baselines.append(v2(regression, "test_seen", 50.0, 85.0, 80.0, "discriminator", None))
+    paper = v2(aden, "test", 30.0, 80.0, 80.0, "discriminator", None)  # the same model, not the served ranking
+    table = comparison_table([*served, paper, *baselines])
+    assert "(noisy+clean negatives, mm ranking at 50 candidates)" in table[2]
+    assert table[3].endswith("| new sequences of training objects: all test sequences |")
+    assert "| 40.0 | 90.0 (80.0) |" in table[2]
+    checks = "\n".join(bar_checks([*served, paper, *baselines]))
+    # The served model (the first run's ranking) against each baseline on the same split: the regression's
+    # test_seen run is judged against the served test_seen run, not the held-out one.
+    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks
+    assert "ADen beats pose regression on new sequences of training objects, seen rot_acc@5: 31.0 vs 21.0" in checks
+    assert checks.count("ADen beats pose regression") == 2 * 2 * 2  # 2 splits x seen/unseen x Acc@5/15
+
+
+def test_a_run_of_one_symmetry_class_scored_other_sets(runs):
+    symmetric = {**runs[2], "meta": {**runs[2]["meta"], "symmetry_class": "symmetric"}}
+    checks = "\n".join(bar_checks([runs[0], symmetric]))
+    assert "ADen against pose regression: not evaluated on the same test sequences." in checks
+    assert "symmetric objects' sequences only, all of them" in comparison_table([runs[0], symmetric])[3]

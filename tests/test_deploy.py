@@ -59,6 +59,7 @@ def test_dockerfile_is_multi_stage_non_root_with_health_check_and_ports():
     assert args["RUNTIME_BASE"] == args["PYTHON_BASE"]  # CPU by default; a CUDA base by --build-arg
     assert args["TORCH_SPEC"] == makefile_value("TORCH_SPEC")
     assert args["WEIGHTS_SPEC"] == makefile_value("WEIGHTS_SPEC")
+    assert args["XFEAT_SPEC"] == makefile_value("XFEAT_SPEC")
     assert args["TORCH_INDEX_URL"].endswith("/cpu")
     runtime = steps[[i for i, (w, _) in enumerate(steps) if w == "FROM"][1] :]
     words = [w for w, _ in runtime]

@@ -100,3 +100,18 @@ def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records
     assert "| test (calibrated) | 3.24 | 0.042 | 0.586 | 0.592 | 0.150 (40) | 0.950 (20) | 3136 |" in text
     assert "| test (raw) | 1 | 0.200 |" in text
     assert "for the shipped model" in text
+
+
+def test_the_larger_symmetric_sample_is_judged_against_the_prior_on_its_own(tmp_path):
+    report = load_script("e2e_test_report")
+    assert report.symmetric_sample_lines(tmp_path) == []  # not evaluated: nothing said
+    files = {
+        "shipped-symmetric-test.json": _results("test", 0.0, 0.0, "5051", symmetric=(88.0, 86.0)),
+        "shipped-symmetric-test_seen.json": _results("test_seen", 0.0, 0.0, "5051", symmetric=(70.0, 75.0)),
+    }
+    for name, results in files.items():
+        (tmp_path / name).write_text(json.dumps(results))
+    text = "\n".join(report.symmetric_sample_lines(tmp_path))
+    assert "| the shipped model | held-out objects | 20 | 88.0 | 86.0 | met |" in text  # 10 sets seen + 10 unseen
+    assert "| the shipped model | new sequences | 20 | 70.0 | 75.0 | not met |" in text
+    assert "warm start" not in text

@@ -65,6 +65,13 @@ class MobileNetV2Backbone(nn.Module):
             # The 1x1 conv to 1280 channels is replaced by a narrower trainable one whose map is kept whole.
             self.net.features[-1] = nn.Identity()
             self.pool = spatial_pool(config)
+        self.matcher: nn.Module | None = None
+        if config.matcher_features:
+            from model.backbones.matcher_maps import DenseDescriptors
+
+            self.matcher = DenseDescriptors(
+                config.matcher_features, config.matcher_grid, config.pretrained_backbone, config.image_size
+            )
 
     def train(self, mode: bool = True) -> MobileNetV2Backbone:
         super().train(mode)
@@ -73,10 +80,22 @@ class MobileNetV2Backbone(nn.Module):
                 module.eval()
         return self
 
-    def forward(self, images: torch.Tensor, start_block: int = 0) -> torch.Tensor:
+    def forward(
+        self, images: torch.Tensor, start_block: int = 0, matcher_maps: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(B, 3, H, W) -> (B, feature_dim), or (B, h * w, feature_dim) patches with pooling "patches";
-        with start_block = k, the input is instead the output of `stem(x, k)`."""
-        x = self.net.features[start_block:](images)
+        with start_block = k, the input is instead the output of `stem(x, k)`, and a model with a matcher takes
+        the crops' cached matcher maps (B, C, g, g) beside it (model/training/sources.py)."""
+        features = self._backbone_features(self.net.features[start_block:](images))
+        if self.matcher is None:
+            return features
+        if matcher_maps is None:
+            if start_block:
+                raise ValueError("a stem map cannot give the matcher's map: pass the cached matcher_maps")
+            matcher_maps = self.matcher(images)
+        return torch.cat([features, matcher_maps.flatten(1).to(features.dtype)], dim=1)
+
+    def _backbone_features(self, x: torch.Tensor) -> torch.Tensor:
         if self.pool is not None:
             return self.pool(x).flatten(1)
         if self.flatten:

@@ -58,6 +58,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument(
+        "--symmetry-class",
+        choices=("symmetric", "well-posed"),
+        default=None,
+        help="only the sequences of objects of this class (data v2's labels); --max-sequences counts those",
+    )
+    parser.add_argument(
         "--split",
         choices=("test", "val", "train", "test_seen"),
         default="test",
@@ -128,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         args.split,
         args.geometry,
         GeometrySettings(weight=args.geometry_weight, translation=args.geometry_translation),
+        symmetry_classes=None if args.symmetry_class is None else (args.symmetry_class,),
     )
     results["meta"] = {
         "command": args.command_line,
@@ -140,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         "preprocess": args.preprocess,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
+        "symmetry_class": args.symmetry_class,
         "split": args.split,
         "geometry": args.geometry,
         "geometry_weight": args.geometry_weight,

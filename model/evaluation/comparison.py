@@ -12,6 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from model.checkpoint import read_metadata
+from model.evaluation.pooled import class_figure
 
 SPLITS = ("seen", "unseen")
 
@@ -34,12 +35,14 @@ def _method_name(meta: dict, loss: dict) -> str:
     if hypotheses.startswith("grid:"):
         return f"grid {int(hypotheses.split(':')[1]):,} ({_negatives(loss)} negatives)"
     count = hypotheses.split(":")[1] if ":" in hypotheses else loss.get("num_hypotheses", "")
-    ranking = meta.get("ranking", "discriminator")
+    ranking = f"{meta.get('ranking', 'discriminator')} ranking"
+    if meta.get("candidates"):  # MM's density evaluated at the discriminator's top K only
+        ranking += f" at {meta['candidates']} candidates"
     if objective != "aden":  # the likelihood objectives train no discriminator on negatives
-        return f"{objective.upper()} objective M={count} ({ranking} ranking)"
+        return f"{objective.upper()} objective M={count} ({ranking})"
     topk = loss.get("generator_topk", 1)
     generator = "" if topk == 1 else f"generator loss on {'all' if topk is None else f'top-{topk}'}, "
-    return f"ADen M={count} ({generator}{_negatives(loss)} negatives, {ranking} ranking)"
+    return f"ADen M={count} ({generator}{_negatives(loss)} negatives, {ranking})"
 
 
 def _negatives(loss: dict) -> str:
@@ -87,6 +90,16 @@ def _row_cells(results: dict) -> list[str]:
     return cells
 
 
+def _class_cells(results: dict) -> list[str]:
+    if not results.get("symmetry"):
+        return ["-", "-"]
+    well_posed = class_figure(results, "well-posed")
+    symmetric = class_figure(results, "symmetric", "sym_rot_acc@15")
+    prior = class_figure(results, "symmetric", "prior_sym_rot_acc@15")
+    cells = ["-" if well_posed is None else f"{well_posed:.1f}"]
+    return cells + ["-" if symmetric is None or prior is None else f"{symmetric:.1f} ({prior:.1f})"]
+
+
 def ablation_table(runs: list[dict]) -> list[str]:
     """The fine-tuned runs (training ablations), each named by what its loss changes."""
     lines = [
@@ -112,12 +125,15 @@ def mean_over_n(results: dict, split: str, metric: str) -> float | None:
 
 
 def comparison_table(runs: list[dict]) -> list[str]:
-    header = "| method | head ms / set | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 | subset |"
-    lines = [header, "|---|---|---|---|---|---|---|"]
+    """One row a method. Where the data labels symmetry (data v2), the well-posed objects' Acc@15 and the symmetric
+    objects' symmetry-aware Acc@15 (the identity prior's in brackets), seen and unseen categories pooled."""
+    header = "| method | head ms / set | seen Acc@5 | seen Acc@15 | unseen Acc@5 | unseen Acc@15 | "
+    header += "well-posed Acc@15 | symmetric, symmetry-aware Acc@15 (prior) | subset |"
+    lines = [header, "|---" * 9 + "|"]
     for results in runs:
         if fine_tuned_from(results) is not None:
             continue  # in ablation_table
-        cells = _row_cells(results)
+        cells = _row_cells(results) + _class_cells(results)
         subset = subset_label(results)
         head_ms = results.get("head_ms_per_set")
         head = "-" if head_ms is None else f"{head_ms:.1f}"
@@ -128,39 +144,43 @@ def comparison_table(runs: list[dict]) -> list[str]:
 def bar_checks(runs: list[dict]) -> list[str]:
     """The issue's bar, stated as met or not from the numbers (never typed in).
 
-    The shipped model is the first run's checkpoint; it is compared with each baseline evaluated on the
-    same test sequences (the same `max_sequences`), with all its hypotheses and the discriminator's ranking.
+    The shipped model is the first run: its checkpoint, ranking and candidates, with all its hypotheses. It is
+    compared with each baseline run on the same test sets (the same split, `max_sequences` and orders).
     """
-    shipped = runs[0].get("meta", {}).get("checkpoint")
+    served = _served(runs[0])
 
-    def find(predicate, subset):
-        return next((r for r in runs if scored_sets(r) == subset and predicate(r)), None)
+    def same_sets(a: dict, b: dict) -> bool:
+        return scored_sets(a) == scored_sets(b) and split_of(a) == split_of(b)
 
-    def is_shipped(r):
-        meta = r.get("meta", {})
-        plain = meta.get("hypotheses", "generator") == "generator" and meta.get("ranking") == "discriminator"
-        return plain and meta.get("checkpoint") == shipped
+    def shipped_on(other: dict) -> dict | None:
+        return next((r for r in runs if same_sets(r, other) and _served(r) == served), None)
 
     lines = []
     baselines = {
-        "pose regression": lambda r: method_name(r) == "pose regression",
+        "pose regression": lambda r: (
+            method_name(r) == "pose regression" or method_name(r).startswith("pose regression,")
+        ),
         "the 500-rotation grid": lambda r: method_name(r).startswith("grid 500 "),
     }
     for label, predicate in baselines.items():
-        other = next((r for r in runs if predicate(r)), None)
-        aden = None if other is None else find(is_shipped, scored_sets(other))
-        if other is None or aden is None:
-            lines.append(f"- ADen against {label}: not evaluated on the same test sequences.")
-            continue
-        for split in SPLITS:
-            for metric in ("rot_acc@5", "rot_acc@15"):
-                mine, theirs = mean_over_n(aden, split, metric), mean_over_n(other, split, metric)
-                if mine is None or theirs is None:
-                    continue
-                verdict = "met" if mine > theirs else "NOT met"
-                lines.append(f"- ADen beats {label}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}.")
+        others = [r for r in runs if predicate(r)]
+        for other in others or [None]:
+            aden = None if other is None else shipped_on(other)
+            where = "" if other is None or split_of(other) == "test" else f" on {split_label(other)}"
+            if aden is None:
+                lines.append(f"- ADen against {label}{where}: not evaluated on the same test sequences.")
+                continue
+            for split in SPLITS:
+                for metric in ("rot_acc@5", "rot_acc@15"):
+                    mine, theirs = mean_over_n(aden, split, metric), mean_over_n(other, split, metric)
+                    if mine is None or theirs is None:
+                        continue
+                    verdict = "met" if mine > theirs else "NOT met"
+                    lines.append(
+                        f"- ADen beats {label}{where}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}."
+                    )
     grid_50k = next((r for r in runs if method_name(r).startswith("grid 50,000 ")), None)
-    aden = None if grid_50k is None else find(is_shipped, scored_sets(grid_50k))
+    aden = None if grid_50k is None else shipped_on(grid_50k)
     if grid_50k is None or aden is None:
         lines.append("- ADen (500 hypotheses) against the 50k grid at Acc@5: not evaluated on the same sequences.")
     else:
@@ -175,16 +195,37 @@ def bar_checks(runs: list[dict]) -> list[str]:
     return lines
 
 
-def scored_sets(results: dict) -> tuple[int | None, int]:
-    """Which test sets a run scored: its first `max_sequences` per category, in `orders` orders each."""
+def _served(results: dict) -> tuple:
+    """What a run served: its checkpoint and ranking, over all the generator's hypotheses."""
     meta = results.get("meta", {})
-    return meta.get("max_sequences"), meta.get("orders", 5)  # runs before `orders` was recorded used 5
+    hypotheses = meta.get("hypotheses", "generator")
+    return meta.get("checkpoint"), meta.get("ranking", "discriminator"), meta.get("candidates"), hypotheses
+
+
+def scored_sets(results: dict) -> tuple[int | None, int, str | None]:
+    """Which test sets a run scored: its first `max_sequences` per category (of one symmetry class, where it kept
+    one), in `orders` orders each."""
+    meta = results.get("meta", {})
+    # Runs before `orders` was recorded used 5.
+    return meta.get("max_sequences"), meta.get("orders", 5), meta.get("symmetry_class")
+
+
+def split_of(results: dict) -> str:
+    """The test split a run scored: "test" (held-out objects; every run before data v2) or "test_seen"."""
+    return results.get("meta", {}).get("split", "test")
+
+
+def split_label(results: dict) -> str:
+    return "held-out objects" if split_of(results) == "test" else "new sequences of training objects"
 
 
 def subset_label(results: dict) -> str:
-    limit, orders = scored_sets(results)
+    limit, orders, symmetry_class = scored_sets(results)
     label = "all test sequences" if limit is None else f"first {limit} per category"
-    return label if orders == 5 else f"{label}, {orders} order{'s' if orders > 1 else ''}"
+    if symmetry_class is not None:
+        label = f"{symmetry_class} objects' sequences only, {label.replace('test sequences', 'of them')}"
+    label = label if orders == 5 else f"{label}, {orders} order{'s' if orders > 1 else ''}"
+    return label if split_of(results) == "test" else f"{split_label(results)}: {label}"
 
 
 def sample_efficiency_plot(runs: list[dict], path: Path) -> bool:

@@ -143,6 +143,7 @@ def evaluate_category(
     geometry: str = "off",
     geometry_settings: GeometrySettings | None = None,
     recorder: CalibrationRecorder | None = None,
+    symmetry_classes: Sequence[str] | None = None,
 ) -> dict[int, dict]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category,
     and the same per symmetry class of the objects ("by_class": well-posed, symmetric, unlabelled).
@@ -155,6 +156,8 @@ def evaluate_category(
     `geometry`: "off" (the model alone), "on" (its hypotheses guided by the photos' matches, model/two_view) or
     "only" (the matches alone: each image's essential-matrix rotation to image 1, the identity when untrusted).
     `recorder` (model/evaluation/calibration_eval.py), when given, records every set's probabilities.
+    `symmetry_classes`, when given, keeps only the sequences of those classes ("symmetric", "well-posed");
+    `max_sequences` then counts the kept ones.
     """
     model = predictor.model
     source = source or HypothesisSource()
@@ -171,7 +174,13 @@ def evaluate_category(
     )
     keys = (*_PAIR_KEYS, *(_ANCHORING_KEYS if geometry == "on" else ()), "class", "backdrop")
     errors: dict[int, dict[str, list]] = {n: {key: [] for key in keys} for n in n_values}
-    for s, orders in enumerate(dataset.orders[:max_sequences]):
+    kept = [
+        s
+        for s in range(len(dataset.orders))
+        if symmetry_classes is None or symmetry_class(dataset.sequences[s].symmetry) in symmetry_classes
+    ]
+    for s in kept[:max_sequences]:
+        orders = dataset.orders[s]
         backdrop = backdrop_style(Path(root), category, dataset.sequences[s].name)
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
@@ -340,11 +349,13 @@ def evaluate(
     geometry: str = "off",
     geometry_settings: GeometrySettings | None = None,
     recorder: CalibrationRecorder | None = None,
+    symmetry_classes: Sequence[str] | None = None,
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing,
     "symmetry": {"seen"/"unseen": {class: {N: row pooled over the pairs of that class's sets}}}}.
 
-    `max_sequences` keeps the first test sequences of each category (for the costly large grids).
+    `max_sequences` keeps the first test sequences of each category (for the costly large grids);
+    `symmetry_classes` only the sequences of those symmetry classes (a large sample of the symmetric objects).
     `preprocess="service"` crops the photo files as the service does (CO3DDataset, served_crop).
     `split`: "test"; "val" (calibration and early stopping on held-out objects); "train" (the overfitting check).
     "calibration": ECE and reliability bins of the raw softmax and of the predictor's temperature (when it has
@@ -376,6 +387,7 @@ def evaluate(
             geometry=geometry,
             geometry_settings=geometry_settings,
             recorder=recorder,
+            symmetry_classes=symmetry_classes,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}

@@ -106,12 +106,13 @@ def benchmark_markdown(
     The first run is the shipped model's; `plot` is the sample-efficiency PNG's path relative to the page.
     """
     from model.evaluation.comparison import (
-        ablation_table,
         bar_checks,
         comparison_table,
         fine_tuned_from,
         method_name,
         scored_sets,
+        split_label,
+        split_of,
     )
 
     checkpoint = runs[0].get("meta", {}).get("checkpoint", "?")
@@ -122,8 +123,10 @@ def benchmark_markdown(
         "",
         f"- Shipped model: `{checkpoint}`, trained {checkpoint_meta.get('train_steps', '?')} steps.",
         f"- Its training recipe: `{checkpoint_meta.get('recipe', '?')}`",
-        "- Protocol: every ordered pair of a set, 5 fixed orders per sequence, pooled per category, then averaged "
-        "over categories; camera centres after a similarity alignment, as fractions of the scene scale.",
+        *_training_line(checkpoint_meta),
+        "- Protocol: every ordered pair of a set, fixed orders per sequence (how many: each run's subset), pooled "
+        "per category, then averaged over categories; camera centres after a similarity alignment, as fractions of "
+        "the scene scale.",
         "- `top5_acc@k` is not a protocol metric: the share of non-reference images whose true rotation (relative "
         "to image 1) lies within k degrees of one of its 5 highest-ranked hypotheses. On symmetric objects a "
         "top-1 answer must often pick the wrong one of several equally good modes; this shows whether the "
@@ -148,14 +151,7 @@ def benchmark_markdown(
             "",
             *_recipes(runs),
             "",
-            "## Training ablations",
-            "",
-            "The paper's ablations of the training loss, each the shipped model fine-tuned with one setting changed "
-            "(the step counts are in the table and the recipes above). The row with nothing changed is the control: "
-            "what the same extra steps give with the paper's defaults.",
-            "",
-            *ablation_table(runs),
-            "",
+            *_ablations(runs),
             "### The bar of issue 4",
             "",
             *bar_checks(runs),
@@ -170,10 +166,38 @@ def benchmark_markdown(
     for results in runs:  # full tables: the main methods on the shipped model's test sets (not the ablations)
         main = not fine_tuned_from(results) and scored_sets(results) == scored_sets(runs[0])
         if results.get("meta", {}).get("hypotheses", "generator") == "generator" and main:
-            lines += [f"## {method_name(results)}", ""] + _run_section(results)[1:]
+            where = "" if split_of(results) == "test" else f", {split_label(results)}"
+            lines += [f"## {method_name(results)}{where}", ""] + _run_section(results)[1:]
     if dataset_card:
         lines += ["## Data", "", dataset_card.replace("# ", "### ", 1)]
     return "\n".join(lines) + "\n"
+
+
+def _training_line(checkpoint_meta: dict[str, str]) -> list[str]:
+    if "train_hours" not in checkpoint_meta:
+        return []
+    hours = float(checkpoint_meta["train_hours"])
+    phase = checkpoint_meta.get("phase", "?")
+    return [f"- Trained {hours:.2f} h in all (its {phase} phase's steps above, after the phases before it)."]
+
+
+def _ablations(runs: list[dict]) -> list[str]:
+    """The training ablations' section, or nothing where no run is one."""
+    from model.evaluation.comparison import ablation_table
+
+    table = ablation_table(runs)
+    if len(table) == 2:  # the header and its rule only
+        return []
+    return [
+        "## Training ablations",
+        "",
+        "The paper's ablations of the training loss, each the shipped model fine-tuned with one setting changed "
+        "(the step counts are in the table and the recipes above). The row with nothing changed is the control: "
+        "what the same extra steps give with the paper's defaults.",
+        "",
+        *table,
+        "",
+    ]
 
 
 def _recipes(runs: list[dict]) -> list[str]:

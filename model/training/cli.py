@@ -16,6 +16,7 @@ from model.config import PRESETS, get_preset
 from model.criterion import ADenCriterion
 from model.data.co3d import CO3DDataset
 from model.training.feature_cache import StemCache, build_stem_cache, cached_features, image_features
+from model.training.grow import fit_matcher_norm, grown_state
 from model.training.loop import TrainConfig, bf16_supported, is_main_process, train
 from model.training.sources import CachedStemSource, ImageSetSource
 
@@ -37,6 +38,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stem-blocks", type=int, default=0, help="freeze and cache this many backbone blocks")
     parser.add_argument("--variants", type=int, default=4, help="cached crops per frame (0: eval crop, rest jittered)")
     parser.add_argument("--cache", type=Path, default=None, help="stem cache file (built when missing)")
+    parser.add_argument(
+        "--matcher-cache",
+        type=Path,
+        default=None,
+        help="with --stem-blocks and ModelConfig.matcher_features: the matcher's maps of the stem cache's crops "
+        "(scripts/matcher_feature_cache.py)",
+    )
     parser.add_argument("--workers", type=int, default=1, help="data-loading processes")
     parser.add_argument("--checkpoint-every", type=int, default=500)
     parser.add_argument(
@@ -74,6 +82,20 @@ def with_queries_of(initial: dict, fresh: dict) -> dict:
     return {**initial, key: target}
 
 
+def matcher_cache(args: argparse.Namespace, config) -> StemCache | None:
+    """The matcher's cached maps a frozen-stem run of a model with `matcher_features` reads beside the stem cache."""
+    if config.matcher_features is None:
+        if args.matcher_cache is not None:
+            raise SystemExit("error: --matcher-cache needs ModelConfig.matcher_features (--model)")
+        return None
+    if args.matcher_cache is None or not args.matcher_cache.is_file():
+        raise SystemExit(
+            "error: matcher_features with --stem-blocks needs --matcher-cache, an existing cache of the matcher's "
+            "maps of the same crops (scripts/matcher_feature_cache.py)"
+        )
+    return StemCache.load(args.matcher_cache)
+
+
 def setup_distributed() -> int:
     """Joins a torchrun group when launched by one (gloo on CPU, nccl on GPU); returns this rank."""
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -94,13 +116,22 @@ def run(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as error:
         raise SystemExit(f"error: --loss / --model: {error}") from error
     model = ADen(model_config)
+    grown = False
     if args.init is not None:
         initial = load_checkpoint(args.init)
-        # Everything but M must match: a model with more (or fewer) queries starts from the checkpoint's first ones.
-        same = {"pretrained_backbone": model_config.pretrained_backbone, "num_hypotheses": model_config.num_hypotheses}
-        if initial.config.replace(**same, backbone_weights=None) != model_config.replace(backbone_weights=None):
-            raise SystemExit(f"error: --init {args.init} has a different architecture ({initial.config.name})")
-        model.load_state_dict(with_queries_of(initial.state_dict(), model.state_dict()))
+        grown = model_config.matcher_features is not None and initial.config.matcher_features is None
+        if grown:  # the checkpoint's model with a matcher's map added, its new input columns at zero
+            try:
+                model.load_state_dict(grown_state(initial, model))
+            except ValueError as error:
+                raise SystemExit(f"error: --init {args.init}: {error}") from error
+        else:
+            # Everything but M must match: a model with more (or fewer) queries starts from the checkpoint's first.
+            same = {"pretrained_backbone": model_config.pretrained_backbone}
+            same["num_hypotheses"] = model_config.num_hypotheses
+            if initial.config.replace(**same, backbone_weights=None) != model_config.replace(backbone_weights=None):
+                raise SystemExit(f"error: --init {args.init} has a different architecture ({initial.config.name})")
+            model.load_state_dict(with_queries_of(initial.state_dict(), model.state_dict()))
     elif model_config.pca_channels:
         if args.pca_basis is None:
             raise SystemExit("error: pca_channels needs --pca-basis (or --init): the projection of the cache")
@@ -125,10 +156,17 @@ def run(args: argparse.Namespace) -> int:
                 cache.save(cache_path)
         for parameter in model.backbone.net.features[: args.stem_blocks].parameters():
             parameter.requires_grad_(False)
-        source = CachedStemSource(cache, args.batch_size, tuple(args.n_range), args.seed, rank)
+        matcher = matcher_cache(args, model_config)
+        source = CachedStemSource(cache, args.batch_size, tuple(args.n_range), args.seed, rank, matcher)
         if model_config.feature_norm and args.init is None:
-            fit_feature_norm(model, cached_features(model, cache))
+            fit_feature_norm(model, cached_features(model, cache, matcher=matcher))
+        elif model_config.feature_norm and grown and matcher is not None:
+            fit_matcher_norm(model, matcher.maps[0][:: max(1, matcher.maps.shape[1] // 8192)])
     else:
+        if args.matcher_cache is not None:
+            raise SystemExit(
+                "error: --matcher-cache goes with --stem-blocks (end to end, the matcher runs on the crops)"
+            )
         source = ImageSetSource(dataset, args.batch_size, tuple(args.n_range), args.seed, args.workers, rank)
         if model_config.feature_norm and args.init is None:
             fit_feature_norm(model, image_features(model, dataset))

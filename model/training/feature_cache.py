@@ -149,14 +149,22 @@ def build_stem_cache(
 
 
 @torch.inference_mode()
-def cached_features(model: ADen, cache: StemCache, chunk: int = 256, max_crops: int = 8192) -> torch.Tensor:
+def cached_features(
+    model: ADen, cache: StemCache, chunk: int = 256, max_crops: int = 8192, matcher: StemCache | None = None
+) -> torch.Tensor:
     """Backbone features of up to `max_crops` cached crops spread evenly over the cache (enough for per-channel
-    statistics; all of a large cache's patches would not fit in memory): the rest of the backbone on the stem maps."""
+    statistics; all of a large cache's patches would not fit in memory): the rest of the backbone on the stem maps,
+    with the same crops' cached matcher maps where the model has a matcher."""
     was_training = model.training
     model.eval()
-    maps = cache.maps.flatten(0, 1)
-    maps = maps[torch.linspace(0, len(maps) - 1, min(max_crops, len(maps))).long()]
-    features = torch.cat([model.backbone(part.float(), cache.stem_blocks) for part in maps.split(chunk)])
+    chosen = torch.linspace(0, cache.maps.shape[0] * cache.maps.shape[1] - 1, max_crops).long().unique()
+    maps = cache.maps.flatten(0, 1)[chosen].split(chunk)
+    if matcher is None:
+        features = torch.cat([model.backbone(part.float(), cache.stem_blocks) for part in maps])
+    else:
+        extras = matcher.maps.flatten(0, 1)[chosen].split(chunk)
+        parts = zip(maps, extras, strict=True)
+        features = torch.cat([model.backbone(part.float(), cache.stem_blocks, extra.float()) for part, extra in parts])
     model.train(was_training)
     return features
 

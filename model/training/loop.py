@@ -50,7 +50,9 @@ class TrainingStep(nn.Module):
     def forward(self, batch: dict, start_block: int = 0) -> dict[str, torch.Tensor]:
         # ADen's own objective back-propagates through the few hypotheses it selects (ADenCriterion regenerates them).
         sparse = self.criterion.config.objective == "aden"
-        outputs = self.model(batch["images"], batch["crop_params"], batch["mask"], start_block, not sparse)
+        outputs = self.model(
+            batch["images"], batch["crop_params"], batch["mask"], start_block, not sparse, batch.get("matcher_maps")
+        )
         losses = self.criterion(self.model, outputs, batch)
         losses["top1_acc15"] = top1_accuracy(outputs, batch, 15.0)
         return losses

@@ -75,10 +75,21 @@ class ImageSetSource:
 
 
 class CachedStemSource:
-    """Batches assembled in memory from a `StemCache`: a random variant (jittered crop) per frame."""
+    """Batches assembled in memory from a `StemCache`: a random variant (jittered crop) per frame. With `matcher`, a
+    cache of the matcher's maps of the same crops (model/backbones/matcher_maps.py), batches carry those too."""
 
-    def __init__(self, cache: StemCache, batch_size: int, n_range: tuple[int, int], seed: int, rank: int = 0):
-        self.cache, self.batch_size, self.n_range = cache, batch_size, n_range
+    def __init__(
+        self,
+        cache: StemCache,
+        batch_size: int,
+        n_range: tuple[int, int],
+        seed: int,
+        rank: int = 0,
+        matcher: StemCache | None = None,
+    ):
+        if matcher is not None:
+            check_same_crops(cache, matcher)
+        self.cache, self.batch_size, self.n_range, self.matcher = cache, batch_size, n_range, matcher
         self.start_block = cache.stem_blocks
         self.rng = np.random.default_rng([seed, rank, 1])
         eligible = [s for s, (lo, hi) in enumerate(cache.sequence_ranges) if hi - lo >= n_range[1]]
@@ -94,20 +105,37 @@ class CachedStemSource:
         # Distinct sequences in a batch where there are enough of them; a split smaller than the batch repeats some.
         repeat = len(self.eligible) < self.batch_size
         sequences = self.rng.choice(self.eligible, size=self.batch_size, replace=repeat)
-        maps, crops, rotations, translations = [], [], [], []
+        maps, crops, rotations, translations, matcher_maps = [], [], [], [], []
         for s in sequences:
             lo, hi = self.cache.sequence_ranges[s]
             frames = lo + self.rng.choice(hi - lo, size=n, replace=False)
             variants = self.rng.integers(0, self.cache.num_variants, size=n)
             maps.append(self.cache.maps[variants, frames].float())
+            if self.matcher is not None:
+                matcher_maps.append(self.matcher.maps[variants, frames].float())
             crops.append(self.cache.crop_params[variants, frames])
             r, t, _, _ = normalize_cameras(self.cache.rotations[frames], self.cache.translations[frames])
             rotations.append(r.float())
             translations.append(t.float())
-        return {
+        batch = {
             "images": torch.stack(maps),
             "crop_params": torch.stack(crops),
             "rotations": torch.stack(rotations),
             "translations": torch.stack(translations),
             "mask": torch.ones(self.batch_size, n, dtype=torch.bool),
         }
+        if matcher_maps:
+            batch["matcher_maps"] = torch.stack(matcher_maps)
+        return batch
+
+
+def check_same_crops(cache: StemCache, matcher: StemCache) -> None:
+    """A matcher cache must hold the stem cache's crops, frame for frame and variant for variant."""
+    same = (
+        matcher.sequence_names == cache.sequence_names
+        and matcher.sequence_ranges == cache.sequence_ranges
+        and matcher.num_variants == cache.num_variants
+        and torch.equal(matcher.crop_params, cache.crop_params)
+    )
+    if not same:
+        raise ValueError("the matcher cache holds other crops than the stem cache: build both from one split")

@@ -260,6 +260,14 @@ def test_evaluate_reports_well_posed_and_symmetric_objects_apart(tmp_path):
     table = markdown_table(json.loads(json.dumps(results)))
     assert "symmetric objects" in table
     assert "prior_rot_acc@15" in table
+    # One class only (a large sample of the symmetric objects): the bowl's sequence is kept, the duck's is not.
+    alone = evaluate(
+        predictor, tmp_path, ["toy", "bowl"], (3,), num_orders=2, progress=False, split="test_seen",
+        symmetry_classes=("symmetric",),
+    )  # fmt: skip
+    assert set(alone["symmetry"]["seen"]) == {"symmetric"}
+    assert set(alone["per_category"]) == {"bowl"}  # the toy category has no symmetric sequence left to score
+    assert alone["symmetry"]["seen"]["symmetric"][3] == symmetric
 
 
 def test_test_seen_holds_new_sequences_of_training_objects_only():
