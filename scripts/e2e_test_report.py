@@ -76,7 +76,8 @@ def verdict(value: float | None, goal: float) -> str:
     return f"{value:.1f} % against {goal:.0f} %: {'met' if value >= goal else 'not met'}"
 
 
-def goal_lines(aden: dict, warmup: dict) -> list[str]:
+def goal_lines(aden: dict, warmup: dict, sample: str = "") -> list[str]:
+    """The issue's goals for one model's figures; `sample` names where the symmetric figures come from."""
     lines = [
         f"- held-out objects, well-posed, at least {HELD_OUT_GOAL:.0f} %: "
         f"{verdict(aden.get('held-out'), HELD_OUT_GOAL)}",
@@ -97,7 +98,7 @@ def goal_lines(aden: dict, warmup: dict) -> list[str]:
         if sym is not None and prior is not None:
             met = "met" if sym >= prior else "not met"
             lines.append(
-                f"- symmetric objects, {label}: symmetry-aware top-1 at least the identity prior's: "
+                f"- symmetric objects, {label}{sample}: symmetry-aware top-1 at least the identity prior's: "
                 f"{sym:.1f} against {prior:.1f} %: {met}"
             )
     return lines
@@ -141,7 +142,8 @@ def section(evals: Path) -> str:
     warmup = rows.get("warmup", {})
     for model in (m for m in ADEN_MODELS if m in rows):
         lines += ["", f'Goals (the issue\'s "Done when") for {MODELS[model]}:', ""]
-        lines += goal_lines(rows[model], warmup)
+        larger = larger_symmetric_figures(evals, model)
+        lines += goal_lines({**rows[model], **larger}, warmup, " (the larger sample below)" if larger else "")
     lines += symmetric_sample_lines(evals)
     shipped = [(split, load(evals / f"shipped-{split}.json")) for split in ("test", "test_seen")]
     if any(results is not None for _, results in shipped):
@@ -151,6 +153,20 @@ def section(evals: Path) -> str:
 
 
 SPLIT_NAMES = {"test": "held-out objects", "test_seen": "new sequences"}
+PREFIXES = {"test": "held-out", "test_seen": "new sequences"}
+
+
+def larger_symmetric_figures(evals: Path, model: str) -> dict[str, float | None]:
+    """A model's symmetric figures from `make e2e-symmetric`'s larger sample, where it has one: they decide the
+    symmetric goal, the 8 sequences a category holding few symmetric objects."""
+    out: dict[str, float | None] = {}
+    for split, prefix in PREFIXES.items():
+        results = load(evals / f"{model}-symmetric-{split}.json")
+        if results is None:
+            continue
+        out[f"{prefix} symmetric, symmetry-aware"] = class_figure(results, "symmetric", "sym_rot_acc@15")
+        out[f"{prefix} symmetric prior, symmetry-aware"] = class_figure(results, "symmetric", "prior_sym_rot_acc@15")
+    return out
 
 
 def symmetric_sample_lines(evals: Path) -> list[str]:
@@ -246,7 +262,29 @@ def ranking_section(evals: Path) -> str:
     study = load(evals / "mm-candidates.json")
     if study is not None:
         lines += ["", *candidates_lines(study)]
+    weights = load(evals / "mm-weights.json")
+    if weights is not None:
+        lines += ["", *weights_lines(weights)]
     return "\n".join(lines)
+
+
+def weights_lines(study: dict) -> list[str]:
+    """scripts/mm_weights_study.py's table: MM's weights and widths varied, against the served MM."""
+    meta = study["meta"]
+    lines = [
+        "MM's weights and widths (`scripts/mm_weights_study.py`, one forward of the same val sample with the shipped"
+        f" checkpoint, `{meta['checkpoint']}`; every class of object,"
+        f" {next(iter(study['rankings'].values()))['images']} images): MM at the discriminator's top"
+        f" {meta['candidates']}, its weights softmax(logits / tau), its widths the generator's times scale; the"
+        " served ranking is tau 1 scale 1. Acc@15 of each image's top-1 to the truth, and how often it is within 1°"
+        " of the served one's.",
+        "",
+        "| ranking | Acc@15 (%) | top-1 as the served MM's (%) |",
+        "|---|---|---|",
+    ]
+    for label, row in study["rankings"].items():
+        lines.append(f"| {label} | {row['acc15']:.1f} | {row['agrees_with_mm']:.1f} |")
+    return [*lines, "", f"Command: `{meta['command']}` ({meta['hardware']})"]
 
 
 def candidates_lines(study: dict) -> list[str]:

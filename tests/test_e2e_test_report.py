@@ -79,6 +79,18 @@ def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tm
     assert "| mm candidates 50 | 50.4 | 96.7 | 19.4 |" in text
     assert "3136 images; 1 thread(s)" in text
     assert "Command: `python scripts/mm_candidates_study.py` (2 cores)" in text
+    assert "MM's weights and widths" not in text  # no such study yet
+    weights = {
+        "rankings": {
+            "tau 1 scale 1": {"acc15": 60.6, "agrees_with_mm": 100.0, "images": 3136},
+            "tau 2 scale 0.5": {"acc15": 61.0, "agrees_with_mm": 80.5, "images": 3136},
+        },
+        "meta": {"command": "python scripts/mm_weights_study.py", "checkpoint": "c", "candidates": 50, "hardware": "h"},
+    }
+    (tmp_path / "mm-weights.json").write_text(json.dumps(weights))
+    text = report.ranking_section(tmp_path)
+    assert "| tau 2 scale 0.5 | 61.0 | 80.5 |" in text
+    assert "MM at the discriminator's top 50" in text
 
 
 def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records(tmp_path):
@@ -115,3 +127,10 @@ def test_the_larger_symmetric_sample_is_judged_against_the_prior_on_its_own(tmp_
     assert "| the shipped model | held-out objects | 20 | 88.0 | 86.0 | met |" in text  # 10 sets seen + 10 unseen
     assert "| the shipped model | new sequences | 20 | 70.0 | 75.0 | not met |" in text
     assert "warm start" not in text
+    shipped = {**_results("test", 40.0, 40.0, "5051", symmetric=(80.0, 90.0)), "calibration": {}}
+    (tmp_path / "shipped-test.json").write_text(json.dumps(shipped))
+    section = report.section(tmp_path)  # the larger sample decides the goal, not the few sequences of the 8 a category
+    assert (
+        "held-out objects (the larger sample below): symmetry-aware top-1 at least the identity prior's: 88.0"
+        in section
+    )
