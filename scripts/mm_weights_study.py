@@ -5,7 +5,8 @@ The served MM weights each of the M components by the discriminator's raw softma
 predicted width. Two knobs, each a ranking choice that val can settle without training:
 - `tau`: the weights are softmax(logits / tau): large tau tends to the density of the samples alone (KDE with the
   predicted widths), small tau to the discriminator's own top-1;
-- `scale`: every width multiplied by it.
+- `scale`: every width multiplied by it (the generator's predicted widths, or, for a model that predicts none,
+  the one fixed bandwidth of model/postprocess.py).
 
     python scripts/mm_weights_study.py --data ~/.cache/aden-learn/render-v2 --split val --max-sequences 4 \\
         --checkpoint model/weights/aden_cpu.safetensors --out docs/learning/e2e-ranking/mm-weights.json
@@ -16,6 +17,7 @@ degree with the served MM's (tau 1, scale 1).
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import sys
@@ -31,15 +33,17 @@ from model.postprocess import hypothesis_log_scores  # noqa: E402
 from scripts.mm_candidates_study import run_study, study_parser  # noqa: E402
 
 SERVED = "tau 1 scale 1"
+BANDWIDTH = inspect.signature(hypothesis_log_scores).parameters["bandwidth"].default  # the served width
 
 
 def reweighted_mm(outputs: dict, tau: float, scale: float, candidates: int) -> torch.Tensor:
     """MM at the discriminator's top `candidates` (dividing the logits by tau > 0 keeps which they are), its weights
     softmax(logits / tau), its widths times `scale`."""
     changed = {**outputs, "pred_logits": outputs["pred_logits"] / tau}
-    if outputs.get("pred_log_scales") is not None:
+    if outputs.get("pred_log_scales") is not None:  # the generator's own widths
         changed["pred_log_scales"] = outputs["pred_log_scales"] + math.log(scale)
-    return hypothesis_log_scores(changed, "mm", candidates=candidates)
+    # A model without them (predict_mixture_scale off, the shipped one) has one width for all: the bandwidth's.
+    return hypothesis_log_scores(changed, "mm", bandwidth=BANDWIDTH * scale, candidates=candidates)
 
 
 def variants(taus: list[float], scales: list[float], candidates: int) -> dict:

@@ -33,3 +33,7 @@ def test_tau_and_scale_one_is_the_served_ranking_and_a_large_tau_forgets_the_dis
     wider = study.reweighted_mm(outputs, 1.0, 2.0, 10)
     assert torch.isinf(wider).sum() == torch.isinf(served).sum()  # the same candidates scored
     assert not torch.allclose(wider[torch.isfinite(wider)], served[torch.isfinite(served)])
+    fixed = {k: v for k, v in outputs.items() if k != "pred_log_scales"}  # a model with one bandwidth for all
+    narrow, plain = study.reweighted_mm(fixed, 1.0, 0.5, 10), hypothesis_log_scores(fixed, "mm", candidates=10)
+    assert torch.equal(study.reweighted_mm(fixed, 1.0, 1.0, 10), plain)
+    assert not torch.allclose(narrow[torch.isfinite(narrow)], plain[torch.isfinite(plain)])
