@@ -276,8 +276,8 @@ def weights_lines(study: dict) -> list[str]:
         f" checkpoint, `{meta['checkpoint']}`; every class of object,"
         f" {next(iter(study['rankings'].values()))['images']} images): MM at the discriminator's top"
         f" {meta['candidates']}, its weights softmax(logits / tau), its widths (the generator's, or the one"
-        " bandwidth where it predicts none) times scale; the served ranking is tau 1 scale 1. Acc@15 of each image's top-1 to the truth, and how often it is within 1°"
-        " of the served one's.",
+        " bandwidth where it predicts none) times scale; the served ranking is tau 1 scale 1. Acc@15 of each"
+        " image's top-1 to the truth, and how often it is within 1° of the served one's.",
         "",
         "| ranking | Acc@15 (%) | top-1 as the served MM's (%) |",
         "|---|---|---|",
