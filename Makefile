@@ -531,6 +531,7 @@ benchmark: install
 	$(BIN)/aden report $(E2E_TEST_OUT)/shipped-test.json $(E2E_TEST_OUT)/shipped-test_seen.json \
 		$(BENCH_OUT)/discriminator-test.json $(BENCH_OUT)/discriminator-test_seen.json \
 		$(E2E_TEST_OUT)/warmup-test.json $(E2E_TEST_OUT)/warmup-test_seen.json $(BENCH_OUT)/slice-*.json \
+		$(E2E_TEST_OUT)/shipped-symmetric-*.json $(E2E_TEST_OUT)/warmup-symmetric-*.json \
 		--out docs/benchmark.md --plot docs/learning/benchmark/sample_efficiency.png
 
 # Issue 29: MM's weights (the discriminator's softmax at a temperature tau) and widths (times a scale) varied on one

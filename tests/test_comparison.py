@@ -195,6 +195,6 @@ def test_the_served_ranking_is_compared_split_by_split_with_the_classes_of_data_
 
 def test_a_run_of_one_symmetry_class_scored_other_sets(runs):
     symmetric = {**runs[2], "meta": {**runs[2]["meta"], "symmetry_class": "symmetric"}}
-    checks = "\n".join(bar_checks([runs[0], symmetric]))
-    assert "ADen against pose regression: not evaluated on the same test sequences." in checks
+    checks = "\n".join(bar_checks([runs[0], symmetric, {**runs[0], "meta": symmetric["meta"] | runs[0]["meta"]}]))
+    assert "ADen against pose regression: not evaluated on the same test sequences." in checks  # not by the bar
     assert "symmetric objects' sequences only, all of them" in comparison_table([runs[0], symmetric])[3]

@@ -163,7 +163,8 @@ def bar_checks(runs: list[dict]) -> list[str]:
         "the 500-rotation grid": lambda r: method_name(r).startswith("grid 500 "),
     }
     for label, predicate in baselines.items():
-        others = [r for r in runs if predicate(r)]
+        # A run of one symmetry class is compared in its table row, symmetry-aware; the bar's plain metrics are not.
+        others = [r for r in runs if predicate(r) and scored_sets(r)[2] is None]
         for other in others or [None]:
             aden = None if other is None else shipped_on(other)
             where = "" if other is None or split_of(other) == "test" else f" on {split_label(other)}"
