@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from model.checkpoint import read_metadata  # noqa: E402
 from model.evaluation.pooled import class_figure  # noqa: E402
 from model.evaluation.sections import splice_section  # noqa: E402
-from model.hardware import describe_hardware  # noqa: E402
+from model.hardware import available_cpus, cpu_name  # noqa: E402
 from scripts.learn_e2e import RECIPES, common_args  # noqa: E402
 
 ARMS = ("control", "xfeat")
@@ -158,7 +158,7 @@ def main() -> int:
         "arms": summary(evaluations(args)),
         "commands": {arm: " ".join(arm_command(args, arm)) for arm in ARMS},
         "date": datetime.now(timezone.utc).isoformat(timespec="minutes"),
-        "hardware": describe_hardware(),
+        "hardware": f"{cpu_name()} ({available_cpus()} cores; each arm and each evaluation on 1 thread)",
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
