@@ -157,7 +157,8 @@ def cached_features(
     with the same crops' cached matcher maps where the model has a matcher."""
     was_training = model.training
     model.eval()
-    chosen = torch.linspace(0, cache.maps.shape[0] * cache.maps.shape[1] - 1, max_crops).long().unique()
+    crops = cache.maps.shape[0] * cache.maps.shape[1]
+    chosen = torch.linspace(0, crops - 1, min(max_crops, crops)).long()
     maps = cache.maps.flatten(0, 1)[chosen].split(chunk)
     if matcher is None:
         features = torch.cat([model.backbone(part.float(), cache.stem_blocks) for part in maps])
