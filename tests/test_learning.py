@@ -1,5 +1,6 @@
 """ADen learns: a few hundred steps on the toy task drive both heads' errors down (asserted, not printed)."""
 
+import pytest
 import torch
 
 from model.aden import ADen
@@ -22,6 +23,7 @@ def image2_errors(model, sets):
     return errors.min(-1).values.mean().item(), top1.mean().item()
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_generator_and_discriminator_errors_fall_on_the_toy_task():
     torch.manual_seed(0)
     model = ADen(tiny().model)

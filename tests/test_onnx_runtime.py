@@ -151,6 +151,7 @@ def test_a_server_on_the_onnxruntime_runtime_answers(tmp_path):
         server.stop()
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_auto_keeps_onnxruntime_only_where_it_is_measured_faster(monkeypatch, tmp_path):
     from model import inference
 

@@ -132,6 +132,7 @@ TINY = ["--frames", "3", "--size", "64", "--sequences-per-object", "2", "--no-pr
 POOL = ["--objects", "duck", "white_bowl", "proc_000000", "proc_000001", "proc_000002", "--procedural", "3"]
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_same_seed_same_bytes_other_seed_other_scene(tmp_path):
     for name, extra in (("a", ["--workers", "2"]), ("b", ["--workers", "1"]), ("c", ["--workers", "1", "--seed", "1"])):
         assert main(["render", str(tmp_path / name), *POOL, *TINY, *extra]) == 0

@@ -164,6 +164,7 @@ def test_bench_and_report_at_toy_sizes(checkpoint, tmp_path):
     assert "A batch is slower inside a busy server than alone" in text
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_loadtest_times_its_own_reference_next_to_the_levels_it_is_asked_for(checkpoint, tmp_path):
     # A real `aden serve` child process; the reference is its model, loaded from the same flags in this process.
     out = tmp_path / "referenced.json"
@@ -201,6 +202,7 @@ def test_loadtest_reference_needs_a_server_it_started(tmp_path):
         main(["loadtest", "--url", "http://127.0.0.1:9", "--reference-at", "1", "--out", str(tmp_path / "x.json")])
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_loadtest_alternates_geometry_on_one_server_and_the_report_judges_its_cost(checkpoint, tmp_path):
     out = tmp_path / "geometry-cost.json"
     serve_args = f"--checkpoint {checkpoint} --threads 1 --preprocess-workers 1"

@@ -35,6 +35,7 @@ def _rotations(answer: dict) -> list[np.ndarray]:
     return [np.array([h["rotation"] for h in image["hypotheses"]]) for image in answer["images"]]
 
 
+@pytest.mark.slow  # the default suite's 6-minute budget; `make test-slow` runs it
 def test_the_peer_answers_as_aden_serve_does(checkpoint, peer_env, photos):
     images = [("a", photos["chelsea.jpg"]), ("b", photos["left.png"]), ("c", photos["coffee.jpg"])]
     running = ServerThread(settings_for(checkpoint)).start()
