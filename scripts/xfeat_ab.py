@@ -5,11 +5,16 @@ its checkpoint, for the same steps, side by side on one thread each:
 - control: the run's model as it is;
 - xfeat: the same model with `matcher_features` "xfeat", grown from the checkpoint with its new input columns at zero
   (model/training/grow.py), reading XFeat's cached maps of the same crops (scripts/matcher_feature_cache.py).
-Then each arm's checkpoint is scored on the run's val sample (held-out objects, 4 sequences a category, 2 orders),
-ranked as served (MM at the discriminator's top 50) and by the discriminator. Resumable: each arm continues from its
-state.pt up to --steps, so a later stretch of work raises --steps and runs this again.
+With --cooldown-steps K, each arm then goes on from its checkpoint for K more steps with the learning rate decayed
+(cosine, to a tenth): the constant rate's checkpoints swing by several points from one to the next, so the decayed
+endpoints compare the arms with less of that noise, and the cooldown's own effect is read off the same table.
+Each checkpoint is scored on the run's val sample (held-out objects, --eval-sequences a category, 2 orders), ranked
+as served (MM at the discriminator's top 50) and by the discriminator. Every reading is kept in the JSON and the
+table (a later one never replaces an earlier one). Resumable: each arm continues from its state.pt up to --steps, so
+a later stretch of work raises --steps and runs this again.
 
-    python scripts/xfeat_ab.py --matcher-cache data/cache/v2_train_xfeat.safetensors --steps 1500
+    python scripts/xfeat_ab.py --matcher-cache data/cache/v2_train_xfeat.safetensors --steps 1500 \
+        --cooldown-steps 750 --eval-sequences 16
 
 --init (the committed model/weights/learn_e2e.safetensors) is copied once into --work: the run goes on after.
 """
@@ -41,10 +46,24 @@ SECTION = "xfeat-ab"
 
 def arm_command(args: argparse.Namespace, arm: str) -> list[str]:
     """`aden train` for one arm: learn-e2e's ADen recipe, its step budget replaced, from the shared initial copy."""
+    return _train_command(args, arm, args.work / arm, args.steps, args.work / "init.safetensors")
+
+
+def cooldown_dir(args: argparse.Namespace, arm: str) -> Path:
+    return args.work / f"{arm}-cooldown{args.cooldown_steps}-from{args.steps}"
+
+
+def cooldown_command(args: argparse.Namespace, arm: str) -> list[str]:
+    """The arm continued from its checkpoint at --steps for --cooldown-steps, the rate decayed (cosine, to a tenth)."""
+    out = cooldown_dir(args, arm)
+    command = _train_command(args, arm, out, args.cooldown_steps, args.work / arm / "checkpoint.safetensors")
+    return [*command, "--lr-schedule", "cosine"]
+
+
+def _train_command(args: argparse.Namespace, arm: str, out: Path, steps: int, init: Path) -> list[str]:
     common = common_args(args.data, args.cache)
-    common[common.index("--steps") + 1] = str(args.steps)
+    common[common.index("--steps") + 1] = str(steps)
     recipe = list(RECIPES["aden"])
-    out = args.work / arm
     extra = []
     if arm == "xfeat":
         model = json.loads(recipe[recipe.index("--model") + 1])
@@ -53,7 +72,7 @@ def arm_command(args: argparse.Namespace, arm: str) -> list[str]:
     resume = ["--resume"] if (out / "state.pt").is_file() else []
     return [
         sys.executable, "-m", "model.cli", "train", "--out", str(out), *common, *recipe, *extra,
-        "--init", str(args.work / "init.safetensors"), *resume,
+        "--init", str(init), *resume,
     ]  # fmt: skip
 
 
@@ -74,37 +93,65 @@ def run_side_by_side(commands: dict[str, list[str]], logs: Path) -> None:
         raise SystemExit(f"error: {', '.join(failed)} failed; see {logs}")
 
 
-def evaluations(args: argparse.Namespace) -> dict[str, dict[str, Path]]:
-    """Each arm's checkpoint on the val sample, every ranking: (arm, ranking) -> the results JSON."""
-    outs = {arm: {r: args.work / "eval" / f"{arm}-{r}.json" for r in RANKINGS} for arm in ARMS}
-    commands = {}
+def checkpoints(args: argparse.Namespace) -> dict[tuple[str, str], tuple[Path, int]]:
+    """(arm, stage) -> (its checkpoint, its steps past the shared start), each checked against its own step count."""
+    out = {}
     for arm in ARMS:
+        stages = {"constant": (args.work / arm, args.steps, 0)}
+        if args.cooldown_steps:
+            stages["cooldown"] = (cooldown_dir(args, arm), args.cooldown_steps, args.steps)
+        for stage, (folder, steps, before) in stages.items():
+            checkpoint = folder / "checkpoint.safetensors"
+            trained = int(read_metadata(checkpoint).get("train_steps", -1))
+            if trained != steps:  # e.g. --eval-only with other --steps than the arms ran
+                raise SystemExit(f"error: {checkpoint} is at step {trained}, not {steps}")
+            out[(arm, stage)] = (checkpoint, before + steps)
+    return out
+
+
+def evaluations(args: argparse.Namespace) -> list[dict]:
+    """Every (arm, stage) checkpoint on the val sample under every ranking, scored two at a time (2 cores); a score
+    already on disk for that checkpoint, step and sample is read, not recomputed. One reading per (arm, stage)."""
+    plans, commands = [], {}
+    for (arm, stage), (checkpoint, steps) in checkpoints(args).items():
+        outs = {r: args.work / "eval" / f"{arm}-{stage}-{steps}-s{args.eval_sequences}-{r}.json" for r in RANKINGS}
+        plans.append((arm, stage, steps, outs))
         for ranking, flags in RANKINGS.items():
-            commands[f"eval-{arm}-{ranking}"] = [
+            if outs[ranking].is_file():
+                continue
+            commands[f"eval-{arm}-{stage}-{ranking}"] = [
                 sys.executable, "-m", "model.cli", "evaluate", "--data", str(args.data), "--split", "val",
-                "--checkpoint", str(args.work / arm / "checkpoint.safetensors"), "--max-sequences",
-                str(args.eval_sequences), "--orders", "2", *flags, "--out", str(outs[arm][ranking]),
+                "--checkpoint", str(checkpoint), "--max-sequences", str(args.eval_sequences), "--orders", "2",
+                *flags, "--out", str(outs[ranking]),
             ]  # fmt: skip
-    for pair in (list(commands.items())[i : i + 2] for i in range(0, len(commands), 2)):  # two at a time: 2 cores
+    for pair in (list(commands.items())[i : i + 2] for i in range(0, len(commands), 2)):
         run_side_by_side(dict(pair), args.work / "logs")
-    return outs
+    return [reading(arm, stage, steps, args.eval_sequences, outs) for arm, stage, steps, outs in plans]
 
 
-def summary(outs: dict[str, dict[str, Path]]) -> dict:
-    rows = {}
-    for arm, by_ranking in outs.items():
-        row: dict = {}
-        for ranking, path in by_ranking.items():
-            results = json.loads(path.read_text())
-            row[ranking] = {
-                "well-posed": class_figure(results, "well-posed"),
-                "symmetric, symmetry-aware": class_figure(results, "symmetric", "sym_rot_acc@15"),
-                "symmetric prior, symmetry-aware": class_figure(results, "symmetric", "prior_sym_rot_acc@15"),
-                "command": results["meta"]["command"],
-            }
-            row["steps"] = int(results["meta"]["trained"].get("train_steps", 0))
-        rows[arm] = row
-    return rows
+def reading(arm: str, stage: str, steps: int, eval_sequences: int, outs: dict[str, Path]) -> dict:
+    row: dict = {"arm": arm, "stage": stage, "steps": steps, "eval_sequences": eval_sequences}
+    for ranking, path in outs.items():
+        results = json.loads(path.read_text())
+        row[ranking] = {
+            "well-posed": class_figure(results, "well-posed"),
+            "symmetric, symmetry-aware": class_figure(results, "symmetric", "sym_rot_acc@15"),
+            "symmetric prior, symmetry-aware": class_figure(results, "symmetric", "prior_sym_rot_acc@15"),
+            "command": results["meta"]["command"],
+        }
+        row["date"] = results["meta"]["date"]
+    return row
+
+
+def merged(previous: dict, readings: list[dict]) -> list[dict]:
+    """The earlier readings kept (the first layout, one reading per arm, read as the constant stage at 4
+    sequences), each (arm, stage, steps, sample) once, the newest reading of it winning."""
+    old = list(previous.get("readings", []))
+    for arm, row in previous.get("arms", {}).items():
+        old.append({"arm": arm, "stage": "constant", "eval_sequences": 4, **row})
+    key = lambda r: (r["arm"], r["stage"], r["steps"], r["eval_sequences"])  # noqa: E731
+    by_key = {key(r): r for r in old + readings}
+    return sorted(by_key.values(), key=lambda r: (r["eval_sequences"], r["steps"], r["stage"], ARMS.index(r["arm"])))
 
 
 def markdown(result: dict) -> str:
@@ -114,20 +161,22 @@ def markdown(result: dict) -> str:
         "Written by `scripts/xfeat_ab.py` (`make learn-xfeat-ab`): both arms continue the learn-e2e run's ADen phase"
         f" from its checkpoint at step {result['init_step']} ({result['init_hours']} h of training), with the same"
         " recipe, seed and steps on one thread each; the xfeat arm adds XFeat's frozen 64-d map pooled to 5x5 to each"
-        " image's vector, its input columns starting at zero. Val sample (held-out objects, 4 sequences a category,"
-        " 2 orders), top-1 Acc@15 (%), mean over N = 2..8.",
+        " image's vector, its input columns starting at zero. Stage `constant`: the run's learning rate (1e-4);"
+        " `cooldown`: from the constant stage's last checkpoint, the rate decayed over the extra steps (cosine, to a"
+        " tenth). Val sample (held-out objects, the given sequences a category, 2 orders), top-1 Acc@15 (%), mean"
+        " over N = 2..8.",
         "",
-        "| arm | steps | well-posed, MM at 50 (served) | well-posed, discriminator | symmetric, symmetry-aware (MM)"
-        " | its prior |",
-        "|---|---|---|---|---|---|",
+        "| arm | stage | steps past the start | val sequences a category | well-posed, MM at 50 (served)"
+        " | well-posed, discriminator | symmetric, symmetry-aware (MM) | its prior |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for arm, row in result["arms"].items():
+    for row in result["readings"]:
         mm, disc = row["mm"], row["discriminator"]
         cells = [mm["well-posed"], disc["well-posed"], mm["symmetric, symmetry-aware"]]
         cells.append(mm["symmetric prior, symmetry-aware"])
         text = " | ".join("-" if v is None else f"{v:.1f}" for v in cells)
-        lines.append(f"| {arm} | {row['steps']} | {text} |")
-    lines += ["", f"Measured {result['date']} on {result['hardware']}."]
+        lines.append(f"| {row['arm']} | {row['stage']} | {row['steps']} | {row['eval_sequences']} | {text} |")
+    lines += ["", f"Last measured {result['date']} on {result['hardware']}."]
     return "\n".join(lines)
 
 
@@ -140,6 +189,7 @@ def main() -> int:
     parser.add_argument("--init", type=Path, default=ROOT / "model" / "weights" / "learn_e2e.safetensors")
     parser.add_argument("--work", type=Path, default=home / "e2e" / "xfeat-ab")
     parser.add_argument("--steps", type=int, default=1500, help="each arm's training steps in all")
+    parser.add_argument("--cooldown-steps", type=int, default=0, help="then this many, the rate decayed (0: none)")
     parser.add_argument("--eval-sequences", type=int, default=4)
     parser.add_argument("--json", type=Path, default=ROOT / "docs" / "learning" / "xfeat_ab.json")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "learning.md")
@@ -151,15 +201,20 @@ def main() -> int:
         shutil.copyfile(args.init, start)
     if not args.eval_only:
         run_side_by_side({arm: arm_command(args, arm) for arm in ARMS}, args.work / "logs")
+        if args.cooldown_steps:
+            run_side_by_side({f"{arm}-cooldown": cooldown_command(args, arm) for arm in ARMS}, args.work / "logs")
     init = read_metadata(start)
+    previous = json.loads(args.json.read_text()) if args.json.is_file() else {}
     result = {
         "init_step": int(init.get("train_steps", 0)),
         "init_hours": init.get("train_hours", "?"),
-        "arms": summary(evaluations(args)),
+        "readings": merged(previous, evaluations(args)),
         "commands": {arm: " ".join(arm_command(args, arm)) for arm in ARMS},
         "date": datetime.now(timezone.utc).isoformat(timespec="minutes"),
         "hardware": f"{cpu_name()} ({available_cpus()} cores; each arm and each evaluation on 1 thread)",
     }
+    if args.cooldown_steps:
+        result["cooldown_commands"] = {arm: " ".join(cooldown_command(args, arm)) for arm in ARMS}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
     args.doc.write_text(splice_section(args.doc.read_text(), SECTION, markdown(result)))
