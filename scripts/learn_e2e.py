@@ -168,14 +168,7 @@ def record(args: argparse.Namespace, ledger: Ledger, trained: Path) -> None:
     ledger.curve.append(
         CurvePoint(phase, ledger.steps[phase], round(ledger.train_hours, 3), val, train, now(), cpu_name())
     )
-    model = load_checkpoint(trained)
-    keep = {k: meta[k] for k in ("recipe", "loss_config") if k in meta}
-    save_trained_checkpoint(
-        args.checkpoint,
-        model,
-        STEM_BLOCKS,
-        {**keep, "phase": phase, "train_steps": str(ledger.steps[phase]), "train_hours": f"{ledger.train_hours:.3f}"},
-    )
+    commit_checkpoint(args, trained, phase, ledger.steps[phase], ledger.train_hours)
     if plateaued(ledger.curve, phase):
         gained, hours = rise_over_window(ledger.curve, phase)
         following = "aden" if phase == "warmup" else "done"
@@ -184,6 +177,37 @@ def record(args: argparse.Namespace, ledger: Ledger, trained: Path) -> None:
             f"points over its last {hours:.1f} h of training (rule: at least 1 point per 2 h); next: {following}"
         )
         ledger.phase = following
+
+
+def commit_checkpoint(args: argparse.Namespace, trained: Path, phase: str, steps: int, hours: float) -> None:
+    """The trained tensors (not the frozen stem's) at --checkpoint, with the run's phase, steps and hours."""
+    meta = read_metadata(trained)
+    keep = {k: meta[k] for k in ("recipe", "loss_config") if k in meta}
+    extra = {"phase": phase, "train_steps": str(steps), "train_hours": f"{hours:.3f}"}
+    save_trained_checkpoint(args.checkpoint, load_checkpoint(trained), STEM_BLOCKS, {**keep, **extra})
+
+
+def adopt(
+    args: argparse.Namespace, ledger: Ledger, trained: Path, label: str, steps: int, seconds: float, note: str
+) -> CurvePoint:
+    """A follow-up's checkpoint, trained from the run's last one (e.g. scripts/xfeat_ab.py's arm), recorded as the
+    run's next point: scored on the same val and training samples, its `steps` counted after the ADen phase's and
+    its `seconds` into the hours, the checkpoint committed as the run's, `note` in the events; then docs and commit."""
+    step = ledger.steps.get("aden", 0) + steps
+    ledger.steps[label], ledger.seconds[label] = steps, seconds
+    val, train = (evaluate(args, trained, split, step, label) for split in ("val", "train"))
+    point = CurvePoint(label, step, round(ledger.train_hours, 3), val, train, now(), cpu_name())
+    ledger.curve.append(point)
+    commit_checkpoint(args, trained, label, step, ledger.train_hours)
+    ledger.events.append(f"{now()}: {note}")
+    write_docs(args, ledger)
+    if not args.no_commit:
+        commit(
+            [args.checkpoint, args.ledger, args.doc],
+            f"Issue 29: learn-e2e adopts {label} (ADen step {step}, {point.train_hours:.2f} h): val top-1 well-posed "
+            f"{val.get('well-posed', float('nan')):.1f} %, train {train.get('well-posed', float('nan')):.1f} %",
+        )
+    return point
 
 
 def write_docs(args: argparse.Namespace, ledger: Ledger) -> None:
@@ -217,8 +241,7 @@ def commit(paths: list[Path], message: str) -> None:
     log.warning("could not commit %s", relative)
 
 
-def main() -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     # Outside the work tree, which a new stretch of work may lay anew: the render (an hour here) and the stem cache
     # (40 minutes) survive there while the machine is kept.
@@ -239,7 +262,12 @@ def main() -> int:
         action="store_true",
         help="train nothing: record the phase's last checkpoint (a chunk stopped early, before a stretch ends)",
     )
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    args = build_parser().parse_args()
     ledger = Ledger.load(args.ledger)
     chunks = 0
     while ledger.phase != "done" and (args.chunks == 0 or chunks < args.chunks):

@@ -143,6 +143,56 @@ def reading(arm: str, stage: str, steps: int, eval_sequences: int, outs: dict[st
     return row
 
 
+def trained_seconds(*folders: Path) -> float:
+    """Training seconds of the runs in `folders`: each `aden train` process logs its own seconds since it started
+    (TensorBoard `train/seconds`), so the last value of each process's event file, summed. Steps a killed process
+    did after its last state.pt were done again by the next one and are not counted twice: only the logged ones."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    total = 0.0
+    for folder in folders:
+        for events in sorted((folder / "tensorboard").glob("events.out.tfevents.*")):
+            accumulator = EventAccumulator(str(events), size_guidance={"scalars": 0})
+            accumulator.Reload()
+            if "train/seconds" in accumulator.Tags()["scalars"]:
+                total += accumulator.Scalars("train/seconds")[-1].value
+    return total
+
+
+def adopt(args: argparse.Namespace, arm: str, stage: str, readings: list[dict]) -> None:
+    """The (arm, stage) checkpoint becomes the learn-e2e run's next point (scripts/learn_e2e.py `adopt`)."""
+    import scripts.learn_e2e as learn_e2e
+    from model.training.long_run import Ledger
+
+    checkpoint, steps = checkpoints(args)[(arm, stage)]
+    folders = [args.work / arm] + ([cooldown_dir(args, arm)] if stage == "cooldown" else [])
+    seconds = trained_seconds(*folders)
+    mine = [r for r in readings if (r["arm"], r["stage"], r["steps"]) == (arm, stage, steps)]
+    if not mine:
+        raise SystemExit(f"error: no reading of {arm} {stage} at {steps} steps to adopt it by")
+    figures = ", ".join(
+        f"{r['mm']['well-posed']:.1f} % (MM) and {r['discriminator']['well-posed']:.1f} % (discriminator) on"
+        f" {r['eval_sequences']} val sequences a category"
+        for r in mine
+    )
+    others = [r for r in readings if r["stage"] == stage and r["steps"] == steps and r["arm"] != arm]
+    against = "; ".join(
+        f"{r['arm']}: {r['mm']['well-posed']:.1f} / {r['discriminator']['well-posed']:.1f} % on {r['eval_sequences']}"
+        for r in others
+    )
+    note = (
+        f"the run adopts scripts/xfeat_ab.py's {arm} arm, {stage} stage ({steps} ADen steps after step"
+        f" {read_metadata(args.work / 'init.safetensors').get('train_steps')}, {seconds / 3600:.2f} h on one thread"
+        f" beside the other arm): val well-posed top-1 {figures}, against {against or 'no other arm'}"
+    )
+    run_args = learn_e2e.build_parser().parse_args(["--data", str(args.data), "--cache", str(args.cache)])
+    ledger = Ledger.load(run_args.ledger)
+    start = int(read_metadata(args.work / "init.safetensors").get("train_steps", -1))
+    if ledger.phase != "done" or start != ledger.steps.get("aden"):  # the arms must continue the run's last point
+        raise SystemExit(f"error: the arms start at ADen step {start}; the run is at {ledger.steps} ({ledger.phase})")
+    learn_e2e.adopt(run_args, ledger, checkpoint, f"{arm}-{stage}", steps, seconds, note)
+
+
 def merged(previous: dict, readings: list[dict]) -> list[dict]:
     """The earlier readings kept (the first layout, one reading per arm, read as the constant stage at 4
     sequences), each (arm, stage, steps, sample) once, the newest reading of it winning."""
@@ -194,6 +244,11 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=ROOT / "docs" / "learning" / "xfeat_ab.json")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "learning.md")
     parser.add_argument("--eval-only", action="store_true", help="score the arms' checkpoints as they are")
+    parser.add_argument(
+        "--adopt",
+        metavar="ARM-STAGE",
+        help="then make that checkpoint the run's, e.g. xfeat-cooldown",
+    )
     args = parser.parse_args()
     start = args.work / "init.safetensors"
     if not start.is_file():  # one copy, taken once: the run goes on, and both arms must start from the same weights
@@ -219,6 +274,9 @@ def main() -> int:
     args.json.write_text(json.dumps(result, indent=2) + "\n")
     args.doc.write_text(splice_section(args.doc.read_text(), SECTION, markdown(result)))
     print(markdown(result))
+    if args.adopt:
+        arm, _, stage = args.adopt.partition("-")
+        adopt(args, arm, stage, result["readings"])
     return 0
 
 
