@@ -106,6 +106,9 @@ def checkpoints(args: argparse.Namespace) -> dict[tuple[str, str], tuple[Path, i
             if trained != steps:  # e.g. --eval-only with other --steps than the arms ran
                 raise SystemExit(f"error: {checkpoint} is at step {trained}, not {steps}")
             out[(arm, stage)] = (checkpoint, before + steps)
+    start = int(read_metadata(args.work / "init.safetensors").get("train_steps", 0))
+    for label, path in (r.split("=", 1) for r in getattr(args, "reference", None) or []):
+        out[(label, "reference")] = (Path(path), int(read_metadata(Path(path)).get("train_steps", 0)) - start)
     return out
 
 
@@ -201,7 +204,11 @@ def merged(previous: dict, readings: list[dict]) -> list[dict]:
         old.append({"arm": arm, "stage": "constant", "eval_sequences": 4, **row})
     key = lambda r: (r["arm"], r["stage"], r["steps"], r["eval_sequences"])  # noqa: E731
     by_key = {key(r): r for r in old + readings}
-    return sorted(by_key.values(), key=lambda r: (r["eval_sequences"], r["steps"], r["stage"], ARMS.index(r["arm"])))
+    return sorted(by_key.values(), key=lambda r: (r["eval_sequences"], r["steps"], r["stage"], _order(r["arm"])))
+
+
+def _order(arm: str) -> int:
+    return ARMS.index(arm) if arm in ARMS else len(ARMS)
 
 
 def markdown(result: dict) -> str:
@@ -213,8 +220,8 @@ def markdown(result: dict) -> str:
         " recipe, seed and steps on one thread each; the xfeat arm adds XFeat's frozen 64-d map pooled to 5x5 to each"
         " image's vector, its input columns starting at zero. Stage `constant`: the run's learning rate (1e-4);"
         " `cooldown`: from the constant stage's last checkpoint, the rate decayed over the extra steps (cosine, to a"
-        " tenth). Val sample (held-out objects, the given sequences a category, 2 orders), top-1 Acc@15 (%), mean"
-        " over N = 2..8.",
+        " tenth); `reference`: a checkpoint of the run itself, its steps counted from the arms' start. Val sample"
+        " (held-out objects, the given sequences a category, 2 orders), top-1 Acc@15 (%), mean over N = 2..8.",
         "",
         "| arm | stage | steps past the start | val sequences a category | well-posed, MM at 50 (served)"
         " | well-posed, discriminator | symmetric, symmetry-aware (MM) | its prior |",
@@ -243,6 +250,12 @@ def main() -> int:
     parser.add_argument("--eval-sequences", type=int, default=4)
     parser.add_argument("--json", type=Path, default=ROOT / "docs" / "learning" / "xfeat_ab.json")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "learning.md")
+    parser.add_argument(
+        "--reference",
+        action="append",
+        metavar="LABEL=CHECKPOINT",
+        help="also score this checkpoint of the run (e.g. the shipped model's), its steps counted from the start",
+    )
     parser.add_argument("--eval-only", action="store_true", help="score the arms' checkpoints as they are")
     parser.add_argument(
         "--adopt",

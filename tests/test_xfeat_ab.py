@@ -89,3 +89,20 @@ def test_earlier_readings_are_kept_and_a_repeated_one_is_replaced(tmp_path):
     rows = study.merged({"readings": rows}, again)
     assert len(rows) == 4
     assert rows[-1]["mm"] == 5
+
+
+def test_a_reference_checkpoint_of_the_run_counts_its_steps_from_the_arms_start(tmp_path):
+    from safetensors.torch import save_file
+
+    from model.checkpoint import FORMAT
+
+    study = load_script("xfeat_ab")
+    paths = {"init": tmp_path / "init.safetensors", "control": tmp_path / "control" / "checkpoint.safetensors"}
+    paths["xfeat"], paths["shipped"] = tmp_path / "xfeat" / "checkpoint.safetensors", tmp_path / "shipped.safetensors"
+    for name, steps in (("init", "8184"), ("control", "1500"), ("xfeat", "1500"), ("shipped", "7585")):
+        paths[name].parent.mkdir(exist_ok=True)
+        save_file({"w": torch.zeros(1)}, str(paths[name]), {"format": FORMAT, "train_steps": steps})
+    args = _args(tmp_path, cooldown_steps=0, reference=[f"shipped={paths['shipped']}"])
+    found = study.checkpoints(args)
+    assert found[("shipped", "reference")] == (paths["shipped"], -599)
+    assert found[("control", "constant")] == (paths["control"], 1500)
