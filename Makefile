@@ -545,15 +545,19 @@ learn-e2e-mm-weights: install
 # here). Stop `make learn-e2e` first: the arms take both cores. XFeat's maps of the training split's crops are
 # cached once (~25 min of a core); resumable: raise XFEAT_STEPS and run it again.
 XFEAT_CACHE ?= $(LEARN_HOME)/cache/v2_train_xfeat.safetensors
-# XFEAT_COOLDOWN: then that many steps more, the rate decayed; XFEAT_EVAL_SEQUENCES: the val sample, a category.
+# XFEAT_COOLDOWN: then that many steps more, the rate decayed; XFEAT_EVAL_SEQUENCES: the val sample, a category;
+# XFEAT_ADOPT (e.g. control-cooldown): that checkpoint then becomes the run's (scripts/learn_e2e.py `adopt`). The
+# shipped model's recipe: `make learn-e2e` (to ADen step 8184), then `make learn-xfeat-ab XFEAT_COOLDOWN=750
+# XFEAT_EVAL_SEQUENCES=16 XFEAT_ADOPT=control-cooldown`, then `make ship-e2e`.
 XFEAT_STEPS ?= 1500
 XFEAT_COOLDOWN ?= 0
 XFEAT_EVAL_SEQUENCES ?= 4
+XFEAT_ADOPT ?=
 learn-xfeat-ab: install
 	test -f $(XFEAT_CACHE) || $(BIN)/python scripts/matcher_feature_cache.py --data $(LEARN_HOME)/render-v2 \
 		--split train --features xfeat --out $(XFEAT_CACHE)
 	ADEN_LEARN_HOME=$(LEARN_HOME) $(BIN)/python scripts/xfeat_ab.py --matcher-cache $(XFEAT_CACHE) --steps $(XFEAT_STEPS) \
-		--cooldown-steps $(XFEAT_COOLDOWN) --eval-sequences $(XFEAT_EVAL_SEQUENCES)
+		--cooldown-steps $(XFEAT_COOLDOWN) --eval-sequences $(XFEAT_EVAL_SEQUENCES) $(if $(XFEAT_ADOPT),--adopt $(XFEAT_ADOPT))
 
 # Issue 29's speed goal: the shipped model's served forward (aden bench's service reference, 9 images) against the
 # previous shipped model's (the v1 checkpoint as committed at PREVIOUS_MODEL_COMMIT), alternated over SWAP_ROUNDS
