@@ -6,12 +6,13 @@ import pytest
 import torch
 
 from model.aden import ADen
-from model.checkpoint import save_checkpoint
+from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import LossConfig, tiny
 from model.evaluation.comparison import (
     ablation_table,
     bar_checks,
     comparison_table,
+    fine_tuned_from,
     method_name,
     sample_efficiency_plot,
 )
@@ -89,6 +90,18 @@ def test_training_ablations_are_named_by_the_setting_they_change_and_tabled_apar
     text = benchmark_markdown(everything, {"train_steps": "10", "recipe": "r"}, None)
     assert "## Training ablations" in text
     assert "## KDE objective" not in text  # no full tables for the ablations
+
+
+def test_a_long_runs_checkpoint_continued_with_init_is_the_run_not_an_ablation(tmp_path):
+    from model.checkpoint import read_metadata
+
+    path = checkpoint(tmp_path, "adopted", LossConfig(), init="e2e/xfeat-ab/control/checkpoint.safetensors")
+    run = results(path, "generator", 1, 2)
+    assert fine_tuned_from(run) is not None  # without the run's phase: a fine-tuning ablation
+    meta = {**read_metadata(path), "phase": "control-cooldown"}
+    save_checkpoint(path, load_checkpoint(path), {k: v for k, v in meta.items() if k not in ("format", "config")})
+    assert fine_tuned_from(run) is None
+    assert len(comparison_table([run])) == 3  # in the methods table
 
 
 def test_a_checkpoint_with_spatial_pooling_is_named_as_such(tmp_path):

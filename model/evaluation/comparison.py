@@ -70,6 +70,8 @@ def fine_tuned_from(results: dict) -> tuple[str, int] | None:
     if meta.get("hypotheses", "generator").startswith("grid:") or not Path(checkpoint).is_file():
         return None
     stored = read_metadata(checkpoint)
+    if "phase" in stored:  # a long run's checkpoint (scripts/learn_e2e.py): its --init is the run's own last point
+        return None
     recipe = stored.get("recipe", "")
     try:
         command = json.loads(recipe).get("command", "")
