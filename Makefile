@@ -257,6 +257,8 @@ ADEN_RECIPE := $(LEARN_COMMON) --model '{$(LEARN_MODEL)}' --batch-size 16 --warm
 	--loss '{$(LEARN_SMOOTH), "num_negatives": 256, "negatives": "noisy+clean", "negative_exclusion_deg": 10.0}'
 OVERFIT_WARMUP_STEPS ?= 800
 OVERFIT_STEPS ?= 1200
+# The check's bar: top-1 Acc@15 on the training sequences (scripts/overfit_report.py fails the target below it).
+OVERFIT_BAR ?= 90
 overfit: install
 	test -d $(OVERFIT_DATA) || $(BIN)/aden render $(OVERFIT_DATA) --look v1 --objects duck --sequences-per-object 24 \
 		--frames 10 --seed 0 --workers 2 --no-progress
@@ -266,6 +268,7 @@ overfit: install
 		--cache $(OVERFIT_RUN)-stem_cache.safetensors --init $(OVERFIT_RUN)-warmup/checkpoint.safetensors
 	for split in train test; do $(BIN)/aden evaluate --data $(OVERFIT_DATA) --split $$split \
 		--checkpoint $(OVERFIT_RUN)/checkpoint.safetensors --out $(OVERFIT_RUN)/eval-$$split.json || exit 1; done
+	$(BIN)/python scripts/overfit_report.py --run $(OVERFIT_RUN) --min-train-top1 $(OVERFIT_BAR) --markdown docs/learning.md
 
 # Issue 16, stage 2 (docs/learning.md): seen objects, new sequences (data-v2's test_seen) and held-out objects (test).
 # The frozen ImageNet MobileNetV2's final 5x5 maps, projected by PCA onto 64 channels (a frozen 20th block, fitted on
@@ -453,7 +456,7 @@ E2E_TEST_SEQUENCES ?= 8
 E2E_TEST_OUT := docs/learning/e2e-test
 E2E_WARMUP := $(LEARN_HOME)/e2e/warmup/checkpoint.safetensors
 E2E_TEST_EVAL = $(BIN)/aden evaluate --data $(E2E_TEST_DATA) --max-sequences $(E2E_TEST_SEQUENCES) --orders 2
-learn-e2e-test: install
+learn-e2e-test: robosuite-assets
 	test -f $(E2E_TEST_DATA)/dataset_card.json || $(BIN)/aden render $(E2E_TEST_DATA) --procedural 19184 \
 		--sequences-per-object 8 $(DATA_V2_ARGS) --splits test test_seen
 	mkdir -p $(E2E_TEST_OUT)
@@ -473,7 +476,7 @@ learn-e2e-test: install
 SHIP_CANDIDATES ?= 50
 SHIP_FITS := docs/learning/ship
 SHIP_FIT = $(BIN)/aden calibrate --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 --orders 2
-ship-e2e: install
+ship-e2e: robosuite-assets
 	test -f $(E2E_TEST_DATA)/dataset_card.json || $(BIN)/aden render $(E2E_TEST_DATA) --procedural 19184 \
 		--sequences-per-object 8 $(DATA_V2_ARGS) --splits test test_seen
 	mkdir -p $(SHIP_FITS) $(E2E_TEST_OUT)
@@ -515,7 +518,7 @@ learn-e2e-grid: install
 BENCH_OUT := docs/learning/benchmark
 BENCH_SLICE = $(BIN)/aden evaluate --data $(E2E_TEST_DATA) --max-sequences 1 --orders 1 --split test
 BENCH_SHIPPED = $(BENCH_SLICE) --checkpoint model/weights/aden_cpu.safetensors
-benchmark: install
+benchmark: robosuite-assets
 	test -f $(E2E_TEST_DATA)/dataset_card.json || $(BIN)/aden render $(E2E_TEST_DATA) --procedural 19184 \
 		--sequences-per-object 8 $(DATA_V2_ARGS) --splits test test_seen
 	mkdir -p $(BENCH_OUT)
@@ -595,7 +598,7 @@ learning: install
 	$(BIN)/python scripts/overfit_bisect.py --data $(OVERFIT_DATA) --cache $(OVERFIT_RUN)-stem14_cache.safetensors \
 		--arms base reference reference-smooth raw nmax8 nmax8-refcat --steps 600 --json runs/bisect/stage1.json
 	$(BIN)/python scripts/learning_report.py --bisect runs/bisect/stage1.json \
-		--stage "Stage 1: overfit one object (duck, 19 training sequences)" $(OVERFIT_RUN)/checkpoint.safetensors \
+		--stage "Stage 1: overfit one object (the duck, 19 training sequences)" $(OVERFIT_RUN)/checkpoint.safetensors \
 		$(OVERFIT_RUN)/eval-train.json $(OVERFIT_RUN)/eval-test.json \
 		--stage "Stage 2, warm start: pose regression (M = 1) on the data-v2 training split" \
 		$(V2_RUN)-warmup/checkpoint.safetensors $(V2_RUN)-warmup/eval-test_seen.json $(V2_RUN)-warmup/eval-test.json \
@@ -657,7 +660,7 @@ performance: install
 PERF_KEPT := docs/performance
 # Issue 30: a capture session's per-frame update (gRPC StreamPoses) on the dense walk-arounds of scripts/capture_eval.py.
 WALK_DENSE ?= $(HOME)/.cache/aden-learn/walk-dense
-performance-stream: install
+performance-stream: robosuite-assets
 	test -f $(WALK_DENSE)/dataset_card.json || $(BIN)/aden render $(WALK_DENSE) --procedural 0 --splits test \
 		--sequences-per-object 1 --frames 36 --size 320 --scene-shares 1 0 0 --workers 1
 	$(BIN)/python -m perf.stream_bench $(WALK_DENSE) --sequences 6 --out $(PERF_KEPT)/stream.json
@@ -665,7 +668,7 @@ performance-stream: install
 # session; the support probability fit on the val split's (model/multiview/frame_answers.py SUPPORT_*), scored on test.
 WALK_DENSE_VAL ?= $(HOME)/.cache/aden-learn/walk-dense-val
 CAPTURE_RUN ?= runs/capture
-capture-eval: install
+capture-eval: robosuite-assets
 	test -f $(WALK_DENSE)/dataset_card.json || $(BIN)/aden render $(WALK_DENSE) --procedural 0 --splits test \
 		--sequences-per-object 1 --frames 36 --size 320 --scene-shares 1 0 0 --workers 1
 	test -f $(WALK_DENSE_VAL)/dataset_card.json || $(BIN)/aden render $(WALK_DENSE_VAL) --procedural 0 --splits val \

@@ -12,7 +12,7 @@ MODEL = '"feature_norm": true, "reference_concat": true'
 SMOOTH = '"include_reference_image": false, "smooth_below_deg": 5.0, "smooth_below_translation": 0.05'
 NEGATIVES = '"num_negatives": 128, "negatives": "noisy+clean", "negative_exclusion_deg": 10'
 COMMON = ["--preset", "cpu", "--stem-blocks", "19", "--variants", "2", "--n-range", "2", "4", "--lr", "3e-4",
-          "--bf16", "on", "--checkpoint-every", "1000", "--workers", "1"]  # fmt: skip
+          "--bf16", "auto", "--checkpoint-every", "1000", "--workers", "1"]  # fmt: skip
 
 
 def aden(*args):
