@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "scripts"))  # the stage table is learning_report'
 
 from learning_report import split_figures, stage_section  # noqa: E402
 
+from model.checkpoint import read_metadata  # noqa: E402
 from model.hardware import describe_hardware  # noqa: E402
 
 TITLE = "Stage 1: overfit one object (the duck, 19 training sequences)"
@@ -39,6 +40,22 @@ def verdict(train_results: dict, minimum: float) -> tuple[bool, str]:
         f"{figures['best_of_m']:.1f} %) against the bar of {minimum:.0f} %: {'passed' if passed else 'FAILED'}"
     )
     return passed, line
+
+
+def training_precision(run: Path) -> str:
+    """What `--bf16 auto` resolved to for the run in `run` (its train_config.json), and for its `--init` run."""
+
+    def precision(directory: Path) -> str:
+        config = directory / "train_config.json"
+        if not config.is_file():
+            return "unknown"
+        return "bf16 autocast" if json.loads(config.read_text()).get("bf16") else "fp32"
+
+    command = json.loads(read_metadata(run / "checkpoint.safetensors").get("recipe", "{}")).get("command", "")
+    parts = [f"ADen {precision(run)}"]
+    if " --init " in command:
+        parts.insert(0, f"warm start {precision(Path(command.split(' --init ', 1)[1].split(' ', 1)[0]).parent)}")
+    return ", ".join(parts)
 
 
 def replace_stage_section(page: str, section: str) -> str:
@@ -66,6 +83,8 @@ def main() -> None:
         command = "python scripts/overfit_report.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         section = stage_section(TITLE, args.run / "checkpoint.safetensors", [train_eval, test_eval])
         section += [
+            f"Trained in: {training_precision(args.run)} (`--bf16 auto`: bf16 only where the CPU has it natively).",
+            "",
             f"Verdict: {line}.",
             "",
             f"Section written by `{command}` at {datetime.now(timezone.utc).isoformat(timespec='seconds')} on "

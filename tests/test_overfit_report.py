@@ -24,7 +24,13 @@ def _evaluation(split: str, top1: float, prior: float = 1.0) -> dict:
 def _run_dir(tmp_path, train_top1: float):
     run = tmp_path / "overfit"
     run.mkdir()
-    recipe = json.dumps({"command": "aden train --data data/overfit-duck --steps 1200"})
+    warmup = tmp_path / "overfit-warmup"
+    warmup.mkdir()
+    (warmup / "train_config.json").write_text(json.dumps({"bf16": True}))  # what --bf16 auto resolved to
+    (run / "train_config.json").write_text(json.dumps({"bf16": False}))
+    recipe = json.dumps(
+        {"command": f"aden train --data data/overfit-duck --steps 1200 --init {warmup}/checkpoint.safetensors"}
+    )
     save_file({"w": torch.zeros(1)}, str(run / "checkpoint.safetensors"),
               metadata={"format": FORMAT, "recipe": recipe, "train_steps": "1200", "train_seconds": "700"})  # fmt: skip
     (run / "eval-train.json").write_text(json.dumps(_evaluation("train", train_top1)))
@@ -49,7 +55,8 @@ def test_a_memorised_training_split_passes_and_replaces_only_the_stage_1_section
     assert "## Stage 1: overfit one object" in text
     assert "| train: seen categories | 665 | 1.0 | 100.0 | **98.0** |" in text
     assert "| test: seen categories | 665 | 1.0 | 100.0 | **20.0** |" in text
-    assert "Model: `aden train --data data/overfit-duck --steps 1200`: 1200 steps in 700 s." in text
+    assert "Model: `aden train --data data/overfit-duck --steps 1200 --init " in text
+    assert "Trained in: warm start bf16 autocast, ADen fp32 (`--bf16 auto`" in text
     assert text.index("Intro.") < text.index("## Stage 1") < text.index("## Stage 2: kept\n\nstage 2 table")
 
 
