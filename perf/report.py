@@ -134,13 +134,27 @@ def machine_quiet(meta: dict, loadtests: Sequence[dict]) -> tuple[bool, list, se
     return quiet, loads, others
 
 
-def other_host(evals: Sequence[dict], cpu: str) -> str:
+def other_host(evals: Sequence[dict], cpu: str, bf16_native: bool | None = None) -> str:
     """ " (measured on HOST, DATE)" where the accuracy runs were not made on the bench's CPU, else "": a goal row
-    must say when its figure comes from another machine."""
-    hosts = {(e["meta"].get("hardware", "?").split(" (")[0], e["meta"].get("date", "?")[:10]) for e in evals}
-    if not cpu or all(host == cpu for host, _ in hosts):
+    must say when its figure comes from another machine. Two hosts of one CPU name differ where one has native bf16
+    and the other not (`bf16_native`, where both record it): bf16 is then another code path."""
+
+    def host(meta: dict) -> str:
+        return meta.get("hardware", "?").split(" (")[0]
+
+    def same(meta: dict) -> bool:
+        native = meta.get("bf16_native")
+        return host(meta) == cpu and (bf16_native is None or native is None or native == bf16_native)
+
+    metas = [e["meta"] for e in evals]
+    if not cpu or all(same(m) for m in metas):
         return ""
-    return " (measured on " + "; ".join(f"{host}, {date}" for host, date in sorted(hosts)) + ")"
+    labels = {
+        (host(m) + ("" if m.get("bf16_native") is None else f", native bf16 {'yes' if m['bf16_native'] else 'no'}"),
+         m.get("date", "?")[:10])
+        for m in metas
+    }  # fmt: skip
+    return " (measured on " + "; ".join(f"{label}, {date}" for label, date in sorted(labels)) + ")"
 
 
 def runtime_choice_note(ref: dict) -> str:
@@ -564,7 +578,7 @@ def render(
             ]
         )
     acc_rows, worst = accuracy_rows(evals)
-    elsewhere = other_host(evals, meta.get("cpu", ""))
+    elsewhere = other_host(evals, meta.get("cpu", ""), meta.get("bf16_native"))
     if "bf16" in worst:
         goals.append(
             [

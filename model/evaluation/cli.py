@@ -16,7 +16,7 @@ from model.evaluation.evaluate import HypothesisSource, evaluate
 from model.evaluation.report import markdown_table
 from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
-from model.hardware import describe_hardware
+from model.hardware import bf16_supported, describe_hardware
 from model.inference import PosePredictor
 from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GeometrySettings
 
@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         "n": args.n,
         "data": str(args.data),
         "hardware": describe_hardware(),
+        "bf16_native": bf16_supported(),  # bf16 is another code path where the CPU has it: perf/report.py other_host
         "torch": torch.__version__,
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),

@@ -41,3 +41,14 @@ def test_a_figure_from_another_machine_names_it():
     assert other_host(evals, "AMD EPYC") == " (measured on Intel(R) Xeon(R) Processor, 2026-12-14)"
     assert other_host(evals, "Intel(R) Xeon(R) Processor") == ""
     assert other_host([], "AMD EPYC") == ""
+
+
+def test_one_cpu_name_with_and_without_native_bf16_is_two_machines():
+    evals = [
+        {"meta": {"hardware": "AMD EPYC (2 cores, 1 torch threads)", "date": "2026-12-24T22:00", "bf16_native": True}}
+    ]
+    assert other_host(evals, "AMD EPYC", bf16_native=False) == " (measured on AMD EPYC, native bf16 yes, 2026-12-24)"
+    assert other_host(evals, "AMD EPYC", bf16_native=True) == ""
+    assert other_host(evals, "AMD EPYC") == ""  # a bench that does not record it: the name decides
+    unrecorded = [{"meta": {"hardware": "AMD EPYC (2 cores, 1 torch threads)", "date": "2026-12-14T01:00"}}]
+    assert other_host(unrecorded, "AMD EPYC", bf16_native=False) == ""
