@@ -89,8 +89,8 @@ class PosePredictor:
     ranking, candidates: a density ranking ("kde", "mm") orders the hypotheses by the generated set's density (at
     the discriminator's top `candidates`, or all M); the probabilities stay the discriminator's. from_checkpoint
     takes the checkpoint's stored ranking (model/checkpoint.py RankingChoice), the discriminator's when it has none.
-    Sets guided by their photos' matches are ranked by the discriminator's guided logits whatever the ranking: the
-    guidance is a logit bonus, tuned on that ranking.
+    Photos guided by their matches are ranked as geometry_settings.ranking says: by the discriminator's guided
+    logits, or by this predictor's own ranking with the guided logits as its weights.
     """
 
     def __init__(
@@ -325,7 +325,7 @@ class PosePredictor:
                 )
             padded.append(pairs + [None] * (n_max - len(pairs)))
         guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=self.temperature)
-        ranked = self.rank(guided, mask, top_k, "discriminator")
+        ranked = self.rank(guided, mask, top_k, guided_ranking(self.geometry_settings))
         plain = None
         if any(pairs is None for pairs in geometry) or self.ranking != "discriminator":
             plain = self.rank(outputs, mask, top_k)  # the sets and photos without geometry: exactly as without it
@@ -354,6 +354,11 @@ class PosePredictor:
         crops = torch.stack([c for c, _ in prepared])
         params = torch.stack([p for _, p in prepared])
         return self.predict_prepared([(crops, params)], top_k)[0]
+
+
+def guided_ranking(settings: GeometrySettings) -> Ranking | None:
+    """The ranking of photos the matches guide: the discriminator's guided logits, or (None) the predictor's own."""
+    return "discriminator" if settings.ranking == "discriminator" else None
 
 
 def guided_or_plain(guided: list[ImagePoses], plain: list[ImagePoses], trusted: torch.Tensor) -> list[ImagePoses]:

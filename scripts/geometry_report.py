@@ -151,33 +151,74 @@ def _anchoring_tables(title: str, parts: dict) -> list[str]:
     return lines
 
 
+def answer_misses(on: dict) -> tuple[int, int, int]:
+    """A run's buckets where the served answer misses: on the room backdrop below the better of the model alone and
+    the matches alone (issue 30's bar); on the other backdrops more than 1 point below the model alone; and the
+    buckets judged."""
+    room = other = judged = 0
+    for styles in on.get("by_gap_answers", {}).values():
+        for style, buckets in styles.items():
+            for row in buckets.values():
+                judged += 1
+                if style == "room":
+                    room += row["both"] < max(row["model"], row["matches"])
+                else:
+                    other += row["both"] < row["model"] - 1.0
+    return room, other, judged
+
+
+def served_gain(on: dict, style: str) -> float | None:
+    """Served minus model alone (points of Acc@15) over a backdrop's pairs, every group and bucket pooled."""
+    pairs = both = model = 0.0
+    for styles in on.get("by_gap_answers", {}).values():
+        for row in styles.get(style, {}).values():
+            pairs, both, model = (
+                pairs + row["pairs"],
+                both + row["both"] * row["pairs"],
+                model + row["model"] * row["pairs"],
+            )
+    return None if not pairs else (both - model) / pairs
+
+
 def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str]:
-    """The weight sweep on val: each weight's figures and, given the model alone and the matches alone on the same
-    sets, its buckets below the better of the two (the bar, on val): the weight kept has the fewest, then the
-    higher mean."""
+    """The guidance sweep on val: each setting's figures and its missed buckets (answer_misses); the setting kept
+    has the fewest, then the higher mean. Given the model alone and the matches alone on the same sets, also the
+    by-class buckets below the better of the two (issue 18's bar)."""
     baselines = {m: json.loads(p.read_text()) for m, p in (("off", off), ("only", only)) if p is not None}
     judged = len(baselines) == 2
     lines = [
-        "## The weight on the validation split",
+        "## The guidance on the validation split",
         "",
         "Translation scored: `best`, each rotation scored with the translation that fits the matches best (the "
         "service's); `hypothesis`, with the one the hypothesis implies with image 1's canonical pose, T - R [0, 0, 1] "
-        "(`--geometry-translation hypothesis`; the essential matrix's proposal given its direction and the top "
-        "hypothesis's baseline), as the issue's 'essential matrix that the hypothesis implies' reads literally: it "
-        "removes the freedom by which a rotation far from the truth passes a few clustered matches, but imports the "
-        "model's translation errors.",
+        "(`--geometry-translation hypothesis`). Ranking: what orders a guided photo's hypotheses, the "
+        "discriminator's guided logits or the model's own ranking (MM) weighted by them (`--geometry-ranking`). "
+        "Veto: the least mass the model's tempered softmax must put within 30 degrees of the matches' rotation for "
+        "them to guide the photo (`--geometry-min-mass`; 0: none). Served - model: points of Acc@15 the matches add "
+        "over the model alone on the same pairs, by backdrop. Missed: room buckets below the better of the model "
+        "alone and the matches alone, and photo or flat buckets more than 1 point below the model alone.",
         "",
-        "| weight | translation scored | top-1 Acc@15, seen categories (mean over N) | well-posed, 0-30 deg |"
-        + (" buckets below the better alone |" if judged else "")
+        "| weight | translation scored | ranking | veto | top-1 Acc@15, seen categories (mean over N) "
+        "| served - model, room | served - model, photo | missed buckets |"
+        + (" by class, below the better alone |" if judged else "")
         + " command |",
-        "|---|---|---|---|" + ("---|" if judged else "") + "---|",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if judged else "") + "---|",
     ]
     for path in runs:
         run = json.loads(path.read_text())
+        meta = run["meta"]
         mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
-        close = run["by_gap"]["seen"]["well-posed"]["0-30"]["rot_acc@15"]
-        translation = run["meta"].get("geometry_translation", "best")  # runs made before the option: the best
-        cells = [str(run["meta"]["geometry_weight"]), translation, f"{mean:.2f}", f"{close:.1f}"]
+        room, other, total = answer_misses(run)
+        gains = [served_gain(run, style) for style in ("room", "photo")]
+        cells = [
+            str(meta["geometry_weight"]),
+            meta.get("geometry_translation", "best"),  # runs made before the option: the best
+            meta.get("geometry_ranking", "discriminator"),
+            str(meta.get("geometry_min_mass", 0.0)),
+            f"{mean:.2f}",
+            *["-" if gain is None else f"{gain:+.1f}" for gain in gains],
+            f"{room + other} of {total}",
+        ]
         if judged:
             results = {**baselines, "on": run}
             misses = 0
@@ -186,8 +227,16 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
                     if cls in classes:
                         misses += len(table(results, "by_gap", group, cls, "")[1])
             cells.append(f"{misses} of {_count(results, 'by_gap')}")
-        lines.append("| " + " | ".join(cells) + f" | `{run['meta']['command']}` |")
+        lines.append("| " + " | ".join(cells) + f" | `{meta['command']}` |")
     return [*lines, ""]
+
+
+def sweep_lines(args: argparse.Namespace) -> list[str]:
+    """The validation sweep and the trust study, where given."""
+    lines = val_lines(args.val, args.val_off, args.val_only) if args.val else []
+    if args.trust:
+        lines += trust_lines(json.loads(args.trust.read_text()))
+    return lines
 
 
 def _count(results: dict, key: str) -> int:
@@ -227,7 +276,20 @@ def main() -> int:
         "the model's calibrated log-probability (the discriminator's logit over the checkpoint's temperature) plus "
         "the weight times the truncated Sampson log-likelihood under each of the image's agreeing pairs, a match "
         "the hypothesis puts behind either camera counted as a mismatch "
-        f"(weight {meta.get('geometry_weight')}). The answers are compared on the same sets.",
+        f"(weight {meta.get('geometry_weight')}), ordered by "
+        + (
+            "the model's own ranking (MM) with those guided log-probabilities as its weights"
+            if meta.get("geometry_ranking") == "model"
+            else "the guided log-probability"
+        )
+        + (
+            f"; a photo's matches guide it only where the model puts at least {meta['geometry_min_mass']} of its "
+            f"tempered softmax within {meta.get('geometry_model_radius', 30.0)} degrees of their rotation (the "
+            "model's veto), elsewhere its answer is the model's alone"
+            if meta.get("geometry_min_mass")
+            else ""
+        )
+        + ". The answers are compared on the same sets.",
         "",
         f"Model `{meta['checkpoint']}` on `{meta['data']}`, split {meta['split']}, first {meta['max_sequences']} "
         f"sequences of each category; {meta['hardware']}. Commands:",
@@ -250,6 +312,7 @@ def main() -> int:
         *answers,
     ]
     if "off" not in results or "only" not in results:
+        lines += sweep_lines(args)
         args.out.write_text("\n".join(lines))
         print("\n".join(lines))
         return 0
@@ -284,10 +347,7 @@ def main() -> int:
     if backdrop_tables:
         lines += ["## Backgrounds that do not belong to one scene", "", *backdrop_tables]
     lines += anchoring_lines(results["on"])
-    if args.val:
-        lines += val_lines(args.val, args.val_off, args.val_only)
-    if args.trust:
-        lines += trust_lines(json.loads(args.trust.read_text()))
+    lines += sweep_lines(args)
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

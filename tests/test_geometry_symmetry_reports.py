@@ -77,6 +77,23 @@ def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_pa
         paths[name] = tmp_path / f"{name}.json"
         paths[name].write_text(json.dumps(result))
     lines = report.val_lines([paths["w0.2"], paths["w1.0"]], paths["off"], paths["only"])
-    assert "| 0.2 | best | 25.00 | 25.0 | 1 of 1 | `aden evaluate w0.2` |" in lines  # a run from before the option
-    assert "| 1.0 | hypothesis | 30.00 | 30.0 | 0 of 1 | `aden evaluate w1.0` |" in lines
-    assert not any("below" in line for line in report.val_lines([paths["w0.2"]], None, None))
+    # Runs from before the ranking and veto options: the discriminator's, no veto.
+    assert "| 0.2 | best | discriminator | 0.0 | 25.00 | - | - | 0 of 0 | 1 of 1 | `aden evaluate w0.2` |" in lines
+    assert (
+        "| 1.0 | hypothesis | discriminator | 0.0 | 30.00 | - | - | 0 of 0 | 0 of 1 | `aden evaluate w1.0` |" in lines
+    )
+    assert not any("below the better alone |" in line for line in report.val_lines([paths["w0.2"]], None, None))
+
+
+def test_the_sweep_judges_each_setting_by_its_own_runs_answers(tmp_path):
+    report = load_script("geometry_report")
+    room = {"0-30": {"pairs": 10, "model": 50.0, "matches": 60.0, "averaged": 60.0, "both": 55.0},
+            "90-180": {"pairs": 30, "model": 40.0, "matches": 5.0, "averaged": 5.0, "both": 44.0}}  # fmt: skip
+    photo = {"0-30": {"pairs": 20, "model": 30.0, "matches": 0.0, "averaged": 0.0, "both": 28.5}}
+    run = {"by_gap_answers": {"seen": {"room": room, "photo": photo}}, "seen": {"2": {"rot_acc@15": 47.0}}}
+    run["meta"] = {"geometry_weight": 0.01, "geometry_ranking": "model", "geometry_min_mass": 0.05, "command": "c"}
+    assert report.answer_misses(run) == (1, 1, 3)  # room 0-30 below the matches; photo 1.5 below the model
+    assert report.served_gain(run, "room") == pytest.approx((5 * 10 + 4 * 30) / 40)
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps(run))
+    assert "| 0.01 | best | model | 0.05 | 47.00 | +4.2 | -1.5 | 2 of 3 | `c` |" in report.val_lines([path], None, None)

@@ -18,7 +18,7 @@ from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
 from model.hardware import bf16_supported, describe_hardware
 from model.inference import PosePredictor
-from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GeometrySettings
+from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GUIDED_RANKINGS, GeometrySettings
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -89,6 +89,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="best",
         help="the translation a rotation is scored with: the best fit to the matches, or the hypothesis's own",
     )
+    parser.add_argument(
+        "--geometry-ranking",
+        choices=GUIDED_RANKINGS,
+        default=GeometrySettings.ranking,
+        help="what orders a guided photo's hypotheses: the discriminator's guided logits, or the model's own ranking "
+        "(MM for the shipped model) weighted by them",
+    )
+    parser.add_argument(
+        "--geometry-min-mass",
+        type=float,
+        default=GeometrySettings.min_model_mass,
+        help="the model's veto: matches guide a photo only where the model's tempered softmax puts this mass within "
+        "--geometry-model-radius of their rotation (0: no veto)",
+    )
+    parser.add_argument("--geometry-model-radius", type=float, default=GeometrySettings.model_radius_deg)
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
     parser.add_argument(
         "--reliability",
@@ -133,7 +148,13 @@ def run(args: argparse.Namespace) -> int:
         args.preprocess,
         args.split,
         args.geometry,
-        GeometrySettings(weight=args.geometry_weight, translation=args.geometry_translation),
+        GeometrySettings(
+            weight=args.geometry_weight,
+            translation=args.geometry_translation,
+            ranking=args.geometry_ranking,
+            min_model_mass=args.geometry_min_mass,
+            model_radius_deg=args.geometry_model_radius,
+        ),
         symmetry_classes=None if args.symmetry_class is None else (args.symmetry_class,),
     )
     results["meta"] = {
@@ -152,6 +173,9 @@ def run(args: argparse.Namespace) -> int:
         "geometry": args.geometry,
         "geometry_weight": args.geometry_weight,
         "geometry_translation": args.geometry_translation,
+        "geometry_ranking": args.geometry_ranking,
+        "geometry_min_mass": args.geometry_min_mass,
+        "geometry_model_radius": args.geometry_model_radius,
         "temperature": predictor.temperature,
         "orders": args.orders,
         "n": args.n,

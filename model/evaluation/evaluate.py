@@ -32,7 +32,7 @@ from model.evaluation.metrics import (
 )
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
-from model.inference import PosePredictor, guided_or_plain
+from model.inference import PosePredictor, guided_or_plain, guided_ranking
 from model.postprocess import Ranking
 from model.two_view.settings import GeometrySettings
 
@@ -214,7 +214,7 @@ def evaluate_category(
                 unguided = source.rank(predictor, outputs, mask)
                 evidence = [matches.evidence(ids, n_max) for _, ids in chunk]
                 outputs = guide(model, outputs, evidence, guidance, temperature=predictor.temperature)
-            answers = source.rank(predictor, outputs, mask, "discriminator" if geometry == "on" else None)
+            answers = source.rank(predictor, outputs, mask, guided_ranking(guidance) if geometry == "on" else None)
             if unguided is not None:  # as served: photos without trusted geometry ranked as without it
                 trusted = outputs["geometry_trusted"]
                 answers = [
@@ -365,8 +365,9 @@ def evaluate(
     root = Path(root)
     source = source or HypothesisSource()
     if recorder is None and source.grid is None:
-        # The probabilities as served: guided sets by the discriminator, the others by the predictor's ranking.
-        ranking = "discriminator" if geometry == "on" else predictor.ranking
+        # The probabilities as served: guided photos in the guided ranking, the others in the predictor's.
+        guided = guided_ranking(geometry_settings or GeometrySettings()) if geometry == "on" else None
+        ranking = guided or predictor.ranking
         temperatures = {"raw": 1.0}
         if predictor.temperature != 1.0:
             temperatures["calibrated"] = predictor.temperature

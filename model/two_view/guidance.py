@@ -21,12 +21,13 @@ probability 0, so the model's ranking of it stands unchanged.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from model.geometry import matrix_to_quaternion
+from model.geometry import geodesic_distance, matrix_to_quaternion
 from model.multiview.evidence import FrameEvidence, reference_evidence
 from model.two_view.epipolar import PairGeometry, rotation_log_likelihood, supporting_matches
 from model.two_view.refine import refine_rotation
@@ -43,10 +44,13 @@ def guide(
 ) -> dict:
     """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: image i's FrameEvidence, or the
     pair (image 1, image i) of set b, None for image 1, padding and images without evidence; `temperature`: the one
-    the ranking divides the logits by. Returns new outputs with M + 1 hypotheses an image (the proposal last) and
-    the guided logits; the other keys unchanged."""
+    the ranking divides the logits by. Returns new outputs with M + 1 hypotheses an image (the proposal last, with
+    the top hypothesis's mixture scale where the model predicts scales) and the guided logits; the other keys
+    unchanged."""
     settings = settings or GeometrySettings()
     pairs = [[as_evidence(item) for item in row] for row in pairs]
+    if settings.min_model_mass > 0:
+        pairs = model_veto(outputs, pairs, settings, temperature)
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
     logits = outputs["pred_logits"].float()
@@ -97,16 +101,39 @@ def guide(
     all_q = torch.cat([outputs["pred_quaternions"].float(), matrix_to_quaternion(proposal_r)], dim=2)
     if settings.refine:
         all_r, all_q = _refine_top(all_r, all_q, guided_logits, pairs, settings)
+    scales = outputs.get("pred_log_scales")
+    if scales is not None:  # the proposal takes the top hypothesis's mixture scale, as it takes its translation
+        scales = torch.cat([scales.float(), scales.float().gather(2, top[..., 0])], dim=2)
     guided = dict(outputs)
     guided.update(
         pred_rotations=all_r,
         pred_translations=all_t,
         pred_quaternions=all_q,
         pred_logits=guided_logits,
-        pred_log_scales=None,
+        pred_log_scales=scales,
         geometry_trusted=trusted,
     )
     return guided
+
+
+def model_veto(
+    outputs: dict, pairs: list[list[FrameEvidence | None]], settings: GeometrySettings, temperature: float
+) -> list[list[FrameEvidence | None]]:
+    """`pairs` without the evidence the model does not believe: the tempered softmax's mass within
+    settings.model_radius_deg of the evidence's rotation below settings.min_model_mass."""
+    probabilities = torch.softmax(outputs["pred_logits"].float() / temperature, dim=-1)
+    radius = math.radians(settings.model_radius_deg)
+    kept = []
+    for b, row in enumerate(pairs):
+        kept.append([])
+        for i, evidence in enumerate(row):
+            if evidence is not None:
+                matched = torch.as_tensor(evidence.rotation, dtype=torch.float32)
+                near = geodesic_distance(outputs["pred_rotations"][b, i].float(), matched) < radius
+                if float(probabilities[b, i][near].sum()) < settings.min_model_mass:
+                    evidence = None
+            kept[-1].append(evidence)
+    return kept
 
 
 def as_evidence(item: PairGeometry | FrameEvidence | None) -> FrameEvidence | None:

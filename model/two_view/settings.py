@@ -10,6 +10,7 @@ from dataclasses import dataclass
 DEFAULT_WEIGHT = 0.2  # the best of 0.01, 0.05, 0.2 and 1.0 on data v2's val split (docs/geometry.md)
 DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
 GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matches alone
+GUIDED_RANKINGS = ("discriminator", "model")  # GeometrySettings.ranking
 MIN_INLIERS = 15  # fewer inliers: a pair is not trusted (its geometric term stays flat)
 # The features' bounds, served and evaluated alike (model/two_view/features.py's defaults): the long side SIFT sees
 # and the features it keeps. OpenCV's SIFT doubles its input before the first octave, so its cost grows with the
@@ -36,3 +37,12 @@ class GeometrySettings:
     sigma_px: float = DEFAULT_SIGMA_PX
     translation: str = "best"  # "best": each rotation's best-fitting translation; "hypothesis": the one it implies
     refine: bool = True  # the top hypothesis refined on the matches (model/two_view/refine.py)
+    # What orders a guided photo's hypotheses: "discriminator", its guided logits (argmax); "model", the predictor's
+    # own ranking (MM for the shipped model) over them, its weights the guided softmax.
+    ranking: str = "discriminator"
+    # The model's veto: a photo's matches guide it only where the model's own belief (the tempered softmax) puts at
+    # least this mass within model_radius_deg of the matches' rotation; elsewhere its answer is the model's alone.
+    # Matches on a background that does not move with the object (a panned photo, a turntable) are trusted by
+    # their inliers and wrong; a trained model does not believe them. 0: no veto.
+    min_model_mass: float = 0.0
+    model_radius_deg: float = 30.0
