@@ -420,24 +420,28 @@ GEOMETRY_EVAL := $(BIN)/aden evaluate --data $(DATA_V2) --split test --checkpoin
 	--max-sequences 3
 data-v2-eval: robosuite-assets
 	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS) --splits test val
-# The validation sweep: WEIGHT:RANKING:VETO settings of the guidance (--geometry-weight, --geometry-ranking,
-# --geometry-min-mass); the served defaults (model/two_view/settings.py) are the one with the fewest missed buckets.
-GEOMETRY_VAL_SETTINGS ?= 0.01:discriminator:0 0.2:discriminator:0 0.01:model:0 0.2:model:0 0.003:model:0.05 \
-	0.01:model:0.05 0.2:model:0.05 0.01:model:0.2 0.2:model:0.2
+# The validation sweep: WEIGHT:RANKING:MASS:RADIUS:RATIO settings of the guidance (--geometry-weight,
+# --geometry-ranking, --geometry-min-mass, --geometry-model-radius, --geometry-min-ratio); the served defaults
+# (model/two_view/settings.py) are the setting with the fewest missed buckets, then the highest mean (docs/geometry.md).
+GEOMETRY_VAL_SETTINGS ?= 0.2:discriminator:0:30:0 0.01:discriminator:0:30:0 0:discriminator:0:30:0 \
+	0.01:model:0:30:0 0.2:model:0:30:0 0.01:model:0.05:30:0 0.01:model:0.2:30:0 0.01:model:0.5:30:0 \
+	0.01:model:0.05:15:0 0.01:model:0:30:0.25 0.01:model:0:30:0.5 0.2:model:0:30:0.25 0.003:model:0:30:0.25
 GEOMETRY_VAL = $(BIN)/aden evaluate --data $(DATA_V2) --split val --max-sequences 2 --checkpoint $(GEOMETRY_CHECKPOINT)
+GEOMETRY_SETTING = w=$${s%%:*}; rest=$${s\#*:}; r=$${rest%%:*}; rest=$${rest\#*:}; m=$${rest%%:*}; \
+	rest=$${rest\#*:}; a=$${rest%%:*}; q=$${rest\#*:}
 geometry-benchmark: install
 	$(BIN)/python scripts/geometry_trust.py --data $(DATA_V2) --split val --max-sequences 3 \
 		--out $(GEOMETRY_RUN)/trust-val.json
 	for g in off only on; do $(GEOMETRY_EVAL) --geometry $$g --out $(GEOMETRY_RUN)/geometry-$$g.json || exit 1; done
-	for s in $(GEOMETRY_VAL_SETTINGS); do w=$${s%%:*}; rest=$${s#*:}; r=$${rest%%:*}; m=$${rest#*:}; \
-		$(GEOMETRY_VAL) --geometry on --geometry-weight $$w --geometry-ranking $$r --geometry-min-mass $$m \
-		--out $(GEOMETRY_RUN)/geometry-val-$$w-$$r-$$m.json || exit 1; done
+	for s in $(GEOMETRY_VAL_SETTINGS); do $(GEOMETRY_SETTING); $(GEOMETRY_VAL) --geometry on --geometry-weight $$w \
+		--geometry-ranking $$r --geometry-min-mass $$m --geometry-model-radius $$a --geometry-min-ratio $$q \
+		--out $(GEOMETRY_RUN)/geometry-val-$$w-$$r-$$m-$$a-$$q.json || exit 1; done
 	for g in off only; do $(GEOMETRY_VAL) --geometry $$g --out $(GEOMETRY_RUN)/geometry-val-$$g.json || exit 1; done
 	$(BIN)/python scripts/geometry_report.py --off $(GEOMETRY_RUN)/geometry-off.json \
 		--only $(GEOMETRY_RUN)/geometry-only.json --on $(GEOMETRY_RUN)/geometry-on.json \
 		--trust $(GEOMETRY_RUN)/trust-val.json \
-		--val $$(for s in $(GEOMETRY_VAL_SETTINGS); do w=$${s%%:*}; rest=$${s#*:}; \
-			echo $(GEOMETRY_RUN)/geometry-val-$$w-$${rest%%:*}-$${rest#*:}.json; done) \
+		--val $$(for s in $(GEOMETRY_VAL_SETTINGS); do $(GEOMETRY_SETTING); \
+			echo $(GEOMETRY_RUN)/geometry-val-$$w-$$r-$$m-$$a-$$q.json; done) \
 		--val-off $(GEOMETRY_RUN)/geometry-val-off.json --val-only $(GEOMETRY_RUN)/geometry-val-only.json \
 		--out docs/geometry.md
 

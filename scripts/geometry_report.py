@@ -12,6 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+from model.two_view.settings import GeometrySettings
+
 
 def table(results: dict[str, dict], key: str, group: str, cls: str, title: str) -> tuple[list[str], list[str]]:
     """One table by angle bucket (results[mode][key][group][cls]) and the buckets where model + matches falls below
@@ -180,6 +182,15 @@ def served_gain(on: dict, style: str) -> float | None:
     return None if not pairs else (both - model) / pairs
 
 
+def veto_cell(meta: dict) -> str:
+    """The model's veto of a run: its least mass (absolute) or share of its densest region's (relative) within the
+    radius, or 0 (none)."""
+    mass, ratio = meta.get("geometry_min_mass", 0.0), meta.get("geometry_min_ratio", 0.0)
+    radius = f" within {meta.get('geometry_model_radius', 30.0):g} deg"
+    parts = ([f"mass {mass}"] if mass else []) + ([f"{ratio} of the densest"] if ratio else [])
+    return " and ".join(parts) + radius if parts else "0"
+
+
 def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str]:
     """The guidance sweep on val: each setting's figures and its missed buckets (answer_misses); the setting kept
     has the fewest, then the higher mean. Given the model alone and the matches alone on the same sets, also the
@@ -193,8 +204,9 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
         "service's); `hypothesis`, with the one the hypothesis implies with image 1's canonical pose, T - R [0, 0, 1] "
         "(`--geometry-translation hypothesis`). Ranking: what orders a guided photo's hypotheses, the "
         "discriminator's guided logits or the model's own ranking (MM) weighted by them (`--geometry-ranking`). "
-        "Veto: the least mass the model's tempered softmax must put within 30 degrees of the matches' rotation for "
-        "them to guide the photo (`--geometry-min-mass`; 0: none). Served - model: points of Acc@15 the matches add "
+        "Veto: what the model's tempered softmax must put near the matches' rotation for them to guide the photo: "
+        "an absolute mass (`--geometry-min-mass`) or a share of the most it puts that near any of its own hypotheses "
+        "(`--geometry-min-ratio`); 0: none. Served - model: points of Acc@15 the matches add "
         "over the model alone on the same pairs, by backdrop. Missed: room buckets below the better of the model "
         "alone and the matches alone, and photo or flat buckets more than 1 point below the model alone.",
         "",
@@ -214,7 +226,7 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
             str(meta["geometry_weight"]),
             meta.get("geometry_translation", "best"),  # runs made before the option: the best
             meta.get("geometry_ranking", "discriminator"),
-            str(meta.get("geometry_min_mass", 0.0)),
+            veto_cell(meta),
             f"{mean:.2f}",
             *["-" if gain is None else f"{gain:+.1f}" for gain in gains],
             f"{room + other} of {total}",
@@ -228,6 +240,20 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
                         misses += len(table(results, "by_gap", group, cls, "")[1])
             cells.append(f"{misses} of {_count(results, 'by_gap')}")
         lines.append("| " + " | ".join(cells) + f" | `{meta['command']}` |")
+    served = GeometrySettings()
+    lines += [
+        "",
+        f"Served (model/two_view/settings.py, where the choice is explained): weight {served.weight}, ranking "
+        f"{served.ranking}, veto "
+        + veto_cell(
+            {
+                "geometry_min_mass": served.min_model_mass,
+                "geometry_min_ratio": served.min_model_ratio,
+                "geometry_model_radius": served.model_radius_deg,
+            }
+        )
+        + ".",
+    ]
     return [*lines, ""]
 
 
@@ -283,10 +309,10 @@ def main() -> int:
             else "the guided log-probability"
         )
         + (
-            f"; a photo's matches guide it only where the model puts at least {meta['geometry_min_mass']} of its "
-            f"tempered softmax within {meta.get('geometry_model_radius', 30.0)} degrees of their rotation (the "
-            "model's veto), elsewhere its answer is the model's alone"
-            if meta.get("geometry_min_mass")
+            f"; a photo's matches guide it only where the model's tempered softmax puts {veto_cell(meta)} of their "
+            "rotation (the model's veto: an absolute mass, or a share of the most it puts that near any of its own "
+            "hypotheses), elsewhere its answer is the model's alone"
+            if meta.get("geometry_min_mass") or meta.get("geometry_min_ratio")
             else ""
         )
         + ". The answers are compared on the same sets.",

@@ -436,6 +436,11 @@ class PoseEngine:
                 "values": list(GEOMETRY_VALUES if self.geometry_available else GEOMETRY_VALUES[:1]),
                 "default": GEOMETRY_VALUES[0],
                 "weight": self.predictor.geometry_settings.weight,
+                # The model's veto: matches guide a photo only where this much of its belief (absolute, or as a
+                # share of its densest region's) lies this near them.
+                "min_model_mass": self.predictor.geometry_settings.min_model_mass,
+                "model_radius_deg": self.predictor.geometry_settings.model_radius_deg,
+                "min_model_ratio": self.predictor.geometry_settings.min_model_ratio,
                 "feature_max_side": SESSION_FEATURE_MAX_SIDE,
                 "max_features": SESSION_MAX_FEATURES,
             },

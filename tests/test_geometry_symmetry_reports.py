@@ -78,10 +78,8 @@ def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_pa
         paths[name].write_text(json.dumps(result))
     lines = report.val_lines([paths["w0.2"], paths["w1.0"]], paths["off"], paths["only"])
     # Runs from before the ranking and veto options: the discriminator's, no veto.
-    assert "| 0.2 | best | discriminator | 0.0 | 25.00 | - | - | 0 of 0 | 1 of 1 | `aden evaluate w0.2` |" in lines
-    assert (
-        "| 1.0 | hypothesis | discriminator | 0.0 | 30.00 | - | - | 0 of 0 | 0 of 1 | `aden evaluate w1.0` |" in lines
-    )
+    assert "| 0.2 | best | discriminator | 0 | 25.00 | - | - | 0 of 0 | 1 of 1 | `aden evaluate w0.2` |" in lines
+    assert "| 1.0 | hypothesis | discriminator | 0 | 30.00 | - | - | 0 of 0 | 0 of 1 | `aden evaluate w1.0` |" in lines
     assert not any("below the better alone |" in line for line in report.val_lines([paths["w0.2"]], None, None))
 
 
@@ -96,4 +94,14 @@ def test_the_sweep_judges_each_setting_by_its_own_runs_answers(tmp_path):
     assert report.served_gain(run, "room") == pytest.approx((5 * 10 + 4 * 30) / 40)
     path = tmp_path / "run.json"
     path.write_text(json.dumps(run))
-    assert "| 0.01 | best | model | 0.05 | 47.00 | +4.2 | -1.5 | 2 of 3 | `c` |" in report.val_lines([path], None, None)
+    assert "| 0.01 | best | model | mass 0.05 within 30 deg | 47.00 | +4.2 | -1.5 | 2 of 3 | `c` |" in report.val_lines(
+        [path], None, None
+    )
+
+
+def test_a_runs_veto_reads_as_its_mass_or_its_share_of_the_densest_region():
+    report = load_script("geometry_report")
+    assert report.veto_cell({}) == "0"
+    assert report.veto_cell({"geometry_min_ratio": 0.25}) == "0.25 of the densest within 30 deg"
+    both = {"geometry_min_mass": 0.2, "geometry_min_ratio": 0.5, "geometry_model_radius": 15.0}
+    assert report.veto_cell(both) == "mass 0.2 and 0.5 of the densest within 15 deg"

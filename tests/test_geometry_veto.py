@@ -41,12 +41,16 @@ def test_matches_the_model_believes_guide_and_matches_it_does_not_are_dropped():
     far = guide(model, outputs, [[None, synthetic_pair(_turned(believed, 90.0), [0.5, 0, 0.1])]], veto)
     assert near["geometry_trusted"].tolist() == [[False, True]]  # all the mass is 10 degrees away: kept
     assert far["geometry_trusted"].tolist() == [[False, False]]  # none within 30 degrees of it: the model's answer
-    no_veto = guide(model, outputs, [[None, synthetic_pair(_turned(believed, 90.0), [0.5, 0, 0.1])]])
+    unvetoed = GeometrySettings(min_model_mass=0.0, min_model_ratio=0.0)
+    no_veto = guide(model, outputs, [[None, synthetic_pair(_turned(believed, 90.0), [0.5, 0, 0.1])]], unvetoed)
     assert no_veto["geometry_trusted"].tolist() == [[False, True]]  # without the veto the same matches would guide
 
 
 def test_a_vetoed_photo_gets_exactly_the_answer_without_geometry():
     predictor, sets = small_predictor()
+    predictor.geometry_settings = GeometrySettings(
+        weight=0.2, min_model_mass=0.0, min_model_ratio=0.0
+    )  # an untrained model's belief
     plain = predictor.predict_prepared(sets, top_k=3)
     truth = _turned(np.eye(3), 25.0)
     pairs = [[None, synthetic_pair(truth, [0.5, 0, 0.1])], None]
@@ -63,11 +67,13 @@ def test_guided_photos_can_be_ranked_by_the_predictors_own_ranking():
     from model.postprocess import rank_hypotheses
     from model.two_view.guidance import as_evidence
 
-    assert guided_ranking(GeometrySettings()) == "discriminator"
+    assert guided_ranking(GeometrySettings(ranking="discriminator")) == "discriminator"
     assert guided_ranking(GeometrySettings(ranking="model")) is None  # None: the predictor's own
     predictor, sets = small_predictor(counts=(2,))
     predictor.ranking, predictor.candidates = "mm", 20
-    predictor.geometry_settings = GeometrySettings(ranking="model", weight=0.0, refine=False)
+    predictor.geometry_settings = GeometrySettings(
+        ranking="model", weight=0.0, refine=False, min_model_mass=0.0, min_model_ratio=0.0
+    )
     pair = synthetic_pair(_turned(np.eye(3), 25.0), [0.5, 0, 0.1])
     recorded = {}
     forward = predictor.forward
@@ -78,3 +84,29 @@ def test_guided_photos_can_be_ranked_by_the_predictors_own_ranking():
     by_discriminator = rank_hypotheses(guided, top_k=3)[0][1]
     assert torch.equal(answer.rotations, by_mm.rotations)
     assert not torch.equal(by_mm.rotations, by_discriminator.rotations)  # the two rankings do differ here
+
+
+def test_the_relative_veto_spares_a_model_that_believes_nothing_in_particular():
+    import math
+
+    from model.geometry import geodesic_distance
+
+    model, outputs = _confident_outputs()
+    outputs["pred_logits"][0, 1] = 0.0  # a flat belief over 50 scattered hypotheses
+    rotations = outputs["pred_rotations"][0, 1].float()
+    close = geodesic_distance(rotations[:, None], rotations[None]) < math.radians(30.0)
+    densest = rotations[int(close.sum(-1).argmax())].double().numpy()  # the region it believes most, still little
+    pair = [[None, synthetic_pair(densest, [0.5, 0, 0.1])]]
+    relative = guide(model, outputs, pair, GeometrySettings(min_model_mass=0.0, min_model_ratio=0.5))
+    absolute = guide(model, outputs, pair, GeometrySettings(min_model_mass=0.5, min_model_ratio=0.0))
+    assert relative["geometry_trusted"].tolist() == [[False, True]]
+    assert absolute["geometry_trusted"].tolist() == [[False, False]]  # under half of a flat belief is anywhere
+    model, confident = _confident_outputs()  # sure of hypothesis 0: matches 90 degrees away are vetoed
+    away = _turned(confident["pred_rotations"][0, 1, 0].double().numpy(), 90.0)
+    vetoed = guide(
+        model,
+        confident,
+        [[None, synthetic_pair(away, [0.5, 0, 0.1])]],
+        GeometrySettings(min_model_mass=0, min_model_ratio=0.5),
+    )
+    assert vetoed["geometry_trusted"].tolist() == [[False, False]]

@@ -50,6 +50,10 @@ def test_onnx_runtime_gives_the_torch_poses_on_sets_of_different_sizes():
         return
     # Geometry-guided ranking scores its proposal with the fused features, which the graph also returns.
     pairs = [[None, synthetic_pair(np.eye(3), [0.3, 0.0, 0.0])], None, [None, *[untrusted_pair()] * 2]]
+    from model.two_view.settings import GeometrySettings
+
+    for predictor in (onnx_predictor, torch_predictor):  # an untrained model would veto the matches
+        predictor.geometry_settings = GeometrySettings(min_model_mass=0.0, min_model_ratio=0.0)
     got = onnx_predictor.predict_prepared(sets, top_k=4, geometry=pairs)
     want = torch_predictor.predict_prepared(sets, top_k=4, geometry=pairs)
     assert got[0][1].geometry_inliers == want[0][1].geometry_inliers == 200

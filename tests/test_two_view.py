@@ -131,6 +131,10 @@ def test_features_are_found_at_full_photo_coordinates_when_the_photo_is_shrunk()
     assert half.points.max() > 400  # in the full photo's pixels, not the shrunk one's
 
 
+# The guidance itself: these tests steer an untrained model, which believes nothing, so the model's veto is off.
+UNVETOED = {"weight": 0.2, "min_model_mass": 0.0, "min_model_ratio": 0.0}
+
+
 def _tiny_model_outputs(batch: int, images: int):
     import torch
 
@@ -160,7 +164,9 @@ def test_guided_ranking_follows_real_matches_and_leaves_unmatched_sets_alone():
         sift_features(rng.integers(0, 255, (240, 320), dtype=np.uint8), k),
     )
     model, outputs = _tiny_model_outputs(2, 2)
-    guided = guide(model, outputs, [[None, stereo], [None, nothing]])
+    from model.two_view.settings import GeometrySettings
+
+    guided = guide(model, outputs, [[None, stereo], [None, nothing]], GeometrySettings(**UNVETOED))
     plain, steered = rank_hypotheses(outputs), rank_hypotheses(guided)
     # An untrained model's top hypothesis is anywhere; with the matches it is the stereo pair's near-identity.
     assert _angle_deg(steered[0][1].best_rotation.double().numpy(), np.eye(3)) < 5.0
@@ -183,9 +189,15 @@ def test_the_bonus_is_added_to_the_calibrated_log_probability():
     k = _intrinsics(left.shape[1], left.shape[0])
     stereo = pair_geometry(sift_features(left, k), sift_features(right, k))
     model, outputs = _tiny_model_outputs(1, 2)
-    settings = GeometrySettings(refine=False)
+    settings = GeometrySettings(refine=False, **UNVETOED)
     bonus = {t: guide(model, outputs, [[None, stereo]], settings, temperature=t)["pred_logits"] for t in (1.0, 4.0)}
-    base = guide(model, outputs, [[None, stereo]], GeometrySettings(weight=0.0, refine=False))["pred_logits"]
+    base = guide(
+        model,
+        outputs,
+        [[None, stereo]],
+        GeometrySettings(weight=0.0, refine=False, min_model_mass=0.0, min_model_ratio=0.0),
+    )
+    base = base["pred_logits"]
     gain_1, gain_4 = bonus[1.0][0, 1] - base[0, 1], bonus[4.0][0, 1] - base[0, 1]
     assert gain_1.abs().max() > 0.1  # the matches do move the logits
     assert np.allclose(gain_4.numpy(), 4.0 * gain_1.numpy(), rtol=1e-4, atol=1e-4)
@@ -203,9 +215,11 @@ def _same_answer(got, want) -> None:
 
 
 def test_the_predictor_guides_the_sets_that_bring_pairs_and_no_others():
+    from model.two_view.settings import GeometrySettings
     from tests.two_view_pairs import small_predictor, synthetic_pair
 
     predictor, sets = small_predictor()
+    predictor.geometry_settings = GeometrySettings(**UNVETOED)
     plain = predictor.predict_prepared(sets, top_k=3)
     truth = _rotation([0.3, 1, 0.1], 25)
     guided = predictor.predict_prepared(sets, top_k=3, geometry=[[None, synthetic_pair(truth, [0.5, 0, 0.1])], None])
@@ -303,7 +317,9 @@ def test_a_winning_proposal_is_the_essential_matrix_rotation_itself_not_refined_
     pair = synthetic_pair(truth, [0.5, 0, 0.1])
     pair = type(pair)(pair.rays_a, pair.rays_b, _rotation([1, 0, 0], 2) @ truth, pair.translation, 200, pair.focal)
     model, outputs = _tiny_model_outputs(1, 2)  # an untrained model: its hypotheses are anywhere
-    guided = guide(model, outputs, [[None, pair]])  # refinement on, the default
+    from model.two_view.settings import GeometrySettings
+
+    guided = guide(model, outputs, [[None, pair]], GeometrySettings(**UNVETOED))  # refinement on, the default
     top = int(guided["pred_logits"][0, 1].argmax())
     assert top == outputs["pred_logits"].shape[-1]  # the proposal, appended last, won
     assert torch.allclose(guided["pred_rotations"][0, 1, top].double(), torch.from_numpy(pair.rotation), atol=1e-6)

@@ -104,6 +104,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--geometry-model-radius of their rotation (0: no veto)",
     )
     parser.add_argument("--geometry-model-radius", type=float, default=GeometrySettings.model_radius_deg)
+    parser.add_argument(
+        "--geometry-min-ratio",
+        type=float,
+        default=GeometrySettings.min_model_ratio,
+        help="the relative veto: that mass at least this share of the most the model puts that near any of its own "
+        "hypotheses (0: none)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="results JSON (a .md table is written beside it)")
     parser.add_argument(
         "--reliability",
@@ -154,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
             ranking=args.geometry_ranking,
             min_model_mass=args.geometry_min_mass,
             model_radius_deg=args.geometry_model_radius,
+            min_model_ratio=args.geometry_min_ratio,
         ),
         symmetry_classes=None if args.symmetry_class is None else (args.symmetry_class,),
     )
@@ -176,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
         "geometry_ranking": args.geometry_ranking,
         "geometry_min_mass": args.geometry_min_mass,
         "geometry_model_radius": args.geometry_model_radius,
+        "geometry_min_ratio": args.geometry_min_ratio,
         "temperature": predictor.temperature,
         "orders": args.orders,
         "n": args.n,

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 # The log-probability bonus per unit of log-likelihood (the logit gains the checkpoint's temperature times it:
 # model/two_view/guidance.py); `aden evaluate --geometry on --geometry-weight W` on the validation
 # split is how it is chosen.
-DEFAULT_WEIGHT = 0.2  # the best of 0.01, 0.05, 0.2 and 1.0 on data v2's val split (docs/geometry.md)
+DEFAULT_WEIGHT = 0.01  # with the model's ranking and veto below, the best on data v2's val split (docs/geometry.md)
 DEFAULT_SIGMA_PX = 2.0  # the matches' noise, pixels
 GEOMETRY_MODES = ("off", "on", "only")  # the model alone, model + matches, matches alone
 GUIDED_RANKINGS = ("discriminator", "model")  # GeometrySettings.ranking
@@ -39,10 +39,16 @@ class GeometrySettings:
     refine: bool = True  # the top hypothesis refined on the matches (model/two_view/refine.py)
     # What orders a guided photo's hypotheses: "discriminator", its guided logits (argmax); "model", the predictor's
     # own ranking (MM for the shipped model) over them, its weights the guided softmax.
-    ranking: str = "discriminator"
+    ranking: str = "model"
     # The model's veto: a photo's matches guide it only where the model's own belief (the tempered softmax) puts at
     # least this mass within model_radius_deg of the matches' rotation; elsewhere its answer is the model's alone.
     # Matches on a background that does not move with the object (a panned photo, a turntable) are trusted by
-    # their inliers and wrong; a trained model does not believe them. 0: no veto.
+    # their inliers and wrong; a trained model does not believe them. 0: no veto. Served: none, the relative veto
+    # below instead (an absolute mass of 0.5 would veto the real stereo pair's right matches, where the shipped
+    # model, out of its domain, puts 0.32 of its belief within 30 degrees of them: tests/service/test_geometry.py).
     min_model_mass: float = 0.0
     model_radius_deg: float = 30.0
+    # The relative veto: that mass at least this share of the most the model puts within model_radius_deg of any
+    # of its own hypotheses (its densest region). A model that believes nothing in particular (out of its domain,
+    # untrained) then vetoes nothing; one sure of another answer vetoes. 0: none.
+    min_model_ratio: float = 0.25  # the best of the sweep on data v2's val split (docs/geometry.md)

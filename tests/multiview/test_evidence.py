@@ -54,7 +54,12 @@ def test_a_photo_without_a_pair_to_photo_1_is_reached_through_the_others_and_ran
     assert angle_deg(evidence[2].rotation, TRUTHS[2]) < 1e-6  # chained: (0, 1) then (1, 2)
     assert [len(evidence[i].pairs) for i in (1, 2)] == [2, 1]
 
+    from model.two_view.settings import GeometrySettings
+
     predictor, sets = small_predictor(counts=(4,))
+    predictor.geometry_settings = GeometrySettings(
+        weight=0.2, min_model_mass=0.0, min_model_ratio=0.0
+    )  # an untrained model: no veto
     plain = predictor.predict_prepared(sets, top_k=3)
     guided = predictor.predict_prepared(sets, top_k=3, geometry=[evidence])[0]
     for i in (1, 2):

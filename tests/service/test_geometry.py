@@ -168,6 +168,14 @@ def test_docs_and_model_describe_the_switch(shipped):
 
     served = (SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES)
     assert (described["feature_max_side"], described["max_features"]) == served
+    from model.two_view.settings import GeometrySettings  # the served guidance is the settings' defaults
+
+    defaults = GeometrySettings()
+    assert (described["weight"], described["min_model_mass"]) == (defaults.weight, defaults.min_model_mass)
+    assert (described["model_radius_deg"], described["min_model_ratio"]) == (
+        defaults.model_radius_deg,
+        defaults.min_model_ratio,
+    )
 
 
 def test_a_deadline_passed_while_matching_is_a_504_and_nothing_is_computed(shipped, stereo):

@@ -8,7 +8,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.conftest import wait_for
+from tests.service.conftest import post_poses, wait_for
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -187,7 +187,11 @@ def test_the_geometry_switch_is_sent_and_each_photos_inliers_shown(server, brows
     assert cards[0].find_elements(By.CSS_SELECTOR, ".inliers") == []  # the reference has no pair
     shown = cards[1].find_element(By.CSS_SELECTOR, ".inliers").text
     assert "inlier matches with photo 0" in shown
-    assert int(shown.split()[0]) > 50
+    # The count the API gives for the same files (SIFT and poselib's seeded RANSAC are deterministic): the
+    # inliers the answer explains, whether the model's veto let the matches guide it or not.
+    files = [(name, (folder / name).read_bytes()) for name in ("left.png", "right.webp")]
+    answer = post_poses(server.url, files, geometry="on").json()["images"][1]["geometry_inliers"]
+    assert int(shown.split()[0]) == answer
     switch.click()  # off again: no counts
     browser.find_element(By.ID, "estimate").click()
     assert wait_for(lambda: status.text.startswith("Done") and not browser.find_elements(By.CSS_SELECTOR, ".inliers"))
