@@ -645,10 +645,12 @@ PERF_ACCURACY = $(BIN)/aden evaluate --data $(DATA_V2) --split test --max-sequen
 performance-accuracy-runs: install
 	for p in fp32 bf16 bf16-all; do $(PERF_ACCURACY) --precision $$p --out $(PERF_DIR)/eval-$$p.json || exit 1; done
 	$(PERF_ACCURACY) --precision bf16 --preprocess service --out $(PERF_DIR)/eval-bf16-service.json
+	# fp32 on the service's crops: what the crops alone change, apart from bf16.
+	$(PERF_ACCURACY) --precision fp32 --preprocess service --out $(PERF_DIR)/eval-fp32-service.json
 performance-accuracy: performance-accuracy-runs
 	mkdir -p $(PERF_KEPT)
 	cp $(PERF_DIR)/eval-fp32.json $(PERF_DIR)/eval-bf16.json $(PERF_DIR)/eval-bf16-all.json \
-		$(PERF_DIR)/eval-bf16-service.json $(PERF_KEPT)/
+		$(PERF_DIR)/eval-bf16-service.json $(PERF_DIR)/eval-fp32-service.json $(PERF_KEPT)/
 	$(MAKE) performance-report
 performance: install
 	$(BIN)/pip install -e ".[bench]"
@@ -704,7 +706,7 @@ performance-report: install
 		--loadtest $(PERF_KEPT)/loadtest.json $(PERF_KEPT)/loadtest-no-window.json $(PERF_KEPT)/loadtest-fixed-window.json \
 		$(PERF_KEPT)/loadtest-onnxruntime.json $(PERF_KEPT)/loadtest-onnx-spin.json \
 		--eval $(PERF_KEPT)/eval-fp32.json $(PERF_KEPT)/eval-bf16.json $(PERF_KEPT)/eval-bf16-all.json \
-		$(PERF_KEPT)/eval-bf16-service.json \
+		$(PERF_KEPT)/eval-bf16-service.json $(PERF_KEPT)/eval-fp32-service.json \
 		--peer $(PERF_KEPT)/peer-2.json $(PERF_KEPT)/peer-3.json $(PERF_KEPT)/peer-5.json $(PERF_KEPT)/peer-9.json \
 		$(PERF_KEPT)/peer-9-uvloop.json \
 		--geometry-cost $(PERF_KEPT)/geometry-cost.json $(PERF_KEPT)/geometry-cost-stereo.json \
