@@ -49,6 +49,7 @@ class GeometrySettings:
     min_model_mass: float = 0.0
     model_radius_deg: float = 30.0
     # The relative veto: that mass at least this share of the most the model puts within model_radius_deg of any
-    # of its own hypotheses (its densest region). A model that believes nothing in particular (out of its domain,
-    # untrained) then vetoes nothing; one sure of another answer vetoes. 0: none.
+    # of its own hypotheses (its densest region). A flat belief (photos out of the model's domain) then vetoes
+    # little (the shipped model keeps the real stereo pair's matches: 0.75 of its densest); one sure of another
+    # answer vetoes. 0: none.
     min_model_ratio: float = 0.25  # the best of the sweep on data v2's val split (docs/geometry.md)
