@@ -362,8 +362,8 @@ def guided_ranking(settings: GeometrySettings) -> Ranking | None:
 
 
 def guided_or_plain(guided: list[ImagePoses], plain: list[ImagePoses], trusted: torch.Tensor) -> list[ImagePoses]:
-    """One set's photos: those with trusted geometry as the discriminator's guided logits rank them, the others as
-    without geometry (under a density ranking the two differ; under the discriminator's they are the same)."""
+    """One set's photos: those with trusted geometry as the guided ranking ranks them, the others as without geometry
+    (under a density ranking the two differ; under the discriminator's they are the same)."""
     return [guided[i] if bool(trusted[i]) else plain[i] for i in range(len(guided))]
 
 

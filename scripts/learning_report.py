@@ -82,15 +82,24 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
     return lines
 
 
+def recipe_command(checkpoint: Path) -> str:
+    """The `aden train` command that made the checkpoint ("?" where it records none)."""
+    return json.loads(read_metadata(checkpoint).get("recipe", "{}")).get("command", "?")
+
+
+def init_checkpoint(command: str) -> Path | None:
+    """The checkpoint a training command was fine-tuned from (`--init`), or None."""
+    return Path(command.split(" --init ", 1)[1].split(" ", 1)[0]) if " --init " in command else None
+
+
 def _model_lines(checkpoint: Path) -> list[str]:
     """How the checkpoint was made, and, when it was fine-tuned from another (`--init`), how that one was."""
     meta = read_metadata(checkpoint)
-    command = json.loads(meta.get("recipe", "{}")).get("command", "?")
+    command = recipe_command(checkpoint)
     lines = [f"Model: `{command}`: {meta.get('train_steps', '?')} steps in {meta.get('train_seconds', '?')} s."]
-    if " --init " in command:
-        initial = Path(command.split(" --init ", 1)[1].split(" ", 1)[0])
-        if initial.is_file():
-            lines = ["Warm start: " + _model_lines(initial)[0].removeprefix("Model: "), ""] + lines
+    initial = init_checkpoint(command)
+    if initial is not None and initial.is_file():
+        lines = ["Warm start: " + _model_lines(initial)[0].removeprefix("Model: "), ""] + lines
     return lines
 
 

@@ -22,9 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))  # the stage table is learning_report's, so both pages read alike
 
-from learning_report import split_figures, stage_section  # noqa: E402
+from learning_report import init_checkpoint, recipe_command, split_figures, stage_section  # noqa: E402
 
-from model.checkpoint import read_metadata  # noqa: E402
 from model.hardware import describe_hardware  # noqa: E402
 
 TITLE = "Stage 1: overfit one object (the duck, 19 training sequences)"
@@ -51,10 +50,10 @@ def training_precision(run: Path) -> str:
             return "unknown"
         return "bf16 autocast" if json.loads(config.read_text()).get("bf16") else "fp32"
 
-    command = json.loads(read_metadata(run / "checkpoint.safetensors").get("recipe", "{}")).get("command", "")
     parts = [f"ADen {precision(run)}"]
-    if " --init " in command:
-        parts.insert(0, f"warm start {precision(Path(command.split(' --init ', 1)[1].split(' ', 1)[0]).parent)}")
+    initial = init_checkpoint(recipe_command(run / "checkpoint.safetensors"))
+    if initial is not None:
+        parts.insert(0, f"warm start {precision(initial.parent)}")
     return ", ".join(parts)
 
 

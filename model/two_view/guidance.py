@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from model.geometry import geodesic_distance, matrix_to_quaternion
+from model.geometry import matrix_to_quaternion
 from model.multiview.evidence import FrameEvidence, reference_evidence
 from model.two_view.epipolar import PairGeometry, rotation_log_likelihood, supporting_matches
 from model.two_view.refine import refine_rotation
@@ -123,21 +123,20 @@ def model_veto(
     settings.model_radius_deg of the evidence's rotation below settings.min_model_mass, or below
     settings.min_model_ratio times the most it puts that near any of its own hypotheses."""
     probabilities = torch.softmax(outputs["pred_logits"].float() / temperature, dim=-1)
-    radius = math.radians(settings.model_radius_deg)
+    # Two rotations are within the radius where their quaternions' |dot| exceeds cos(radius / 2): the M x M case
+    # is one matmul, 50x cheaper than geodesic distances of matrices.
+    cos_half = math.cos(math.radians(settings.model_radius_deg) / 2)
     kept = []
     for b, row in enumerate(pairs):
         kept.append([])
         for i, evidence in enumerate(row):
             if evidence is not None:
-                matched = torch.as_tensor(evidence.rotation, dtype=torch.float32)
-                hypotheses = outputs["pred_rotations"][b, i].float()
-                mass = float(probabilities[b, i][geodesic_distance(hypotheses, matched) < radius].sum())
+                quaternions = outputs["pred_quaternions"][b, i].float()
+                matched = matrix_to_quaternion(torch.as_tensor(evidence.rotation, dtype=torch.float32)[None])[0]
+                mass = float(probabilities[b, i][(quaternions @ matched).abs() > cos_half].sum())
                 densest = 0.0
-                if (
-                    settings.min_model_ratio > 0
-                ):  # M x M angles from quaternion dot products: 50x cheaper than matrices'
-                    quaternions = outputs["pred_quaternions"][b, i].float()
-                    close = (quaternions @ quaternions.T).abs() > math.cos(radius / 2)
+                if settings.min_model_ratio > 0:
+                    close = (quaternions @ quaternions.T).abs() > cos_half
                     densest = float((close.float() @ probabilities[b, i]).max())
                 if mass < settings.min_model_mass or mass < settings.min_model_ratio * densest:
                     evidence = None
