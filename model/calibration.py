@@ -57,6 +57,23 @@ def expected_calibration_error(confidences: torch.Tensor, correct: torch.Tensor,
     return sum(r["count"] / total * abs(r["accuracy"] - r["confidence"]) for r in rows if r["count"])
 
 
+def auroc(scores, labels) -> float:
+    """The probability that a right answer scores above a wrong one (ties count half): the Mann-Whitney statistic
+    from average ranks, O(n log n). NaN when either class is empty."""
+    import numpy as np
+
+    scores = np.asarray(scores, dtype=np.float64).ravel()
+    labels = np.asarray(labels, dtype=bool).ravel()
+    right, wrong = int(labels.sum()), int((~labels).sum())
+    if right == 0 or wrong == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    _, first, counts = np.unique(scores[order], return_index=True, return_counts=True)
+    ranks = np.empty(len(scores))
+    ranks[order] = np.repeat(first + (counts + 1) / 2, counts)  # 1-based, ties at their average rank
+    return float((ranks[labels].sum() - right * (right + 1) / 2) / (right * wrong))
+
+
 def region_nll(logits: torch.Tensor, inside: torch.Tensor, temperature: float) -> float:
     """Mean over images of -log(softmax(logits / T) summed over `inside`); (I, M) logits and bool, every row with at
     least one hypothesis inside."""

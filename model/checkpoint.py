@@ -190,3 +190,5 @@ def write_ranking(source: str | Path, out: str | Path, choice: RankingChoice) ->
 
 # Where the shipped model lives once trained (issue 4); the server and the demo load it by default.
 SHIPPED_CHECKPOINT = Path(__file__).parent / "weights" / "aden_cpu.safetensors"
+# The box finder served beside it (model/box_finder): where the object is in a photo sent without a box.
+SHIPPED_FINDER = Path(__file__).parent / "weights" / "box_finder.safetensors"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 import torch
@@ -25,7 +26,16 @@ from model.preprocess import (
     square_box,
 )
 
+if TYPE_CHECKING:
+    from model.box_finder.locate import FoundBox
+
 Box = tuple[float, float, float, float]
+
+
+def _square(box: Box | None, width: int, height: int) -> Box:
+    return centre_square_box(width, height) if box is None else square_box(box)
+
+
 EXIF_ORIENTATION = 0x0112
 _TRANSPOSED_ORIENTATIONS = {5, 6, 7, 8}  # 90-degree turns: width and height swap
 
@@ -72,40 +82,75 @@ def to_rgb(image: Image.Image) -> Image.Image:
     return image if image.mode == "RGB" else image.convert("RGB")
 
 
+BoxSource = Literal["client", "found", "centre"]
+# With no box, the photo is decoded at the resolution that an object whose square spans this share of the photo's
+# short side needs (a smaller object's crop is upsampled a little); the box is found on the decoded photo.
+FIND_MIN_SQUARE_SHARE = 0.4
+
+
+class BoxFinding(Protocol):
+    """model/box_finder/runtime.py BoxFinder: the object's box in an upright RGB photo displayed at width x height."""
+
+    def find(self, image: Image.Image, width: int, height: int) -> FoundBox | None: ...
+
+
 @dataclass
 class UprightPhoto:
-    """A decoded photo turned upright, and the square to crop from it."""
+    """A decoded photo turned upright, the object's box and the square to crop from it."""
 
     image: Image.Image  # a drafted JPEG is smaller than width x height
     width: int  # the photo as displayed
     height: int
     square: Box  # in displayed pixels
+    box: Box  # the object's box the square is drawn around (the centred square itself when there is none)
+    box_source: BoxSource  # the client's box, the finder's, or none of them: the centred square
 
 
-def _square(box: Box | None, width: int, height: int) -> Box:
-    return centre_square_box(width, height) if box is None else square_box(box)
-
-
-def load_upright(image: Image.Image, box: Sequence[float] | None, image_size: int) -> UprightPhoto:
-    """An opened, not yet loaded photo -> decoded and upright, with its crop square.
-
-    BoxError for a box that does not fit the displayed photo; Pillow's own errors for a broken file.
-    """
-    if image.format != "JPEG":  # only a JPEG's orientation is read before decoding; the others are decoded whole
-        image.load()
-        ImageOps.exif_transpose(image, in_place=True)
-        width, height = image.size
-        return UprightPhoto(image, width, height, _square(check_box(box, width, height), width, height))
+def _displayed_size(image: Image.Image) -> tuple[int, int]:
+    """A JPEG's (width, height) as displayed, read before decoding (EXIF orientations 5-8 swap them)."""
     raw_width, raw_height = image.size
-    orientation = image.getexif().get(EXIF_ORIENTATION, 1)
-    width, height = (raw_height, raw_width) if orientation in _TRANSPOSED_ORIENTATIONS else (raw_width, raw_height)
-    square = _square(check_box(box, width, height), width, height)
-    scale = image_size / (square[2] - square[0])
-    if scale < 1:  # Pillow picks the largest 1/8..1/1 reduction that keeps at least this size
-        image.draft(image.mode, (math.ceil(raw_width * scale), math.ceil(raw_height * scale)))
+    transposed = image.getexif().get(EXIF_ORIENTATION, 1) in _TRANSPOSED_ORIENTATIONS
+    return (raw_height, raw_width) if transposed else (raw_width, raw_height)
+
+
+def _decode(image: Image.Image, square_side: float | None, image_size: int) -> tuple[int, int]:
+    """Decodes `image` in place and upright: a JPEG at the reduced scale that still gives a square of `square_side`
+    displayed pixels the model's input size, the others whole. Returns the decoded (width, height): the displayed
+    size, but for a drafted JPEG."""
+    if image.format == "JPEG" and square_side is not None:
+        raw_width, raw_height = image.size
+        scale = image_size / square_side
+        if scale < 1:  # Pillow picks the largest 1/8..1/1 reduction that keeps at least this size
+            image.draft(image.mode, (math.ceil(raw_width * scale), math.ceil(raw_height * scale)))
     image.load()
     ImageOps.exif_transpose(image, in_place=True)  # in place: an upright photo is not copied
-    return UprightPhoto(image, width, height, square)
+    return image.size
+
+
+def load_upright(
+    image: Image.Image, box: Sequence[float] | None, image_size: int, finder: BoxFinding | None = None
+) -> UprightPhoto:
+    """An opened, not yet loaded photo -> decoded and upright, with the object's box and its crop square.
+
+    The box: the caller's when given (BoxError if it does not fit the displayed photo), else the finder's when it
+    finds the object, else the centred square. Pillow's own errors for a broken file.
+    """
+    jpeg = image.format == "JPEG"  # only a JPEG's orientation is read before decoding; the others are decoded first
+    width, height = _displayed_size(image) if jpeg else _decode(image, None, image_size)
+    checked = check_box(box, width, height)
+    if checked is not None or finder is None:
+        square = _square(checked, width, height)
+        if jpeg:
+            _decode(image, square[2] - square[0], image_size)
+        return UprightPhoto(image, width, height, square, checked or square, "client" if checked else "centre")
+    if jpeg:
+        _decode(image, FIND_MIN_SQUARE_SHARE * min(width, height), image_size)
+    rgb = to_rgb(image)
+    found = finder.find(rgb, width, height)
+    if found is None:
+        square = centre_square_box(width, height)
+        return UprightPhoto(rgb, width, height, square, square, "centre")
+    return UprightPhoto(rgb, width, height, square_box(found.box), found.box, "found")
 
 
 def crop_upright(photo: UprightPhoto, image_size: int) -> tuple[torch.Tensor, torch.Tensor]:

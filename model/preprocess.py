@@ -41,6 +41,34 @@ def square_box(
     return cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2
 
 
+JITTER_SCALE = 0.2  # a sloppy box's sides are up to this share larger or smaller than the mask box's
+JITTER_SHIFT = 0.1  # and its centre up to this share of the side off
+
+
+def jitter_box(
+    box: BoxXYXY,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+    scale: float = JITTER_SCALE,
+    shift: float = JITTER_SHIFT,
+) -> tuple[float, float, float, float]:
+    """`box` made sloppy, as a user's tap or another detector gives it: each side scaled by a factor drawn
+    log-uniformly in [1 / (1 + scale), 1 + scale], the centre moved by up to `shift` of each side, clipped to the
+    W x H photo (`aden evaluate --boxes jitter`)."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    w, h = x1 - x0, y1 - y0
+    sw, sh = np.exp(rng.uniform(-np.log1p(scale), np.log1p(scale), size=2))
+    dx, dy = rng.uniform(-shift, shift, size=2)
+    cx, cy = (x0 + x1) / 2 + dx * w, (y0 + y1) / 2 + dy * h
+    w, h = w * sw, h * sh
+    nx0, ny0 = max(0.0, cx - w / 2), max(0.0, cy - h / 2)
+    nx1, ny1 = min(float(width), cx + w / 2), min(float(height), cy + h / 2)
+    if nx1 - nx0 < 1 or ny1 - ny0 < 1:  # moved off the photo: keep the mask box
+        return x0, y0, x1, y1
+    return nx0, ny0, nx1, ny1
+
+
 def centre_square_box(width: int, height: int) -> tuple[float, float, float, float]:
     """The largest centred square of a W x H image: the crop used when a caller gives no box."""
     side = min(width, height)

@@ -65,7 +65,7 @@ def contention(
         return [pools[nice].submit(prepare_image, d, None, size, 10**9, i) for i, d in enumerate(batch_jpegs)]
 
     prepared = [f.result() for f in submit_decodes(0)][: len(jpegs)]
-    one_set = (stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared]))
+    one_set = (stack_crops([c for c, *_ in prepared]), stack_crops([p for _, p, _ in prepared]))
 
     def forward() -> float:
         started = time.perf_counter()

@@ -51,7 +51,7 @@ class PeerPoseAPI(ls.LitAPI):
         top_k = int(request.get("top_k") or self.settings.default_top_k)
         size, max_pixels = self.info.image_size, self.settings.max_image_pixels
         prepared = [prepare_image(f.file.read(), None, size, max_pixels, i) for i, f in enumerate(files)]
-        crops, params = torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared])
+        crops, params = torch.stack([c for c, *_ in prepared]), torch.stack([p for _, p, _ in prepared])
         return {"crops": crops, "params": params, "top_k": top_k, "preprocess_s": time.monotonic() - started}
 
     def batch(self, inputs: list[dict]) -> list[dict]:

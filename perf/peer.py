@@ -40,7 +40,7 @@ def bare_call(views: int, size: str, seed: int, repeats: int = 20) -> dict:
     jpegs = jpeg_views(views, width, height, seed=seed)  # the load test's payload (perf/loadtest.py)
     size, max_pixels = info.image_size, settings.max_image_pixels
     prepared = [prepare_image(data, None, size, max_pixels, i) for i, data in enumerate(jpegs)]
-    one_set = (torch.stack([c for c, _ in prepared]), torch.stack([p for _, p in prepared]))
+    one_set = (torch.stack([c for c, *_ in prepared]), torch.stack([p for _, p, _ in prepared]))
     times = []
     for _ in range(repeats + 3):
         started = time.perf_counter()

@@ -26,6 +26,7 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from model.calibration import auroc  # noqa: E402
 from model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
 from model.data.co3d import CO3DDataset  # noqa: E402
 from model.data.co3d_format import list_categories  # noqa: E402
@@ -40,16 +41,6 @@ from model.two_view.settings import (  # noqa: E402
     SESSION_FEATURE_MAX_SIDE,
     SESSION_MAX_FEATURES,
 )
-
-
-def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """The probability that a right frame scores above a wrong one (ties count half)."""
-    right, wrong = scores[labels], scores[~labels]
-    if len(right) == 0 or len(wrong) == 0:
-        return float("nan")
-    greater = (right[:, None] > wrong[None, :]).mean()
-    ties = (right[:, None] == wrong[None, :]).mean()
-    return float(greater + 0.5 * ties)
 
 
 def all_pairs_accuracy(predicted: np.ndarray, truth: np.ndarray, degrees: float = 15.0) -> float:

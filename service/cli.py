@@ -13,6 +13,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("http_port", int, "REST port (ADEN_HTTP_PORT; default 8000; 0: any free port)"),
     ("grpc_port", int, "gRPC port (ADEN_GRPC_PORT; default 50051)"),
     ("checkpoint", Path, "safetensors checkpoint (ADEN_CHECKPOINT; default: the shipped model)"),
+    ("box_finder", Path, "box finder weights (ADEN_BOX_FINDER; default: the shipped finder)"),
     ("device", str, "auto, cpu, cuda, cuda:N (ADEN_DEVICE; default auto)"),
     ("precision", str, "auto (bf16 where the hardware has it), fp32, bf16 (ADEN_PRECISION; default auto)"),
     ("runtime", str, "auto (onnxruntime on a CPU without native bf16, else torch), torch, onnxruntime (ADEN_RUNTIME)"),
@@ -68,6 +69,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         const=False,
         default=None,
         help="decode beside the model call instead of between calls (ADEN_CPU_GATE=false; service/cpu_gate.py)",
+    )
+    parser.add_argument(
+        "--no-find-boxes",
+        dest="find_boxes",
+        action="store_const",
+        const=False,
+        default=None,
+        help="crop photos sent without a box at their centre instead of finding the object (ADEN_FIND_BOXES=false)",
     )
     parser.add_argument(
         "--no-warmup", dest="warmup", action="store_const", const=False, default=None, help="skip the warm-up batch"

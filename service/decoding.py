@@ -10,12 +10,13 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from model.photo_crop import BoxError, crop_upright, load_upright, to_rgb
+from model.photo_crop import Box, BoxError, BoxFinding, BoxSource, crop_upright, load_upright, to_rgb
 from model.two_view.intrinsics import exif_focal_35mm
 from service.errors import ServiceError, invalid, too_large, unsupported
 
@@ -77,24 +78,46 @@ _PILLOW_ERRORS = (
 )
 
 
+class PhotoBox(NamedTuple):
+    """The box a photo's crop is drawn around, as every answer reports it."""
+
+    box: Box  # [x0, y0, x1, y1] in pixels of the photo as displayed
+    source: BoxSource  # "client", "found" (the box finder's) or "centre" (the centred square: no box)
+
+
+class PreparedPhoto(NamedTuple):
+    """A photo as the model is shown it, and the box its crop is drawn around."""
+
+    crop: torch.Tensor  # uint8 (3, S, S)
+    params: torch.Tensor  # (3,) crop parameters
+    box: PhotoBox
+
+
 def prepare_image(
-    data: bytes, box: Sequence[float] | None, image_size: int, max_pixels: int, index: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Encoded bytes -> (uint8 crop (3, S, S), crop parameters (3,)), or a ServiceError naming image `index`.
+    data: bytes,
+    box: Sequence[float] | None,
+    image_size: int,
+    max_pixels: int,
+    index: int,
+    finder: BoxFinding | None = None,
+) -> PreparedPhoto:
+    """Encoded bytes -> the PreparedPhoto, or a ServiceError naming image `index`. Without a box, `finder` (the
+    service's box finder, model/box_finder) finds the object; without either, the centred square is cropped.
 
     The crop stays uint8: the predictor normalises a request's crops in the model's thread (normalize_pixels).
-    Call it from a decode thread (service/decode_threads.py): the resize is a torch op.
+    Call it from a decode thread (service/decode_threads.py): the resize and the finder are single-threaded.
     """
     try:
         image = _open(data, max_pixels, index, f"the model sees a {image_size} x {image_size} crop")
-        upright = load_upright(image, box, image_size)
+        upright = load_upright(image, box, image_size, finder)
     except ServiceError:
         raise
     except BoxError as error:
         raise invalid(f"box of image {index} {error.detail}") from None
     except _PILLOW_ERRORS as error:
         raise _decoding_error(error, data, max_pixels, index) from error
-    return crop_upright(upright, image_size)
+    crop, params = crop_upright(upright, image_size)
+    return PreparedPhoto(crop, params, PhotoBox(upright.box, upright.box_source))
 
 
 def decode_grey(data: bytes, max_side: int, max_pixels: int, index: int) -> tuple[np.ndarray, float | None]:

@@ -22,6 +22,7 @@ import torch
 
 from model.inference import MAX_IMAGES, MIN_IMAGES, PosePredictor
 from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, NEAR_DEG
+from model.photo_crop import BoxFinding
 from model.postprocess import ImagePoses
 from model.preprocess import stack_crops
 from model.two_view.settings import SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES
@@ -29,7 +30,7 @@ from service.awaiting import within
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
-from service.decoding import prepare_image
+from service.decoding import PhotoBox, prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
 from service.geometry import available as geometry_available
 from service.geometry import match_set_pair, photo_evidence, session_features
@@ -91,6 +92,7 @@ class PoseAnswer:
     timing: Timing
     batch_requests: int
     batch_images: int
+    boxes: list[PhotoBox] = field(default_factory=list)  # per photo: the box its crop was drawn around
 
 
 class State(enum.Enum):
@@ -115,9 +117,12 @@ class PoseEngine:
         metrics: Metrics,
         info: ModelInfo,
         model_executor: ThreadPoolExecutor | None = None,
+        finder: BoxFinding | None = None,
     ) -> None:
-        """`model_executor`: the thread that loaded the model (service/model_thread.py), which then runs it."""
+        """`model_executor`: the thread that loaded the model (service/model_thread.py), which then runs it;
+        `finder`: what finds the object in a photo sent without a box (model/box_finder; None: the centred square)."""
         self.predictor = predictor
+        self.finder = finder
         self.settings = settings
         self.metrics = metrics
         self.info = info
@@ -334,7 +339,9 @@ class PoseEngine:
         # A batch about to be dispatched waits for these images (batch_window).
         with self.batcher.incoming(len(query.images)):
             jobs = [
-                loop.run_in_executor(self._pool, self._gated, prepare_image, data, box, size, max_pixels, index)
+                loop.run_in_executor(
+                    self._pool, self._gated, prepare_image, data, box, size, max_pixels, index, self.finder
+                )
                 for index, (data, box) in enumerate(zip(query.images, boxes, strict=True))
             ]
             if query.geometry:  # queued after the crops, so the pool's threads take the crops first
@@ -354,7 +361,9 @@ class PoseEngine:
         self.metrics.observe_preprocess(preprocess_s)
         pairs = await self._pairs(query, features, started, deadline) if query.geometry else None
         # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
-        item = _Prepared(stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared]), top_k, pairs)
+        item = _Prepared(
+            stack_crops([p.crop for p in prepared]), stack_crops([p.params for p in prepared]), top_k, pairs
+        )
         queued = time.monotonic()
         try:
             images, stats = await self.batcher.submit(item, len(query.images), deadline)
@@ -367,7 +376,8 @@ class PoseEngine:
         queue_s = max(0.0, waited - stats.inference_s)
         self.metrics.observe_queue_wait(queue_s)
         timing = Timing(queue_s, preprocess_s, stats.inference_s, time.monotonic() - query.received)
-        return PoseAnswer(query.request_id, images, timing, stats.requests, stats.images)
+        boxes_used = [photo.box for photo in prepared]
+        return PoseAnswer(query.request_id, images, timing, stats.requests, stats.images, boxes_used)
 
     async def _pairs(
         self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
@@ -403,6 +413,13 @@ class PoseEngine:
         self.metrics.observe_geometry(time.monotonic() - started)
         return evidence
 
+    def _describe_finder(self) -> dict[str, Any] | None:
+        """What finds the object in photos sent without a box (None: they are cropped at their centre)."""
+        if self.finder is None:
+            return None
+        describe = getattr(self.finder, "describe", None)
+        return describe() if describe else {"name": type(self.finder).__name__}
+
     def describe(self) -> dict[str, Any]:
         """GET /v1/model: the model, its conventions and the limits a client must respect."""
         s = self.settings
@@ -415,6 +432,7 @@ class PoseEngine:
             "device": self.info.device,
             "precision": self.info.precision,
             "runtime": self.info.runtime,
+            "box_finder": self._describe_finder(),
             "camera_convention": self.info.camera_convention,
             "quaternion_order": self.info.quaternion_order,
             "rotation_layout": "3x3 world-to-camera, row-major",

@@ -19,6 +19,7 @@ from grpc_reflection.v1alpha import reflection
 
 from model.modes import Modes, set_confidence
 from model.postprocess import ImagePoses
+from service.decoding import PhotoBox
 from service.engine import ModelInfo, PoseAnswer, PoseEngine, PoseQuery, Timing
 from service.errors import ErrorKind, ServiceError, invalid
 from service.grpc_limits import MessageClockInterceptor, cap_options
@@ -54,7 +55,20 @@ def encode_modes(modes: Modes | None) -> list[pb.PoseMode]:
     ]
 
 
-def encode_image(index: int, image: ImagePoses, geometry_reached: bool | None = None) -> pb.ImagePoses:
+_BOX_SOURCE = {"client": pb.BOX_SOURCE_CLIENT, "found": pb.BOX_SOURCE_FOUND, "centre": pb.BOX_SOURCE_CENTRE}
+
+
+def encode_box(box: PhotoBox | None) -> dict:
+    """The ImagePoses fields of the box a photo's crop was drawn around (none: an answer without boxes)."""
+    if box is None:
+        return {}
+    x0, y0, x1, y1 = box.box
+    return {"box": pb.Box(x0=x0, y0=y0, x1=x1, y1=y1), "box_source": _BOX_SOURCE[box.source]}
+
+
+def encode_image(
+    index: int, image: ImagePoses, geometry_reached: bool | None = None, box: PhotoBox | None = None
+) -> pb.ImagePoses:
     hypotheses = [
         pb.Hypothesis(
             rotation=image.rotations[k].reshape(9).tolist(),
@@ -72,6 +86,7 @@ def encode_image(index: int, image: ImagePoses, geometry_reached: bool | None = 
         mass_within_15deg=_unit(image.mass_within_15deg),
         symmetric=image.symmetric,
         geometry_reached=geometry_reached,
+        **encode_box(box),
     )
 
 
@@ -95,7 +110,10 @@ def encode_response(
 
 
 def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesResponse:
-    images = [encode_image(index, image) for index, image in enumerate(answer.images)]
+    boxes = answer.boxes or [None] * len(answer.images)
+    images = [
+        encode_image(index, image, box=box) for index, (image, box) in enumerate(zip(answer.images, boxes, strict=True))
+    ]
     confidence = set_confidence([image.mass_within_15deg for image in answer.images])
     return encode_response(answer.request_id, images, confidence, answer.timing, info)
 
@@ -142,7 +160,8 @@ class StreamEncoder:
         self._images += [pb.ImagePoses()] * (len(result.answers) - len(self._images))
         for i in result.recomputed:
             reached = None if result.reached is None else result.reached[i]
-            self._images[i] = encode_image(i, result.answers[i], reached)
+            box = result.boxes[i] if i < len(result.boxes) else None
+            self._images[i] = encode_image(i, result.answers[i], reached, box)
         return pb.StreamPosesResponse(
             poses=encode_response(self.request_id, self._images, result.confidence, result.timing, self.info),
             frame_count=len(result.answers),

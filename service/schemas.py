@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, Field
 
 from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, set_confidence
@@ -52,6 +54,16 @@ class ImageResult(BaseModel):
         False,
         description="true when a second mode holds at least half the first's probability and at least 0.1, at least "
         "45 degrees from it: the photo allows two or more distinct answers (a symmetric or ambiguous object)",
+    )
+    box: list[float] | None = Field(
+        None,
+        description="the object's box [x0, y0, x1, y1] the model's crop was drawn around (a square 1.15 times its "
+        "longer side, centred on it), in pixels of the photo as displayed; for box_source centre, the centred square",
+    )
+    box_source: Literal["client", "found", "centre"] | None = Field(
+        None,
+        description="where the box came from: client (the request's boxes), found (the server's box finder found "
+        "the object), centre (no box: the largest centred square, when the finder found nothing)",
     )
     geometry_inliers: int | None = Field(
         None,
@@ -123,7 +135,8 @@ def _modes(modes) -> list[Mode]:
 
 def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
     images = []
-    for index, image in enumerate(answer.images):
+    boxes = answer.boxes or [None] * len(answer.images)
+    for index, (image, box) in enumerate(zip(answer.images, boxes, strict=True)):
         hypotheses = [
             Hypothesis(rotation=r, quaternion_xyzw=q, translation=t, probability=min(1.0, max(0.0, p)))
             for r, q, t, p in zip(
@@ -141,6 +154,8 @@ def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
                 modes=_modes(image.modes),
                 mass_within_15deg=_unit(image.mass_within_15deg),
                 symmetric=image.symmetric,
+                box=None if box is None else [float(v) for v in box.box],
+                box_source=None if box is None else box.source,
                 geometry_inliers=image.geometry_inliers,
             )
         )

@@ -28,6 +28,7 @@ from model.checkpoint import read_metadata
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
 from model.inference import PosePredictor
 from model.onnx_runtime import default_cache_dir
+from model.photo_crop import BoxFinding
 from service.engine import ModelInfo, PoseEngine
 from service.grpc_service import Health, build_grpc_server
 from service.metrics import Metrics
@@ -94,6 +95,22 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
     return predictor, info
 
 
+def load_finder(settings: ServiceSettings) -> BoxFinding:
+    """The box finder (model/box_finder); StartupError for missing or corrupt weights."""
+    from model.box_finder.runtime import BoxFinder
+
+    path = Path(settings.box_finder)
+    try:
+        return BoxFinder(path)
+    except FileNotFoundError as error:
+        raise StartupError(
+            f"{error}: pass --box-finder PATH (ADEN_BOX_FINDER), or --no-find-boxes to crop photos sent without a "
+            "box at their centre"
+        ) from error
+    except Exception as error:
+        raise StartupError(f"box finder {path} cannot be loaded: {error}") from error
+
+
 def _bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     # proto IPPROTO_TCP, not 0: asyncio sets TCP_NODELAY only on accepted sockets whose proto says TCP, and
@@ -141,7 +158,8 @@ class PoseServer:
             executor.shutdown(wait=False)
             raise
         self.metrics = Metrics(s.max_batch_images)
-        self.engine = PoseEngine(predictor, s, self.metrics, info, model_executor=executor)
+        finder = await asyncio.get_running_loop().run_in_executor(executor, load_finder, s) if s.find_boxes else None
+        self.engine = PoseEngine(predictor, s, self.metrics, info, model_executor=executor, finder=finder)
         self.health = Health()
         await self.health.set_serving(False)
         self.sessions = SessionSlots(s.stream_max_sessions, self.metrics, s.retry_after_s)

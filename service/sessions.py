@@ -42,7 +42,7 @@ from model.multiview.support import FrameSupport
 from model.postprocess import ImagePoses, reference_poses
 from model.two_view.settings import MIN_INLIERS
 from service.awaiting import within
-from service.decoding import prepare_image
+from service.decoding import PhotoBox, prepare_image
 from service.engine import PoseEngine, Timing, drop_jobs, first_k
 from service.errors import ErrorKind, ServiceError, invalid
 from service.geometry import session_features
@@ -87,6 +87,7 @@ class FrameResult:
     recomputed: list[int]  # frames whose answer is new with this frame (what a transport encodes again)
     confidence: float
     timing: Timing
+    boxes: list[PhotoBox] = field(default_factory=list)  # every frame added so far: the box its crop was drawn around
 
 
 class SessionSlots:
@@ -137,6 +138,7 @@ class CaptureStream:
         self._last: bytes | None = None  # the last frame added, for the duplicate check
         self._adan: list[ImagePoses | None] = []  # each frame's model answer, all M hypotheses (frame 0: None)
         self._answers: list[ImagePoses] = []
+        self._boxes: list[PhotoBox] = []  # each frame's box, as answered
         # What each answer was computed from (geometry on): the rotation (None: not reached) and the support.
         self._basis: list[np.ndarray | None] = []
         self._support: list[FrameSupport] = []
@@ -237,6 +239,7 @@ class CaptureStream:
             self._adan.append(answer.images[1])
             timing = Timing(answer.timing.queue_s, preprocess_s, answer.timing.inference_s, 0.0)
         self._last = frame.data
+        self._boxes.append(crop.box)
         recomputed = await self._update(index)
         return self._result(index, update, recomputed, frame, timing)
 
@@ -244,7 +247,7 @@ class CaptureStream:
         """The frame's crop and (geometry on) its features, decoded side by side in the pool."""
         engine, settings = self.engine, self.engine.settings
         size, max_pixels = engine.info.image_size, settings.max_image_pixels
-        jobs = [engine.in_pool(prepare_image, frame.data, frame.box, size, max_pixels, index)]
+        jobs = [engine.in_pool(prepare_image, frame.data, frame.box, size, max_pixels, index, engine.finder)]
         if self.session is not None:
             jobs.append(engine.in_pool(session_features, frame.data, max_pixels, index, frame.intrinsics))
         try:
@@ -323,6 +326,7 @@ class CaptureStream:
             recomputed,
             set_confidence([a.mass_within_15deg for a in self._answers]),
             timing,
+            list(self._boxes),
         )
 
     def _moved(self, i: int) -> bool:
@@ -359,7 +363,16 @@ class CaptureStream:
         confidence = set_confidence([a.mass_within_15deg for a in self._answers])
         reached = [bool(r) for r in self.session.graph.reached] if self.session is not None else None
         return FrameResult(
-            index, FrameStatus.REJECTED, message, list(self._answers), reached, [], [], confidence, timing
+            index,
+            FrameStatus.REJECTED,
+            message,
+            list(self._answers),
+            reached,
+            [],
+            [],
+            confidence,
+            timing,
+            list(self._boxes),
         )
 
 

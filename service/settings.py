@@ -14,7 +14,7 @@ from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from model import hardware
-from model.checkpoint import SHIPPED_CHECKPOINT
+from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER
 from model.inference import MAX_IMAGES
 
 MiB = 1024 * 1024
@@ -40,6 +40,12 @@ class ServiceSettings(BaseSettings):
     grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port (0: any free port)")
     # Model.
     checkpoint: Path = Field(SHIPPED_CHECKPOINT, description="safetensors checkpoint to serve")
+    box_finder: Path = Field(
+        SHIPPED_FINDER, description="weights of the box finder: the object's box in a photo sent without one"
+    )
+    find_boxes: bool = Field(
+        True, description="find the object in photos sent without a box (false: crop their centred square)"
+    )
     device: str = Field("auto", description="torch device: auto (CUDA when present, else CPU), cpu, cuda, cuda:1")
     threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: the CPU quota)")
     preprocess_workers: int | None = Field(None, ge=1, description="decode/crop threads (default: the CPU quota)")

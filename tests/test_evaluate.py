@@ -60,8 +60,10 @@ def test_results_average_categories_and_render_as_a_table(root, predictor):
     # No dataset card: CO3D's split, toycat is seen.
     keys = {"per_category", "seen", "hypotheses", "head_ms_per_set", "split", "symmetry", "geometry", "by_gap"}
     keys |= {"rank_ms_per_set", "temperature", "calibration", "by_gap_backdrop", "by_gap_anchoring", "by_gap_answers"}
-    keys |= {"ranking", "candidates"}
+    keys |= {"ranking", "candidates", "boxes"}
     assert set(results) == keys
+    assert results["boxes"]["mode"] == "mask"
+    assert results["boxes"]["iou_mean"] == pytest.approx(1.0)
     assert results["hypotheses"] == "generator"
     assert results["geometry"] == "off"
     # The angle buckets partition the pairs of each class (pooled over N = 2, 3).

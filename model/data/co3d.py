@@ -24,7 +24,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -33,8 +33,15 @@ from torch.utils.data import Dataset
 
 from model.data.cameras import normalize_cameras
 from model.data.co3d_format import SPLITS, list_categories, opencv_camera, read_category
-from model.photo_crop import crop_upright, load_upright
-from model.preprocess import EVAL_CROP_SCALE, crop_and_resize, crop_parameters, normalize_pixels, square_box
+from model.photo_crop import Box, BoxFinding, crop_upright, load_upright
+from model.preprocess import (
+    EVAL_CROP_SCALE,
+    crop_and_resize,
+    crop_parameters,
+    jitter_box,
+    normalize_pixels,
+    square_box,
+)
 
 MIN_QUALITY = 0.5
 MASK_THRESHOLD = 0.4
@@ -171,15 +178,30 @@ def load_orders(path_pattern: str, category: str, num_orders: int = NUM_TEST_ORD
 
 
 Preprocess = Literal["recipe", "service"]
+# The box a set's crops are drawn around (`aden evaluate --boxes`): none, the photo alone as users send it (the
+# service's box finder finds the object); mask, the object's mask box (the paper's protocol); jitter, the mask box
+# made sloppy as a user's tap or another detector would (model/preprocess.py jitter_box).
+BoxMode = Literal["none", "mask", "jitter"]
+BOX_MODES = ("none", "mask", "jitter")
 
 
-def served_crop(path: Path, box: Sequence[float], size: int) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]]:
+class ServedCrop(NamedTuple):
+    image: torch.Tensor  # (3, S, S), normalised
+    params: torch.Tensor  # (3,) crop parameters
+    size: tuple[int, int]  # the photo's (width, height)
+    box: Box  # the object's box the crop is drawn around (the centred square when none was given or found)
+    square: Box  # the square cropped
+
+
+def served_crop(path: Path, box: Sequence[float] | None, size: int, finder: BoxFinding | None = None) -> ServedCrop:
     """The crop the service makes of this photo file and box (model/photo_crop.py: its decoding, draft mode,
-    snapped square and torch resize), normalised: what `aden evaluate --preprocess service` scores."""
+    snapped square and torch resize), normalised: what `aden evaluate --preprocess service` scores. With no box
+    the finder (or the centred square) places it, as in the service."""
     with Image.open(path) as image:
         width, height = image.size
-        pixels, params = crop_upright(load_upright(image, box, size), size)
-    return normalize_pixels(pixels), params, (width, height)
+        upright = load_upright(image, box, size, finder)
+        pixels, params = crop_upright(upright, size)
+    return ServedCrop(normalize_pixels(pixels), params, (width, height), upright.box, upright.square)
 
 
 class CO3DDataset(Dataset):
@@ -205,6 +227,8 @@ class CO3DDataset(Dataset):
         bbox_cache_dir: str | Path | None = None,
         orders: dict[str, list[list[int]]] | None = None,
         preprocess: Preprocess = "recipe",
+        boxes: BoxMode = "mask",
+        finder: BoxFinding | None = None,
     ) -> None:
         self.root = Path(root)
         self.categories = list(categories) if categories else list_categories(self.root)
@@ -225,7 +249,15 @@ class CO3DDataset(Dataset):
             raise ValueError(f"preprocess must be 'recipe' or 'service', got {preprocess!r}")
         if preprocess == "service" and self.jitter:
             raise ValueError("the service's preprocessing has no training jitter: use it with jitter=False")
+        if boxes not in BOX_MODES:
+            raise ValueError(f"boxes must be one of {BOX_MODES}, got {boxes!r}")
+        if boxes == "none" and preprocess != "service":
+            raise ValueError("boxes='none' crops as the service does, where the box is found: use preprocess='service'")
+        if boxes != "mask" and self.jitter:
+            raise ValueError("training crops jitter the mask box themselves: use boxes='mask' with jitter")
         self.preprocess = preprocess
+        self.boxes = boxes
+        self.finder = finder
         self.num_orders = num_orders
         self.split = split
         self.sequences: list[SequenceEntry] = []
@@ -249,6 +281,13 @@ class CO3DDataset(Dataset):
         self.sequences = [self.sequences[i] for i in keep]
         if self.orders:
             self.orders = [self.orders[i] for i in keep]
+
+    def jittered_box(self, entry: SequenceEntry, frame: Frame) -> Box:
+        """The frame's mask box made sloppy, the same for every set and run (seeded by sequence and frame)."""
+        rng = np.random.default_rng(zlib.crc32(f"jitter/{entry.category}/{entry.name}/{frame.frame_number}".encode()))
+        with Image.open(self.root / frame.image_path) as image:
+            width, height = image.size
+        return jitter_box(frame.bbox, width, height, rng)
 
     def __len__(self) -> int:
         return len(self.sequences) * (self.num_orders if self.fixed_orders else 1)
@@ -281,6 +320,7 @@ class CO3DDataset(Dataset):
             raise ValueError("a set needs at least one frame")
         rng = rng if rng is not None else np.random.default_rng(0)
         images, crops, boxes, rotations, translations, intrinsics, axes = [], [], [], [], [], [], []
+        used_boxes, mask_boxes = [], []
         world_axis = torch.tensor(entry.symmetry["axis"], dtype=torch.float64) if entry.symmetry else None
         for i in frame_indices:
             frame = entry.frames[i]
@@ -290,14 +330,24 @@ class CO3DDataset(Dataset):
                 shift = tuple(float(v) / scale for v in rng.uniform(*TRAIN_SHIFT_RANGE, size=2))
             else:
                 scale, shift = EVAL_CROP_SCALE, (0.0, 0.0)
-            square = square_box(frame.bbox, scale=scale, shift=shift)  # type: ignore[arg-type]
+            box: Box | None = tuple(float(v) for v in frame.bbox)  # type: ignore[assignment]
+            if self.boxes == "none":
+                box = None
+            elif self.boxes == "jitter":
+                box = self.jittered_box(entry, frame)
             if self.preprocess == "service":
-                crop, params, (w, h) = served_crop(self.root / frame.image_path, frame.bbox, self.image_size)
+                crop, params, (w, h), used, square = served_crop(
+                    self.root / frame.image_path, box, self.image_size, self.finder
+                )
             else:
+                assert box is not None
+                square = square_box(box, scale=scale, shift=shift)
                 with Image.open(self.root / frame.image_path) as img:
                     image = img.convert("RGB")
                 w, h = image.size
-                crop, params = crop_and_resize(image, square, self.image_size), crop_parameters(square, w, h)
+                crop, params, used = crop_and_resize(image, square, self.image_size), crop_parameters(square, w, h), box
+            used_boxes.append(torch.tensor(used, dtype=torch.float32))
+            mask_boxes.append(torch.tensor(frame.bbox, dtype=torch.float32))
             images.append(crop)
             crops.append(params)
             boxes.append(torch.tensor(square, dtype=torch.float32))
@@ -318,6 +368,8 @@ class CO3DDataset(Dataset):
             "translations": t_all.float(),
             "intrinsics": torch.stack(intrinsics).float(),
             "crop_boxes": torch.stack(boxes),
+            "object_boxes": torch.stack(used_boxes),
+            "mask_boxes": torch.stack(mask_boxes),
             "frame_numbers": torch.tensor([entry.frames[i].frame_number for i in frame_indices], dtype=torch.int64),
             "frame_indices": torch.tensor(list(frame_indices), dtype=torch.int64),
             "category": entry.category,

@@ -19,7 +19,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from model.calibration import CALIBRATION_DEG, TEMPERATURE_RANGE, fit_temperature, region_nll
-from model.checkpoint import SHIPPED_CHECKPOINT, RankingChoice, write_calibrated, write_ranking
+from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER, RankingChoice, write_calibrated, write_ranking
+from model.data.co3d import BOX_MODES
 from model.data.co3d_format import list_categories
 from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.evaluate import evaluate
@@ -47,6 +48,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--candidates", type=int, default=None, help="a density ranking scores the discriminator's top K only"
     )
+    parser.add_argument(
+        "--boxes",
+        choices=BOX_MODES,
+        default="none",
+        help="the crops the fit sees: none (the photos alone, as users send them: the box finder's, the service's "
+        "crops; the default, so the confidence is calibrated on the served path), mask or jitter (aden evaluate)",
+    )
+    parser.add_argument("--box-finder", type=Path, default=SHIPPED_FINDER, help="the finder's weights (--boxes none)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,6 +70,11 @@ def run(args: argparse.Namespace) -> int:
     predictor.temperature = 1.0  # the fit starts from the raw logits, whatever the checkpoint held
     recorder = CalibrationRecorder({"raw": 1.0}, keep_logits=True, ranking=args.ranking, candidates=args.candidates)
     categories = args.categories or list_categories(args.data)
+    finder = None
+    if args.boxes == "none":
+        from model.box_finder.runtime import BoxFinder
+
+        finder = BoxFinder(args.box_finder)
     results = evaluate(
         predictor,
         args.data,
@@ -70,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
         max_sequences=args.max_sequences,
         split=args.split,
         recorder=recorder,
+        preprocess="service" if args.boxes == "none" else "recipe",
+        boxes=args.boxes,
+        finder=finder,
     )
     logits, inside = recorder.fit_inputs()
     temperature, used = fit_temperature(logits, inside)
@@ -88,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         "previous_temperature": stored,
         "data": str(args.data),
         "split": args.split,
+        "boxes": args.boxes,
         "categories": len(categories),
         "max_sequences": args.max_sequences,
         "orders": args.orders,

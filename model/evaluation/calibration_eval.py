@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import torch
 
-from model.calibration import CALIBRATION_DEG, ECE_BINS, expected_calibration_error, reliability_bins
+from model.calibration import CALIBRATION_DEG, ECE_BINS, auroc, expected_calibration_error, reliability_bins
 from model.geometry import geodesic_distance
 from model.postprocess import Ranking, rank_hypotheses
 
@@ -92,6 +92,8 @@ class CalibrationRecorder:
                     "ece": expected_calibration_error(confidence, correct, bins),
                     "mean_confidence": float(confidence.mean()),
                     "accuracy": float(correct.double().mean()),
+                    # right vs wrong top-1 told apart by the confidence; None while every answer is right or wrong
+                    "auroc": None if math.isnan(area := auroc(confidence.numpy(), correct.numpy())) else area,
                     "bins": reliability_bins(confidence, correct, bins),
                 }
             out[label] = entry

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import torch
 
-from model.checkpoint import SHIPPED_CHECKPOINT, read_metadata
+from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER, read_metadata
+from model.data.co3d import BOX_MODES
 from model.data.co3d_format import list_categories
 from model.evaluation.evaluate import HypothesisSource, evaluate
 from model.evaluation.report import markdown_table
@@ -50,11 +51,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="fp32, bf16 (autocast) or auto (bf16 where the CPU/GPU has it natively): the same harness for both",
     )
     parser.add_argument(
+        "--boxes",
+        choices=BOX_MODES,
+        default="none",
+        help="what the crops are drawn around: none (the photos alone, as users send them: the service's box finder "
+        "finds the object, its crops), mask (the object's mask box, the paper's protocol) or jitter (the mask box made "
+        "sloppy: sides up to 20 %% off, the centre up to 10 %%)",
+    )
+    parser.add_argument("--box-finder", type=Path, default=SHIPPED_FINDER, help="the finder's weights (--boxes none)")
+    parser.add_argument(
+        "--no-box-finder",
+        action="store_true",
+        help="with --boxes none: crop each photo's centred square, as the service did before it found boxes",
+    )
+    parser.add_argument(
         "--preprocess",
         choices=("recipe", "service"),
-        default="recipe",
+        default=None,
         help="crop with the recipe (Pillow, as in training) or as the service does (its decoding of the photo "
-        "file: draft mode, snapped square, torch's resize): the served path's accuracy",
+        "file: draft mode, snapped square, torch's resize): the served path's accuracy. Default: service with "
+        "--boxes none (the only choice there), recipe otherwise",
     )
     parser.add_argument("--max-sequences", type=int, default=None, help="first test sequences per category only")
     parser.add_argument(
@@ -141,6 +157,15 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("error: --grid must be >= 1")
     if args.reliability is not None and (predictor.ranking != "discriminator" or args.grid is not None):
         raise SystemExit("error: --reliability needs the discriminator's ranking of generated hypotheses")
+    if args.preprocess is None:
+        args.preprocess = "service" if args.boxes == "none" else "recipe"
+    if args.boxes == "none" and args.preprocess != "service":
+        raise SystemExit("error: --boxes none crops as the service does (it finds the box): use --preprocess service")
+    finder = None
+    if args.boxes == "none" and not args.no_box_finder:
+        from model.box_finder.runtime import BoxFinder
+
+        finder = BoxFinder(args.box_finder)
     grid = RotationGrid(args.grid) if args.grid else None
     source = HypothesisSource(args.hypotheses, grid)
     results = evaluate(
@@ -164,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
             min_model_ratio=args.geometry_min_ratio,
         ),
         symmetry_classes=None if args.symmetry_class is None else (args.symmetry_class,),
+        boxes=args.boxes,
+        finder=finder,
     )
     results["meta"] = {
         "command": args.command_line,
@@ -174,6 +201,8 @@ def run(args: argparse.Namespace) -> int:
         "candidates": predictor.candidates,
         "precision": predictor.precision,
         "preprocess": args.preprocess,
+        "boxes": args.boxes,
+        "box_finder": finder.describe() if finder is not None else None,
         "hypotheses": source.describe(),
         "max_sequences": args.max_sequences,
         "symmetry_class": args.symmetry_class,

@@ -15,7 +15,7 @@ import torch
 from tqdm import tqdm
 
 from model.data.cameras import normalize_cameras
-from model.data.co3d import CO3DDataset, Preprocess
+from model.data.co3d import BoxMode, CO3DDataset, Preprocess
 from model.data.symmetry import symmetry_class
 from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.geometry_eval import by_gap
@@ -33,6 +33,7 @@ from model.evaluation.metrics import (
 from model.geometry import geodesic_distance
 from model.grid_scoring import RotationGrid
 from model.inference import PosePredictor, guided_or_plain, guided_ranking
+from model.photo_crop import BoxFinding
 from model.postprocess import Ranking
 from model.two_view.settings import GeometrySettings
 
@@ -144,6 +145,9 @@ def evaluate_category(
     geometry_settings: GeometrySettings | None = None,
     recorder: CalibrationRecorder | None = None,
     symmetry_classes: Sequence[str] | None = None,
+    boxes: BoxMode = "mask",
+    finder: BoxFinding | None = None,
+    box_stats: BoxStats | None = None,
 ) -> dict[int, dict]:
     """Per N: every rotation-pair error (degrees) and camera-centre error (scene-scale fraction) of a category,
     and the same per symmetry class of the objects ("by_class": well-posed, symmetric, unlabelled).
@@ -171,6 +175,8 @@ def evaluate_category(
         fixed_orders=True,
         num_orders=num_orders,
         preprocess=preprocess,
+        boxes=boxes,
+        finder=finder,
     )
     keys = (*_PAIR_KEYS, *(_ANCHORING_KEYS if geometry == "on" else ()), "class", "backdrop")
     errors: dict[int, dict[str, list]] = {n: {key: [] for key in keys} for n in n_values}
@@ -184,6 +190,8 @@ def evaluate_category(
         backdrop = backdrop_style(Path(root), category, dataset.sequences[s].name)
         frames = sorted({i for order in orders for i in order[: max(n_values)]})
         whole = dataset.get_set(s, frames)
+        if box_stats is not None:
+            box_stats.add(whole["object_boxes"], whole["mask_boxes"])
         slot = {frame: k for k, frame in enumerate(frames)}
         matches = None
         if geometry != "off":  # OpenCV only when asked for
@@ -256,6 +264,31 @@ def evaluate_category(
                 errors[n]["class"].append(symmetry_class(symmetry))
                 errors[n]["backdrop"].append(backdrop)
     return {n: _pooled(e) for n, e in errors.items() if e["rotation"]}
+
+
+class BoxStats:
+    """The boxes the crops were drawn around against the mask boxes, one entry per evaluated frame."""
+
+    def __init__(self) -> None:
+        self.ious: list[float] = []
+
+    def add(self, used: torch.Tensor, masks: torch.Tensor) -> None:
+        """(F, 4) boxes used and (F, 4) mask boxes of one sequence's frames."""
+        from model.box_finder.locate import box_iou
+
+        self.ious += [box_iou(tuple(u.tolist()), tuple(m.tolist())) for u, m in zip(used, masks, strict=True)]
+
+    def summary(self) -> dict[str, float | int]:
+        if not self.ious:
+            return {}
+        ious = torch.tensor(self.ious)
+        return {
+            "frames": len(self.ious),
+            "iou_mean": float(ious.mean()),
+            "iou_median": float(ious.median()),
+            "iou_at_least_0.5": float((ious >= 0.5).float().mean()),
+            "iou_at_least_0.75": float((ious >= 0.75).float().mean()),
+        }
 
 
 def backdrop_style(root: Path, category: str, sequence: str) -> str:
@@ -350,6 +383,8 @@ def evaluate(
     geometry_settings: GeometrySettings | None = None,
     recorder: CalibrationRecorder | None = None,
     symmetry_classes: Sequence[str] | None = None,
+    boxes: BoxMode = "mask",
+    finder: BoxFinding | None = None,
 ) -> dict:
     """{"per_category": {cat: {N: row}}, "seen"/"unseen": {N: category-averaged row}, "heads": timing,
     "symmetry": {"seen"/"unseen": {class: {N: row pooled over the pairs of that class's sets}}}}.
@@ -374,6 +409,7 @@ def evaluate(
         recorder = CalibrationRecorder(temperatures, ranking=ranking, candidates=predictor.candidates)
     per_category: dict[str, dict[int, dict[str, float]]] = {}
     pooled: dict[str, dict] = {}
+    box_stats = BoxStats()
     for category in tqdm(categories, desc="evaluate", disable=not progress, dynamic_ncols=True):
         errors = evaluate_category(
             predictor,
@@ -389,6 +425,9 @@ def evaluate(
             geometry_settings=geometry_settings,
             recorder=recorder,
             symmetry_classes=symmetry_classes,
+            boxes=boxes,
+            finder=finder,
+            box_stats=box_stats,
         )
         if errors:  # a category with no test sequence (all its objects in train) has nothing to report
             per_category[category] = {n: summarise(e) for n, e in errors.items()}
@@ -402,6 +441,7 @@ def evaluate(
         "ranking": predictor.ranking,
         "candidates": predictor.candidates,
         "calibration": recorder.summary() if recorder is not None else {},
+        "boxes": {"mode": boxes, **box_stats.summary()},
         "split": split,
         "geometry": geometry,
         "symmetry": {},

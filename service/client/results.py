@@ -169,6 +169,11 @@ class ImageEstimate:
     # In a capture session with geometry (StreamPoses): whether the matches connect this frame to the first (False:
     # its pose is the model's alone). None otherwise.
     geometry_reached: bool | None = None
+    # The object's box [x0, y0, x1, y1] (pixels of the photo as displayed) the model's crop was drawn around, and
+    # where it came from: "client" (the box sent), "found" (the server's box finder), "centre" (no box: the centred
+    # square). None from a server before boxes were answered.
+    box: tuple[float, float, float, float] | None = None
+    box_source: str | None = None
 
     @property
     def best(self) -> Hypothesis:
@@ -234,6 +239,8 @@ class PoseEstimate:
                     "mass_within_15deg": i.mass_within_15deg,
                     "symmetric": i.symmetric,
                     **({"geometry_reached": i.geometry_reached} if i.geometry_reached is not None else {}),
+                    "box": list(i.box) if i.box is not None else None,
+                    "box_source": i.box_source,
                 }
                 for i in self.images
             ],
@@ -301,6 +308,25 @@ def _flag(value: Any) -> bool | None:
     raise ValueError(f"symmetric must be true, false or null, got {value!r}")
 
 
+BOX_SOURCES = ("client", "found", "centre")
+_PROTO_BOX_SOURCES = {1: "client", 2: "found", 3: "centre"}  # pose.v1.BoxSource's values
+
+
+def _box(value: Any) -> tuple[float, float, float, float] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != 4:
+        raise ValueError(f"box must be [x0, y0, x1, y1] or null, got {value!r}")
+    x0, y0, x1, y1 = (float(v) for v in value)
+    return x0, y0, x1, y1
+
+
+def _box_source(value: Any) -> str | None:
+    if value is None or value in BOX_SOURCES:
+        return value
+    raise ValueError(f"box_source must be one of {BOX_SOURCES} or null, got {value!r}")
+
+
 def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEstimate:
     """A PoseEstimate from the JSON of POST /v1/poses."""
     try:
@@ -327,6 +353,8 @@ def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEst
                 ],
                 mass_within_15deg=_fraction(image.get("mass_within_15deg"), "mass_within_15deg"),
                 symmetric=_flag(image.get("symmetric")),
+                box=_box(image.get("box")),
+                box_source=_box_source(image.get("box_source")),
             )
             for n, image in enumerate(answer["images"])
         ]
@@ -363,6 +391,8 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
             mass_within_15deg=float(image.mass_within_15deg) if image.HasField("mass_within_15deg") else None,
             symmetric=bool(image.symmetric) if image.HasField("symmetric") else None,
             geometry_reached=bool(image.geometry_reached) if image.HasField("geometry_reached") else None,
+            box=(image.box.x0, image.box.y0, image.box.x1, image.box.y1) if image.HasField("box") else None,
+            box_source=_PROTO_BOX_SOURCES.get(image.box_source),
         )
         for n, image in enumerate(answer.images)
     ]

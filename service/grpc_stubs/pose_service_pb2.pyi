@@ -7,12 +7,23 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class BoxSource(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    BOX_SOURCE_UNSPECIFIED: _ClassVar[BoxSource]
+    BOX_SOURCE_CLIENT: _ClassVar[BoxSource]
+    BOX_SOURCE_FOUND: _ClassVar[BoxSource]
+    BOX_SOURCE_CENTRE: _ClassVar[BoxSource]
+
 class FrameStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     FRAME_STATUS_UNSPECIFIED: _ClassVar[FrameStatus]
     FRAME_STATUS_ADDED: _ClassVar[FrameStatus]
     FRAME_STATUS_NOT_REACHED: _ClassVar[FrameStatus]
     FRAME_STATUS_REJECTED: _ClassVar[FrameStatus]
+BOX_SOURCE_UNSPECIFIED: BoxSource
+BOX_SOURCE_CLIENT: BoxSource
+BOX_SOURCE_FOUND: BoxSource
+BOX_SOURCE_CENTRE: BoxSource
 FRAME_STATUS_UNSPECIFIED: FrameStatus
 FRAME_STATUS_ADDED: FrameStatus
 FRAME_STATUS_NOT_REACHED: FrameStatus
@@ -77,7 +88,7 @@ class PoseMode(_message.Message):
     def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ..., spread_deg: _Optional[float] = ..., size: _Optional[int] = ...) -> None: ...
 
 class ImagePoses(_message.Message):
-    __slots__ = ("index", "hypotheses", "geometry_inliers", "modes", "mass_within_15deg", "symmetric", "geometry_reached")
+    __slots__ = ("index", "hypotheses", "geometry_inliers", "modes", "mass_within_15deg", "symmetric", "geometry_reached", "box", "box_source")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     HYPOTHESES_FIELD_NUMBER: _ClassVar[int]
     GEOMETRY_INLIERS_FIELD_NUMBER: _ClassVar[int]
@@ -85,6 +96,8 @@ class ImagePoses(_message.Message):
     MASS_WITHIN_15DEG_FIELD_NUMBER: _ClassVar[int]
     SYMMETRIC_FIELD_NUMBER: _ClassVar[int]
     GEOMETRY_REACHED_FIELD_NUMBER: _ClassVar[int]
+    BOX_FIELD_NUMBER: _ClassVar[int]
+    BOX_SOURCE_FIELD_NUMBER: _ClassVar[int]
     index: int
     hypotheses: _containers.RepeatedCompositeFieldContainer[Hypothesis]
     geometry_inliers: int
@@ -92,7 +105,9 @@ class ImagePoses(_message.Message):
     mass_within_15deg: float
     symmetric: bool
     geometry_reached: bool
-    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ..., modes: _Optional[_Iterable[_Union[PoseMode, _Mapping]]] = ..., mass_within_15deg: _Optional[float] = ..., symmetric: _Optional[bool] = ..., geometry_reached: _Optional[bool] = ...) -> None: ...
+    box: Box
+    box_source: BoxSource
+    def __init__(self, index: _Optional[int] = ..., hypotheses: _Optional[_Iterable[_Union[Hypothesis, _Mapping]]] = ..., geometry_inliers: _Optional[int] = ..., modes: _Optional[_Iterable[_Union[PoseMode, _Mapping]]] = ..., mass_within_15deg: _Optional[float] = ..., symmetric: _Optional[bool] = ..., geometry_reached: _Optional[bool] = ..., box: _Optional[_Union[Box, _Mapping]] = ..., box_source: _Optional[_Union[BoxSource, str]] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "preset", "camera_convention")

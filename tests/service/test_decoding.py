@@ -42,7 +42,7 @@ def test_jpeg_draft_decoding_matches_a_full_decode(astronaut):
     """The drafted (1/8-scale DCT) crop is close to cropping the fully decoded photo."""
     big = astronaut.resize((2048, 2048))
     data = save(big, "JPEG", quality=95)
-    pixels, params = prepare_image(data, None, SIZE, 10**8, 0)
+    pixels, params, _ = prepare_image(data, None, SIZE, 10**8, 0)
     full = Image.open(io.BytesIO(data))
     reference = crop_and_resize(full, centre_square_box(*full.size), SIZE)
     assert pixels.dtype == torch.uint8
@@ -60,7 +60,7 @@ def test_exif_orientation_is_applied_and_boxes_are_in_displayed_pixels(astronaut
     upright = wide.transpose(Image.Transpose.ROTATE_270)
     assert upright.size == (200, 400)
     box = (20, 100, 180, 300)  # inside 200 x 400, outside x of nothing
-    pixels, _ = prepare_image(data, box, SIZE, 10**8, 1)
+    pixels, _, _ = prepare_image(data, box, SIZE, 10**8, 1)
     from model.preprocess import square_box
 
     reference = crop_and_resize(upright, square_box(box), SIZE)
@@ -83,7 +83,7 @@ def test_colour_modes_become_rgb(astronaut, mode):
     assert rgb.mode == "RGB"
     if mode == "I;16":  # rescaled, not clipped to white
         assert abs(np.asarray(rgb).mean() - np.asarray(astronaut.convert("L")).mean()) < 1.0
-    pixels, _ = prepare_image(save(image, fmt), None, SIZE, 10**8, 0)
+    pixels, _, _ = prepare_image(save(image, fmt), None, SIZE, 10**8, 0)
     assert pixels.dtype == torch.uint8
     assert pixels.shape == (3, SIZE, SIZE)
     assert 0 < pixels.float().mean() < 255
@@ -112,7 +112,7 @@ def test_crop_parameters_describe_the_snapped_square_the_model_is_shown(astronau
     photo = astronaut.resize((1024, 768))
     data = save(photo, "JPEG", quality=95)
     box = (301.3, 200.7, 617.9, 541.1)
-    pixels, params = prepare_image(data, box, SIZE, 10**8, 0)
+    pixels, params, _ = prepare_image(data, box, SIZE, 10**8, 0)
     exact = square_box(box)
     scale = 1 / 4  # 1024 x 768 drafted for a 64-pixel crop of a ~390-pixel square: 1/4
     snapped = snap_square_to_pixels([v * scale for v in exact])
@@ -133,9 +133,10 @@ def test_the_service_crops_with_the_models_own_preprocessing(astronaut, tmp_path
     path = tmp_path / f"photo.{fmt.lower()}"
     photo.save(path, format=fmt)
     box = (301.3, 200.7, 617.9, 541.1)
-    pixels, params = prepare_image(path.read_bytes(), box, SIZE, 10**8, 0)
-    crop, served_params, size = served_crop(path, box, SIZE)
+    pixels, params, _ = prepare_image(path.read_bytes(), box, SIZE, 10**8, 0)
+    crop, served_params, size, used, _ = served_crop(path, box, SIZE)
     assert size == (900, 600)
+    assert used == box
     assert torch.equal(normalize_pixels(pixels), crop)
     assert torch.equal(params, served_params)
 

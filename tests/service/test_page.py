@@ -121,6 +121,7 @@ def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser
         assert masses == sorted(masses, reverse=True)
         assert sum(masses) <= 1.0001
     assert "OpenCV world-to-camera" in browser.find_element(By.ID, "convention").text
+    _check_boxes_drawn(server, browser, cards, [folder / n for n in names])
 
     canvas = browser.find_element(By.ID, "scene")
     assert canvas.get_attribute("data-cameras") == "3"
@@ -133,6 +134,24 @@ def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser
     shot = tmp_path / "pose-page.png"
     assert browser.save_screenshot(str(shot))
     assert shot.stat().st_size > 10_000
+
+
+def _check_boxes_drawn(server, browser, cards, paths) -> None:
+    """Each thumbnail outlines the box the REST answer gives for the same file, where it lies in the photo."""
+    from selenium.webdriver.common.by import By
+
+    answer = post_poses(server.url, [(p.name, p.read_bytes()) for p in paths], top_k=1).json()
+    for card, image in zip(cards, answer["images"], strict=True):
+        outline = card.find_element(By.CSS_SELECTOR, ".thumb .box")
+        assert f"box-{image['box_source']}" in outline.get_attribute("class")
+        photo = card.find_element(By.CSS_SELECTOR, ".thumb img")
+        width, height = browser.execute_script("return [arguments[0].naturalWidth, arguments[0].naturalHeight]", photo)
+        shown, drawn = photo.rect, outline.rect
+        x0, y0, x1, y1 = image["box"]
+        assert drawn["x"] - shown["x"] == pytest.approx(shown["width"] * x0 / width, abs=1.5)
+        assert drawn["y"] - shown["y"] == pytest.approx(shown["height"] * y0 / height, abs=1.5)
+        assert drawn["width"] == pytest.approx(shown["width"] * (x1 - x0) / width, abs=1.5)
+        assert drawn["height"] == pytest.approx(shown["height"] * (y1 - y0) / height, abs=1.5)
 
 
 def test_photos_dropped_on_the_page_are_taken(server, browser, photo_files):

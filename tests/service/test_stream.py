@@ -445,3 +445,20 @@ def test_the_client_streams_a_folder_and_a_video(server, views, black, tmp_path,
         assert f"walk.avi#{i:05d}" in out
     assert out.count(" added ") == 3
     assert "set confidence" in out  # the final table, as the unary command prints it
+
+
+def test_every_frame_answers_the_box_its_crop_was_drawn_around(stub, views):
+    session = Lockstep(stub)
+    box = pb.Box(x0=20, y0=30, x1=200, y1=220)
+    session._messages.put(pb.StreamPosesRequest(image=pb.InputImage(data=views[0], box=box)))
+    first = next(session.call)
+    assert first.status == pb.FRAME_STATUS_ADDED
+    second = session.send(views[1])
+    session.close()
+    frame0, frame1 = second.poses.images
+    assert frame0.box_source == pb.BOX_SOURCE_CLIENT
+    assert (frame0.box.x0, frame0.box.y0, frame0.box.x1, frame0.box.y1) == (20, 30, 200, 220)
+    # No box sent: the server's finder (or, finding nothing, the centred square) placed the crop.
+    assert frame1.box_source in (pb.BOX_SOURCE_FOUND, pb.BOX_SOURCE_CENTRE)
+    assert 0 <= frame1.box.x0 < frame1.box.x1 <= 320
+    assert 0 <= frame1.box.y0 < frame1.box.y1 <= 240

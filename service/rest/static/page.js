@@ -129,6 +129,42 @@ function modesView(image, index) {
   return [summary, table];
 }
 
+// The photo with the box the model's crop was drawn around (the client's, the finder's, or the centred square),
+// placed once the image has loaded and its displayed size (EXIF orientation applied, as the server does) is known.
+function thumbnail(index, image) {
+  const figure = document.createElement("figure");
+  figure.className = "thumb";
+  const frame = cell("div", "", "frame");
+  const img = document.createElement("img");
+  img.src = state.urls[index];
+  img.alt = state.files[index].name;
+  frame.append(img);
+  figure.append(frame);
+  if (Array.isArray(image.box)) {
+    const outline = cell("div", "", `box box-${image.box_source}`);
+    outline.title = BOX_TITLES[image.box_source] || "";
+    const place = () => {
+      const [x0, y0, x1, y1] = image.box;
+      const w = img.naturalWidth, h = img.naturalHeight;
+      outline.style.left = `${(100 * x0) / w}%`;
+      outline.style.top = `${(100 * y0) / h}%`;
+      outline.style.width = `${(100 * (x1 - x0)) / w}%`;
+      outline.style.height = `${(100 * (y1 - y0)) / h}%`;
+    };
+    if (img.complete && img.naturalWidth) place(); else img.addEventListener("load", place);
+    frame.append(outline);
+    figure.append(cell("figcaption", BOX_LABELS[image.box_source] || ""));
+  }
+  return figure;
+}
+
+const BOX_LABELS = { client: "your box", found: "box found", centre: "centre crop" };
+const BOX_TITLES = {
+  client: "the box you sent",
+  found: "the object as the service's box finder found it",
+  centre: "no box: the largest centred square (the finder found no object)",
+};
+
 function renderResults() {
   const results = $("results");
   results.replaceChildren();
@@ -137,9 +173,7 @@ function renderResults() {
     card.className = "image-card";
     card.dataset.index = String(index);
     card.style.borderLeftColor = COLOURS[index % COLOURS.length];
-    const thumb = document.createElement("img");
-    thumb.src = state.urls[index];
-    thumb.alt = state.files[index].name;
+    const thumb = thumbnail(index, image);
     const body = document.createElement("div");
     const title = index === 0 ? "reference (identity by definition)" : `${image.hypotheses.length} hypotheses`;
     body.append(cell("h3", `${index}: ${state.files[index].name} — ${title}`));

@@ -1,0 +1,105 @@
+"""`aden box-finder train | bench | report`: the finder trained on a render's masks (its threshold chosen on the val
+split), its cost beside the served forward, and docs/boxes.md from those and `aden evaluate --boxes` runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+from model.box_finder.data import cached_split
+from model.box_finder.training import box_ious, choose_threshold, save, train, validation_logits
+from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER
+from model.hardware import describe_hardware
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True)
+    _configure_train(sub.add_parser("train", help="train on a render's masks; threshold chosen on its val split"))
+    bench = sub.add_parser("bench", help="the finder's time for 9 photos beside the served forward's, as JSON")
+    bench.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
+    bench.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
+    bench.add_argument("--rounds", type=int, default=30)
+    bench.add_argument("--out", type=Path, required=True)
+    report = sub.add_parser("report", help="write docs/boxes.md from the training JSON, bench JSON and evaluations")
+    report.add_argument("--training", type=Path, required=True, help="aden box-finder train --json")
+    report.add_argument("--bench", type=Path, required=True, help="aden box-finder bench --out")
+    report.add_argument(
+        "--evaluation", action="append", default=[], metavar="LABEL=JSON", help="aden evaluate --out, one per row"
+    )
+    report.add_argument("--out", type=Path, default=Path("docs/boxes.md"))
+
+
+def _configure_train(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, required=True, help="a CO3D v2 root with masks (aden render)")
+    parser.add_argument("--out", type=Path, default=SHIPPED_FINDER)
+    parser.add_argument("--cache", type=Path, default=None, help="folder for the prepared splits (safetensors)")
+    parser.add_argument("--frames-per-sequence", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--json", type=Path, default=None, help="the curve and validation figures, as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "bench":
+        from model.box_finder.bench import bench
+
+        figures = bench(args.finder, args.checkpoint, args.rounds)
+        figures["command"] = args.command_line
+        figures["hardware"] = describe_hardware()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(figures, indent=2) + "\n")
+        print(json.dumps(figures, indent=2))
+        return 0
+    if args.action == "report":
+        from model.box_finder.report import write_report
+
+        evaluations = dict(item.split("=", 1) for item in args.evaluation)
+        write_report(args.training, args.bench, {k: Path(v) for k, v in evaluations.items()}, args.out)
+        print(f"wrote {args.out}")
+        return 0
+    return _train(args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cache = args.cache
+    train_data = cached_split(
+        args.data, "train", args.frames_per_sequence, cache and cache / "finder_train.safetensors"
+    )
+    val_data = cached_split(args.data, "val", 1, cache and cache / "finder_val.safetensors")
+    logging.info("train %d photos, val %d", len(train_data), len(val_data))
+    net, curve = train(train_data, val_data, args.steps, args.batch_size, args.lr, args.seed)
+    logits = validation_logits(net, val_data)
+    threshold, by_threshold = choose_threshold(logits, val_data)
+    ious = box_ious(logits, val_data, threshold)
+    figures = {
+        "threshold": threshold,
+        "val_iou_by_threshold": by_threshold,
+        "val_iou_mean": float(ious.mean()),
+        "val_iou_median": float(sorted(ious)[len(ious) // 2]),
+        "val_share_iou_0.5": float((ious >= 0.5).mean()),
+        "val_share_iou_0.75": float((ious >= 0.75).mean()),
+        "val_photos": len(val_data),
+        "train_photos": len(train_data),
+    }
+    recipe = {
+        "command": args.command_line,
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "hardware": describe_hardware(),
+    }
+    save(net, args.out, {"threshold": str(threshold), "validation": figures, "recipe": recipe})
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"recipe": recipe, "validation": figures, "curve": curve}, indent=2) + "\n")
+    print(json.dumps(figures, indent=2))
+    return 0

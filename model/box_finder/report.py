@@ -1,0 +1,106 @@
+"""docs/boxes.md from measured runs: the finder's training, its cost beside the served forward, and `aden evaluate`
+under each box mode (the photos alone as users send them, the mask box of the paper's protocol, a sloppy box)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from model.evaluation.pooled import class_figure, class_table, pooled_over_n
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f} %"
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _calibrated(results: dict) -> dict:
+    calibration = results.get("calibration", {})
+    entry = calibration.get("calibrated") or calibration.get("raw") or {}
+    return entry.get("top1", {})
+
+
+def evaluation_row(label: str, results: dict) -> str:
+    """One row: the box mode, Acc@15 over every pair, well-posed (both groups, seen, unseen), the box IoU, the
+    confidence's ECE, mean and AUROC."""
+    seen = pooled_over_n([class_table(results, "seen", "well-posed")])
+    unseen = pooled_over_n([class_table(results, "unseen", "well-posed")])
+    every = pooled_over_n([class_table(results, g, c) for g in ("seen", "unseen") for c in ("well-posed", "symmetric")])
+    boxes, top1 = results.get("boxes", {}), _calibrated(results)
+    well_posed = class_figure(results, "well-posed")
+    return (
+        f"| {label} | {_pct(every)} | **{_pct(well_posed)}** | {_pct(seen)} | {_pct(unseen)} | "
+        f"{_num(boxes.get('iou_mean'))} | {_num(top1.get('ece'))} | {_num(top1.get('mean_confidence'))} | "
+        f"{_num(top1.get('accuracy'))} | {_num(top1.get('auroc'))} |"
+    )
+
+
+def write_report(training: Path, bench: Path, evaluations: dict[str, Path], out: Path) -> None:
+    trained = json.loads(training.read_text())
+    timed = json.loads(bench.read_text())
+    runs = {label: json.loads(path.read_text()) for label, path in evaluations.items()}
+    validation, recipe = trained["validation"], trained["recipe"]
+    lines = [
+        "# Photos as users send them: the box finder",
+        "",
+        "Written by `aden box-finder report` from measured runs; do not edit by hand.",
+        "",
+        "Users send photos, not boxes. The pose model was trained on crops around the object's mask box, so a photo "
+        "sent alone is first searched for the object: the box finder (`model/box_finder/`) runs on the whole photo "
+        "squashed to 96 x 96 px (MobileNetV2's first seven blocks, ImageNet weights, blocks 0-3 frozen, and a small "
+        "decoder), predicts the object's mask at stride 4, and the box of its most probable piece is the box the "
+        "crop is drawn around (a square 1.15 times its longer side, as for a mask box). A box the client sends "
+        "still wins; every answer says which box was used and where it came from (`box`, `box_source`).",
+        "",
+        "## Training",
+        "",
+        f"`{recipe['command']}` ({recipe['hardware']}, {recipe['date']}): {validation['train_photos']} photos of "
+        f"the training split, augmented (zoom, aspect, shift, mirror; colour, contrast, gamma, blur, noise; a "
+        "quarter of them on procedural backdrops), masks from the renders. The threshold is chosen on the val "
+        f"split's {validation['val_photos']} photos (one a sequence): {validation['threshold']:.1f}.",
+        "",
+        "| val IoU with the mask box | mean | median | share >= 0.5 | share >= 0.75 |",
+        "|---|---|---|---|---|",
+        f"| at the chosen threshold | {validation['val_iou_mean']:.3f} | {validation['val_iou_median']:.3f} | "
+        f"{100 * validation['val_share_iou_0.5']:.1f} % | {100 * validation['val_share_iou_0.75']:.1f} % |",
+        "",
+        "Mean val IoU by threshold: "
+        + ", ".join(f"{t}: {v:.3f}" for t, v in validation["val_iou_by_threshold"].items())
+        + ".",
+        "",
+        "## What each box mode is worth",
+        "",
+        "`aden evaluate` on data v2's test split. Acc@15 of the top-1 relative rotation, averaged over N = 2..8 (each "
+        "N pooled over its sets); well-posed objects are those whose relative azimuth can be seen. IoU: the box the "
+        "crop was drawn around against the mask box, per frame. Confidence: each answer's `mass_within_15deg` at "
+        'the checkpoint\'s temperature, for "the top-1 is within 15 degrees": ECE, its mean, the accuracy it '
+        "should match, and AUROC (right told from wrong).",
+        "",
+        "| boxes | Acc@15, all pairs | well-posed | well-posed, seen categories | well-posed, unseen categories | "
+        "IoU | ECE | mean confidence | accuracy | AUROC |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *(evaluation_row(label, results) for label, results in runs.items()),
+        "",
+        "Commands:",
+        "",
+        *(
+            f"- {label}: `{results['meta']['command']}` ({results['meta']['hardware']})"
+            for label, results in runs.items()
+        ),
+        "",
+        "## What it costs",
+        "",
+        f"`{timed['command']}` ({timed['hardware']}): the finder on {timed['photos']} JPEGs of "
+        f"{timed['photo_size'][0]} x {timed['photo_size'][1]} px ({timed['finder_runtime']}, one thread, the nine "
+        f"one after another) against the served forward for their nine crops ({timed['model_runtime']}, "
+        f"{timed['model_precision']}, {timed['torch_threads']} threads), alternating, medians of "
+        f"{timed['rounds']} rounds: **{timed['finder_ms_median']:.2f} ms against {timed['forward_ms_median']:.1f} ms, "
+        f"{100 * timed['finder_share_of_forward']:.1f} % of the forward** (the goal: at most 10 %). In the service "
+        "the finder runs in the decode threads, on each photo as it is decoded.",
+        "",
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines))
