@@ -86,7 +86,10 @@ def test_training_ablations_are_named_by_the_setting_they_change_and_tabled_apar
     table = ablation_table(everything)
     assert len(table) == 2 + len(ablations)
     assert "| ADen M=8 (generator loss on top-10, noisy negatives, discriminator ranking) | " in table[3]
-    assert "| `runs/cpu-v1/checkpoint.safetensors` | 10 | 2.0 | 2.0 | 1.0 | 2.0 | all test sequences |" in table[3]
+    assert (
+        "| `runs/cpu-v1/checkpoint.safetensors` | 10 | 2.0 | 2.0 | 1.0 | 2.0 | all test sequences; mask boxes |"
+        in table[3]
+    )
     text = benchmark_markdown(everything, {"train_steps": "10", "recipe": "r"}, None)
     assert "## Training ablations" in text
     assert "## KDE objective" not in text  # no full tables for the ablations
@@ -173,11 +176,13 @@ def test_curves_split_by_test_set_and_a_model_with_another_m_is_a_point_of_its_o
     spatial_regression = results(regression, "generator", 1, 2)
     assert method_name(spatial_regression) == "pose regression, spatial pooling"  # no curve: one hypothesis
     curves = sample_efficiency_curves([*runs, bigger, same_m, slice_grid, spatial_regression])
-    assert curves["ADen (generated), all test sequences"] == [(50, 40.0, 0.5), (500, 60.0, 2.0)]
-    assert curves["grid (super-Fibonacci), all test sequences"] == [(500, 20.0, 3.0), (50000, 65.0, 300.0)]
-    assert curves["grid (super-Fibonacci), first 1 per category, 1 order"] == [(500, 20.0, 3.0)]
+    assert curves["ADen (generated), all test sequences; mask boxes"] == [(50, 40.0, 0.5), (500, 60.0, 2.0)]
+    assert curves["grid (super-Fibonacci), all test sequences; mask boxes"] == [(500, 20.0, 3.0), (50000, 65.0, 300.0)]
+    assert curves["grid (super-Fibonacci), first 1 per category, 1 order; mask boxes"] == [(500, 20.0, 3.0)]
     (own,) = [
-        label for label in curves if label.startswith("ADen ") and label != "ADen (generated), all test sequences"
+        label
+        for label in curves
+        if label.startswith("ADen ") and label != "ADen (generated), all test sequences; mask boxes"
     ]
     assert curves[own] == [(1000, 7.0, 1.0)]  # the M = 500 ablation is not drawn
 
@@ -196,7 +201,7 @@ def test_the_served_ranking_is_compared_split_by_split_with_the_classes_of_data_
     paper = v2(aden, "test", 30.0, 80.0, 80.0, "discriminator", None)  # the same model, not the served ranking
     table = comparison_table([*served, paper, *baselines])
     assert "(noisy+clean negatives, mm ranking at 50 candidates)" in table[2]
-    assert table[3].endswith("| new sequences of training objects: all test sequences |")
+    assert table[3].endswith("| new sequences of training objects: all test sequences; mask boxes |")
     assert "| 40.0 | 90.0 (80.0) |" in table[2]
     checks = "\n".join(bar_checks([*served, paper, *baselines]))
     # The served model (the first run's ranking) against each baseline on the same split: the regression's

@@ -32,6 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--evaluation", action="append", default=[], metavar="LABEL=JSON", help="aden evaluate --out, one per row"
     )
     report.add_argument("--out", type=Path, default=Path("docs/boxes.md"))
+    report.add_argument("--readme", type=Path, default=None, help="also rewrite this README's boxes block")
 
 
 def _configure_train(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         from model.box_finder.report import write_report
 
         evaluations = dict(item.split("=", 1) for item in args.evaluation)
-        write_report(args.training, args.bench, {k: Path(v) for k, v in evaluations.items()}, args.out)
+        write_report(args.training, args.bench, {k: Path(v) for k, v in evaluations.items()}, args.out, args.readme)
         print(f"wrote {args.out}")
         return 0
     return _train(args)

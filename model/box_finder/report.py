@@ -38,7 +38,48 @@ def evaluation_row(label: str, results: dict) -> str:
     )
 
 
-def write_report(training: Path, bench: Path, evaluations: dict[str, Path], out: Path) -> None:
+README_START = "<!-- boxes: written by aden box-finder report -->"
+README_END = "<!-- /boxes -->"
+
+
+def _run_with(runs: dict[str, dict], boxes: str, finder: bool) -> dict | None:
+    for results in runs.values():
+        meta = results.get("meta", {})
+        if meta.get("boxes") == boxes and bool(meta.get("box_finder")) == finder:
+            return results
+    return None
+
+
+def readme_line(runs: dict[str, dict]) -> str:
+    """The README's line on photos sent alone: the found box's well-posed Acc@15 and confidence, the mask box's
+    Acc@15 beside them."""
+    found, mask = _run_with(runs, "none", True), _run_with(runs, "mask", False)
+    if found is None or mask is None:
+        raise ValueError("the README line needs a `--boxes none` run with the finder and a `--boxes mask` run")
+    top1 = _calibrated(found)
+    return (
+        "- **Photos as users send them (no box):** the service finds the object first; on data v2's held-out objects "
+        f"(well-posed, a sample of {found['meta'].get('max_sequences') or 'all'} sequences a category) the top-1 is "
+        f"within 15 degrees for {_pct(class_figure(found, 'well-posed'))} of pairs, against "
+        f"{_pct(class_figure(mask, 'well-posed'))} when the crop is drawn around the object's mask box (the paper's "
+        f"protocol, and every other figure here); the found boxes' mean IoU with the mask box is "
+        f"{_num(found.get('boxes', {}).get('iou_mean'), 2)}, and `confidence` there has ECE "
+        f"{_num(top1.get('ece'), 2)}, AUROC {_num(top1.get('auroc'), 2)} ([boxes](docs/boxes.md))."
+    )
+
+
+def update_readme(readme: Path, runs: dict[str, dict]) -> None:
+    """Replace the text between README_START and README_END with readme_line (the markers must be there)."""
+    text = readme.read_text()
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise ValueError(f"{readme} has no {README_START} ... {README_END} block")
+    readme.write_text(text[: start + len(README_START)] + "\n" + readme_line(runs) + "\n" + text[end:])
+
+
+def write_report(
+    training: Path, bench: Path, evaluations: dict[str, Path], out: Path, readme: Path | None = None
+) -> None:
     trained = json.loads(training.read_text())
     timed = json.loads(bench.read_text())
     runs = {label: json.loads(path.read_text()) for label, path in evaluations.items()}
@@ -104,3 +145,5 @@ def write_report(training: Path, bench: Path, evaluations: dict[str, Path], out:
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))
+    if readme is not None:
+        update_readme(readme, runs)

@@ -152,7 +152,7 @@ def bar_checks(runs: list[dict]) -> list[str]:
     served = _served(runs[0])
 
     def same_sets(a: dict, b: dict) -> bool:
-        return scored_sets(a) == scored_sets(b) and split_of(a) == split_of(b)
+        return scored_sets(a) == scored_sets(b) and split_of(a) == split_of(b) and box_mode(a) == box_mode(b)
 
     def shipped_on(other: dict) -> dict | None:
         return next((r for r in runs if same_sets(r, other) and _served(r) == served), None)
@@ -222,7 +222,19 @@ def split_label(results: dict) -> str:
     return "held-out objects" if split_of(results) == "test" else "new sequences of training objects"
 
 
+BOX_LABELS = {"mask": "mask boxes", "jitter": "sloppy boxes", "none": "photos only"}
+
+
+def box_mode(results: dict) -> str:
+    """What a run's crops were drawn around (`aden evaluate --boxes`): runs before the flag all used the mask box."""
+    return results.get("meta", {}).get("boxes") or "mask"
+
+
 def subset_label(results: dict) -> str:
+    return f"{_sets_label(results)}; {BOX_LABELS[box_mode(results)]}"
+
+
+def _sets_label(results: dict) -> str:
     limit, orders, symmetry_class = scored_sets(results)
     label = "all test sequences" if limit is None else f"first {limit} per category"
     if symmetry_class is not None:

@@ -24,6 +24,7 @@ def markdown_table(results: dict) -> str:
             lines.append(_row(metric, [table[n][metric] for n in ns]))
         lines.append("")
     lines += _symmetry_tables(results.get("symmetry", {}))
+    lines += boxes_lines(results.get("boxes", {}))
     if results.get("calibration"):
         lines += [f"### Calibration ({ECE_BINS}-bin ECE, correct = within 15° of the truth)", ""]
         lines += [*calibration_table(results["calibration"]), ""]
@@ -33,19 +34,37 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+BOX_MODES = {"none": "photos only (the service's own crop)", "mask": "the mask box", "jitter": "a sloppy box"}
+
+
+def boxes_lines(boxes: dict) -> list[str]:
+    """What the crops were drawn around (`aden evaluate --boxes`) and, per frame, that box's IoU with the mask box."""
+    if not boxes.get("mode"):
+        return []
+    line = f"Crops drawn around: {BOX_MODES.get(boxes['mode'], boxes['mode'])}"
+    if "iou_mean" in boxes:
+        line += (
+            f"; IoU with the mask box over {boxes['frames']} frames: mean {boxes['iou_mean']:.3f}, median "
+            f"{boxes['iou_median']:.3f}, {100 * boxes['iou_at_least_0.5']:.1f} % at least 0.5, "
+            f"{100 * boxes['iou_at_least_0.75']:.1f} % at least 0.75"
+        )
+    return [line + ".", ""]
+
+
 def calibration_table(calibration: dict) -> list[str]:
     """One row per temperature of an evaluation's "calibration" record: ECE, mean confidence and accuracy of the
     top-1 (confidence: mass_within_15deg) and of the top mode (its probability)."""
     lines = [
-        "| probabilities | T | images | top-1 ECE | top-1 mean confidence | top-1 accuracy | top mode ECE "
-        "| top mode mean probability | top mode accuracy |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| probabilities | T | images | top-1 ECE | top-1 mean confidence | top-1 accuracy | top-1 AUROC "
+        "| top mode ECE | top mode mean probability | top mode accuracy |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, entry in calibration.items():
         top1, mode = entry["top1"], entry["mode"]
+        area = "-" if top1.get("auroc") is None else f"{top1['auroc']:.3f}"
         lines.append(
             f"| {label} | {entry['temperature']:.4g} | {entry['images']} | {top1['ece']:.3f} | "
-            f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {mode['ece']:.3f} | "
+            f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {area} | {mode['ece']:.3f} | "
             f"{mode['mean_confidence']:.3f} | {mode['accuracy']:.3f} |"
         )
     return lines
