@@ -154,6 +154,15 @@ def test_a_baseline_on_other_test_sequences_is_not_compared(runs):
     assert "ADen beats the 500-rotation grid" in checks
 
 
+def test_photos_only_comes_first_and_the_bar_compares_each_box_mode_with_its_own(runs):
+    photos = {**runs[0], "seen": {"2": {**runs[0]["seen"]["2"], "rot_acc@5": 1.0}}}
+    photos["meta"] = {**runs[0]["meta"], "boxes": "none"}  # the same model, on photos alone: worse
+    checks = "\n".join(bar_checks([photos, *runs]))
+    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks  # the mask-box run, not 1.0
+    assert "| ADen M=500 (noisy+clean negatives, discriminator ranking) | 2.0 | 1.0 |" in comparison_table([photos])[2]
+    assert comparison_table([photos])[2].endswith("all test sequences; photos only |")
+
+
 def test_the_aden_curve_holds_only_the_first_model_ranked_by_its_discriminator(runs, tmp_path):
     kde = {**runs[0], "meta": {**runs[0]["meta"], "ranking": "kde"}}
     assert sample_efficiency_plot([*runs, kde], tmp_path / "a.png")
