@@ -743,3 +743,23 @@ boxes-benchmark: install
 		--evaluation "photos only, centred square (before the finder)=$(BOXES_RUN)/centre.json" \
 		--evaluation "sloppy box (mask box jittered)=$(BOXES_RUN)/jitter.json" \
 		--evaluation "mask box=$(BOXES_RUN)/mask.json" --out docs/boxes.md --readme README.md
+
+# Issue 44 (docs/ood_val.md): the out-of-domain validation set, frozen. Its card was committed before it was rendered;
+# choices are made on its select half (the set lists' val split), figures reported on its report half (test). Debian's
+# images and models are apt-installed only when missing; robosuite as data v2 has it (its objects shape data v2's
+# split, whose training objects the set reuses). An existing render is kept: the set does not change.
+.PHONY: ood-val
+OOD_VAL := data/ood-val
+OOD_APT := gimp-data mate-backgrounds gnome-backgrounds assimp-testmodels
+OOD_DIRS := /usr/share/gimp/2.0/patterns /usr/share/backgrounds/mate /usr/share/backgrounds/gnome /usr/share/assimp/models
+OOD_VAL_ARGS := --objects 60 --frames 12 --size 224 --spp 32 --seed 0
+OOD_WORKERS ?= 2
+ood-val: robosuite-assets
+	@for d in $(OOD_DIRS); do test -d $$d || missing=1; done; \
+	if [ -n "$$missing" ]; then \
+		if command -v apt-get >/dev/null 2>&1; then $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+			$(SUDO) apt-get install -y -qq --no-install-recommends $(OOD_APT); \
+		else echo "ood-val: install Debian's $(OOD_APT) yourself" >&2; exit 1; fi; fi
+	$(BIN)/pip install -e ".[ood]"
+	test -f $(OOD_VAL)/dataset_card.json || nice -n 5 $(BIN)/aden render-ood $(OOD_VAL) $(OOD_VAL_ARGS) \
+		--workers $(OOD_WORKERS) --doc docs/ood_val.md --no-progress

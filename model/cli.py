@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "report": ("model.evaluation.report_cli", "write docs/benchmark.md from `aden evaluate` results"),
     "render": ("model.data.render_cli", "render CO3D-like captures of real scanned meshes in the CO3D v2 layout"),
+    "render-ood": ("model.data.ood.cli", "render the out-of-domain validation set (issue 44) in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),
     "estimate": ("service.client.cli", "send photos to a running pose service; table, JSON, plot or export"),
     "bench": ("perf.bench", "model forward, heads, preprocessing and fast-path timings, as JSON"),
