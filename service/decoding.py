@@ -26,6 +26,9 @@ _SIGNATURES = (
     (b"\x89PNG\r\n\x1a\n", "PNG"),
 )
 ACCEPTED_FORMATS = ("JPEG", "PNG", "WEBP")
+# The smallest photo taken, on each side: the backbone's stride, the smallest input size model/config.py allows.
+# Below it the model's crop is nearly all upsampling and the geometry's SIFT finds next to nothing.
+MIN_IMAGE_SIDE = 32
 
 
 def sniff_format(data: bytes) -> str | None:
@@ -56,6 +59,11 @@ def _open(data: bytes, max_pixels: int, index: int, what_is_seen: str) -> Image.
         raise too_large(
             f"image {index} has {raw_width} x {raw_height} = {raw_width * raw_height} pixels, over the limit of "
             f"{max_pixels}: downscale it ({what_is_seen})"
+        )
+    if min(raw_width, raw_height) < MIN_IMAGE_SIDE:
+        raise invalid(
+            f"image {index} is {raw_width} x {raw_height} pixels, below the minimum of {MIN_IMAGE_SIDE} pixels on "
+            f"each side: send a photo of at least {MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE} pixels"
         )
     return image
 

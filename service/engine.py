@@ -30,7 +30,7 @@ from service.awaiting import within
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
-from service.decoding import PhotoBox, prepare_image
+from service.decoding import MIN_IMAGE_SIDE, PhotoBox, prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
 from service.geometry import available as geometry_available
 from service.geometry import match_set_pair, photo_evidence, session_features
@@ -214,11 +214,19 @@ class PoseEngine:
             return self._call_model(items, sets, pairs, top_k)
 
     def _call_model(self, items: Sequence[_Prepared], sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]]:
-        if any(p is not None for p in pairs):
-            results = self.predictor.predict_prepared(sets, top_k, geometry=pairs)
-        else:  # the call as it was before the geometry switch
+        results = self._guided(sets, pairs, top_k) if any(p is not None for p in pairs) else None
+        if results is None:  # the call as it was before the geometry switch
             results = self.predictor.predict_prepared(sets, top_k)
         return [[first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
+
+    def _guided(self, sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]] | None:
+        """The batch ranked with its sets' matches; None where the guidance fails, so that the batch is answered by
+        the model alone (geometry_inliers null) instead of failing every request in it."""
+        try:
+            return self.predictor.predict_prepared(sets, top_k, geometry=pairs)
+        except Exception:
+            log.warning("the geometry's guided ranking failed: the batch is answered by the model alone", exc_info=True)
+            return None
 
     def _gated(self, job: Callable[..., Any], *args: Any) -> Any:
         """A decode-pool job, run between model calls (service/cpu_gate.py)."""
@@ -359,7 +367,7 @@ class PoseEngine:
                 raise
         preprocess_s = time.monotonic() - started
         self.metrics.observe_preprocess(preprocess_s)
-        pairs = await self._pairs(query, features, started, deadline) if query.geometry else None
+        pairs = await self._geometry_or_none(query, features, started, deadline) if query.geometry else None
         # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
         item = _Prepared(
             stack_crops([p.crop for p in prepared]), stack_crops([p.params for p in prepared]), top_k, pairs
@@ -378,6 +386,22 @@ class PoseEngine:
         timing = Timing(queue_s, preprocess_s, stats.inference_s, time.monotonic() - query.received)
         boxes_used = [photo.box for photo in prepared]
         return PoseAnswer(query.request_id, images, timing, stats.requests, stats.images, boxes_used)
+
+    async def _geometry_or_none(
+        self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
+    ) -> list[Any] | None:
+        """The photos' evidence (_pairs); None where OpenCV, poselib or scipy fails on them (logged): the request is
+        then answered by the model alone, its geometry_inliers null, never as an internal error. A bad photo
+        (a ServiceError), the deadline and a cancel end the request as without geometry."""
+        try:
+            return await self._pairs(query, features, started, deadline)
+        except ServiceError:
+            raise
+        except Exception:
+            log.warning(
+                "geometry failed on request %s: answered by the model alone", query.request_id or "-", exc_info=True
+            )
+            return None
 
     async def _pairs(
         self, query: PoseQuery, features: list[asyncio.Future], started: float, deadline: float
@@ -439,6 +463,7 @@ class PoseEngine:
             "limits": {
                 "min_images": self.info.min_images,
                 "max_images": self.info.max_images,
+                "min_image_side": MIN_IMAGE_SIDE,
                 "formats": ["jpeg", "png", "webp"],
                 "max_image_bytes": s.max_image_bytes,
                 "max_request_bytes": s.max_request_bytes,

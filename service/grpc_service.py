@@ -28,6 +28,7 @@ from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.logs import log_request
 from service.observe import REQUEST_ID_HEADER, record_request, request_id
 from service.security import ApiKeys, GuardInterceptor, MalformedRequest
+from service.session_time import SessionLimits, SessionTimer
 from service.sessions import CaptureStream, Frame, FrameResult, FrameStatus, SessionSlots
 from service.settings import ServiceSettings
 
@@ -173,16 +174,19 @@ class StreamEncoder:
 
 
 async def next_frame(
-    context: grpc.aio.ServicerContext, idle_s: float, closing: asyncio.Event
+    context: grpc.aio.ServicerContext, timer: SessionTimer, closing: asyncio.Event
 ) -> pb.StreamPosesRequest | None:
-    """The session's next message, or None at the client's end of the stream; a ServiceError when none comes within
-    `idle_s` or the server drains first. A cancel of the caller cancels the read."""
+    """The session's next message, or None at the client's end of the stream; a ServiceError when none comes before
+    the timer's bound (idle, rate, length: service/session_time.py) or the server drains first. A cancel of the
+    caller cancels the read."""
+    due = timer.due()
     read = asyncio.ensure_future(context.read())
     drain = asyncio.ensure_future(closing.wait())
+    expiry = asyncio.ensure_future(timer.clock.sleep_until(due.at))
     try:
-        done, _ = await asyncio.wait({read, drain}, timeout=idle_s, return_when=asyncio.FIRST_COMPLETED)
+        done, _ = await asyncio.wait({read, drain, expiry}, return_when=asyncio.FIRST_COMPLETED)
     finally:
-        for task in (read, drain):
+        for task in (read, drain, expiry):
             if not task.done():
                 task.cancel()
     if read in done:
@@ -194,14 +198,11 @@ async def next_frame(
                 f"a message is not a valid {pb.StreamPosesRequest.DESCRIPTOR.full_name} protobuf message "
                 f"({message.error}): build it with the stubs of proto/pose/v1/pose_service.proto"
             )
+        timer.arrived()  # a frame that came after the bound ends the session, whichever the loop saw first
         return message
     if drain in done:
         raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down: start a new session on another replica")
-    raise ServiceError(
-        ErrorKind.DEADLINE_EXCEEDED,
-        f"no frame arrived within {idle_s:g} s (ADEN_STREAM_IDLE_TIMEOUT_S): the session ended and its frames were "
-        "dropped; start a new session, and send frames without long pauses",
-    )
+    raise due.error
 
 
 def _call_id(context: grpc.aio.ServicerContext) -> str:
@@ -260,20 +261,13 @@ class PoseServicer(pb_grpc.PoseServiceServicer):
         context.write(); `requests` is unused."""
         started = time.monotonic()
         rid = _call_id(context)
-        engine, error, code = self.engine, None, "OK"
+        engine, error, code, opened = self.engine, None, "OK", False
         stream = CaptureStream(engine)
         try:
-            engine.check_available()
+            self._check_available()
             with self.sessions.open(stream):
-                encoder = StreamEncoder(rid, engine.info)
-                idle_s = engine.settings.stream_idle_timeout_s
-                while (message := await next_frame(context, idle_s, self.sessions.closing)) is not None:
-                    received = time.monotonic()
-                    if not stream.configured:
-                        stream.configure(message.top_k or None, message.geometry)
-                    result = await stream.add(decode_frame(message, received))
-                    await context.write(encoder.response(result))
-                    engine.metrics.observe_frame(result.status.value, time.monotonic() - received)
+                opened = True
+                await self._serve_session(stream, context, rid)
         except ServiceError as failure:
             error, code = failure, failure.kind.grpc_code.name
         except asyncio.CancelledError:
@@ -284,6 +278,8 @@ class PoseServicer(pb_grpc.PoseServiceServicer):
             error = ServiceError(ErrorKind.INTERNAL, f"internal error ({type(failure).__name__}); retry the session")
             code = "INTERNAL"
         finally:
+            if opened:
+                engine.metrics.session_ended(code, stream.frame_count)
             log_request(
                 {
                     "request_id": rid,
@@ -298,6 +294,28 @@ class PoseServicer(pb_grpc.PoseServiceServicer):
             )
         if error is not None:
             await _abort(context, rid, error)
+
+    def _check_available(self) -> None:
+        """UNAVAILABLE while warming up or draining, counted as a refused session."""
+        try:
+            self.engine.check_available()
+        except ServiceError:
+            self.engine.metrics.session_refused("unavailable")
+            raise
+
+    async def _serve_session(self, stream: CaptureStream, context: grpc.aio.ServicerContext, rid: str) -> None:
+        """One answer per frame, in order, until the client ends the stream; a ServiceError ends it earlier."""
+        engine = self.engine
+        encoder = StreamEncoder(rid, engine.info)
+        timer = SessionTimer(SessionLimits.from_settings(engine.settings), self.sessions.clock)
+        while (message := await next_frame(context, timer, self.sessions.closing)) is not None:
+            received = time.monotonic()
+            if not stream.configured:
+                stream.configure(message.top_k or None, message.geometry)
+            result = await stream.add(decode_frame(message, received))
+            await context.write(encoder.response(result))
+            timer.answered()
+            engine.metrics.observe_frame(result.status.value, time.monotonic() - received)
 
 
 class Health:

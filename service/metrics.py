@@ -34,6 +34,8 @@ FAMILIES = (
     "aden_rejected_total",
     "aden_stream_sessions_total",
     "aden_stream_sessions_active",
+    "aden_stream_sessions_refused_total",
+    "aden_stream_sessions_ended_total",
     "aden_stream_frames_total",
     "aden_stream_frame_duration_seconds",
     "aden_stream_session_frames",
@@ -41,6 +43,19 @@ FAMILIES = (
 # Frames a capture session held when it ended (the default limit is 200, service/settings.py).
 SESSION_FRAME_BUCKETS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 FRAME_STATUSES = ("added", "not_reached", "rejected")
+# Why a capture session was refused before it started: every slot taken (ADEN_STREAM_MAX_SESSIONS), or the server
+# warming up or draining.
+SESSION_REFUSALS = ("no_slot", "unavailable")
+# The gRPC status a started capture session ended with (service/grpc_service.py StreamPoses).
+SESSION_END_CODES = (
+    "OK",
+    "CANCELLED",
+    "INVALID_ARGUMENT",
+    "DEADLINE_EXCEEDED",
+    "RESOURCE_EXHAUSTED",
+    "UNAVAILABLE",
+    "INTERNAL",
+)
 
 
 def guarded(method: F) -> F:
@@ -97,6 +112,23 @@ class Metrics:
         # Capture sessions (gRPC StreamPoses, service/sessions.py).
         self.stream_sessions = Counter("aden_stream_sessions", "Capture sessions started", registry=r)
         self.stream_sessions_active = Gauge("aden_stream_sessions_active", "Capture sessions open now", registry=r)
+        self.stream_sessions_refused = Counter(
+            "aden_stream_sessions_refused",
+            "Capture sessions refused before they started, by reason (no_slot: every slot taken; unavailable: "
+            "warming up or draining)",
+            ["reason"],
+            registry=r,
+        )
+        self.stream_sessions_ended = Counter(
+            "aden_stream_sessions_ended",
+            "Capture sessions that started and ended, by the gRPC status they ended with",
+            ["code"],
+            registry=r,
+        )
+        for reason in SESSION_REFUSALS:  # at 0 from the start, as the frames' statuses
+            self.stream_sessions_refused.labels(reason=reason)
+        for code in SESSION_END_CODES:
+            self.stream_sessions_ended.labels(code=code)
         self.stream_frames = Counter(
             "aden_stream_frames",
             "Frames of capture sessions answered, by status (added, not_reached, rejected)",
@@ -156,8 +188,18 @@ class Metrics:
         self.stream_sessions_active.inc()
 
     @guarded
-    def session_ended(self, frames: int) -> None:
+    def session_refused(self, reason: str) -> None:
+        self.stream_sessions_refused.labels(reason=reason).inc()
+
+    @guarded
+    def session_released(self) -> None:
+        """The session's slot was freed."""
         self.stream_sessions_active.dec()
+
+    @guarded
+    def session_ended(self, code: str, frames: int) -> None:
+        """A started session ended with gRPC status `code`, holding `frames`."""
+        self.stream_sessions_ended.labels(code=code).inc()
         self.stream_session_frames.observe(frames)
 
     @guarded

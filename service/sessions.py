@@ -15,10 +15,14 @@ whose inputs changed are computed again: the new frame's, and those of frames wh
 more than 1 degree from the one their answer was computed with, whose support changed, or that the matches reached
 or lost. Every other answer stands, within 1 degree of the current solution.
 
-A bad frame (empty, too large, undecodable, a byte-for-byte duplicate of the last frame added, invalid intrinsics)
-is rejected and the session goes on; faults of the session itself (too many frames, the engine's deadline or
-overload) are ServiceErrors that end it. The transport (service/grpc_service.py) reads the frames, encodes the
-answers and holds a slot of `SessionSlots` for the session's life.
+A bad frame (empty, too large, undecodable, smaller than the minimum, a byte-for-byte duplicate of the last frame
+added, intrinsics that do not fit it) is rejected and the session goes on; faults of the session itself (too many
+frames, the engine's deadline or overload) are ServiceErrors that end it. A failure inside the geometry (OpenCV,
+poselib, scipy) is neither: the frame is added without its matches, answered by the model alone, and says so
+(service/geometry.py: features_or_none, add_or_skip).
+
+The transport (service/grpc_service.py) reads the frames, encodes the answers and holds a slot of `SessionSlots`
+for the session's life; service/session_time.py bounds how long it may hold it.
 """
 
 from __future__ import annotations
@@ -26,7 +30,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
-import math
 import re
 import time
 from collections.abc import Iterator, Sequence
@@ -45,8 +48,9 @@ from service.awaiting import within
 from service.decoding import PhotoBox, prepare_image
 from service.engine import PoseEngine, Timing, drop_jobs, first_k
 from service.errors import ErrorKind, ServiceError, invalid
-from service.geometry import session_features
+from service.geometry import add_or_skip, features_or_none
 from service.metrics import Metrics
+from service.session_time import MonotonicClock, SessionClock
 
 if TYPE_CHECKING:
     from model.multiview.capture_session import CaptureSession, FrameUpdate
@@ -91,12 +95,14 @@ class FrameResult:
 
 
 class SessionSlots:
-    """The server's open capture sessions: at most `limit` at once; `closing` ends the open ones (the drain)."""
+    """The server's open capture sessions: at most `limit` at once; `closing` ends the open ones (the drain).
+    `clock`: what the sessions' time bounds are measured by (service/session_time.py; a test may hold it)."""
 
-    def __init__(self, limit: int, metrics: Metrics, retry_after_s: int = 1) -> None:
+    def __init__(self, limit: int, metrics: Metrics, retry_after_s: int = 1, clock: SessionClock | None = None) -> None:
         self.limit = limit
         self.metrics = metrics
         self.retry_after_s = retry_after_s
+        self.clock: SessionClock = clock or MonotonicClock()
         self.active = 0
         self.closing = asyncio.Event()
 
@@ -104,6 +110,7 @@ class SessionSlots:
     def open(self, session: CaptureStream) -> Iterator[CaptureStream]:
         """Holds a slot while the block runs; OVERLOADED (RESOURCE_EXHAUSTED) when all are taken."""
         if self.active >= self.limit:
+            self.metrics.session_refused("no_slot")
             raise ServiceError(
                 ErrorKind.OVERLOADED,
                 f"the server holds its limit of {self.limit} capture sessions at once (ADEN_STREAM_MAX_SESSIONS): "
@@ -116,7 +123,7 @@ class SessionSlots:
             yield session
         finally:
             self.active -= 1
-            self.metrics.session_ended(session.frame_count)
+            self.metrics.session_released()
 
     def close(self) -> None:
         """The server drains: every open session ends once its current frame is answered."""
@@ -197,21 +204,14 @@ class CaptureStream:
             return (
                 f"frame {index} is a byte-for-byte duplicate of frame {index - 1}: it adds no view; send the next frame"
             )
-        if self.geometry and frame.intrinsics is not None:
-            fx, fy, cx, cy = frame.intrinsics
-            if not (all(math.isfinite(v) for v in frame.intrinsics) and fx > 0 and fy > 0):
-                return (
-                    f"frame {index} has intrinsics fx={fx:g}, fy={fy:g}, cx={cx:g}, cy={cy:g}: give finite numbers "
-                    "with fx, fy > 0 (pixels of the frame as displayed), or leave them out"
-                )
-        return None
+        return None  # the intrinsics are checked against the frame's size with its features (session_features)
 
     async def _add(self, frame: Frame, index: int) -> FrameResult:
         engine = self.engine
         deadline = frame.received + engine.settings.request_timeout_s
         started = time.monotonic()
         try:
-            crop, features = await self._decode(frame, index, deadline)
+            crop, features, failure = await self._decode(frame, index, deadline)
         except ServiceError as error:
             if error.kind is ErrorKind.DEADLINE_EXCEEDED:
                 raise
@@ -219,7 +219,7 @@ class CaptureStream:
         preprocess_s = time.monotonic() - started  # in the frame's timing; the frame histogram has the whole
         if index == 0:
             self._first = crop
-            update = await engine.in_pool(self.session.add, features) if self.session is not None else None
+            update, failure = await self._add_to_session(features, failure)
             self._adan.append(None)
             self._answers.append(reference_poses())
             self._basis.append(np.eye(3))
@@ -228,32 +228,39 @@ class CaptureStream:
         else:
             assert self._first is not None
             pair = asyncio.ensure_future(engine.model_pair(self._first, crop, deadline))
-            added = engine.in_pool(self.session.add, features) if self.session is not None else None
-            jobs = [pair] if added is None else [pair, added]
+            adding = asyncio.ensure_future(self._add_to_session(features, failure))
             try:
-                results = await asyncio.gather(*jobs)
+                answer, (update, failure) = await asyncio.gather(pair, adding)
             except BaseException:
-                drop_jobs(jobs)
+                drop_jobs([pair, adding])
                 raise
-            answer, update = results[0], results[1] if added is not None else None
             self._adan.append(answer.images[1])
             timing = Timing(answer.timing.queue_s, preprocess_s, answer.timing.inference_s, 0.0)
         self._last = frame.data
         self._boxes.append(crop.box)
         recomputed = await self._update(index)
-        return self._result(index, update, recomputed, frame, timing)
+        return self._result(index, update, recomputed, frame, timing, failure)
 
-    async def _decode(self, frame: Frame, index: int, deadline: float) -> tuple[Any, Any]:
-        """The frame's crop and (geometry on) its features, decoded side by side in the pool."""
+    async def _add_to_session(self, features: Any, failure: str | None) -> tuple[FrameUpdate | None, str | None]:
+        """The frame added to the session's matches (geometry on; in the pool), and what failed in its features
+        (`failure`) or in the matching (add_or_skip)."""
+        if self.session is None:
+            return None, failure
+        update, failed = await self.engine.in_pool(add_or_skip, self.session, features)
+        return update, failure or failed
+
+    async def _decode(self, frame: Frame, index: int, deadline: float) -> tuple[Any, Any, str | None]:
+        """The frame's crop and (geometry on) its features, decoded side by side in the pool, and what failed in
+        the features (None: nothing; the frame then has none)."""
         engine, settings = self.engine, self.engine.settings
         size, max_pixels = engine.info.image_size, settings.max_image_pixels
         jobs = [engine.in_pool(prepare_image, frame.data, frame.box, size, max_pixels, index, engine.finder)]
         if self.session is not None:
-            jobs.append(engine.in_pool(session_features, frame.data, max_pixels, index, frame.intrinsics))
+            jobs.append(engine.in_pool(features_or_none, frame.data, max_pixels, index, frame.intrinsics))
         try:
             # The crop first: a bad frame is reported by its crop, not again by its features.
             crop = await within(jobs[0], max(0.0, deadline - time.monotonic()))
-            features = await within(jobs[1], max(0.0, deadline - time.monotonic())) if len(jobs) > 1 else None
+            found = await within(jobs[1], max(0.0, deadline - time.monotonic())) if len(jobs) > 1 else (None, None)
         except asyncio.TimeoutError as error:
             drop_jobs(jobs)
             waited = time.monotonic() - frame.received
@@ -265,7 +272,8 @@ class CaptureStream:
         except BaseException:
             drop_jobs(jobs)
             raise
-        return crop, features
+        features, failure = found
+        return crop, features, failure
 
     async def _update(self, index: int) -> list[int]:
         """Every answer whose inputs changed with frame `index`, computed again (in the pool); their indices."""
@@ -306,7 +314,13 @@ class CaptureStream:
         return out
 
     def _result(
-        self, index: int, update: FrameUpdate | None, recomputed: list[int], frame: Frame, timing: Timing
+        self,
+        index: int,
+        update: FrameUpdate | None,
+        recomputed: list[int],
+        frame: Frame,
+        timing: Timing,
+        failure: str | None = None,
     ) -> FrameResult:
         changed = [index]
         if self.session is not None:
@@ -319,7 +333,7 @@ class CaptureStream:
         return FrameResult(
             index,
             status,
-            self._message(index, status, update),
+            self._message(index, status, update) if failure is None else _failure_message(index, failure),
             list(self._answers),
             reached,
             changed,
@@ -374,6 +388,19 @@ class CaptureStream:
             timing,
             list(self._boxes),
         )
+
+
+def _failure_message(index: int, failure: str) -> str:
+    """The status message of a frame whose geometry failed (the server's fault, logged): added, the model's alone."""
+    if index == 0:
+        return (
+            f"frame 0 added as the reference, but its geometry failed ({failure}): no later frame can be matched "
+            "with it, so their poses are the model's alone; start a new session to use the matches"
+        )
+    return (
+        f"frame {index} added, but its geometry failed ({failure}): its pose is the model's alone, and later frames "
+        "are matched without it; the session goes on"
+    )
 
 
 def _frame_message(message: str, index: int) -> str:

@@ -145,6 +145,22 @@ class ServiceSettings(BaseSettings):
         description="time a capture session waits for its next frame (from the stream's start, then from each "
         "answer); beyond: the stream ends (DEADLINE_EXCEEDED) and its slot is freed",
     )
+    stream_rate_window_s: float = Field(
+        60.0,
+        gt=0,
+        description="with stream_rate_min_frames, the slowest rate a capture session may stream at: after its first "
+        "frame, at least that many frames in the window after each frame; slower: the stream ends "
+        "(DEADLINE_EXCEEDED), so a client dripping frames just inside the idle timeout cannot hold a slot",
+    )
+    stream_rate_min_frames: int = Field(
+        4, ge=1, description="the frames a capture session must send in each stream_rate_window_s (see there)"
+    )
+    stream_max_session_s: float = Field(
+        600.0,
+        gt=0,
+        description="the longest a capture session may last, from the stream's start; beyond: the stream ends "
+        "(DEADLINE_EXCEEDED) and its slot is freed",
+    )
     stream_max_frame_bytes: int | None = Field(
         None,
         ge=1024,

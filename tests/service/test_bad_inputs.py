@@ -142,6 +142,8 @@ def inputs(photos) -> dict[str, bytes]:
         "pillow bomb": png_bomb(20000, 20000),  # 400 Mpx of zeros in ~400 kB: over Pillow's own guard
         "huge png header": png_header_only(100_000, 100_000),
         "huge jpeg header": jpeg_with_size(coffee, 60_000, 60_000),
+        "one pixel": save(Image.new("RGB", (1, 1), (200, 10, 10)), "PNG"),  # below the 32 px on each side
+        "sliver": save(Image.new("RGB", (3000, 3), (10, 200, 10)), "PNG"),
         # Accepted and converted.
         "cmyk.jpg": save(astronaut.convert("CMYK"), "JPEG", quality=90),
         "grey.jpg": save(astronaut.convert("L"), "JPEG", quality=90),
@@ -152,8 +154,6 @@ def inputs(photos) -> dict[str, bytes]:
         "palette.png": save(palette, "PNG"),
         "rgba.webp": save(astronaut.convert("RGBA"), "WEBP", lossless=True),
         "exif rotated": exif_rotated(coffee),
-        "one pixel": save(Image.new("RGB", (1, 1), (200, 10, 10)), "PNG"),
-        "sliver": save(Image.new("RGB", (3000, 3), (10, 200, 10)), "PNG"),
     }
 
 
@@ -191,6 +191,8 @@ CASES = [
     ("decompression bomb", ["chelsea.jpg", "pillow bomb"], {}, {}, 413, TOO_LARGE, "pixels"),
     ("huge png dimensions", ["chelsea.jpg", "huge png header"], {}, {}, 413, TOO_LARGE, "pixels"),
     ("huge jpeg dimensions", ["huge jpeg header", "chelsea.jpg"], {}, {}, 413, TOO_LARGE, "image 0 has too many"),
+    ("one pixel", ["chelsea.jpg", "one pixel"], {}, {}, 422, INVALID, "1 x 1 pixels, below the minimum of 32 pixels"),
+    ("sliver", ["sliver", "chelsea.jpg"], {}, {}, 422, INVALID, "image 0 is 3000 x 3 pixels, below the minimum"),
     # Boxes.
     ("boxes not json", OK2, {"boxes": "[1, 2"}, {}, 400, BAD, "not valid JSON"),
     ("boxes not a list", OK2, {"boxes": '{"a": 1}'}, {}, 422, INVALID, "list"),
@@ -313,8 +315,6 @@ ACCEPTED = [
     "palette.png",
     "rgba.webp",
     "exif rotated",
-    "one pixel",
-    "sliver",
 ]
 
 
@@ -358,6 +358,8 @@ GRPC_CASES = [
     ("too many pixels", _grpc([A, "bomb"]), ARG, "over the limit of 4000000"),
     ("decompression bomb", _grpc([A, "pillow bomb"]), ARG, "pixels"),
     ("huge jpeg dimensions", _grpc([A, "huge jpeg header"]), ARG, "pixels"),
+    ("one pixel", _grpc([A, "one pixel"]), ARG, "below the minimum of 32 pixels on each side"),
+    ("sliver", _grpc([A, "sliver"]), ARG, "3000 x 3 pixels, below the minimum"),
     ("image over the byte limit", _grpc([A, "noise"]), ARG, "over the limit of 1000000"),
     ("message too large", lambda p: grpc_request([noise_png(540, seed) for seed in range(4)]), BIG, "larger than max"),
     ("top_k over M", _grpc([A, B], top_k=1000), ARG, "top_k"),

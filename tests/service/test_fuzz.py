@@ -84,7 +84,7 @@ def _decode(data: bytes, box) -> None:
         assert error.kind.http_status in (413, 415, 422)
         assert error.message
         return
-    crop, params = prepared
+    crop, params, _ = prepared  # and the box the crop was drawn around
     assert crop.shape == (3, SIZE, SIZE)
     assert crop.dtype == torch.uint8
     assert bool(params.isfinite().all())

@@ -72,3 +72,15 @@ def test_onnx_spin_from_the_environment_and_flags(monkeypatch):
     monkeypatch.setenv("ADEN_ONNX_SPIN", "always")
     with pytest.raises(ValidationError, match="onnx_spin"):
         ServiceSettings()
+
+
+def test_capture_session_time_bounds_from_the_environment_and_flags(monkeypatch):
+    def bounds(settings: ServiceSettings) -> tuple:
+        return settings.stream_rate_min_frames, settings.stream_rate_window_s, settings.stream_max_session_s
+
+    assert bounds(ServiceSettings()) == (4, 60, 600)
+    monkeypatch.setenv("ADEN_STREAM_RATE_MIN_FRAMES", "10")
+    monkeypatch.setenv("ADEN_STREAM_MAX_SESSION_S", "120")
+    assert bounds(cli.settings_from_flags(["--stream-rate-window-s", "30"])) == (10, 30, 120)
+    with pytest.raises(ValidationError, match="stream_rate_min_frames"):
+        ServiceSettings(stream_rate_min_frames=0)

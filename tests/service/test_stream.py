@@ -242,7 +242,7 @@ def test_intrinsics_that_are_not_valid_reject_the_frame(stub, views):
     session.send(views[0], geometry=True, intrinsics=pb.Intrinsics(fx=280, fy=280, cx=160, cy=120))
     bad = session.send(views[1], intrinsics=pb.Intrinsics(fx=0, fy=280, cx=160, cy=120))
     assert bad.status == pb.FRAME_STATUS_REJECTED
-    assert "fx, fy > 0" in bad.status_message
+    assert "fx and fy must be between 0.05 and 100 times the longer side (16 to 32000 px here" in bad.status_message
     good = session.send(views[1], intrinsics=pb.Intrinsics(fx=280, fy=280, cx=160, cy=120))
     assert good.status == pb.FRAME_STATUS_ADDED, good.status_message
     assert session.close() == []
