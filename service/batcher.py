@@ -67,7 +67,7 @@ class DynamicBatcher(Generic[Item, Output]):
 
     def __init__(
         self,
-        run_batch: Callable[[Sequence[Item]], Sequence[Output]],
+        run_batch: Callable[..., Sequence[Output]],  # (items) with one lane, (items, wide) with two
         max_batch_images: int,
         max_queue_delay_s: float,
         on_batch: Callable[[BatchStats], None] | None = None,

@@ -111,7 +111,7 @@ def encode_response(
 
 
 def encode_answer(answer: PoseAnswer, info: ModelInfo) -> pb.EstimatePosesResponse:
-    boxes = answer.boxes or [None] * len(answer.images)
+    boxes: list[PhotoBox | None] = list(answer.boxes) or [None] * len(answer.images)
     images = [
         encode_image(index, image, box=box) for index, (image, box) in enumerate(zip(answer.images, boxes, strict=True))
     ]

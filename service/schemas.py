@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from model.modes import MAX_MODES, MERGE_DEG, MIN_MODE_PROBABILITY, set_confidence
+from service.decoding import PhotoBox
 from service.engine import ModelInfo, PoseAnswer
 
 
@@ -135,7 +136,7 @@ def _modes(modes) -> list[Mode]:
 
 def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
     images = []
-    boxes = answer.boxes or [None] * len(answer.images)
+    boxes: list[PhotoBox | None] = list(answer.boxes) or [None] * len(answer.images)
     for index, (image, box) in enumerate(zip(answer.images, boxes, strict=True)):
         hypotheses = [
             Hypothesis(rotation=r, quaternion_xyzw=q, translation=t, probability=min(1.0, max(0.0, p)))
