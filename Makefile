@@ -731,6 +731,7 @@ BOXES_EVAL = $(BIN)/aden evaluate --data $(DATA_V2) --split test --max-sequences
 box-finder: install
 	$(BIN)/aden box-finder train --data $(DATA_V2) --cache data/cache $(BOX_FINDER_ARGS) \
 		--json $(BOXES_OUT)/finder_training.json
+	$(BIN)/aden box-finder quantize --data $(DATA_V2) --cache data/cache --json $(BOXES_OUT)/finder_int8.json
 boxes-benchmark: install
 	mkdir -p $(BOXES_RUN)
 	$(BOXES_EVAL) --boxes none --out $(BOXES_RUN)/none.json

@@ -1,9 +1,14 @@
-"""`aden box-finder bench`: what finding the boxes costs beside the served forward, measured in one process.
+"""`aden box-finder bench`: what finding the boxes costs beside the served forward, two ways.
 
-Nine JPEGs of 640 x 480 (real photos, scikit-image's), decoded once as the service decodes them; then, alternating
-round by round, the finder on the nine (its thumbnails, its network, its box: what each decode thread adds for a
-photo sent without a box, summed over the nine as if one thread did them all) and the served forward for the nine
-crops (the checkpoint as `aden serve` loads it: its runtime and precision). Medians over the rounds.
+Nine JPEGs of 640 x 480 (real photos, perf/photos.py).
+- In one process: decoded once as the service decodes them; then, alternating round by round, the finder on the
+  nine (its thumbnails, its network, its box, one after another on one thread) and the served forward for the nine
+  crops (the checkpoint as `aden serve` loads it: its runtime and precision). The finder runs right after a forward,
+  as in the service, whose forward evicts its weights from the caches (it ran twice as fast alone, measured here).
+- Served: `aden serve` on loopback, the nine sent alternately without boxes (the finder runs in the decode threads)
+  and with the boxes it found (no finder, the same crops): what the finder adds to the server's own
+  preprocess_seconds, against its inference_seconds.
+Medians over the rounds.
 """
 
 from __future__ import annotations
@@ -25,18 +30,9 @@ SIZE = (640, 480)
 
 
 def _photos() -> list[bytes]:
-    from skimage import data as skdata
+    from perf.photos import jpeg_views
 
-    sources = [skdata.astronaut(), skdata.chelsea(), skdata.coffee(), skdata.rocket(), skdata.motorcycle_left()]
-    out = []
-    for i in range(PHOTOS):
-        image = Image.fromarray(sources[i % len(sources)]).resize(SIZE)
-        if i >= len(sources):
-            image = image.transpose(Image.Transpose.FLIP_LEFT_RIGHT)
-        buffer = io.BytesIO()
-        image.save(buffer, format="JPEG", quality=90)
-        out.append(buffer.getvalue())
-    return out
+    return jpeg_views(PHOTOS, *SIZE)
 
 
 def bench(finder_path: Path, checkpoint: Path, rounds: int = 30) -> dict:
@@ -86,4 +82,37 @@ def bench(finder_path: Path, checkpoint: Path, rounds: int = 30) -> dict:
         "torch_threads": torch.get_num_threads(),
         "finder_threads": 1,
         "spread_ms": {k: [1000 * float(np.percentile(v, q)) for q in (10, 90)] for k, v in times.items()},
+        "finder_precision": finder.precision,
+    }
+
+
+def bench_served(rounds: int = 30) -> dict:
+    """`aden serve` on loopback: preprocess and inference medians with the finder (no boxes sent) and without it
+    (the found boxes sent), alternating request by request."""
+    from perf.local_servers import LocalServer
+    from service.client import RestClient
+
+    photos = _photos()
+    server = LocalServer([])
+    try:
+        server.wait_ready()
+        with RestClient(server.url) as client:
+            boxes = [image.box for image in client.estimate(photos, top_k=1).images]
+            kinds = {"found": None, "sent": boxes}
+            times: dict[str, dict[str, list[float]]] = {k: {"preprocess": [], "inference": []} for k in kinds}
+            for round_ in range(rounds + 3):
+                for kind, sent in kinds.items():
+                    timing = client.estimate(photos, boxes=sent, top_k=1).timing
+                    if round_ >= 3:  # the first rounds warm the server's caches
+                        times[kind]["preprocess"].append(timing.preprocess_s)
+                        times[kind]["inference"].append(timing.inference_s)
+    finally:
+        server.stop()
+    ms = {k: {part: 1000 * statistics.median(v) for part, v in parts.items()} for k, parts in times.items()}
+    added = ms["found"]["preprocess"] - ms["sent"]["preprocess"]
+    return {
+        "rounds": rounds,
+        "ms_median": ms,
+        "finder_added_preprocess_ms": added,
+        "finder_added_share_of_inference": added / ms["sent"]["inference"],
     }

@@ -1,5 +1,6 @@
-"""`aden box-finder train | bench | report`: the finder trained on a render's masks (its threshold chosen on the val
-split), its cost beside the served forward, and docs/boxes.md from those and `aden evaluate --boxes` runs."""
+"""`aden box-finder train | quantize | bench | report`: the finder trained on a render's masks (its threshold chosen
+on the val split), its int8 graph, its cost beside the served forward, and docs/boxes.md from those and
+`aden evaluate --boxes` runs."""
 
 from __future__ import annotations
 
@@ -20,6 +21,12 @@ from model.hardware import describe_hardware
 def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True)
     _configure_train(sub.add_parser("train", help="train on a render's masks; threshold chosen on its val split"))
+    quantize = sub.add_parser("quantize", help="the int8 graph beside the weights, calibrated on the training split")
+    quantize.add_argument("--data", type=Path, required=True, help="the render the weights were trained on")
+    quantize.add_argument("--weights", type=Path, default=SHIPPED_FINDER)
+    quantize.add_argument("--cache", type=Path, default=None, help="aden box-finder train's --cache")
+    quantize.add_argument("--frames-per-sequence", type=int, default=2, help="as the weights were trained")
+    quantize.add_argument("--json", type=Path, default=None, help="val IoU and time a photo, fp32 and int8")
     bench = sub.add_parser("bench", help="the finder's time for 9 photos beside the served forward's, as JSON")
     bench.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
     bench.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
@@ -50,15 +57,20 @@ def _configure_train(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.action == "bench":
-        from model.box_finder.bench import bench
+        from model.box_finder.bench import bench, bench_served
 
         figures = bench(args.finder, args.checkpoint, args.rounds)
+        figures["served"] = bench_served(args.rounds)
         figures["command"] = args.command_line
         figures["hardware"] = describe_hardware()
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(figures, indent=2) + "\n")
         print(json.dumps(figures, indent=2))
         return 0
+    if args.action == "quantize":
+        from model.box_finder.quantize_cli import run_quantize
+
+        return run_quantize(args)
     if args.action == "report":
         from model.box_finder.report import write_report
 

@@ -139,8 +139,14 @@ def write_report(
         f"one after another) against the served forward for their nine crops ({timed['model_runtime']}, "
         f"{timed['model_precision']}, {timed['torch_threads']} threads), alternating, medians of "
         f"{timed['rounds']} rounds: **{timed['finder_ms_median']:.2f} ms against {timed['forward_ms_median']:.1f} ms, "
-        f"{100 * timed['finder_share_of_forward']:.1f} % of the forward** (the goal: at most 10 %). In the service "
-        "the finder runs in the decode threads, on each photo as it is decoded.",
+        f"{100 * timed['finder_share_of_forward']:.1f} % of the forward** (the goal: at most 10 %), the finder in "
+        f"{timed['finder_precision']}. In the service the finder runs in the decode threads, on each photo as it is "
+        "decoded: "
+        f"served by `aden serve` on loopback ({timed['served']['rounds']} rounds, the nine sent without boxes and "
+        "with the boxes found, alternating), it adds "
+        f"**{timed['served']['finder_added_preprocess_ms']:.1f} ms to the server's preprocess_seconds, "
+        f"{100 * timed['served']['finder_added_share_of_inference']:.1f} % of its inference_seconds** "
+        f"({timed['served']['ms_median']['sent']['inference']:.1f} ms).",
         "",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -8,12 +8,11 @@ with one intra-op thread, so the service calls it from its decode threads beside
 
 from __future__ import annotations
 
-import io
 import json
 import logging
-import warnings
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from PIL import Image
@@ -21,7 +20,7 @@ from PIL import Image
 from model.box_finder.locate import DEFAULT_THRESHOLD, FoundBox, box_from_logits
 from model.box_finder.network import INPUT_SIZE, BoxFinderNet
 from model.checkpoint import SHIPPED_FINDER
-from model.preprocess import normalize
+from model.preprocess import IMAGENET_MEAN, IMAGENET_STD
 
 log = logging.getLogger(__name__)
 
@@ -38,23 +37,35 @@ def load_network(path: str | Path) -> tuple[BoxFinderNet, dict[str, str]]:
     return net.eval(), metadata
 
 
+_MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
+_STD = np.array(IMAGENET_STD, dtype=np.float32)
+
+
 def thumbnail(image: Image.Image) -> np.ndarray:
-    """An upright RGB photo (any size; a drafted JPEG is fine) squashed to the finder's input, (1, 3, S, S) float."""
-    small = image.resize((INPUT_SIZE, INPUT_SIZE), Image.Resampling.BILINEAR, reducing_gap=2.0)
-    return normalize(small).numpy()[None]
+    """An upright RGB photo (any size; a drafted JPEG is fine) squashed to the finder's input, (1, 3, S, S) float.
+
+    Bilinear to twice the input, then OpenCV's area filter by 2 (its fast integer path): an antialiased downscale
+    within 2.6 grey levels (mean) of PIL's antialiased bilinear, training's, at 0.13 ms a 320 x 240 photo against
+    PIL's 0.43 ms and the area filter's 0.37 ms at a fractional ratio (measured here)."""
+    double = cv2.resize(np.asarray(image), (2 * INPUT_SIZE, 2 * INPUT_SIZE), interpolation=cv2.INTER_LINEAR)
+    small = cv2.resize(double, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_AREA)
+    array = (small.astype(np.float32) * np.float32(1 / 255.0) - _MEAN) / _STD
+    return np.ascontiguousarray(array.transpose(2, 0, 1))[None]
 
 
 class BoxFinder:
     """`find(image, width, height)`: the object's box in a photo displayed at width x height, or None."""
 
-    def __init__(self, path: str | Path = SHIPPED_FINDER, runtime: str = "auto") -> None:
+    def __init__(self, path: str | Path = SHIPPED_FINDER, runtime: str = "auto", precision: str = "auto") -> None:
+        """`precision` auto: the int8 graph beside the weights where it was made from them (`aden box-finder
+        quantize`), else fp32; int8 insists on it, fp32 never takes it. torch runs fp32 only."""
         self.path = Path(path)
         self.net, self.metadata = load_network(self.path)
         self.threshold = float(self.metadata.get("threshold", DEFAULT_THRESHOLD))
-        self._session = None
+        self._session, self.precision = None, "fp32"
         if runtime in ("auto", "onnxruntime"):
             try:
-                self._session = _onnx_session(self.net)
+                self._session, self.precision = _onnx_session(self.net, self.path, precision)
             except ImportError:
                 if runtime == "onnxruntime":
                     raise
@@ -66,6 +77,7 @@ class BoxFinder:
         return {
             "weights": self.path.name,
             "runtime": self.runtime,
+            "precision": self.precision,
             "input_size": INPUT_SIZE,
             "threshold": self.threshold,
             "val_iou_mean": validation.get("val_iou_mean"),
@@ -83,24 +95,23 @@ class BoxFinder:
         return box_from_logits(self.logits(thumbnail(image))[0, 0], width, height, self.threshold)
 
 
-def _onnx_session(net: BoxFinderNet):
+def _onnx_session(net: BoxFinderNet, weights: Path, precision: str):
+    """An ONNX Runtime session of the finder on one thread, and its precision ("int8" or "fp32")."""
     import onnxruntime as ort
 
-    buffer = io.BytesIO()
-    example = torch.zeros(1, 3, INPUT_SIZE, INPUT_SIZE)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(
-            net,
-            (example,),
-            buffer,
-            input_names=["photos"],
-            output_names=["logits"],
-            dynamic_axes={"photos": {0: "batch"}, "logits": {0: "batch"}},
-            dynamo=False,
-        )
+    from model.box_finder.quantize import export_onnx, int8_path, weights_digest
+
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+    quantized = int8_path(weights)
+    if precision != "fp32" and quantized.is_file():
+        session = ort.InferenceSession(str(quantized), options, providers=["CPUExecutionProvider"])
+        made_from = session.get_modelmeta().custom_metadata_map.get("source_sha256")
+        if made_from == weights_digest(weights):
+            return session, "int8"
+        log.warning("%s was made from other weights than %s: serving fp32", quantized.name, weights.name)
+    if precision == "int8":
+        raise FileNotFoundError(f"no int8 graph of {weights} at {quantized}: run `aden box-finder quantize`")
+    return ort.InferenceSession(export_onnx(net), options, providers=["CPUExecutionProvider"]), "fp32"
