@@ -738,12 +738,14 @@ boxes-benchmark: install
 	$(BOXES_EVAL) --boxes none --no-box-finder --out $(BOXES_RUN)/centre.json
 	$(BOXES_EVAL) --boxes jitter --preprocess service --out $(BOXES_RUN)/jitter.json
 	$(BOXES_EVAL) --boxes mask --preprocess service --out $(BOXES_RUN)/mask.json
+	$(BIN)/aden box-finder sets --data $(DATA_V2) --split val --per-category 4 --json $(BOXES_OUT)/sets.json
 	$(BIN)/aden box-finder bench --out $(BOXES_OUT)/bench.json
 	$(BIN)/aden box-finder report --training $(BOXES_OUT)/finder_training.json --bench $(BOXES_OUT)/bench.json \
 		--evaluation "photos only, box found=$(BOXES_RUN)/none.json" \
 		--evaluation "photos only, centred square (before the finder)=$(BOXES_RUN)/centre.json" \
 		--evaluation "sloppy box (mask box jittered)=$(BOXES_RUN)/jitter.json" \
-		--evaluation "mask box=$(BOXES_RUN)/mask.json" --out docs/boxes.md --readme README.md
+		--evaluation "mask box=$(BOXES_RUN)/mask.json" --out docs/boxes.md --readme README.md \
+		--int8 $(BOXES_OUT)/finder_int8.json --sets $(BOXES_OUT)/sets.json
 
 # Issue 44 (docs/ood_val.md): the out-of-domain validation set, frozen. Its card was committed before it was rendered;
 # choices are made on its select half (the set lists' val split), figures reported on its report half (test). Debian's

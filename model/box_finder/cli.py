@@ -1,6 +1,6 @@
-"""`aden box-finder train | quantize | bench | report`: the finder trained on a render's masks (its threshold chosen
-on the val split), its int8 graph, its cost beside the served forward, and docs/boxes.md from those and
-`aden evaluate --boxes` runs."""
+"""`aden box-finder train | quantize | sets | bench | report`: the finder trained on a render's masks (its threshold
+chosen on the val split), its int8 graph, a set-consensus study, its cost beside the served forward, and docs/boxes.md
+from those and `aden evaluate --boxes` runs."""
 
 from __future__ import annotations
 
@@ -27,6 +27,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     quantize.add_argument("--cache", type=Path, default=None, help="aden box-finder train's --cache")
     quantize.add_argument("--frames-per-sequence", type=int, default=2, help="as the weights were trained")
     quantize.add_argument("--json", type=Path, default=None, help="val IoU and time a photo, fp32 and int8")
+    sets = sub.add_parser("sets", help="per-photo boxes against a set-consensus rule, IoU on whole sequences")
+    sets.add_argument("--data", type=Path, required=True)
+    sets.add_argument("--split", default="val")
+    sets.add_argument("--per-category", type=int, default=4, help="sequences a category")
+    sets.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
+    sets.add_argument("--json", type=Path, required=True)
     bench = sub.add_parser("bench", help="the finder's time for 9 photos beside the served forward's, as JSON")
     bench.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
     bench.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
@@ -40,6 +46,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     report.add_argument("--out", type=Path, default=Path("docs/boxes.md"))
     report.add_argument("--readme", type=Path, default=None, help="also rewrite this README's boxes block")
+    report.add_argument("--int8", type=Path, default=None, help="aden box-finder quantize --json")
+    report.add_argument("--sets", type=Path, default=None, help="aden box-finder sets --json")
 
 
 def _configure_train(parser: argparse.ArgumentParser) -> None:
@@ -67,6 +75,18 @@ def run(args: argparse.Namespace) -> int:
         args.out.write_text(json.dumps(figures, indent=2) + "\n")
         print(json.dumps(figures, indent=2))
         return 0
+    if args.action == "sets":
+        from model.box_finder.runtime import BoxFinder
+        from model.box_finder.set_study import set_study
+
+        figures = {
+            "command": args.command_line,
+            **set_study(args.data, args.split, args.per_category, BoxFinder(args.finder)),
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        print(json.dumps(figures, indent=2))
+        return 0
     if args.action == "quantize":
         from model.box_finder.quantize_cli import run_quantize
 
@@ -75,7 +95,9 @@ def run(args: argparse.Namespace) -> int:
         from model.box_finder.report import write_report
 
         evaluations = dict(item.split("=", 1) for item in args.evaluation)
-        write_report(args.training, args.bench, {k: Path(v) for k, v in evaluations.items()}, args.out, args.readme)
+        extras = {name: path for name, path in (("int8", args.int8), ("sets", args.sets)) if path is not None}
+        runs = {k: Path(v) for k, v in evaluations.items()}
+        write_report(args.training, args.bench, runs, args.out, args.readme, extras)
         print(f"wrote {args.out}")
         return 0
     return _train(args)

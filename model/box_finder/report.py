@@ -77,9 +77,47 @@ def update_readme(readme: Path, runs: dict[str, dict]) -> None:
     readme.write_text(text[: start + len(README_START)] + "\n" + readme_line(runs) + "\n" + text[end:])
 
 
+def int8_lines(int8: dict) -> list[str]:
+    iou, ms = int8["val_iou_mean"], int8["ms_per_photo_median"]
+    return [
+        "## In int8",
+        "",
+        f"`{int8['command']}` ({int8['hardware']}): ONNX Runtime's static quantization (QDQ, per-channel weights), "
+        f"calibrated on {int8['calibration_photos']} photos of the training split. On val's {int8['val_photos']} "
+        f"photos: mean IoU {iou['int8']:.4f} against fp32's {iou['fp32']:.4f}; {ms['int8']:.3f} ms a photo against "
+        f"{ms['fp32']:.3f} (one thread, medians, alternating). The service serves it where it was made from the "
+        "weights beside it.",
+        "",
+    ]
+
+
+def sets_lines(sets: dict) -> list[str]:
+    rule, alone, together = sets["rule"], sets["per_photo"], sets["consensus"]
+    return [
+        "## Using the set (tried, did not help)",
+        "",
+        f"`{sets['command']}`: where a photo's box was over {rule['outlier']} times its set's median size (a prop "
+        "merged with the object), the threshold raised until it was at most "
+        f"{rule['settled']} times; on {sets['photos']} photos of {sets['sequences']} whole {sets['split']} "
+        f"sequences it changed {sets['changed']} boxes, mean IoU {alone['iou_mean']:.4f} -> "
+        f"{together['iou_mean']:.4f}, share below 0.5 {100 * alone['share_below_0.5']:.1f} -> "
+        f"{100 * together['share_below_0.5']:.1f} %. The service keeps each photo's own box.",
+        "",
+    ]
+
+
+EXTRA_SECTIONS = {"int8": int8_lines, "sets": sets_lines}
+
+
 def write_report(
-    training: Path, bench: Path, evaluations: dict[str, Path], out: Path, readme: Path | None = None
+    training: Path,
+    bench: Path,
+    evaluations: dict[str, Path],
+    out: Path,
+    readme: Path | None = None,
+    extras: dict[str, Path] | None = None,
 ) -> None:
+    """`extras`: "int8" (aden box-finder quantize --json) and "sets" (aden box-finder sets --json), where run."""
     trained = json.loads(training.read_text())
     timed = json.loads(bench.read_text())
     runs = {label: json.loads(path.read_text()) for label, path in evaluations.items()}
@@ -132,6 +170,7 @@ def write_report(
             for label, results in runs.items()
         ),
         "",
+        *(line for name, path in (extras or {}).items() for line in EXTRA_SECTIONS[name](json.loads(path.read_text()))),
         "## What it costs",
         "",
         f"`{timed['command']}` ({timed['hardware']}): the finder on {timed['photos']} JPEGs of "
