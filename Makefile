@@ -538,12 +538,14 @@ benchmark: robosuite-assets
 		--out $(BENCH_OUT)/slice-warmup.json
 	$(MAKE) --no-print-directory benchmark-photos
 # Issue 43: the shipped model on the same test sets as photos alone (the service's path: the box finder, then the
-# crop), the first rows of docs/benchmark.md; then the page from every run (~12 min on 2 cores).
+# crop), the first rows of docs/benchmark.md and of learning.md's table; then both pages (~12 min on 2 cores).
 BENCH_PHOTOS = $(BIN)/aden evaluate --boxes none --data $(E2E_TEST_DATA) --max-sequences $(E2E_TEST_SEQUENCES) --orders 2
 benchmark-photos: install
 	for split in test test_seen; do $(BENCH_PHOTOS) --split $$split --checkpoint model/weights/aden_cpu.safetensors \
-		--out $(BENCH_OUT)/photos-$$split.json || exit 1; done
-	$(BIN)/aden report $(BENCH_OUT)/photos-test.json $(BENCH_OUT)/photos-test_seen.json \
+		--out $(E2E_TEST_OUT)/photos-$$split.json || exit 1; done
+	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
+		--markdown docs/learning.md
+	$(BIN)/aden report $(E2E_TEST_OUT)/photos-test.json $(E2E_TEST_OUT)/photos-test_seen.json \
 		$(E2E_TEST_OUT)/shipped-test.json $(E2E_TEST_OUT)/shipped-test_seen.json \
 		$(BENCH_OUT)/discriminator-test.json $(BENCH_OUT)/discriminator-test_seen.json \
 		$(E2E_TEST_OUT)/warmup-test.json $(E2E_TEST_OUT)/warmup-test_seen.json $(BENCH_OUT)/slice-*.json \

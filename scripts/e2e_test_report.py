@@ -3,8 +3,8 @@
     python scripts/e2e_test_report.py --evals docs/learning/e2e-test --markdown docs/learning.md
 
 Reads `<model>-test.json` (held-out objects, seen and unseen categories) and `<model>-test_seen.json` (new sequences
-of training objects) for the models `warmup` (the run's pose-regression warm start), `aden` and `aden-mm` (its
-hypotheses ranked by MM), and, with --ranking-evals, one checkpoint's val sample ranked every way. Top-1 Acc@15 is
+of training objects) for the models `photos` (the shipped model on photos alone), `warmup` (the run's pose-regression
+warm start), `aden` and `aden-mm` (its hypotheses ranked by MM), and, with --ranking-evals, one checkpoint's val sample ranked every way. Top-1 Acc@15 is
 averaged over N = 2..8, each N pooled over the sets of a symmetry class; "all held-out" pools the seen and unseen
 categories' sets.
 """
@@ -25,6 +25,8 @@ from model.evaluation.sections import splice_section  # noqa: E402
 SECTION = "e2e-test"
 RANKING_SECTION = "e2e-ranking"
 MODELS = {
+    "photos": "the shipped model on photos alone, as users send them (the box finder's crops: `make benchmark-photos`;"
+    " every other row crops at the object's mask box)",
     "warmup": "warm start (pose regression, M = 1)",
     "aden": "ADen (M = 500, ranked by the discriminator: the paper's)",
     "aden-mm": "ADen (M = 500, ranked by MM: the discriminator's softmax spread over its own samples)",
@@ -146,6 +148,7 @@ def section(evals: Path) -> str:
         lines += goal_lines({**rows[model], **larger}, warmup, " (the larger sample below)" if larger else "")
     lines += symmetric_sample_lines(evals)
     shipped = [(split, load(evals / f"shipped-{split}.json")) for split in ("test", "test_seen")]
+    shipped += [(f"{split}, photos only", load(evals / f"photos-{split}.json")) for split in ("test", "test_seen")]
     if any(results is not None for _, results in shipped):
         lines += ["", *confidence_lines(shipped)]
     lines += ["", "Commands:", ""] + [f"- `{c}`" for c in commands]
