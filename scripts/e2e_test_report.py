@@ -4,9 +4,9 @@
 
 Reads `<model>-test.json` (held-out objects, seen and unseen categories) and `<model>-test_seen.json` (new sequences
 of training objects) for the models `photos` (the shipped model on photos alone), `warmup` (the run's pose-regression
-warm start), `aden` and `aden-mm` (its hypotheses ranked by MM), and, with --ranking-evals, one checkpoint's val sample ranked every way. Top-1 Acc@15 is
-averaged over N = 2..8, each N pooled over the sets of a symmetry class; "all held-out" pools the seen and unseen
-categories' sets.
+warm start), `aden` and `aden-mm` (its hypotheses ranked by MM), and, with --ranking-evals, one checkpoint's val
+sample ranked every way. Top-1 Acc@15 is averaged over N = 2..8, each N pooled over the sets of a symmetry class;
+"all held-out" pools the seen and unseen categories' sets.
 """
 
 from __future__ import annotations
