@@ -33,6 +33,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sets.add_argument("--per-category", type=int, default=4, help="sequences a category")
     sets.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
     sets.add_argument("--json", type=Path, required=True)
+    section = sub.add_parser("benchmark-section", help="docs/benchmark.md's photos-only section, spliced in")
+    section.add_argument(
+        "--pair", action="append", required=True, metavar="SPLIT=PHOTOS_JSON,MASK_JSON", help="one per test split"
+    )
+    section.add_argument("--page", type=Path, default=Path("docs/benchmark.md"))
     bench = sub.add_parser("bench", help="the finder's time for 9 photos beside the served forward's, as JSON")
     bench.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
     bench.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
@@ -86,6 +91,19 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=2) + "\n")
         print(json.dumps(figures, indent=2))
+        return 0
+    if args.action == "benchmark-section":
+        from model.box_finder.report import benchmark_section
+        from model.evaluation.sections import FIRST_HEADING, PHOTOS, splice_section
+
+        pairs = {}
+        for item in args.pair:
+            split, files = item.split("=", 1)
+            photos, mask = (json.loads(Path(f).read_text()) for f in files.split(","))
+            pairs[split] = (photos, mask)
+        page = splice_section(args.page.read_text(), PHOTOS, benchmark_section(pairs), before=FIRST_HEADING)
+        args.page.write_text(page)
+        print(f"wrote the {PHOTOS} section of {args.page}")
         return 0
     if args.action == "quantize":
         from model.box_finder.quantize_cli import run_quantize

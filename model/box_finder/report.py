@@ -192,3 +192,36 @@ def write_report(
     out.write_text("\n".join(lines))
     if readme is not None:
         update_readme(readme, runs)
+
+
+def benchmark_section(pairs: dict[str, tuple[dict, dict]]) -> str:
+    """docs/benchmark.md's first section: per test split, the shipped model on photos alone beside the same sets
+    cropped at the mask box (`pairs`: split label -> (photos-only run, mask-box run))."""
+    lines = [
+        "## Photos as users send them",
+        "",
+        "Written by `aden box-finder benchmark-section` from `aden evaluate` runs; every other table on this page "
+        "crops at the object's mask box (the paper's protocol). Photos only: no box sent, the service's own path "
+        "(its box finder, then the crop). Top-1 Acc@15 (%), the mean over N = 2..8 of each N pooled over a class's "
+        "sets; IoU of the crop's box with the mask box, per frame; confidence (`mass_within_15deg` of the top-1 at "
+        'the checkpoint\'s temperature) for "top-1 within 15 degrees": ECE and AUROC.',
+        "",
+        "| test split | boxes | well-posed | well-posed, seen categories | well-posed, unseen categories | "
+        "symmetric, symmetry-aware | IoU | ECE | AUROC |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    commands = []
+    for split, runs in pairs.items():
+        for label, results in zip(("photos only", "mask box"), runs, strict=True):
+            seen = pooled_over_n([class_table(results, "seen", "well-posed")])
+            unseen = pooled_over_n([class_table(results, "unseen", "well-posed")])
+            symmetric = class_figure(results, "symmetric", "sym_rot_acc@15")
+            top1 = _calibrated(results)
+            iou = results.get("boxes", {}).get("iou_mean", 1.0 if label == "mask box" else None)
+            lines.append(
+                f"| {split} | {label} | **{_pct(class_figure(results, 'well-posed'))}** | {_pct(seen)} | "
+                f"{_pct(unseen)} | {_pct(symmetric)} | {_num(iou)} | {_num(top1.get('ece'))} | "
+                f"{_num(top1.get('auroc'))} |"
+            )
+            commands.append(f"- `{results['meta']['command']}` ({results['meta']['hardware']})")
+    return "\n".join([*lines, "", "Commands:", "", *commands, "", "Finder, box modes and costs: [boxes.md](boxes.md)."])

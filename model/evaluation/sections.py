@@ -11,6 +11,7 @@ import re
 
 CALIBRATION = "calibration"
 SYMMETRY = "symmetry"  # scripts/symmetry_report.py
+PHOTOS = "photos"  # aden box-finder benchmark-section: the shipped model on photos alone, first on the page
 
 
 def markers(name: str) -> tuple[str, str]:
@@ -24,21 +25,28 @@ def extract_section(text: str, name: str) -> str | None:
     return found.group(0) if found else None
 
 
-def splice_section(text: str, name: str, body: str) -> str:
-    """`text` with block `name` holding `body`: in place of the old block, else appended at the end."""
+def splice_section(text: str, name: str, body: str, before: str | None = None) -> str:
+    """`text` with block `name` holding `body`: in place of the old block, else before the first line that is
+    `before` (where given and found), else appended at the end."""
     begin, end = markers(name)
     block = f"{begin}\n{body.strip()}\n{end}"
     old = extract_section(text, name)
     if old is not None:
         return text.replace(old, block, 1)
+    if before is not None and f"\n{before}\n" in text:
+        return text.replace(f"\n{before}\n", f"\n{block}\n\n{before}\n", 1)
     return text.rstrip("\n") + "\n\n" + block + "\n"
 
 
-def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (CALIBRATION, SYMMETRY)) -> str:
-    """`new_text` with the blocks `names` of `old_text` that it lacks."""
+FIRST_HEADING = "## Methods compared"  # where a block that belongs at the top of the page goes
+
+
+def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (PHOTOS, CALIBRATION, SYMMETRY)) -> str:
+    """`new_text` with the blocks `names` of `old_text` that it lacks (PHOTOS before the first heading)."""
     for name in names:
         block = extract_section(old_text, name)
         if block is not None and extract_section(new_text, name) is None:
             begin, end = markers(name)
-            new_text = splice_section(new_text, name, block[len(begin) : -len(end)])
+            before = FIRST_HEADING if name == PHOTOS else None
+            new_text = splice_section(new_text, name, block[len(begin) : -len(end)], before)
     return new_text

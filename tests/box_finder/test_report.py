@@ -35,3 +35,15 @@ def test_a_readme_without_the_block_is_refused(tmp_path):
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match="block"):
         update_readme(readme, {})
+
+
+def test_the_photos_section_goes_first_and_a_rewritten_page_keeps_it():
+    from model.evaluation.sections import FIRST_HEADING, PHOTOS, carry_sections, extract_section, splice_section
+
+    page = f"# Benchmark\n\nintro\n\n{FIRST_HEADING}\n\ntable\n"
+    spliced = splice_section(page, PHOTOS, "## Photos as users send them\n\nrows", before=FIRST_HEADING)
+    assert spliced.index("## Photos as users send them") < spliced.index(FIRST_HEADING)
+    rewritten = carry_sections(spliced, f"# Benchmark\n\nnew intro\n\n{FIRST_HEADING}\n\nnew table\n")
+    assert extract_section(rewritten, PHOTOS) == extract_section(spliced, PHOTOS)
+    assert rewritten.index("## Photos as users send them") < rewritten.index(FIRST_HEADING)
+    assert "new table" in rewritten
