@@ -3,7 +3,7 @@
 A calibrated checkpoint also carries `temperature` (the discriminator's softmax temperature, model/calibration.py)
 and `calibration` (JSON: how it was fitted); without them the temperature is 1, the raw softmax. A checkpoint that
 is served with another ranking carries `ranking` (JSON: which, and at how many of the discriminator's candidates);
-without it the discriminator ranks, as in the paper. The probabilities are the discriminator's either way.
+without it the discriminator ranks, as in the paper. The temperature is the discriminator's either way.
 """
 
 from __future__ import annotations

@@ -87,7 +87,8 @@ class PosePredictor:
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
     logits / temperature; from_checkpoint takes the checkpoint's (1, the raw softmax, when it has none).
     ranking, candidates: a density ranking ("kde", "mm") orders the hypotheses by the generated set's density (at
-    the discriminator's top `candidates`, or all M); the probabilities stay the discriminator's. from_checkpoint
+    the discriminator's top `candidates`, or all M), each carrying its share of it (model/postprocess.py) beside the
+    discriminator's probability. from_checkpoint
     takes the checkpoint's stored ranking (model/checkpoint.py RankingChoice), the discriminator's when it has none.
     Photos guided by their matches are ranked as geometry_settings.ranking says: by the discriminator's guided
     logits, or by this predictor's own ranking with the guided logits as its weights.
@@ -246,7 +247,7 @@ class PosePredictor:
         self, outputs: dict, mask: torch.Tensor, top_k: int, ranking: Ranking | None = None
     ) -> list[list[ImagePoses]]:
         """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking (or `ranking`), with
-        the discriminator's probabilities at this predictor's temperature."""
+        that ranking's probabilities and the discriminator's at this predictor's temperature."""
         ranking = ranking or self.ranking
         if ranking == "discriminator":
             return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature)

@@ -2,12 +2,17 @@
 
 Image 1 is the canonical frame by definition: its answer is the identity rotation and translation
 [0, 0, 1] with probability 1 (one mode, all the mass), whatever the network said about it.
-Probabilities are always the softmax of the discriminator's logits divided by its temperature (1: the raw softmax;
-a checkpoint calibrated by `aden calibrate` stores its own, model/calibration.py). The ranking orders them: the
-discriminator (the paper's: by probability), or a density of the generated set (the supplement's KDE / MM; MM scored
-at the discriminator's top candidates, as the service does). Under MM the best answer is the centre of the densest
-region of the discriminator's belief rather than its single highest logit, and mass_within_15deg is the belief
-backing that answer; the probabilities then need not descend down the list.
+The ranking orders the hypotheses: the discriminator (the paper's), or a density of the generated set (the
+supplement's KDE / MM; MM scored at the discriminator's top candidates, as the service does). Each hypothesis
+carries two probabilities:
+- `probabilities`, the ranking's own score normalised over what it scored: the discriminator's tempered softmax over
+  the M, or the density's share over its candidates (ranking_probabilities). The list descends by it, so its first
+  is the answer and a client's top-k or threshold by it keeps the ranking's answers.
+- `discriminator_probabilities`, the discriminator's softmax divided by its temperature (1: the raw softmax; a
+  checkpoint calibrated by `aden calibrate` stores its own, model/calibration.py): the belief the modes and
+  mass_within_15deg sum. Under MM the best answer is the centre of the densest region of that belief rather than
+  its single highest logit, and mass_within_15deg is the belief backing that answer.
+Under the discriminator's ranking the two are the same numbers.
 """
 
 from __future__ import annotations
@@ -32,7 +37,8 @@ class ImagePoses:
     rotations: torch.Tensor  # (K, 3, 3)
     quaternions: torch.Tensor  # (K, 4) xyzw
     translations: torch.Tensor  # (K, 3)
-    probabilities: torch.Tensor  # (K,) in [0, 1]: the discriminator's, in the ranking's order
+    probabilities: torch.Tensor  # (K,) in [0, 1]: the ranking's own, descending (the module's docstring)
+    discriminator_probabilities: torch.Tensor  # (K,) the discriminator's tempered softmax of the same hypotheses
     # The image's modes over all M hypotheses (model/modes.py), most probable first.
     modes: Modes | None = None
     # The probability of the hypotheses within 15 degrees of the top-1, and whether the modes look symmetric.
@@ -55,7 +61,7 @@ def reference_poses(dtype: torch.dtype = torch.float32) -> ImagePoses:
     rotation, translation = canonical_pose(dtype)
     quaternion, one = matrix_to_quaternion(rotation)[None], torch.ones(1, dtype=dtype)
     mode = Modes(rotation[None], quaternion, translation[None], one, torch.zeros(1, dtype=dtype), torch.ones(1).long())
-    return ImagePoses(rotation[None], quaternion, translation[None], one, modes=mode)
+    return ImagePoses(rotation[None], quaternion, translation[None], one, one, modes=mode)
 
 
 @torch.no_grad()
@@ -90,6 +96,18 @@ def hypothesis_log_scores(
     raise ValueError(f"unknown ranking {ranking!r}; use discriminator, kde or mm")
 
 
+def density_shares(scores: torch.Tensor) -> torch.Tensor:
+    """(B, N, M) a density ranking's log scores -> each hypothesis's share of the density over the hypotheses it
+    scored (the unscored, -inf, get 0): the probabilities a KDE / MM ranking's list carries.
+
+    A share, not the density itself: the kernels are normalised as the paper writes them, only up to a constant on
+    SO(3), so the density's ratios between hypotheses are what it says; over the scored candidates they make a
+    distribution (summing to 1) that orders the hypotheses exactly as the scores do, so the answer stays the
+    ranking's. The mass of each candidate's 15-degree neighbourhood would order them otherwise, and the candidates
+    crowd one region, so those masses overlap and sum past 1."""
+    return torch.softmax(scores, dim=-1)
+
+
 def ranking_order(scores: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
     """(B, N, M) rank -> hypothesis: the scored hypotheses by score, then the unscored (-inf) ones by logit."""
     by_logit = logits.argsort(dim=-1, descending=True, stable=True)
@@ -107,8 +125,8 @@ def rank_hypotheses(
     temperature: float = 1.0,
     candidates: int | None = None,
 ) -> list[list[ImagePoses]]:
-    """Per set, per real image: the ranking's top_k hypotheses with their probabilities (the discriminator's tempered
-    softmax over all M), and the modes of all M."""
+    """Per set, per real image: the ranking's top_k hypotheses with their probabilities (the ranking's own,
+    descending) and the discriminator's, and the modes of all M (module docstring)."""
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
     if not (math.isfinite(temperature) and temperature > 0):
@@ -118,11 +136,14 @@ def rank_hypotheses(
     order = None  # rank -> hypothesis; None: by probability
     if ranking == "discriminator":
         top_probabilities, index = probabilities.topk(k, dim=-1)  # (B, N, k), descending
+        top_discriminator = top_probabilities
     else:
         scores = hypothesis_log_scores(outputs, ranking, bandwidth, candidates=candidates)
         order = ranking_order(scores, outputs["pred_logits"])
         index = order[..., :k]
-        top_probabilities = probabilities.take_along_dim(index, dim=-1)
+        # The shares descend in the ranking's order: the scored by score, then the unscored at 0.
+        top_probabilities = density_shares(scores.float()).take_along_dim(index, dim=-1)
+        top_discriminator = probabilities.take_along_dim(index, dim=-1)
     rotations = outputs["pred_rotations"].float()
     translations = outputs["pred_translations"].float()
     quaternions = outputs["pred_quaternions"].float()
@@ -153,6 +174,7 @@ def rank_hypotheses(
                     top_quaternions[b, i],
                     top_translations[b, i],
                     top_probabilities[b, i],
+                    top_discriminator[b, i],
                     modes=found,
                     mass_within_15deg=next(masses),
                     symmetric=looks_symmetric(found),

@@ -57,7 +57,8 @@ class ModelInfo:
     runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
     temperature: float = 1.0  # the checkpoint's softmax temperature (model/calibration.py; 1: the raw softmax)
     # How photos without geometry are ranked (model/postprocess.py): the discriminator, or MM at its top candidates;
-    # the probabilities are the discriminator's either way. Sets guided by geometry are ranked by the discriminator.
+    # each hypothesis carries that ranking's own probability and the discriminator's. Photos guided by geometry are
+    # ranked as the geometry settings say (model/two_view/settings.py).
     ranking: str = "discriminator"
     candidates: int | None = None
     min_images: int = MIN_IMAGES
@@ -514,6 +515,7 @@ def first_k(image: ImagePoses, k: int) -> ImagePoses:
         quaternions=image.quaternions[:k],
         translations=image.translations[:k],
         probabilities=image.probabilities[:k],
+        discriminator_probabilities=image.discriminator_probabilities[:k],
     )
 
 

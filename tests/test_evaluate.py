@@ -222,7 +222,8 @@ def test_best_of_top_k_takes_the_nearest_of_the_ranked_hypotheses():
 
     # Image 2's truth is 90 degrees about z; its ranked hypotheses are off by 60, 3 and 170 degrees.
     hypotheses = torch.stack([rot_z(30), rot_z(93), rot_z(-80)])
-    image = ImagePoses(hypotheses, torch.zeros(3, 4), torch.zeros(3, 3), torch.tensor([0.5, 0.3, 0.2]))
+    probabilities = torch.tensor([0.5, 0.3, 0.2])
+    image = ImagePoses(hypotheses, torch.zeros(3, 4), torch.zeros(3, 3), probabilities, probabilities)
     errors = best_of_top_k_errors([reference_poses(), image], torch.stack([torch.eye(3), rot_z(90)]))
     assert errors.tolist() == pytest.approx([3.0], abs=1e-3)
 
@@ -248,8 +249,9 @@ def test_mode_figures_score_the_modes_up_to_the_objects_symmetry():
         torch.zeros(2),
         torch.ones(2, dtype=torch.long),
     )
+    probabilities = torch.tensor([0.6, 0.4])
     image = ImagePoses(
-        rotations, torch.zeros(2, 4), torch.zeros(2, 3), torch.tensor([0.6, 0.4]), modes=modes, symmetric=True
+        rotations, torch.zeros(2, 4), torch.zeros(2, 3), probabilities, probabilities, modes=modes, symmetric=True
     )
     truth = torch.stack([torch.eye(3), rot_z(40)])
     axes = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])

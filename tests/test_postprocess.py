@@ -92,7 +92,7 @@ def test_mm_at_candidates_is_the_full_mm_there_and_unscored_elsewhere():
         hypothesis_log_scores(outputs, "mm", candidates=0)
 
 
-def test_mm_orders_the_answers_and_the_discriminator_gives_their_probabilities():
+def test_mm_orders_the_answers_by_its_share_of_the_density_and_keeps_the_discriminators_beside():
     outputs = fake_outputs(m=40, seed=3)
     # Image (0, 1): five hypotheses within a few degrees of one rotation, each a little less likely to the
     # discriminator than one stray hypothesis: MM prefers the cluster, the discriminator the stray.
@@ -112,7 +112,12 @@ def test_mm_orders_the_answers_and_the_discriminator_gives_their_probabilities()
             rest = probabilities[b, i].clone()
             rest[order] = -1.0
             assert torch.equal(image.rotations[8:], outputs["pred_rotations"][b, i, rest.topk(4).indices])
-            assert torch.allclose(image.probabilities, probabilities[b, i, [*order, *rest.topk(4).indices]])
+            # Each candidate's probability is its share of the density over the 8 (summing to 1), the unscored 0.
+            shares = scores[b, i, order].softmax(-1)
+            assert torch.allclose(image.probabilities, torch.cat([shares, torch.zeros(4)]), atol=1e-6)
+            assert image.probabilities[:8].sum().item() == pytest.approx(1.0, abs=1e-6)
+            listed = [*order, *rest.topk(4).indices]
+            assert torch.allclose(image.discriminator_probabilities, probabilities[b, i, listed])
             # The belief backing the answer is the discriminator's mass near MM's best, not near its own top-1.
             near = pairwise_quaternion_distance(
                 outputs["pred_quaternions"][b, i, order[:1]], outputs["pred_quaternions"][b, i]
@@ -127,3 +132,31 @@ def test_mm_orders_the_answers_and_the_discriminator_gives_their_probabilities()
     _, by_probability = greedy_assignment(quaternions, probabilities.flatten(0, 1))
     assert by_probability[1, 0] == 30  # image (0, 1): the discriminator's stray
     assert order[1, 0] < 5  # MM's pick is in the cluster
+
+
+@pytest.mark.parametrize(("ranking", "candidates"), [("discriminator", None), ("kde", None), ("mm", None), ("mm", 8)])
+def test_every_ranking_lists_its_hypotheses_by_descending_probability_its_best_first(ranking, candidates):
+    # A cluster the density rankings prefer, and one stray the discriminator prefers (as in the test above).
+    outputs = fake_outputs(m=40, seed=3)
+    centre = random_rotations(1, generator=torch.Generator().manual_seed(9))[0]
+    small = quaternion_to_matrix(torch.tensor([[0.0, 0.0, math.sin(0.02), math.cos(0.02)]]) * torch.ones(5, 1))
+    outputs["pred_rotations"][0, 1, :5] = small @ centre
+    outputs["pred_quaternions"] = matrix_to_quaternion(outputs["pred_rotations"])
+    outputs["pred_logits"][0, 1, :5], outputs["pred_logits"][0, 1, 30] = 4.0, 4.5
+    scores = hypothesis_log_scores(outputs, ranking, candidates=candidates)
+    best = ranking_order(scores, outputs["pred_logits"])[..., 0]
+    for top_k in (1, 12, 40):
+        ranked = rank_hypotheses(outputs, top_k=top_k, ranking=ranking, temperature=2.0, candidates=candidates)
+        for b, images in enumerate(ranked):
+            for i, image in enumerate(images[1:], start=1):
+                p = image.probabilities
+                assert (p[:-1] >= p[1:]).all()
+                assert p.min() >= 0
+                assert p.sum() <= 1 + 1e-6
+                # The first is the ranking's best, whatever top_k: the answer did not move.
+                assert torch.equal(image.best_rotation, outputs["pred_rotations"][b, i, best[b, i]])
+                assert torch.equal(p[0], p.max())
+    if ranking != "discriminator":  # image (0, 1): the density's answer is not the discriminator's stray
+        assert best[0, 1] < 5
+        listed = rank_hypotheses(outputs, top_k=40, ranking=ranking, candidates=candidates)[0][1]
+        assert not (listed.discriminator_probabilities[:-1] >= listed.discriminator_probabilities[1:]).all()

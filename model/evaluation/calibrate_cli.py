@@ -1,8 +1,8 @@
 """`aden calibrate`: fit a ranking's softmax temperature on held-out sets and store it in a checkpoint.
 
-The temperature is the discriminator's (its softmax gives the probabilities under every ranking). --ranking mm
---candidates K also stores that ranking in the checkpoint (`ranking`, model/checkpoint.py), which the predictor, and
-so the service, then ranks by; the record's reliability figures are then those of its answers.
+The temperature is the discriminator's (its softmax gives the modes and mass_within_15deg under every ranking).
+--ranking mm --candidates K also stores that ranking in the checkpoint (`ranking`, model/checkpoint.py), which the
+predictor, and so the service, then ranks by; the record's reliability figures are then those of its answers.
 
 The sets are the evaluation protocol's (fixed orders, N = 2..8) on --split of --data; the objective is
 model/calibration.py's (the negative log-likelihood of the probability the model puts within 15 degrees of the

@@ -6,7 +6,10 @@ hypotheses (the model's answer for the set [frame 0, this frame], all M of them,
 probability its support earns (`support_probability`), and ADen's hypotheses share the rest in proportion; its
 translation is ADen's top one's (the matches fix a translation's direction only, not the object-centric scale).
 A frame the matches do not reach keeps ADen's answer unchanged, and says so (`reached` False).
-The modes, the mass within 15 degrees and the symmetry flag are computed over the M + 1 as for a unary answer.
+The joined distribution is over ADen's discriminator probabilities, and it is also the reached frame's ranking: its
+M + 1 hypotheses are listed by it, so there a hypothesis's `probability` and `discriminator_probability` are the
+same number (the averaged rotation's is its support's). The modes, the mass within 15 degrees and the symmetry flag
+are computed over the M + 1 as for a unary answer.
 """
 
 from __future__ import annotations
@@ -71,7 +74,8 @@ def frame_answer(
     rotations = torch.cat([r, adan.rotations])
     quaternions = torch.cat([matrix_to_quaternion(r), adan.quaternions])
     translations = torch.cat([adan.translations[:1], adan.translations])
-    probabilities = torch.cat([torch.tensor([p], dtype=adan.probabilities.dtype), (1.0 - p) * adan.probabilities])
+    belief = adan.discriminator_probabilities  # what the modes sum, not the ranking's shares
+    probabilities = torch.cat([torch.tensor([p], dtype=belief.dtype), (1.0 - p) * belief])
     order = probabilities.argsort(descending=True, stable=True)
     rotations, quaternions = rotations[order], quaternions[order]
     translations, probabilities = translations[order], probabilities[order]
@@ -81,6 +85,7 @@ def frame_answer(
         rotations[:top_k],
         quaternions[:top_k],
         translations[:top_k],
+        probabilities[:top_k],
         probabilities[:top_k],
         modes=modes,
         mass_within_15deg=mass,
@@ -112,6 +117,7 @@ def _top(poses: ImagePoses, k: int) -> ImagePoses:
         poses.quaternions[:k],
         poses.translations[:k],
         poses.probabilities[:k],
+        poses.discriminator_probabilities[:k],
         modes=poses.modes,
         mass_within_15deg=poses.mass_within_15deg,
         symmetric=poses.symmetric,
