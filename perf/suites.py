@@ -190,7 +190,7 @@ def service_reference(
     def preprocess() -> tuple[torch.Tensor, torch.Tensor]:
         futures = [pool.submit(prepare_image, data, None, size, 10**9, i) for i, data in enumerate(jpegs)]
         prepared = [f.result() for f in futures]
-        return stack_crops([c for c, _ in prepared]), stack_crops([p for _, p in prepared])
+        return stack_crops([p.crop for p in prepared]), stack_crops([p.params for p in prepared])
 
     crops, params = preprocess()
     try:
