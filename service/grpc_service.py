@@ -76,6 +76,7 @@ def encode_image(
             quaternion_xyzw=image.quaternions[k].tolist(),
             translation=image.translations[k].tolist(),
             probability=_unit(float(image.probabilities[k])),
+            discriminator_probability=_unit(float(image.discriminator_probabilities[k])),
         )
         for k in range(len(image.probabilities))
     ]

@@ -15,7 +15,19 @@ class Hypothesis(BaseModel):
     rotation: list[list[float]] = Field(description="world-to-camera rotation R, 3x3, row-major (a list of rows)")
     quaternion_xyzw: list[float] = Field(description="R as a unit quaternion, scalar last")
     translation: list[float] = Field(description="world-to-camera translation t (3)")
-    probability: float = Field(ge=0, le=1, description="probability among the model's M hypotheses")
+    probability: float = Field(
+        ge=0,
+        le=1,
+        description="the ranking's own probability (GET /v1/model: probabilities.ranking): for the discriminator's, "
+        "its softmax among the M; for a density ranking (mm, kde), the hypothesis's share of the density over the "
+        "hypotheses it scored (its candidates; 0 for the others). The list descends by it and sums to at most 1",
+    )
+    discriminator_probability: float = Field(
+        ge=0,
+        le=1,
+        description="the discriminator's softmax among the M at the checkpoint's temperature: the belief the modes "
+        "and mass_within_15deg sum (the same number as probability under the discriminator's ranking)",
+    )
 
 
 class Mode(BaseModel):
@@ -23,7 +35,7 @@ class Mode(BaseModel):
     quaternion_xyzw: list[float] = Field(description="the representative's rotation as a unit quaternion, scalar last")
     translation: list[float] = Field(description="the representative's world-to-camera translation t (3)")
     probability: float = Field(
-        ge=0, le=1, description="the summed probability of the mode's members among all M hypotheses"
+        ge=0, le=1, description="the summed discriminator_probability of the mode's members among all M hypotheses"
     )
     spread_deg: float = Field(
         ge=0, description="probability-weighted mean angle (degrees) of the members to the representative"
@@ -34,8 +46,8 @@ class Mode(BaseModel):
 class ImageResult(BaseModel):
     index: int = Field(description="position of the photo in the request, from 0")
     hypotheses: list[Hypothesis] = Field(
-        description="best first, in the model's ranking (GET /v1/model: probabilities.ranking): by probability, "
-        "descending, for the discriminator's; by MM's density at its top candidates for mm"
+        description="the top_k, best first, in the model's ranking (GET /v1/model: probabilities.ranking), so by "
+        "probability, descending: the first is the answer"
     )
     modes: list[Mode] = Field(
         default_factory=list,
@@ -48,8 +60,8 @@ class ImageResult(BaseModel):
         1.0,
         ge=0,
         le=1,
-        description="the probability of the hypotheses within 15 degrees of the top one: how much of the model's "
-        "belief backs its best answer (calibrated by the checkpoint's temperature; 1 for the first photo)",
+        description="the discriminator_probability of the hypotheses within 15 degrees of the top one: how much of "
+        "the model's belief backs its best answer (calibrated by the checkpoint's temperature; 1 for the first photo)",
     )
     symmetric: bool = Field(
         False,
@@ -139,12 +151,15 @@ def poses_response(answer: PoseAnswer, info: ModelInfo) -> PosesResponse:
     boxes: list[PhotoBox | None] = list(answer.boxes) or [None] * len(answer.images)
     for index, (image, box) in enumerate(zip(answer.images, boxes, strict=True)):
         hypotheses = [
-            Hypothesis(rotation=r, quaternion_xyzw=q, translation=t, probability=min(1.0, max(0.0, p)))
-            for r, q, t, p in zip(
+            Hypothesis(
+                rotation=r, quaternion_xyzw=q, translation=t, probability=_unit(p), discriminator_probability=_unit(d)
+            )
+            for r, q, t, p, d in zip(
                 image.rotations.tolist(),
                 image.quaternions.tolist(),
                 image.translations.tolist(),
                 image.probabilities.tolist(),
+                image.discriminator_probabilities.tolist(),
                 strict=True,
             )
         ]

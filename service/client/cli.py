@@ -122,15 +122,17 @@ def format_table(estimate: PoseEstimate) -> str:
         f"(queue {estimate.timing.queue_s * 1000:.0f}, inference {estimate.timing.inference_s * 1000:.0f})",
         f"convention: {estimate.camera_convention}",
         "",
-        f"{'image':<24} {'rank':>4} {'prob':>7} {'angle':>7}  {'quaternion xyzw':<31}  {'camera centre':<24}"
-        + ("  inliers" if geometry else ""),
+        # prob: the ranking's probability, which the rows descend by; disc: the discriminator's, what modes sum.
+        f"{'image':<24} {'rank':>4} {'prob':>7} {'disc':>7} {'angle':>7}  {'quaternion xyzw':<31}  "
+        f"{'camera centre':<24}" + ("  inliers" if geometry else ""),
     ]
     for image in estimate.images:
         for rank, h in enumerate(image.hypotheses, start=1):
             name = f"{image.index}: {image.name}" if rank == 1 else ""
             q = " ".join(f"{v:+.3f}" for v in h.quaternion_xyzw)
             c = " ".join(f"{v:+.3f}" for v in h.camera_center)
-            line = f"{name[:24]:<24} {rank:>4} {h.probability:7.4f} {h.angle_deg:6.1f}°  {q:<31}  {c:<24}"
+            disc = "" if h.discriminator_probability is None else f"{h.discriminator_probability:7.4f}"
+            line = f"{name[:24]:<24} {rank:>4} {h.probability:7.4f} {disc:>7} {h.angle_deg:6.1f}°  {q:<31}  {c:<24}"
             if geometry and rank == 1 and image.geometry_inliers is not None:
                 line += f"  {image.geometry_inliers:>7}"
             lines.append(line)
@@ -152,7 +154,7 @@ def _mode_lines(image: ImageEstimate) -> list[str]:
     lines = [f"{'':<24} modes: {mass}{';' if mass and flag else ''}{flag}"]
     for k, mode in enumerate(image.modes, start=1):
         lines.append(
-            f"{'':<24} {'m' + str(k):>4} {mode.probability:7.4f} {mode.angle_deg:6.1f}°  "
+            f"{'':<24} {'m' + str(k):>4} {'':>7} {mode.probability:7.4f} {mode.angle_deg:6.1f}°  "
             f"spread {mode.spread_deg:5.1f}°, {mode.size} hypotheses"
         )
     return lines

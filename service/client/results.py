@@ -46,12 +46,15 @@ class PoseServiceError(Exception):
 
 @dataclass(frozen=True)
 class Hypothesis:
-    """One pose hypothesis of a camera: world-to-camera R (3, 3), t (3), its probability among the M."""
+    """One pose hypothesis of a camera: world-to-camera R (3, 3), t (3), the ranking's probability (a photo's
+    hypotheses descend by it) and the discriminator's among the M (what the modes and mass_within_15deg sum; None
+    from a server before it)."""
 
     rotation: np.ndarray
     quaternion_xyzw: np.ndarray
     translation: np.ndarray
     probability: float
+    discriminator_probability: float | None = None
 
     @property
     def camera_center(self) -> np.ndarray:
@@ -78,7 +81,7 @@ class Hypothesis:
         return rotation_angle_deg(self.rotation)
 
     def to_dict(self) -> dict[str, Any]:
-        return _pose_dict(self)
+        return {**_pose_dict(self), "discriminator_probability": self.discriminator_probability}
 
 
 def rotation_angle_deg(rotation: np.ndarray) -> float:
@@ -141,12 +144,19 @@ def make_mode(
     )
 
 
-def make_hypothesis(rotation: Any, quaternion_xyzw: Any, translation: Any, probability: float) -> Hypothesis:
+def make_hypothesis(
+    rotation: Any,
+    quaternion_xyzw: Any,
+    translation: Any,
+    probability: float,
+    discriminator_probability: float | None = None,
+) -> Hypothesis:
     return Hypothesis(
         rotation=np.asarray(rotation, dtype=np.float64).reshape(3, 3),
         quaternion_xyzw=np.asarray(quaternion_xyzw, dtype=np.float64).reshape(4),
         translation=np.asarray(translation, dtype=np.float64).reshape(3),
         probability=float(probability),
+        discriminator_probability=None if discriminator_probability is None else float(discriminator_probability),
     )
 
 
@@ -336,7 +346,13 @@ def from_json(answer: dict[str, Any], names: list[str] | None = None) -> PoseEst
                 index=int(image["index"]),
                 name=labels[n],
                 hypotheses=[
-                    make_hypothesis(h["rotation"], h["quaternion_xyzw"], h["translation"], h["probability"])
+                    make_hypothesis(
+                        h["rotation"],
+                        h["quaternion_xyzw"],
+                        h["translation"],
+                        h["probability"],
+                        _fraction(h.get("discriminator_probability"), "discriminator_probability"),
+                    )
                     for h in image["hypotheses"]
                 ],
                 geometry_inliers=_count(image.get("geometry_inliers")),
@@ -381,7 +397,14 @@ def from_proto(answer: Any, names: list[str] | None = None) -> PoseEstimate:
             index=int(image.index),
             name=labels[n],
             hypotheses=[
-                make_hypothesis(h.rotation, h.quaternion_xyzw, h.translation, h.probability) for h in image.hypotheses
+                make_hypothesis(
+                    h.rotation,
+                    h.quaternion_xyzw,
+                    h.translation,
+                    h.probability,
+                    h.discriminator_probability if h.HasField("discriminator_probability") else None,
+                )
+                for h in image.hypotheses
             ],
             geometry_inliers=int(image.geometry_inliers) if image.HasField("geometry_inliers") else None,
             modes=[

@@ -24,41 +24,41 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apose/v1/pose_service.proto\x12\x07pose.v1\"5\n\x03\x42ox\x12\n\n\x02x0\x18\x01 \x01(\x02\x12\n\n\x02y0\x18\x02 \x01(\x02\x12\n\n\x02x1\x18\x03 \x01(\x02\x12\n\n\x02y1\x18\x04 \x01(\x02\"B\n\nInputImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x1e\n\x03\x62ox\x18\x02 \x01(\x0b\x32\x0c.pose.v1.BoxH\x00\x88\x01\x01\x42\x06\n\x04_box\"\\\n\x14\x45stimatePosesRequest\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.pose.v1.InputImage\x12\r\n\x05top_k\x18\x02 \x01(\r\x12\x10\n\x08geometry\x18\x03 \x01(\x08\"a\n\nHypothesis\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\"\x81\x01\n\x08PoseMode\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\x12\x12\n\nspread_deg\x18\x05 \x01(\x02\x12\x0c\n\x04size\x18\x06 \x01(\r\"\xed\x02\n\nImagePoses\x12\r\n\x05index\x18\x01 \x01(\r\x12\'\n\nhypotheses\x18\x02 \x03(\x0b\x32\x13.pose.v1.Hypothesis\x12\x1d\n\x10geometry_inliers\x18\x03 \x01(\rH\x00\x88\x01\x01\x12 \n\x05modes\x18\x04 \x03(\x0b\x32\x11.pose.v1.PoseMode\x12\x1e\n\x11mass_within_15deg\x18\x05 \x01(\x02H\x01\x88\x01\x01\x12\x16\n\tsymmetric\x18\x06 \x01(\x08H\x02\x88\x01\x01\x12\x1d\n\x10geometry_reached\x18\x07 \x01(\x08H\x03\x88\x01\x01\x12\x19\n\x03\x62ox\x18\x08 \x01(\x0b\x32\x0c.pose.v1.Box\x12&\n\nbox_source\x18\t \x01(\x0e\x32\x12.pose.v1.BoxSourceB\x13\n\x11_geometry_inliersB\x14\n\x12_mass_within_15degB\x0c\n\n_symmetricB\x13\n\x11_geometry_reached\"U\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06preset\x18\x03 \x01(\t\x12\x19\n\x11\x63\x61mera_convention\x18\x04 \x01(\t\"m\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x1a\n\x12preprocess_seconds\x18\x02 \x01(\x01\x12\x19\n\x11inference_seconds\x18\x03 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x04 \x01(\x01\"\xbc\x01\n\x15\x45stimatePosesResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12#\n\x06images\x18\x02 \x03(\x0b\x32\x13.pose.v1.ImagePoses\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.pose.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.pose.v1.Timing\x12\x17\n\nconfidence\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\r\n\x0b_confidence\"<\n\nIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\"\x96\x01\n\x12StreamPosesRequest\x12\"\n\x05image\x18\x01 \x01(\x0b\x32\x13.pose.v1.InputImage\x12,\n\nintrinsics\x18\x02 \x01(\x0b\x32\x13.pose.v1.IntrinsicsH\x00\x88\x01\x01\x12\r\n\x05top_k\x18\x03 \x01(\r\x12\x10\n\x08geometry\x18\x04 \x01(\x08\x42\r\n\x0b_intrinsics\"\xc4\x01\n\x13StreamPosesResponse\x12-\n\x05poses\x18\x01 \x01(\x0b\x32\x1e.pose.v1.EstimatePosesResponse\x12\x13\n\x0b\x66rame_count\x18\x02 \x01(\r\x12\x16\n\x0e\x63hanged_frames\x18\x03 \x03(\r\x12\x13\n\x0b\x66rame_index\x18\x04 \x01(\r\x12$\n\x06status\x18\x05 \x01(\x0e\x32\x14.pose.v1.FrameStatus\x12\x16\n\x0estatus_message\x18\x06 \x01(\t*k\n\tBoxSource\x12\x1a\n\x16\x42OX_SOURCE_UNSPECIFIED\x10\x00\x12\x15\n\x11\x42OX_SOURCE_CLIENT\x10\x01\x12\x14\n\x10\x42OX_SOURCE_FOUND\x10\x02\x12\x15\n\x11\x42OX_SOURCE_CENTRE\x10\x03*|\n\x0b\x46rameStatus\x12\x1c\n\x18\x46RAME_STATUS_UNSPECIFIED\x10\x00\x12\x16\n\x12\x46RAME_STATUS_ADDED\x10\x01\x12\x1c\n\x18\x46RAME_STATUS_NOT_REACHED\x10\x02\x12\x19\n\x15\x46RAME_STATUS_REJECTED\x10\x03\x32\xab\x01\n\x0bPoseService\x12N\n\rEstimatePoses\x12\x1d.pose.v1.EstimatePosesRequest\x1a\x1e.pose.v1.EstimatePosesResponse\x12L\n\x0bStreamPoses\x12\x1b.pose.v1.StreamPosesRequest\x1a\x1c.pose.v1.StreamPosesResponse(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1apose/v1/pose_service.proto\x12\x07pose.v1\"5\n\x03\x42ox\x12\n\n\x02x0\x18\x01 \x01(\x02\x12\n\n\x02y0\x18\x02 \x01(\x02\x12\n\n\x02x1\x18\x03 \x01(\x02\x12\n\n\x02y1\x18\x04 \x01(\x02\"B\n\nInputImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x1e\n\x03\x62ox\x18\x02 \x01(\x0b\x32\x0c.pose.v1.BoxH\x00\x88\x01\x01\x42\x06\n\x04_box\"\\\n\x14\x45stimatePosesRequest\x12#\n\x06images\x18\x01 \x03(\x0b\x32\x13.pose.v1.InputImage\x12\r\n\x05top_k\x18\x02 \x01(\r\x12\x10\n\x08geometry\x18\x03 \x01(\x08\"\xa7\x01\n\nHypothesis\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\x12&\n\x19\x64iscriminator_probability\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\x1c\n\x1a_discriminator_probability\"\x81\x01\n\x08PoseMode\x12\x10\n\x08rotation\x18\x01 \x03(\x02\x12\x17\n\x0fquaternion_xyzw\x18\x02 \x03(\x02\x12\x13\n\x0btranslation\x18\x03 \x03(\x02\x12\x13\n\x0bprobability\x18\x04 \x01(\x02\x12\x12\n\nspread_deg\x18\x05 \x01(\x02\x12\x0c\n\x04size\x18\x06 \x01(\r\"\xed\x02\n\nImagePoses\x12\r\n\x05index\x18\x01 \x01(\r\x12\'\n\nhypotheses\x18\x02 \x03(\x0b\x32\x13.pose.v1.Hypothesis\x12\x1d\n\x10geometry_inliers\x18\x03 \x01(\rH\x00\x88\x01\x01\x12 \n\x05modes\x18\x04 \x03(\x0b\x32\x11.pose.v1.PoseMode\x12\x1e\n\x11mass_within_15deg\x18\x05 \x01(\x02H\x01\x88\x01\x01\x12\x16\n\tsymmetric\x18\x06 \x01(\x08H\x02\x88\x01\x01\x12\x1d\n\x10geometry_reached\x18\x07 \x01(\x08H\x03\x88\x01\x01\x12\x19\n\x03\x62ox\x18\x08 \x01(\x0b\x32\x0c.pose.v1.Box\x12&\n\nbox_source\x18\t \x01(\x0e\x32\x12.pose.v1.BoxSourceB\x13\n\x11_geometry_inliersB\x14\n\x12_mass_within_15degB\x0c\n\n_symmetricB\x13\n\x11_geometry_reached\"U\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06preset\x18\x03 \x01(\t\x12\x19\n\x11\x63\x61mera_convention\x18\x04 \x01(\t\"m\n\x06Timing\x12\x15\n\rqueue_seconds\x18\x01 \x01(\x01\x12\x1a\n\x12preprocess_seconds\x18\x02 \x01(\x01\x12\x19\n\x11inference_seconds\x18\x03 \x01(\x01\x12\x15\n\rtotal_seconds\x18\x04 \x01(\x01\"\xbc\x01\n\x15\x45stimatePosesResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12#\n\x06images\x18\x02 \x03(\x0b\x32\x13.pose.v1.ImagePoses\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.pose.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.pose.v1.Timing\x12\x17\n\nconfidence\x18\x05 \x01(\x02H\x00\x88\x01\x01\x42\r\n\x0b_confidence\"<\n\nIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\"\x96\x01\n\x12StreamPosesRequest\x12\"\n\x05image\x18\x01 \x01(\x0b\x32\x13.pose.v1.InputImage\x12,\n\nintrinsics\x18\x02 \x01(\x0b\x32\x13.pose.v1.IntrinsicsH\x00\x88\x01\x01\x12\r\n\x05top_k\x18\x03 \x01(\r\x12\x10\n\x08geometry\x18\x04 \x01(\x08\x42\r\n\x0b_intrinsics\"\xc4\x01\n\x13StreamPosesResponse\x12-\n\x05poses\x18\x01 \x01(\x0b\x32\x1e.pose.v1.EstimatePosesResponse\x12\x13\n\x0b\x66rame_count\x18\x02 \x01(\r\x12\x16\n\x0e\x63hanged_frames\x18\x03 \x03(\r\x12\x13\n\x0b\x66rame_index\x18\x04 \x01(\r\x12$\n\x06status\x18\x05 \x01(\x0e\x32\x14.pose.v1.FrameStatus\x12\x16\n\x0estatus_message\x18\x06 \x01(\t*k\n\tBoxSource\x12\x1a\n\x16\x42OX_SOURCE_UNSPECIFIED\x10\x00\x12\x15\n\x11\x42OX_SOURCE_CLIENT\x10\x01\x12\x14\n\x10\x42OX_SOURCE_FOUND\x10\x02\x12\x15\n\x11\x42OX_SOURCE_CENTRE\x10\x03*|\n\x0b\x46rameStatus\x12\x1c\n\x18\x46RAME_STATUS_UNSPECIFIED\x10\x00\x12\x16\n\x12\x46RAME_STATUS_ADDED\x10\x01\x12\x1c\n\x18\x46RAME_STATUS_NOT_REACHED\x10\x02\x12\x19\n\x15\x46RAME_STATUS_REJECTED\x10\x03\x32\xab\x01\n\x0bPoseService\x12N\n\rEstimatePoses\x12\x1d.pose.v1.EstimatePosesRequest\x1a\x1e.pose.v1.EstimatePosesResponse\x12L\n\x0bStreamPoses\x12\x1b.pose.v1.StreamPosesRequest\x1a\x1c.pose.v1.StreamPosesResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'pose.v1.pose_service_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_BOXSOURCE']._serialized_start=1658
-  _globals['_BOXSOURCE']._serialized_end=1765
-  _globals['_FRAMESTATUS']._serialized_start=1767
-  _globals['_FRAMESTATUS']._serialized_end=1891
+  _globals['_BOXSOURCE']._serialized_start=1729
+  _globals['_BOXSOURCE']._serialized_end=1836
+  _globals['_FRAMESTATUS']._serialized_start=1838
+  _globals['_FRAMESTATUS']._serialized_end=1962
   _globals['_BOX']._serialized_start=39
   _globals['_BOX']._serialized_end=92
   _globals['_INPUTIMAGE']._serialized_start=94
   _globals['_INPUTIMAGE']._serialized_end=160
   _globals['_ESTIMATEPOSESREQUEST']._serialized_start=162
   _globals['_ESTIMATEPOSESREQUEST']._serialized_end=254
-  _globals['_HYPOTHESIS']._serialized_start=256
-  _globals['_HYPOTHESIS']._serialized_end=353
-  _globals['_POSEMODE']._serialized_start=356
-  _globals['_POSEMODE']._serialized_end=485
-  _globals['_IMAGEPOSES']._serialized_start=488
-  _globals['_IMAGEPOSES']._serialized_end=853
-  _globals['_MODELINFO']._serialized_start=855
-  _globals['_MODELINFO']._serialized_end=940
-  _globals['_TIMING']._serialized_start=942
-  _globals['_TIMING']._serialized_end=1051
-  _globals['_ESTIMATEPOSESRESPONSE']._serialized_start=1054
-  _globals['_ESTIMATEPOSESRESPONSE']._serialized_end=1242
-  _globals['_INTRINSICS']._serialized_start=1244
-  _globals['_INTRINSICS']._serialized_end=1304
-  _globals['_STREAMPOSESREQUEST']._serialized_start=1307
-  _globals['_STREAMPOSESREQUEST']._serialized_end=1457
-  _globals['_STREAMPOSESRESPONSE']._serialized_start=1460
-  _globals['_STREAMPOSESRESPONSE']._serialized_end=1656
-  _globals['_POSESERVICE']._serialized_start=1894
-  _globals['_POSESERVICE']._serialized_end=2065
+  _globals['_HYPOTHESIS']._serialized_start=257
+  _globals['_HYPOTHESIS']._serialized_end=424
+  _globals['_POSEMODE']._serialized_start=427
+  _globals['_POSEMODE']._serialized_end=556
+  _globals['_IMAGEPOSES']._serialized_start=559
+  _globals['_IMAGEPOSES']._serialized_end=924
+  _globals['_MODELINFO']._serialized_start=926
+  _globals['_MODELINFO']._serialized_end=1011
+  _globals['_TIMING']._serialized_start=1013
+  _globals['_TIMING']._serialized_end=1122
+  _globals['_ESTIMATEPOSESRESPONSE']._serialized_start=1125
+  _globals['_ESTIMATEPOSESRESPONSE']._serialized_end=1313
+  _globals['_INTRINSICS']._serialized_start=1315
+  _globals['_INTRINSICS']._serialized_end=1375
+  _globals['_STREAMPOSESREQUEST']._serialized_start=1378
+  _globals['_STREAMPOSESREQUEST']._serialized_end=1528
+  _globals['_STREAMPOSESRESPONSE']._serialized_start=1531
+  _globals['_STREAMPOSESRESPONSE']._serialized_end=1727
+  _globals['_POSESERVICE']._serialized_start=1965
+  _globals['_POSESERVICE']._serialized_end=2136
 # @@protoc_insertion_point(module_scope)

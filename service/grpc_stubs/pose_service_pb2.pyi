@@ -60,16 +60,18 @@ class EstimatePosesRequest(_message.Message):
     def __init__(self, images: _Optional[_Iterable[_Union[InputImage, _Mapping]]] = ..., top_k: _Optional[int] = ..., geometry: _Optional[bool] = ...) -> None: ...
 
 class Hypothesis(_message.Message):
-    __slots__ = ("rotation", "quaternion_xyzw", "translation", "probability")
+    __slots__ = ("rotation", "quaternion_xyzw", "translation", "probability", "discriminator_probability")
     ROTATION_FIELD_NUMBER: _ClassVar[int]
     QUATERNION_XYZW_FIELD_NUMBER: _ClassVar[int]
     TRANSLATION_FIELD_NUMBER: _ClassVar[int]
     PROBABILITY_FIELD_NUMBER: _ClassVar[int]
+    DISCRIMINATOR_PROBABILITY_FIELD_NUMBER: _ClassVar[int]
     rotation: _containers.RepeatedScalarFieldContainer[float]
     quaternion_xyzw: _containers.RepeatedScalarFieldContainer[float]
     translation: _containers.RepeatedScalarFieldContainer[float]
     probability: float
-    def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ...) -> None: ...
+    discriminator_probability: float
+    def __init__(self, rotation: _Optional[_Iterable[float]] = ..., quaternion_xyzw: _Optional[_Iterable[float]] = ..., translation: _Optional[_Iterable[float]] = ..., probability: _Optional[float] = ..., discriminator_probability: _Optional[float] = ...) -> None: ...
 
 class PoseMode(_message.Message):
     __slots__ = ("rotation", "quaternion_xyzw", "translation", "probability", "spread_deg", "size")

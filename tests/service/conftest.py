@@ -25,7 +25,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from skimage import data as skdata
 
 from model.aden import ADen
-from model.checkpoint import save_checkpoint
+from model.checkpoint import RankingChoice, save_checkpoint, write_calibrated, write_ranking
 from model.config import tiny
 from service.grpc_stubs import pose_service_pb2 as pb
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
@@ -33,6 +33,7 @@ from service.server import PoseServer
 from service.settings import ServiceSettings
 
 FIGURES_ENV = "ADEN_RELIABILITY_JSON"
+MM_CANDIDATES = 6  # mm_server's: fewer than a test's top_k, so its lists end in unscored hypotheses
 
 
 def _hardware() -> dict:
@@ -201,6 +202,18 @@ def server(tiny_checkpoint) -> Iterator[ServerThread]:
             max_image_pixels=4_000_000,
         )
     ).start()
+    yield running
+    running.stop()
+
+
+@pytest.fixture(scope="module")
+def mm_server(tiny_checkpoint, tmp_path_factory) -> Iterator[ServerThread]:
+    """A server whose checkpoint is ranked as the shipped one is (MM at the discriminator's top candidates, with a
+    temperature), so its lists are in another order than the discriminator's."""
+    folder = tmp_path_factory.mktemp("mm-weights")
+    ranked = write_ranking(tiny_checkpoint, folder / "tiny-mm.safetensors", RankingChoice("mm", MM_CANDIDATES))
+    calibrated = write_calibrated(ranked, ranked, 2.0, {"test": "ranked like the shipped model"})
+    running = ServerThread(settings_for(calibrated, max_queue_delay_ms=0)).start()
     yield running
     running.stop()
 

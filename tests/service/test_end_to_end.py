@@ -46,6 +46,7 @@ def test_rest_answer_has_the_contracts_fields(server, photos):
             "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0],
             "translation": [0.0, 0.0, 1.0],
             "probability": 1.0,
+            "discriminator_probability": 1.0,
         }
     ]
     for image in answer["images"][1:]:
@@ -207,12 +208,16 @@ def test_the_server_ranks_by_the_checkpoints_stored_mm_ranking(server, tiny_chec
     assert (described["ranking"], described["candidates"]) == ("mm", 6)
     assert httpx.get(server.url + "/v1/model", timeout=10).json()["probabilities"]["ranking"] == "discriminator"
     for mm, discriminator in zip(answer["images"][1:], plain["images"][1:], strict=True):
-        probabilities = [h["probability"] for h in mm["hypotheses"]]
+        probabilities = [h["discriminator_probability"] for h in mm["hypotheses"]]
         # MM orders the discriminator's 6 most probable first, then the rest by the discriminator: the same 10
-        # hypotheses with the same probabilities as the discriminator's own answer, in another order.
+        # hypotheses with the same discriminator probabilities as the discriminator's own answer, in another order,
+        # each listed with its share of MM's density (test_ranked_order.py).
         assert min(probabilities[:6]) >= max(probabilities[6:])
         assert sorted(probabilities, reverse=True) == pytest.approx(
             [h["probability"] for h in discriminator["hypotheses"]]
+        )
+        assert [h["probability"] for h in discriminator["hypotheses"]] == pytest.approx(
+            [h["discriminator_probability"] for h in discriminator["hypotheses"]]
         )
 
 

@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from tests.service.conftest import post_poses, wait_for
@@ -109,7 +110,7 @@ def test_a_person_drops_photos_and_sees_ranked_poses_and_cameras(server, browser
     rows = [len(c.find_elements(By.CSS_SELECTOR, ".hyp-row")) for c in cards]
     assert rows == [1, 4, 4]
     first = cards[0].find_elements(By.CSS_SELECTOR, ".hyp-row")[0].text.split()
-    assert first[:3] == ["1", "1.0000", "0.0°"]
+    assert first[:4] == ["1", "1.0000", "1.0000", "0.0°"]  # rank, probability, the discriminator's, angle
     probabilities = [float(r.text.split()[1]) for r in cards[1].find_elements(By.CSS_SELECTOR, ".hyp-row")]
     assert probabilities == sorted(probabilities, reverse=True)
     assert "set confidence" in status.text
@@ -152,6 +153,36 @@ def _check_boxes_drawn(server, browser, cards, paths) -> None:
         assert drawn["y"] - shown["y"] == pytest.approx(shown["height"] * y0 / height, abs=1.5)
         assert drawn["width"] == pytest.approx(shown["width"] * (x1 - x0) / width, abs=1.5)
         assert drawn["height"] == pytest.approx(shown["height"] * (y1 - y0) / height, abs=1.5)
+
+
+def test_the_page_lists_each_photos_hypotheses_as_the_api_ranks_them(mm_server, browser, photo_files):
+    """On a server ranked as the shipped model is (MM), where the discriminator's order is another: the rows
+    descend by probability, and they are the API's list, the first (the frustum drawn) its answer."""
+    from selenium.webdriver.common.by import By
+
+    folder, names = photo_files
+    browser.get(mm_server.url + "/")
+    _choose(browser, [folder / n for n in names])
+    top_k = browser.find_element(By.ID, "topk")
+    top_k.clear()
+    top_k.send_keys("8")
+    browser.find_element(By.ID, "estimate").click()
+    status = browser.find_element(By.ID, "status")
+    assert wait_for(lambda: status.text.startswith("Done"), timeout=60), status.text
+    answer = post_poses(mm_server.url, [(n, (folder / n).read_bytes()) for n in names], top_k=8).json()
+    cards = browser.find_elements(By.CSS_SELECTOR, ".image-card")
+    for card, image in zip(cards[1:], answer["images"][1:], strict=True):
+        shown = [float(c.text) for c in card.find_elements(By.CSS_SELECTOR, ".hyp-row .prob")]
+        discriminator = [float(c.text) for c in card.find_elements(By.CSS_SELECTOR, ".hyp-row .disc")]
+        assert shown == sorted(shown, reverse=True)
+        assert shown == pytest.approx([h["probability"] for h in image["hypotheses"]], abs=6e-5)
+        assert discriminator == pytest.approx([h["discriminator_probability"] for h in image["hypotheses"]], abs=6e-5)
+        angle = card.find_elements(By.CSS_SELECTOR, ".hyp-row")[0].text.split()[3]
+        expected = np.degrees(np.arccos(np.clip((np.trace(image["hypotheses"][0]["rotation"]) - 1) / 2, -1, 1)))
+        assert float(angle.rstrip("°")) == pytest.approx(expected, abs=0.06)
+    # The list is MM's, not the discriminator's: some photo's rows do not descend by the discriminator's.
+    listed = [[h["discriminator_probability"] for h in image["hypotheses"]] for image in answer["images"][1:]]
+    assert any(d != sorted(d, reverse=True) for d in listed)
 
 
 def test_photos_dropped_on_the_page_are_taken(server, browser, photo_files):

@@ -103,7 +103,8 @@ function cell(tag, text, className) {
 }
 
 // The photo's modes (all M hypotheses grouped within 15°): the mass behind the best answer, a symmetry flag, and
-// one row per mode (probability, spread, size, angle of its representative).
+// one row per mode (probability: its members' summed discriminator probability; spread, size, angle of its
+// representative).
 function modesView(image, index) {
   if (!Array.isArray(image.modes) || image.modes.length === 0) return [];
   let text = `mass within 15° of the best: ${image.mass_within_15deg.toFixed(3)}`;
@@ -186,19 +187,23 @@ function renderResults() {
     }
     const table = document.createElement("table");
     const head = document.createElement("tr");
-    ["rank", "probability", "", "angle", "camera centre (x, y, z)"].forEach((t) => head.append(cell("th", t)));
+    // probability: the ranking's, which the rows descend by; discriminator: its softmax, what the modes sum.
+    ["rank", "probability", "", "discriminator", "angle", "camera centre (x, y, z)"]
+      .forEach((t) => head.append(cell("th", t)));
     table.append(head);
     const best = Math.max(...image.hypotheses.map((h) => h.probability), 1e-9);
     image.hypotheses.forEach((h, rank) => {
       const row = document.createElement("tr");
       row.className = "hyp-row";
-      row.append(cell("td", String(rank + 1)), cell("td", h.probability.toFixed(4)));
+      row.append(cell("td", String(rank + 1)), cell("td", h.probability.toFixed(4), "prob"));
       const barCell = document.createElement("td");
       const bar = cell("span", "", "bar");
       bar.style.width = `${Math.max(2, (60 * h.probability) / best)}px`;
       bar.style.background = COLOURS[index % COLOURS.length];
       barCell.append(bar);
-      row.append(barCell, cell("td", `${angleDeg(h).toFixed(1)}°`),
+      const discriminator = typeof h.discriminator_probability === "number"
+        ? h.discriminator_probability.toFixed(4) : "—"; // a server before the field
+      row.append(barCell, cell("td", discriminator, "disc"), cell("td", `${angleDeg(h).toFixed(1)}°`),
         cell("td", centre(h).map((v) => v.toFixed(2)).join(", ")));
       table.append(row);
     });
