@@ -746,7 +746,7 @@ boxes-benchmark: install
 	$(BOXES_EVAL) --boxes jitter --preprocess service --out $(BOXES_RUN)/jitter.json
 	$(BOXES_EVAL) --boxes mask --preprocess service --out $(BOXES_RUN)/mask.json
 	$(BIN)/aden box-finder sets --data $(DATA_V2) --split val --per-category 4 --json $(BOXES_OUT)/sets.json
-	$(BIN)/aden box-finder bench --out $(BOXES_OUT)/bench.json
+	$(BIN)/aden box-finder-bench --out $(BOXES_OUT)/bench.json
 	$(BIN)/aden box-finder report --training $(BOXES_OUT)/finder_training.json --bench $(BOXES_OUT)/bench.json \
 		--evaluation "photos only, box found=$(BOXES_RUN)/none.json" \
 		--evaluation "photos only, centred square (before the finder)=$(BOXES_RUN)/centre.json" \

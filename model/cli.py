@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render-ood": ("model.data.ood.cli", "render the out-of-domain validation set (issue 44) in the CO3D v2 layout"),
     "serve": ("service.cli", "start the REST + gRPC pose service"),
     "estimate": ("service.client.cli", "send photos to a running pose service; table, JSON, plot or export"),
+    "box-finder-bench": ("perf.box_finder_bench", "the box finder's cost beside the served forward, as JSON"),
     "bench": ("perf.bench", "model forward, heads, preprocessing and fast-path timings, as JSON"),
     "loadtest": ("perf.loadtest", "closed- and open-loop load on a pose service (REST or gRPC), as JSON and CSV"),
     "perf-report": ("perf.report", "write docs/performance.md from `aden bench` and `aden loadtest` JSON"),

@@ -1,6 +1,6 @@
-"""`aden box-finder train | quantize | sets | bench | report`: the finder trained on a render's masks (its threshold
-chosen on the val split), its int8 graph, a set-consensus study, its cost beside the served forward, and docs/boxes.md
-from those and `aden evaluate --boxes` runs."""
+"""`aden box-finder train | quantize | sets | benchmark-section | report`: the finder trained on a render's masks
+(its threshold chosen on the val split), its int8 graph, a set-consensus study, docs/benchmark.md's photos section,
+and docs/boxes.md from those and `aden evaluate --boxes` runs (the cost: `aden box-finder-bench`, in perf/)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import torch
 
 from model.box_finder.data import cached_split
 from model.box_finder.training import box_ious, choose_threshold, save, train, validation_logits
-from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER
+from model.checkpoint import SHIPPED_FINDER
 from model.hardware import describe_hardware
 
 
@@ -38,14 +38,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--pair", action="append", required=True, metavar="SPLIT=PHOTOS_JSON,MASK_JSON", help="one per test split"
     )
     section.add_argument("--page", type=Path, default=Path("docs/benchmark.md"))
-    bench = sub.add_parser("bench", help="the finder's time for 9 photos beside the served forward's, as JSON")
-    bench.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
-    bench.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
-    bench.add_argument("--rounds", type=int, default=30)
-    bench.add_argument("--out", type=Path, required=True)
     report = sub.add_parser("report", help="write docs/boxes.md from the training JSON, bench JSON and evaluations")
     report.add_argument("--training", type=Path, required=True, help="aden box-finder train --json")
-    report.add_argument("--bench", type=Path, required=True, help="aden box-finder bench --out")
+    report.add_argument("--bench", type=Path, required=True, help="aden box-finder-bench --out")
     report.add_argument(
         "--evaluation", action="append", default=[], metavar="LABEL=JSON", help="aden evaluate --out, one per row"
     )
@@ -69,46 +64,6 @@ def _configure_train(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.action == "bench":
-        from model.box_finder.bench import bench, bench_served
-
-        figures = bench(args.finder, args.checkpoint, args.rounds)
-        figures["served"] = bench_served(args.rounds)
-        figures["command"] = args.command_line
-        figures["hardware"] = describe_hardware()
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(figures, indent=2) + "\n")
-        print(json.dumps(figures, indent=2))
-        return 0
-    if args.action == "sets":
-        from model.box_finder.runtime import BoxFinder
-        from model.box_finder.set_study import set_study
-
-        figures = {
-            "command": args.command_line,
-            **set_study(args.data, args.split, args.per_category, BoxFinder(args.finder)),
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
-        print(json.dumps(figures, indent=2))
-        return 0
-    if args.action == "benchmark-section":
-        from model.box_finder.report import benchmark_section
-        from model.evaluation.sections import FIRST_HEADING, PHOTOS, splice_section
-
-        pairs = {}
-        for item in args.pair:
-            split, files = item.split("=", 1)
-            photos, mask = (json.loads(Path(f).read_text()) for f in files.split(","))
-            pairs[split] = (photos, mask)
-        page = splice_section(args.page.read_text(), PHOTOS, benchmark_section(pairs), before=FIRST_HEADING)
-        args.page.write_text(page)
-        print(f"wrote the {PHOTOS} section of {args.page}")
-        return 0
-    if args.action == "quantize":
-        from model.box_finder.quantize_cli import run_quantize
-
-        return run_quantize(args)
     if args.action == "report":
         from model.box_finder.report import write_report
 

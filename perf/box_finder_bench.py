@@ -1,4 +1,4 @@
-"""`aden box-finder bench`: what finding the boxes costs beside the served forward, two ways.
+"""`aden box-finder-bench`: what finding the boxes costs beside the served forward, two ways.
 
 Nine JPEGs of 640 x 480 (real photos, perf/photos.py).
 - In one process: decoded once as the service decodes them; then, alternating round by round, the finder on the
@@ -116,3 +116,27 @@ def bench_served(rounds: int = 30) -> dict:
         "finder_added_preprocess_ms": added,
         "finder_added_share_of_inference": added / ms["sent"]["inference"],
     }
+
+
+def configure(parser) -> None:
+    from model.checkpoint import SHIPPED_CHECKPOINT, SHIPPED_FINDER
+
+    parser.add_argument("--finder", type=Path, default=SHIPPED_FINDER)
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--out", type=Path, required=True)
+
+
+def run(args) -> int:
+    import json
+
+    from model.hardware import describe_hardware
+
+    figures = bench(args.finder, args.checkpoint, args.rounds)
+    figures["served"] = bench_served(args.rounds)
+    figures["command"] = args.command_line
+    figures["hardware"] = describe_hardware()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(figures, indent=2) + "\n")
+    print(json.dumps(figures, indent=2))
+    return 0
