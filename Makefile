@@ -739,8 +739,11 @@ box-finder: install
 	$(BIN)/aden box-finder train --data $(DATA_V2) --cache data/cache $(BOX_FINDER_ARGS) \
 		--json $(BOXES_OUT)/finder_training.json
 	$(BIN)/aden box-finder quantize --data $(DATA_V2) --cache data/cache --json $(BOXES_OUT)/finder_int8.json
-boxes-benchmark: install
+OOD_REPORT_EVAL = $(BIN)/aden evaluate --data $(OOD_VAL) --split test --orders 2
+boxes-benchmark: install ood-val
 	mkdir -p $(BOXES_RUN)
+	$(OOD_REPORT_EVAL) --boxes none --out $(BOXES_RUN)/ood-none.json
+	$(OOD_REPORT_EVAL) --boxes mask --preprocess service --out $(BOXES_RUN)/ood-mask.json
 	$(BOXES_EVAL) --boxes none --out $(BOXES_RUN)/none.json
 	$(BOXES_EVAL) --boxes none --no-box-finder --out $(BOXES_RUN)/centre.json
 	$(BOXES_EVAL) --boxes jitter --preprocess service --out $(BOXES_RUN)/jitter.json
@@ -751,7 +754,10 @@ boxes-benchmark: install
 		--evaluation "photos only, box found=$(BOXES_RUN)/none.json" \
 		--evaluation "photos only, centred square (before the finder)=$(BOXES_RUN)/centre.json" \
 		--evaluation "sloppy box (mask box jittered)=$(BOXES_RUN)/jitter.json" \
-		--evaluation "mask box=$(BOXES_RUN)/mask.json" --out docs/boxes.md --readme README.md \
+		--evaluation "mask box=$(BOXES_RUN)/mask.json" \
+		--evaluation "out-of-domain val (report half), photos only, box found=$(BOXES_RUN)/ood-none.json" \
+		--evaluation "out-of-domain val (report half), mask box=$(BOXES_RUN)/ood-mask.json" \
+		--out docs/boxes.md --readme README.md \
 		--int8 $(BOXES_OUT)/finder_int8.json --sets $(BOXES_OUT)/sets.json
 
 # Issue 44 (docs/ood_val.md): the out-of-domain validation set, frozen. Its card was committed before it was rendered;

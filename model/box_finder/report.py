@@ -42,18 +42,34 @@ README_START = "<!-- boxes: written by aden box-finder report -->"
 README_END = "<!-- /boxes -->"
 
 
-def _run_with(runs: dict[str, dict], boxes: str, finder: bool) -> dict | None:
+def _run_with(runs: dict[str, dict], boxes: str, finder: bool, data: str | None = None) -> dict | None:
+    """The first run of that box mode (with or without the finder), on `data` where given."""
     for results in runs.values():
         meta = results.get("meta", {})
-        if meta.get("boxes") == boxes and bool(meta.get("box_finder")) == finder:
+        same_data = data is None or meta.get("data") == data
+        if meta.get("boxes") == boxes and bool(meta.get("box_finder")) == finder and same_data:
             return results
     return None
+
+
+def _ood_clause(runs: dict[str, dict], in_domain: str) -> str:
+    """ ", and X against Y % on <other data>" for a pair of runs on another root than data v2's, or ""."""
+    others = {r["meta"].get("data") for r in runs.values()} - {in_domain}
+    for data in sorted(d for d in others if d):
+        found, mask = _run_with(runs, "none", True, data), _run_with(runs, "mask", False, data)
+        if found is not None and mask is not None:
+            return (
+                f"; on the out-of-domain validation ({data}, its report half) {_pct(class_figure(found, 'well-posed'))}"
+                f" against {_pct(class_figure(mask, 'well-posed'))}"
+            )
+    return ""
 
 
 def readme_line(runs: dict[str, dict]) -> str:
     """The README's line on photos sent alone: the found box's well-posed Acc@15 and confidence, the mask box's
     Acc@15 beside them."""
-    found, mask = _run_with(runs, "none", True), _run_with(runs, "mask", False)
+    found = _run_with(runs, "none", True)
+    mask = None if found is None else _run_with(runs, "mask", False, found["meta"].get("data"))
     if found is None or mask is None:
         raise ValueError("the README line needs a `--boxes none` run with the finder and a `--boxes mask` run")
     top1 = _calibrated(found)
@@ -62,7 +78,8 @@ def readme_line(runs: dict[str, dict]) -> str:
         f"(well-posed, a sample of {found['meta'].get('max_sequences') or 'all'} sequences a category) the top-1 is "
         f"within 15 degrees for {_pct(class_figure(found, 'well-posed'))} of pairs, against "
         f"{_pct(class_figure(mask, 'well-posed'))} when the crop is drawn around the object's mask box (the paper's "
-        f"protocol, and every other figure here); the found boxes' mean IoU with the mask box is "
+        f"protocol, and every other figure here){_ood_clause(runs, found['meta'].get('data'))}; the found boxes' "
+        "mean IoU with the mask box is "
         f"{_num(found.get('boxes', {}).get('iou_mean'), 2)}, and `confidence` there has ECE "
         f"{_num(top1.get('ece'), 2)}, AUROC {_num(top1.get('auroc'), 2)} ([boxes](docs/boxes.md))."
     )
@@ -152,7 +169,10 @@ def write_report(
         "",
         "## What each box mode is worth",
         "",
-        "`aden evaluate` on data v2's test split. Acc@15 of the top-1 relative rotation, averaged over N = 2..8 (each "
+        "`aden evaluate` on data v2's test split and on the out-of-domain validation's report half "
+        "([ood_val.md](ood_val.md): another renderer, held-out objects, other backdrops; there the seen categories "
+        "are its cells of training objects, the unseen ones its cells of held-out objects). Acc@15 of the top-1 "
+        "relative rotation, averaged over N = 2..8 (each "
         "N pooled over its sets); well-posed objects are those whose relative azimuth can be seen. IoU: the box the "
         "crop was drawn around against the mask box, per frame. Confidence: each answer's `mass_within_15deg` at "
         'the checkpoint\'s temperature, for "the top-1 is within 15 degrees": ECE, its mean, the accuracy it '
