@@ -372,13 +372,16 @@ image: install
 
 # Issue 29 (docs/learning.md): MobileNetV2's blocks 14-18, the fusion and the heads trained on data v2's training
 # split, the first 14 blocks frozen and cached (the evaluation crop of each frame), warm start by pose regression, then ADen; a run that
-# outlives one stretch of work. It starts, or resumes from $(LEARN_HOME)/e2e (or, on a fresh machine, from the committed
-# model/weights/learn_e2e.safetensors and docs/learning/e2e_run.json), trains in 30-minute chunks, scores each on
-# a fixed val sample, appends the curve to docs/learning.md and commits those three paths. LEARN_ARGS: e.g. --chunks 1.
+# outlives one stretch of work. It starts, or resumes from $(LEARN_HOME)/e2e (its checkpoint $(E2E_CHECKPOINT), or on
+# a fresh machine the one a stretch persisted: LEARN_ARGS="--record-only --persist PATH" once at a stretch's end),
+# trains in 30-minute chunks, scores each on a fixed val sample, appends the curve to docs/learning.md and commits it
+# and the ledger docs/learning/e2e_run.json (never a checkpoint by default). LEARN_ARGS: e.g. --chunks 1.
 # `echo 1 > $(LEARN_HOME)/e2e/threads` gives its next chunks one thread (benchmarks and tests beside it).
 LEARN_ARGS ?=
 # Outside the work tree (laid anew by a new stretch of work): the render and the stem cache last while the machine does.
 LEARN_HOME ?= $(HOME)/.cache/aden-learn
+# The run's own checkpoint (scripts/learn_e2e.py --checkpoint), in its cache folder: not in git.
+E2E_CHECKPOINT ?= $(LEARN_HOME)/e2e/run.safetensors
 learn-e2e: install
 	test -f $(LEARN_HOME)/render-v2/dataset_card.json || $(MAKE) data-v2-render DATA_V2=$(LEARN_HOME)/render-v2 \
 		DATA_V2_SPLITS="--splits train val"
@@ -468,13 +471,13 @@ learn-e2e-test: robosuite-assets
 	for split in test test_seen; do out=$(E2E_TEST_OUT)/warmup-$$split.json; \
 		test -f $$out -o ! -f $(E2E_WARMUP) || $(E2E_TEST_EVAL) --split $$split --checkpoint $(E2E_WARMUP) \
 			--out $$out || exit 1; \
-		$(E2E_TEST_EVAL) --split $$split --checkpoint model/weights/learn_e2e.safetensors \
+		$(E2E_TEST_EVAL) --split $$split --checkpoint $(E2E_CHECKPOINT) \
 			--out $(E2E_TEST_OUT)/aden-$$split.json || exit 1; \
-		$(E2E_TEST_EVAL) --split $$split --checkpoint model/weights/learn_e2e.safetensors --ranking mm \
+		$(E2E_TEST_EVAL) --split $$split --checkpoint $(E2E_CHECKPOINT) --ranking mm \
 			--out $(E2E_TEST_OUT)/aden-mm-$$split.json || exit 1; done
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
-# Issue 29: the shipped model from the learn-e2e run's committed checkpoint (model/weights/learn_e2e.safetensors; its
+# Issue 29: the shipped model from the learn-e2e run's checkpoint ($(E2E_CHECKPOINT); its
 # metadata records the step), ranked by MM at the discriminator's top SHIP_CANDIDATES (scripts/mm_candidates_study.py
 # chose 50), the discriminator's temperature fitted on the run's val sample of held-out objects (learn-e2e's render);
 # then its test splits, as learn-e2e-test scores the others (~25 min on 2 cores, once the splits are rendered).
@@ -485,7 +488,7 @@ ship-e2e: robosuite-assets
 	test -f $(E2E_TEST_DATA)/dataset_card.json || $(BIN)/aden render $(E2E_TEST_DATA) --procedural 19184 \
 		--sequences-per-object 8 $(DATA_V2_ARGS) --splits test test_seen
 	mkdir -p $(SHIP_FITS) $(E2E_TEST_OUT)
-	$(SHIP_FIT) --checkpoint model/weights/learn_e2e.safetensors --ranking mm --candidates $(SHIP_CANDIDATES) \
+	$(SHIP_FIT) --checkpoint $(E2E_CHECKPOINT) --ranking mm --candidates $(SHIP_CANDIDATES) \
 		--out model/weights/aden_cpu.safetensors --json $(SHIP_FITS)/fit.json
 	for split in test test_seen; do $(E2E_TEST_EVAL) --split $$split --checkpoint model/weights/aden_cpu.safetensors \
 		--out $(E2E_TEST_OUT)/shipped-$$split.json || exit 1; done
@@ -602,13 +605,13 @@ performance-model-swap: install
 # discriminator's top K candidates only against the full MM, on one forward (scripts/mm_candidates_study.py).
 E2E_RANKING_OUT := docs/learning/e2e-ranking
 E2E_VAL_EVAL = $(BIN)/aden evaluate --boxes mask --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 --orders 2 \
-	--checkpoint model/weights/learn_e2e.safetensors
+	--checkpoint $(E2E_CHECKPOINT)
 learn-e2e-ranking: install
 	mkdir -p $(E2E_RANKING_OUT)
 	for m in 1 100 250; do $(E2E_VAL_EVAL) --hypotheses $$m --out $(E2E_RANKING_OUT)/val-m$$m.json || exit 1; done
 	for r in discriminator kde mm; do $(E2E_VAL_EVAL) --ranking $$r --out $(E2E_RANKING_OUT)/val-$$r.json || exit 1; done
 	$(BIN)/python scripts/mm_candidates_study.py --data $(LEARN_HOME)/render-v2 --split val --max-sequences 4 \
-		--checkpoint model/weights/learn_e2e.safetensors --out $(E2E_RANKING_OUT)/mm-candidates.json
+		--checkpoint $(E2E_CHECKPOINT) --out $(E2E_RANKING_OUT)/mm-candidates.json
 	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 # docs/learning.md from the stage runs and the bisection (scripts/overfit_bisect.py) that found what stopped learning.

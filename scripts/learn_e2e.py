@@ -7,16 +7,19 @@ Two phases, as the stage-1 recipe proved: pose regression (M = 1) as a warm star
 
 It trains in chunks of `--chunk-minutes`. After each chunk it
 - scores the checkpoint on a fixed small sample: held-out objects (val) and training sequences, by symmetry class;
-- writes the trained tensors (not the frozen stem, which loads from the weights wheel) to
-  model/weights/learn_e2e.safetensors;
+- writes the trained tensors (not the frozen stem, which loads from the weights wheel) to --checkpoint, in the
+  run's cache folder (ADEN_LEARN_HOME), never in the work tree;
 - appends the point to the ledger docs/learning/e2e_run.json and the curve to docs/learning.md;
-- commits those three paths (only those: `git commit -- PATHS`), unless --no-commit;
+- commits those two paths (only those: `git commit -- PATHS`), unless --no-commit. A stretch of work that ends
+  before the run does persists the checkpoint once, with `--record-only --persist PATH`: one path in the work tree,
+  replaced each time, to be `git rm`-ed when the run ships (every chunk's 24 MB in git is what issue 46 stopped);
 - moves from the warm start to ADen, and from ADen to done, when the phase's val top-1 (well-posed) rose by less
   than 1 point over its last 2 hours of training (model/training/long_run.py).
 
-Resuming: the phase's `state.pt` in --work when this machine still has it (Adam's moments too), else the committed
-checkpoint and the ledger's step count (Adam starts afresh). The threads of each chunk: --work/threads if that file
-exists (so a session can give the run one core while it benchmarks or tests on the other), else --threads.
+Resuming: the phase's `state.pt` in --work when this machine still has it (Adam's moments too), else --checkpoint,
+else the persisted one (--persist), and the ledger's step count (Adam starts afresh). The threads of each chunk:
+--work/threads if that file exists (so a session can give the run one core while it benchmarks or tests on the
+other), else --threads.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import importlib.util
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -101,7 +105,7 @@ def threads(work: Path, default: int) -> int:
 
 
 def prepare_resume(ledger: Ledger, phase_dir: Path, checkpoint: Path) -> list[str]:
-    """The `aden train` arguments that continue the phase: its state.pt, the committed checkpoint, or a fresh start."""
+    """The `aden train` arguments that continue the phase: its state.pt, the run's checkpoint, or a fresh start."""
     state = phase_dir / "state.pt"
     if state.is_file():
         return ["--resume"]
@@ -112,14 +116,16 @@ def prepare_resume(ledger: Ledger, phase_dir: Path, checkpoint: Path) -> list[st
             model = load_checkpoint(checkpoint)
             torch.save({"model": model.state_dict(), "step": ledger.steps.get(ledger.phase, 0)}, state)
             ledger.events.append(
-                f"{now()}: {ledger.phase} resumed from the committed checkpoint at step "
+                f"{now()}: {ledger.phase} resumed from the run's checkpoint at step "
                 f"{ledger.steps.get(ledger.phase, 0)} (a fresh machine: Adam's moments start afresh)"
             )
             return ["--resume"]
         if ledger.phase == "aden" and meta.get("phase") == "warmup":
             return ["--init", str(checkpoint)]
     if ledger.phase == "aden":
-        raise SystemExit("error: the ADen phase needs the warm start's checkpoint, and none is committed")
+        raise SystemExit(
+            "error: the ADen phase needs the warm start's checkpoint (--checkpoint or --persist), and there is none"
+        )
     return []
 
 
@@ -132,7 +138,7 @@ def run_chunk(args: argparse.Namespace, ledger: Ledger) -> Path:
     command = [
         sys.executable, "-m", "model.cli", "train", "--out", str(phase_dir),
         *common_args(args.data, args.cache), *RECIPES[ledger.phase],
-        *prepare_resume(ledger, phase_dir, args.checkpoint), "--max-minutes", str(args.chunk_minutes),
+        *prepare_resume(ledger, phase_dir, resume_checkpoint(args)), "--max-minutes", str(args.chunk_minutes),
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": str(threads(args.work, args.threads))}
     log.info("chunk: %s (threads %s)", " ".join(command), env["OMP_NUM_THREADS"])
@@ -179,6 +185,22 @@ def record(args: argparse.Namespace, ledger: Ledger, trained: Path) -> None:
         ledger.phase = following
 
 
+def resume_checkpoint(args: argparse.Namespace) -> Path:
+    """The run's checkpoint where this machine has it, else the one a stretch persisted in the work tree."""
+    if not args.checkpoint.is_file() and args.persist is not None and args.persist.is_file():
+        return args.persist
+    return args.checkpoint
+
+
+def committed_paths(args: argparse.Namespace) -> list[Path]:
+    """What a chunk commits: the ledger and the page; the checkpoint only where --persist names its one path."""
+    if args.persist is None:
+        return [args.ledger, args.doc]
+    args.persist.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.checkpoint, args.persist)
+    return [args.persist, args.ledger, args.doc]
+
+
 def commit_checkpoint(args: argparse.Namespace, trained: Path, phase: str, steps: int, hours: float) -> None:
     """The trained tensors (not the frozen stem's) at --checkpoint, with the run's phase, steps and hours."""
     meta = read_metadata(trained)
@@ -203,7 +225,7 @@ def adopt(
     write_docs(args, ledger)
     if not args.no_commit:
         commit(
-            [args.checkpoint, args.ledger, args.doc],
+            committed_paths(args),
             f"Issue 29: learn-e2e adopts {label} (ADen step {step}, {point.train_hours:.2f} h): val top-1 well-posed "
             f"{val.get('well-posed', float('nan')):.1f} %, train {train.get('well-posed', float('nan')):.1f} %",
         )
@@ -249,7 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data", type=Path, default=home / "render-v2")
     parser.add_argument("--cache", type=Path, default=home / "cache" / "v2_train_stem14x1.safetensors")
     parser.add_argument("--work", type=Path, default=home / "e2e", help="state, logs, evaluations (local)")
-    parser.add_argument("--checkpoint", type=Path, default=ROOT / "model" / "weights" / "learn_e2e.safetensors")
+    parser.add_argument("--checkpoint", type=Path, default=home / "e2e" / "run.safetensors", help="the run's own")
+    parser.add_argument(
+        "--persist",
+        type=Path,
+        default=None,
+        help="also copy the checkpoint to this path in the work tree and commit it (once a stretch: --record-only)",
+    )
     parser.add_argument("--ledger", type=Path, default=ROOT / "docs" / "learning" / "e2e_run.json")
     parser.add_argument("--doc", type=Path, default=ROOT / "docs" / "learning.md", help="gets the curve's section")
     parser.add_argument("--chunk-minutes", type=float, default=30.0)
@@ -279,7 +307,7 @@ def main() -> int:
         val, fit = point.val.get("well-posed", float("nan")), point.train.get("well-posed", float("nan"))
         if not args.no_commit:
             commit(
-                [args.checkpoint, args.ledger, args.doc],
+                committed_paths(args),
                 f"Issue 29: learn-e2e {phase} step {point.step} ({point.train_hours:.2f} h): val top-1 well-posed "
                 f"{val:.1f} %, train {fit:.1f} %",
             )

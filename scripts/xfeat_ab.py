@@ -16,7 +16,7 @@ a later stretch of work raises --steps and runs this again.
     python scripts/xfeat_ab.py --matcher-cache data/cache/v2_train_xfeat.safetensors --steps 1500 \
         --cooldown-steps 750 --eval-sequences 16
 
---init (the committed model/weights/learn_e2e.safetensors) is copied once into --work: the run goes on after.
+--init (the learn-e2e run's checkpoint, in its cache folder) is copied once into --work: the run goes on after.
 """
 
 from __future__ import annotations
@@ -243,7 +243,7 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=home / "render-v2")
     parser.add_argument("--cache", type=Path, default=home / "cache" / "v2_train_stem14x1.safetensors")
     parser.add_argument("--matcher-cache", type=Path, default=home / "cache" / "v2_train_xfeat.safetensors")
-    parser.add_argument("--init", type=Path, default=ROOT / "model" / "weights" / "learn_e2e.safetensors")
+    parser.add_argument("--init", type=Path, default=home / "e2e" / "run.safetensors")
     parser.add_argument("--work", type=Path, default=home / "e2e" / "xfeat-ab")
     parser.add_argument("--steps", type=int, default=1500, help="each arm's training steps in all")
     parser.add_argument("--cooldown-steps", type=int, default=0, help="then this many, the rate decayed (0: none)")

@@ -238,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
 
 def trained_provenance(checkpoint: Path) -> dict[str, str]:
     """How far the checkpoint was trained (its objective, steps and, for a long run, phase and hours): a checkpoint
-    path such as model/weights/learn_e2e.safetensors is replaced as its run goes on, so the result says which."""
+    path such as a long run's checkpoint is replaced as its run goes on, so the result says which."""
     meta = read_metadata(checkpoint)
     out = {k: meta[k] for k in ("phase", "train_steps", "train_hours") if k in meta}
     if "loss_config" in meta:
