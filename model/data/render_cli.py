@@ -16,11 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
-import resource
-import sys
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -35,6 +32,7 @@ from model.data.co3d_format import (
     SPLITS,
     write_jgz,
 )
+from model.data.render_pool import cpu_seconds, run_jobs
 
 _worker = None
 
@@ -211,37 +209,14 @@ def render_dataset(args: argparse.Namespace) -> dict:
     workers = min(args.workers, len(jobs))
     threads = 1 if workers > 1 else max(1, os.cpu_count() or 1)
     load_start = os.getloadavg()[0]
-    cpu_start = _cpu_seconds()
+    cpu_start = cpu_seconds()
     start = time.perf_counter()
-    results = []
-    progress = None
-    if not args.no_progress:
-        from tqdm.auto import tqdm
-
-        progress = tqdm(total=len(jobs), unit="seq", desc="render", file=sys.stderr)
-    if workers == 1:
-        _init_worker(settings, threads, scene_config)
-        iterator = map(_run_job, jobs)
-    else:
-        # spawn: an EGL context must not be inherited through fork; a chunk keeps one object per worker.
-        initargs = (settings, threads, scene_config)
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=initargs)
-        # A chunk keeps one catalogue object's sequences in one worker (its mesh loads once).
-        chunk = max(1, min(args.sequences_per_object, len(jobs) // (4 * workers) or 1))
-        iterator = pool.imap_unordered(_run_job, jobs, chunksize=chunk)
-    try:
-        for result in iterator:
-            results.append(result)
-            if progress is not None:
-                progress.update()
-    finally:
-        if workers > 1:
-            pool.close()
-            pool.join()
-        if progress is not None:
-            progress.close()
+    # A chunk keeps one catalogue object's sequences in one worker (its mesh loads once).
+    chunk = max(1, min(args.sequences_per_object, len(jobs) // (4 * workers) or 1))
+    progress_label = None if args.no_progress else "render"
+    results = run_jobs(jobs, _run_job, workers, _init_worker, (settings, threads, scene_config), chunk, progress_label)
     seconds = time.perf_counter() - start
-    cpu = _cpu_seconds() - cpu_start  # the workers' time counts once they are joined
+    cpu = cpu_seconds() - cpu_start  # the workers' time counts once they are joined
     _write_annotations(args.out, results)
     card = _card(args, entries, results, (seconds, cpu), workers, (load_start, os.getloadavg()[0]))
     _write_card(args.out, card)
@@ -286,12 +261,6 @@ def _pool_summary(results: list[dict]) -> dict:
             "symmetry": dict(sorted(Counter(r.get("symmetry", "unlabelled") for r in mine).items())),
         }
     return out
-
-
-def _cpu_seconds() -> float:
-    """User + system CPU time of this process and its joined children: what a render costs whatever else runs."""
-    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _card(args, entries, results: list[dict], timing: tuple[float, float], workers: int, load: tuple) -> dict:

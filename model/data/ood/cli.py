@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
-import resource
-import sys
 import time
 from pathlib import Path
 
 from model.data.co3d_format import FEWVIEW_DEV_SET_LIST, SET_LIST_DIR
+from model.data.render_pool import cpu_seconds, run_jobs
 
 _worker = None
 
@@ -85,42 +83,16 @@ def _run_job(job):
     return _worker(job)  # type: ignore[misc]
 
 
-def _cpu_seconds() -> float:
-    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
-
-
 def _render(args: argparse.Namespace, jobs: list) -> tuple[list[dict], tuple, int]:
     from model.data.capture import SCENE_CAPTURE
     from model.data.synth import RenderSettings
 
     settings = RenderSettings(args.out, args.seed, args.frames, args.size, capture=SCENE_CAPTURE)
     workers = min(args.workers, len(jobs))
-    progress = None
-    if not args.no_progress:
-        from tqdm.auto import tqdm
-
-        progress = tqdm(total=len(jobs), unit="seq", desc="render-ood", file=sys.stderr)
-    start, cpu_start, load = time.perf_counter(), _cpu_seconds(), os.getloadavg()[0]
-    results = []
-    if workers == 1:
-        _init_worker(settings, args.spp)
-        iterator = map(_run_job, jobs)
-    else:  # spawn: an EGL context must not be inherited through fork
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(settings, args.spp))
-        iterator = pool.imap_unordered(_run_job, jobs, chunksize=1)
-    try:
-        for result in iterator:
-            results.append(result)
-            if progress is not None:
-                progress.update()
-    finally:
-        if workers > 1:
-            pool.close()
-            pool.join()
-        if progress is not None:
-            progress.close()
-    timing = (time.perf_counter() - start, _cpu_seconds() - cpu_start, (load, os.getloadavg()[0]))
+    start, cpu_start, load = time.perf_counter(), cpu_seconds(), os.getloadavg()[0]
+    label = None if args.no_progress else "render-ood"
+    results = run_jobs(jobs, _run_job, workers, _init_worker, (settings, args.spp), 1, label)
+    timing = (time.perf_counter() - start, cpu_seconds() - cpu_start, (load, os.getloadavg()[0]))
     return results, timing, workers
 
 
