@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from model.portable_paths import portable
+
 # name -> (module, one-line help). Later issues add serve, train, evaluate, bench, loadtest here.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("model.demo", "run the model on real photos and print ranked pose hypotheses"),
@@ -47,8 +49,9 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser(argv).parse_args(argv)
-    # The command as given, for the recipes and reports that record it (sys.argv is not it when main is called).
-    args.command_line = "aden " + " ".join(argv)
+    # The command as given, for the recipes and reports that record it (sys.argv is not it when main is called),
+    # its paths spelled as they hold on any machine (model/portable_paths.py).
+    args.command_line = portable("aden " + " ".join(argv))
     module = importlib.import_module(COMMANDS[args.command][0])
     return int(module.run(args) or 0)
 

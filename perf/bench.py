@@ -23,6 +23,7 @@ from model.fast_path import PRECISION_CHOICES, set_threads
 from model.hardware import available_cpus, bf16_supported, cgroup_cpu_quota, cpu_flags, cpu_name, describe_hardware
 from model.inference import RUNTIMES, PosePredictor
 from model.onnx_runtime import default_cache_dir
+from model.portable_paths import portable
 from perf import alternatives, contention, ort_options, ort_profile, photos, profile, suites
 from perf.stats import matmul_roofline
 
@@ -148,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     torch.manual_seed(0)
     results: dict = {
         "meta": {
-            "command": "aden " + " ".join(sys.argv[1:]),
+            "command": portable("aden " + " ".join(sys.argv[1:])),
             "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             **machine_facts(threads),
         }

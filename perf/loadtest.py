@@ -26,6 +26,7 @@ from pathlib import Path
 import httpx
 
 from model.hardware import describe_hardware
+from model.portable_paths import portable
 from perf import load, server_metrics
 from perf.local_servers import PEERS, LocalServer
 from service.client import AsyncGrpcClient, AsyncRestClient
@@ -299,7 +300,7 @@ def _write(args, rows, started, heavy_at_start, load_at_start, payloads, url, ta
 
     document = {
         "meta": {
-            "command": "aden " + " ".join(sys.argv[1:]),
+            "command": portable("aden " + " ".join(sys.argv[1:])),
             "date": started.isoformat(timespec="seconds"),
             "client_hardware": describe_hardware(),
             "load_average_at_start": load_at_start,

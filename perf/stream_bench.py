@@ -23,6 +23,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from model.hardware import describe_hardware
+from model.portable_paths import portable
 from perf.bench import host_speed_probe_ms
 from perf.local_servers import LocalServer
 
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         server.stop()
     document = {
         "meta": {
-            "command": "python -m perf.stream_bench " + " ".join(sys.argv[1:] if argv is None else argv),
+            "command": portable("python -m perf.stream_bench " + " ".join(sys.argv[1:] if argv is None else argv)),
             "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "hardware": describe_hardware(),
             "host_speed_probe_ms": [round(probe_start, 1), round(host_speed_probe_ms(), 1)],

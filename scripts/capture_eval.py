@@ -34,6 +34,7 @@ from model.hardware import describe_hardware  # noqa: E402
 from model.multiview.capture_session import CaptureSession  # noqa: E402
 from model.multiview.frame_answers import SupportModel, session_answers  # noqa: E402
 from model.multiview.so3 import angle_deg  # noqa: E402
+from model.portable_paths import portable  # noqa: E402
 from model.postprocess import reference_poses  # noqa: E402
 from model.two_view.features import sift_features  # noqa: E402
 from model.two_view.settings import (  # noqa: E402
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(results)
     print(json.dumps(summary, indent=2))
     meta = {
-        "command": "python scripts/capture_eval.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": portable("python scripts/capture_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)),
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "hardware": describe_hardware(),
         "model": "none (the identity where the matches do not reach)" if args.no_model else str(args.checkpoint),

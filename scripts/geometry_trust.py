@@ -23,6 +23,7 @@ from model.data.co3d import CO3DDataset, list_categories
 from model.evaluation.evaluate import backdrop_style
 from model.evaluation.geometry_eval import GAP_BUCKETS, SequenceMatches
 from model.geometry import geodesic_distance
+from model.portable_paths import portable
 from model.two_view.epipolar import pair_geometry
 
 CEILINGS = (0.7, 0.8, 0.9, 0.95, 1.0, math.inf)
@@ -89,7 +90,7 @@ def main() -> int:
     records = pair_records(args.data, args.split, args.max_sequences)
     backdrops = sorted({r["backdrop"] for r in records})
     result = {
-        "command": "python " + " ".join(sys.argv),
+        "command": portable("python " + " ".join(sys.argv)),
         "pairs": len(records),
         "by_ceiling": table(records),
         "by_backdrop": {b: table([r for r in records if r["backdrop"] == b]) for b in backdrops},

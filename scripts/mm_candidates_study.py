@@ -35,6 +35,7 @@ from model.evaluation.evaluate import evaluate  # noqa: E402
 from model.geometry import geodesic_distance, pairwise_quaternion_distance  # noqa: E402
 from model.hardware import describe_hardware  # noqa: E402
 from model.inference import PosePredictor  # noqa: E402
+from model.portable_paths import portable  # noqa: E402
 from model.postprocess import hypothesis_log_scores  # noqa: E402
 
 LIMIT = math.radians(15.0)
@@ -120,7 +121,7 @@ def run_study(args: argparse.Namespace, table_of, reference: str) -> dict:
     return {
         "rankings": recorder.summary(),
         "meta": {
-            "command": " ".join(sys.argv),
+            "command": portable(" ".join(sys.argv)),
             "checkpoint": str(args.checkpoint),
             "temperature": predictor.temperature,
             "split": args.split,

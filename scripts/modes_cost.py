@@ -22,6 +22,7 @@ from skimage import data as skdata
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
 from model.modes import image_modes, mass_within
+from model.portable_paths import portable
 
 
 def photos(count: int) -> list[Image.Image]:
@@ -78,7 +79,7 @@ def main() -> int:
             )
             print(json.dumps(rows[-1]), file=sys.stderr)
     record = {
-        "command": "python " + " ".join(sys.argv),
+        "command": portable("python " + " ".join(sys.argv)),
         "checkpoint": str(args.checkpoint),
         "threads": torch.get_num_threads(),
         "hardware": describe_hardware(),

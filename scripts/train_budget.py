@@ -28,6 +28,7 @@ from model.config import get_preset  # noqa: E402
 from model.criterion import ADenCriterion  # noqa: E402
 from model.evaluation.sections import splice_section  # noqa: E402
 from model.hardware import describe_hardware  # noqa: E402
+from model.portable_paths import portable  # noqa: E402
 from model.training.loop import TrainingStep  # noqa: E402
 
 MODEL = {"feature_norm": True, "reference_concat": True, "num_hypotheses": 1, "pooling": "spatial"}
@@ -178,7 +179,12 @@ def main() -> int:
             row["loader_images_per_second"] = loader_rate(args.loader, row["image_size"], args.sets, args.views, 3)
         print(json.dumps(row), flush=True)
         rows.append(row)
-    record = {"hardware": describe_hardware(), "torch": torch.__version__, "command": " ".join(sys.argv), "rows": rows}
+    record = {
+        "hardware": describe_hardware(),
+        "torch": torch.__version__,
+        "command": portable(" ".join(sys.argv)),
+        "rows": rows,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2))
     if args.markdown is not None:

@@ -26,6 +26,7 @@ from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.evaluate import evaluate
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
+from model.portable_paths import portable
 
 OBJECTIVE = (
     f"mean -log(probability within {CALIBRATION_DEG:g} deg of the truth); images with no hypothesis that close left out"
@@ -103,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         "images_used": used,
         "hypotheses": int(logits.shape[-1]),
         "previous_temperature": stored,
-        "data": str(args.data),
+        "data": portable(str(args.data)),
         "split": args.split,
         "boxes": args.boxes,
         "categories": len(categories),

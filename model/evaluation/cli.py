@@ -19,6 +19,7 @@ from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
 from model.hardware import bf16_supported, describe_hardware
 from model.inference import PosePredictor
+from model.portable_paths import portable
 from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GUIDED_RANKINGS, GeometrySettings
 
 
@@ -194,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
     )
     results["meta"] = {
         "command": args.command_line,
-        "checkpoint": str(args.checkpoint),
+        "checkpoint": portable(str(args.checkpoint)),
         "trained": trained_provenance(args.checkpoint),
         "model": predictor.config.name,
         "ranking": predictor.ranking,
@@ -217,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
         "temperature": predictor.temperature,
         "orders": args.orders,
         "n": args.n,
-        "data": str(args.data),
+        "data": portable(str(args.data)),
         "hardware": describe_hardware(),
         "bf16_native": bf16_supported(),  # bf16 is another code path where the CPU has it: perf/report.py other_host
         "torch": torch.__version__,

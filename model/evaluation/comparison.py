@@ -13,6 +13,7 @@ from pathlib import Path
 
 from model.checkpoint import read_metadata
 from model.evaluation.pooled import class_figure
+from model.portable_paths import resolved
 
 SPLITS = ("seen", "unseen")
 
@@ -52,9 +53,9 @@ def _negatives(loss: dict) -> str:
 
 def _loss_config(checkpoint: str) -> dict:
     """The checkpoint's LossConfig, plus the two ModelConfig fields a method's name needs."""
-    if not Path(checkpoint).is_file():
+    if not resolved(checkpoint).is_file():
         return {}
-    meta = read_metadata(checkpoint)
+    meta = read_metadata(resolved(checkpoint))
     loss = json.loads(meta.get("loss_config", "{}"))
     config = json.loads(meta.get("config", "{}"))
     loss["num_hypotheses"] = config.get("num_hypotheses")
@@ -67,9 +68,9 @@ def fine_tuned_from(results: dict) -> tuple[str, int] | None:
     hypotheses: the training ablations. None for a model trained from ImageNet, or a grid evaluation."""
     meta = results.get("meta", {})
     checkpoint = meta.get("checkpoint", "")
-    if meta.get("hypotheses", "generator").startswith("grid:") or not Path(checkpoint).is_file():
+    if meta.get("hypotheses", "generator").startswith("grid:") or not resolved(checkpoint).is_file():
         return None
-    stored = read_metadata(checkpoint)
+    stored = read_metadata(resolved(checkpoint))
     if "phase" in stored:  # a long run's checkpoint (scripts/learn_e2e.py): its --init is the run's own last point
         return None
     recipe = stored.get("recipe", "")

@@ -11,6 +11,7 @@ from model.checkpoint import read_metadata
 from model.evaluation.comparison import sample_efficiency_plot
 from model.evaluation.report import benchmark_markdown
 from model.evaluation.sections import carry_sections
+from model.portable_paths import resolved
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +23,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     runs = [json.loads(path.read_text()) for path in args.results]
     meta = runs[0].get("meta", {})
-    checkpoint_meta = read_metadata(meta["checkpoint"]) if Path(meta.get("checkpoint", "")).is_file() else {}
+    recorded = resolved(meta.get("checkpoint", ""))
+    checkpoint_meta = read_metadata(recorded) if recorded.is_file() else {}
     card_path = Path(meta.get("data", "")) / "dataset_card.md"
     card = card_path.read_text() if card_path.is_file() else None
     args.out.parent.mkdir(parents=True, exist_ok=True)

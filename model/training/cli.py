@@ -15,6 +15,7 @@ from model.checkpoint import load_checkpoint
 from model.config import PRESETS, get_preset
 from model.criterion import ADenCriterion
 from model.data.co3d import CO3DDataset
+from model.portable_paths import portable
 from model.training.feature_cache import StemCache, build_stem_cache, cached_features, image_features
 from model.training.grow import fit_matcher_norm, grown_state
 from model.training.loop import TrainConfig, bf16_supported, is_main_process, train
@@ -180,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_seconds=60.0 * args.max_minutes,
     )
-    recipe = {"command": args.command_line, "data": str(args.data), "seed": args.seed}
+    recipe = {"command": args.command_line, "data": portable(str(args.data)), "seed": args.seed}
     final = train(
         model,
         ADenCriterion(loss_config),

@@ -6,6 +6,7 @@ import pytest
 from safetensors.torch import load_file
 
 from model.cli import main
+from model.portable_paths import portable, resolved
 from tests.data.co3d_fixture import write_fixture
 
 
@@ -25,7 +26,8 @@ def test_train_evaluate_report(tmp_path):
     aden("evaluate", "--data", root, "--checkpoint", checkpoint, "--n", 2, 3, "--out", results_path)
     results = json.loads(results_path.read_text())
     assert set(results["seen"]) == {"2", "3"}
-    assert results["meta"]["checkpoint"] == str(checkpoint)
+    assert results["meta"]["checkpoint"] == portable(str(checkpoint))  # recorded as it holds on any machine
+    assert resolved(results["meta"]["checkpoint"]) == checkpoint
     assert results["meta"]["trained"] == {"train_steps": "3", "objective": "aden"}  # which state of a replaced path
     table = results_path.with_suffix(".md").read_text()
     main_table, by_symmetry = table.split("### seen categories, unlabelled objects", 1)  # the fixture has no labels
