@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from model.calibration import ECE_BINS
+from model.portable_paths import portable
 
 
 def _row(label: str, values: list[float]) -> str:
@@ -141,7 +142,7 @@ def benchmark_markdown(
         "Written by `aden report` from the JSON of `aden evaluate`; do not edit by hand.",
         "",
         f"- Shipped model: `{checkpoint}`, trained {checkpoint_meta.get('train_steps', '?')} steps.",
-        f"- Its training recipe: `{checkpoint_meta.get('recipe', '?')}`",
+        f"- Its training recipe: `{portable(checkpoint_meta.get('recipe', '?'))}`",
         *_training_line(checkpoint_meta),
         "- Protocol: every ordered pair of a set, fixed orders per sequence (how many: each run's subset), pooled "
         "per category, then averaged over categories; camera centres after a similarity alignment, as fractions of "
@@ -233,5 +234,5 @@ def _recipes(runs: list[dict]) -> list[str]:
         except FileNotFoundError:
             lines.append(f"- `{checkpoint}`: checkpoint not found")
             continue
-        lines.append(f"- `{checkpoint}` ({meta.get('train_steps', '?')} steps): `{meta.get('recipe', '?')}`")
+        lines.append(f"- `{checkpoint}` ({meta.get('train_steps', '?')} steps): `{portable(meta.get('recipe', '?'))}`")
     return lines
