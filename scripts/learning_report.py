@@ -21,6 +21,7 @@ from pathlib import Path
 
 from model.checkpoint import read_metadata
 from model.hardware import describe_hardware
+from model.portable_paths import portable, resolved
 
 THRESHOLD = 15
 
@@ -84,12 +85,12 @@ def stage_section(title: str, checkpoint: Path, evaluations: list[Path]) -> list
 
 def recipe_command(checkpoint: Path) -> str:
     """The `aden train` command that made the checkpoint ("?" where it records none)."""
-    return json.loads(read_metadata(checkpoint).get("recipe", "{}")).get("command", "?")
+    return portable(json.loads(read_metadata(checkpoint).get("recipe", "{}")).get("command", "?"))
 
 
 def init_checkpoint(command: str) -> Path | None:
     """The checkpoint a training command was fine-tuned from (`--init`), or None."""
-    return Path(command.split(" --init ", 1)[1].split(" ", 1)[0]) if " --init " in command else None
+    return resolved(command.split(" --init ", 1)[1].split(" ", 1)[0]) if " --init " in command else None
 
 
 def _model_lines(checkpoint: Path) -> list[str]:
