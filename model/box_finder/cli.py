@@ -63,17 +63,54 @@ def _configure_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="the curve and validation figures, as JSON")
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.action == "report":
-        from model.box_finder.report import write_report
+def _quantize(args: argparse.Namespace) -> int:
+    from model.box_finder.quantize_cli import run_quantize
 
-        evaluations = dict(item.split("=", 1) for item in args.evaluation)
-        extras = {name: path for name, path in (("int8", args.int8), ("sets", args.sets)) if path is not None}
-        runs = {k: Path(v) for k, v in evaluations.items()}
-        write_report(args.training, args.bench, runs, args.out, args.readme, extras)
-        print(f"wrote {args.out}")
-        return 0
-    return _train(args)
+    return run_quantize(args)
+
+
+def _sets(args: argparse.Namespace) -> int:
+    from model.box_finder.runtime import BoxFinder
+    from model.box_finder.set_study import set_study
+
+    figures = {
+        "command": args.command_line,
+        **set_study(args.data, args.split, args.per_category, BoxFinder(args.finder)),
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    print(json.dumps(figures, indent=2))
+    return 0
+
+
+def _benchmark_section(args: argparse.Namespace) -> int:
+    from model.box_finder.report import benchmark_section
+    from model.evaluation.sections import FIRST_HEADING, PHOTOS, splice_section
+
+    pairs = {}
+    for item in args.pair:
+        split, files = item.split("=", 1)
+        photos, mask = (json.loads(Path(f).read_text()) for f in files.split(","))
+        pairs[split] = (photos, mask)
+    page = splice_section(args.page.read_text(), PHOTOS, benchmark_section(pairs), before=FIRST_HEADING)
+    args.page.write_text(page)
+    print(f"wrote the {PHOTOS} section of {args.page}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from model.box_finder.report import write_report
+
+    evaluations = dict(item.split("=", 1) for item in args.evaluation)
+    extras = {name: path for name, path in (("int8", args.int8), ("sets", args.sets)) if path is not None}
+    runs = {k: Path(v) for k, v in evaluations.items()}
+    write_report(args.training, args.bench, runs, args.out, args.readme, extras)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return ACTIONS[args.action](args)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -111,3 +148,13 @@ def _train(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps({"recipe": recipe, "validation": figures, "curve": curve}, indent=2) + "\n")
     print(json.dumps(figures, indent=2))
     return 0
+
+
+# Each subcommand's handler: one table, so that no action falls through to another's (tests/box_finder/test_cli.py).
+ACTIONS = {
+    "train": _train,
+    "quantize": _quantize,
+    "sets": _sets,
+    "benchmark-section": _benchmark_section,
+    "report": _report,
+}

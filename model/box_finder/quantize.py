@@ -2,7 +2,7 @@
 
 Calibrated on thumbnails of the training split (never val), then judged on val: the file records the val IoU of
 both, and the service serves it only where it exists beside the weights it was made from (its metadata names their
-SHA-256). Measured here: 1.46x faster a photo than fp32 on one thread, val IoU 0.8256 against 0.8263.
+SHA-256). Its val IoU and time a photo beside fp32's, as the service runs both: docs/boxes/finder_int8.json.
 """
 
 from __future__ import annotations

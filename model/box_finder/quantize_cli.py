@@ -15,18 +15,11 @@ from model.box_finder.augment import plain
 from model.box_finder.data import cached_split
 from model.box_finder.network import INPUT_SIZE
 from model.box_finder.quantize import calibration_photos, export_onnx, int8_path, quantize, weights_digest
-from model.box_finder.runtime import load_network
+from model.box_finder.runtime import load_network, one_thread_session
 from model.box_finder.training import box_ious
 from model.hardware import describe_hardware
 
 TIMED_RUNS = 300
-
-
-def _session(graph: bytes) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
-    options.inter_op_num_threads = 1
-    return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
 
 def _logits(session: ort.InferenceSession, photos: np.ndarray) -> np.ndarray:
@@ -51,14 +44,15 @@ def run_quantize(args: argparse.Namespace) -> int:
     train = cached_split(args.data, "train", args.frames_per_sequence, cache and cache / "finder_train.safetensors")
     val = cached_split(args.data, "val", 1, cache and cache / "finder_val.safetensors")
     val_photos = plain(val.photos, INPUT_SIZE).numpy()
-    quantized = quantize(net, calibration_photos(train), {"source_sha256": weights_digest(args.weights)})
-    sessions = {"fp32": _session(export_onnx(net)), "int8": _session(quantized)}
+    calibration = calibration_photos(train)
+    quantized = quantize(net, calibration, {"source_sha256": weights_digest(args.weights)})
+    sessions = {"fp32": one_thread_session(export_onnx(net)), "int8": one_thread_session(quantized)}
     ious = {name: box_ious(_logits(s, val_photos)[:, 0], val, threshold) for name, s in sessions.items()}
     figures = {
         "command": args.command_line,
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "hardware": describe_hardware(),
-        "calibration_photos": len(calibration_photos(train)),
+        "calibration_photos": len(calibration),
         "val_photos": len(val),
         "val_iou_mean": {name: float(v.mean()) for name, v in ious.items()},
         "val_share_iou_0.5": {name: float((v >= 0.5).mean()) for name, v in ious.items()},

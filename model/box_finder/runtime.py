@@ -95,23 +95,29 @@ class BoxFinder:
         return box_from_logits(self.logits(thumbnail(image))[0, 0], width, height, self.threshold)
 
 
-def _onnx_session(net: BoxFinderNet, weights: Path, precision: str):
-    """An ONNX Runtime session of the finder on one thread, and its precision ("int8" or "fp32")."""
+def one_thread_session(graph: bytes | str):
+    """An ONNX Runtime session of a finder graph (its bytes or its file) as the service runs it: on the calling
+    thread alone, no spinning."""
     import onnxruntime as ort
-
-    from model.box_finder.quantize import export_onnx, int8_path, weights_digest
 
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+
+
+def _onnx_session(net: BoxFinderNet, weights: Path, precision: str):
+    """The finder's session and its precision ("int8" or "fp32")."""
+    from model.box_finder.quantize import export_onnx, int8_path, weights_digest
+
     quantized = int8_path(weights)
     if precision != "fp32" and quantized.is_file():
-        session = ort.InferenceSession(str(quantized), options, providers=["CPUExecutionProvider"])
+        session = one_thread_session(str(quantized))
         made_from = session.get_modelmeta().custom_metadata_map.get("source_sha256")
         if made_from == weights_digest(weights):
             return session, "int8"
         log.warning("%s was made from other weights than %s: serving fp32", quantized.name, weights.name)
     if precision == "int8":
         raise FileNotFoundError(f"no int8 graph of {weights} at {quantized}: run `aden box-finder quantize`")
-    return ort.InferenceSession(export_onnx(net), options, providers=["CPUExecutionProvider"]), "fp32"
+    return one_thread_session(export_onnx(net)), "fp32"
