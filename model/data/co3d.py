@@ -183,6 +183,11 @@ Preprocess = Literal["recipe", "service"]
 # made sloppy as a user's tap or another detector would (model/preprocess.py jitter_box).
 BoxMode = Literal["none", "mask", "jitter"]
 BOX_MODES = ("none", "mask", "jitter")
+# Training's crop jitter: relpose, RelPose++'s (the square scaled 1.1-1.2x the mask box, shifted up to 7 %); sloppy,
+# the square drawn at the evaluation scale around a sloppy box drawn as --boxes jitter draws them (sides up to 20 %
+# off, centre up to 10 %): the error of a user's tap or of the box finder, which a photos-only request crops at.
+CropJitter = Literal["relpose", "sloppy"]
+CROP_JITTERS = ("relpose", "sloppy")
 
 
 class ServedCrop(NamedTuple):
@@ -229,6 +234,7 @@ class CO3DDataset(Dataset):
         preprocess: Preprocess = "recipe",
         boxes: BoxMode = "mask",
         finder: BoxFinding | None = None,
+        crop_jitter: CropJitter = "relpose",
     ) -> None:
         self.root = Path(root)
         self.categories = list(categories) if categories else list_categories(self.root)
@@ -255,9 +261,12 @@ class CO3DDataset(Dataset):
             raise ValueError("boxes='none' crops as the service does, where the box is found: use preprocess='service'")
         if boxes != "mask" and self.jitter:
             raise ValueError("training crops jitter the mask box themselves: use boxes='mask' with jitter")
+        if crop_jitter not in CROP_JITTERS:
+            raise ValueError(f"crop_jitter must be one of {CROP_JITTERS}, got {crop_jitter!r}")
         self.preprocess = preprocess
         self.boxes = boxes
         self.finder = finder
+        self.crop_jitter = crop_jitter
         self.num_orders = num_orders
         self.split = split
         self.sequences: list[SequenceEntry] = []
@@ -282,12 +291,14 @@ class CO3DDataset(Dataset):
         if self.orders:
             self.orders = [self.orders[i] for i in keep]
 
+    def _size_of(self, frame: Frame) -> tuple[int, int]:
+        with Image.open(self.root / frame.image_path) as image:
+            return image.size
+
     def jittered_box(self, entry: SequenceEntry, frame: Frame) -> Box:
         """The frame's mask box made sloppy, the same for every set and run (seeded by sequence and frame)."""
         rng = np.random.default_rng(zlib.crc32(f"jitter/{entry.category}/{entry.name}/{frame.frame_number}".encode()))
-        with Image.open(self.root / frame.image_path) as image:
-            width, height = image.size
-        return jitter_box(frame.bbox, width, height, rng)
+        return jitter_box(frame.bbox, *self._size_of(frame), rng)
 
     def __len__(self) -> int:
         return len(self.sequences) * (self.num_orders if self.fixed_orders else 1)
@@ -324,17 +335,18 @@ class CO3DDataset(Dataset):
         world_axis = torch.tensor(entry.symmetry["axis"], dtype=torch.float64) if entry.symmetry else None
         for i in frame_indices:
             frame = entry.frames[i]
-            if self.jitter:
+            scale, shift = EVAL_CROP_SCALE, (0.0, 0.0)
+            if self.jitter and self.crop_jitter == "relpose":
                 scale = float(rng.uniform(*TRAIN_SCALE_RANGE))
                 # RelPose++ shifts by a fraction of the unscaled box side; square_box's shift is of the scaled side.
                 shift = tuple(float(v) / scale for v in rng.uniform(*TRAIN_SHIFT_RANGE, size=2))
-            else:
-                scale, shift = EVAL_CROP_SCALE, (0.0, 0.0)
             box: Box | None = tuple(float(v) for v in frame.bbox)  # type: ignore[assignment]
             if self.boxes == "none":
                 box = None
             elif self.boxes == "jitter":
                 box = self.jittered_box(entry, frame)
+            elif self.jitter and self.crop_jitter == "sloppy":
+                box = jitter_box(frame.bbox, *self._size_of(frame), rng)
             if self.preprocess == "service":
                 crop, params, (w, h), used, square = served_crop(
                     self.root / frame.image_path, box, self.image_size, self.finder

@@ -14,7 +14,7 @@ from model.aden import ADen, fit_feature_norm
 from model.checkpoint import load_checkpoint
 from model.config import PRESETS, get_preset
 from model.criterion import ADenCriterion
-from model.data.co3d import CO3DDataset
+from model.data.co3d import CROP_JITTERS, CO3DDataset
 from model.portable_paths import portable
 from model.training.feature_cache import StemCache, build_stem_cache, cached_features, image_features
 from model.training.grow import fit_matcher_norm, grown_state
@@ -38,6 +38,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto", help="auto: when the CPU has AMX")
     parser.add_argument("--stem-blocks", type=int, default=0, help="freeze and cache this many backbone blocks")
     parser.add_argument("--variants", type=int, default=4, help="cached crops per frame (0: eval crop, rest jittered)")
+    parser.add_argument(
+        "--crop-jitter",
+        choices=CROP_JITTERS,
+        default="relpose",
+        help="relpose: RelPose++'s jitter on variants 1.. (variant 0 the evaluation crop); sloppy: every variant "
+        "(0 too) cropped around a sloppy box, as `aden evaluate --boxes jitter` draws them (the error of a user's "
+        "tap or the box finder)",
+    )
     parser.add_argument("--cache", type=Path, default=None, help="stem cache file (built when missing)")
     parser.add_argument(
         "--matcher-cache",
@@ -143,15 +151,30 @@ def run(args: argparse.Namespace) -> int:
         pca = load_file(str(args.pca_basis))
         fit_pca_projection(model.backbone, pca["mean"], pca["basis"])
     dataset = CO3DDataset(
-        args.data, args.categories, "train", model_config.image_size, tuple(args.n_range), jitter=True
+        args.data,
+        args.categories,
+        "train",
+        model_config.image_size,
+        tuple(args.n_range),
+        jitter=True,
+        crop_jitter=args.crop_jitter,
     )
     bf16 = {"on": True, "off": False, "auto": bf16_supported()}[args.bf16]
     if args.stem_blocks:
-        cache_path = args.cache or args.out / f"stem_cache_{args.stem_blocks}x{args.variants}.safetensors"
+        jitter_name = "" if args.crop_jitter == "relpose" else f"_{args.crop_jitter}"
+        cache_path = args.cache or args.out / f"stem_cache_{args.stem_blocks}x{args.variants}{jitter_name}.safetensors"
         if cache_path.is_file():
             cache = StemCache.load(cache_path)
         else:
-            cache = build_stem_cache(dataset, model, args.stem_blocks, args.variants, args.seed, args.workers)
+            cache = build_stem_cache(
+                dataset,
+                model,
+                args.stem_blocks,
+                args.variants,
+                args.seed,
+                args.workers,
+                jitter_all=args.crop_jitter == "sloppy",
+            )
             if is_main_process():
                 cache_path.parent.mkdir(parents=True, exist_ok=True)
                 cache.save(cache_path)

@@ -82,26 +82,34 @@ class StemCache:
 
 
 class _SequenceVariants(Dataset):
-    """Item (s, v): every frame of sequence s, cropped as variant v (0: evaluation crop, else jittered)."""
+    """Item (s, v): every frame of sequence s, cropped as variant v (0: evaluation crop unless `jitter_all`, else
+    jittered as the dataset's crop_jitter says)."""
 
-    def __init__(self, dataset: CO3DDataset, num_variants: int, seed: int) -> None:
-        self.dataset, self.num_variants, self.seed = dataset, num_variants, seed
+    def __init__(self, dataset: CO3DDataset, num_variants: int, seed: int, jitter_all: bool = False) -> None:
+        self.dataset, self.num_variants, self.seed, self.jitter_all = dataset, num_variants, seed, jitter_all
 
     def __len__(self) -> int:
         return len(self.dataset.sequences) * self.num_variants
 
     def __getitem__(self, index: int) -> tuple[int, int, dict]:
         s, v = divmod(index, self.num_variants)
-        self.dataset.jitter = v > 0
+        self.dataset.jitter = self.jitter_all or v > 0
         frames = range(len(self.dataset.sequences[s].frames))
         return s, v, self.dataset.get_set(s, list(frames), rng=np.random.default_rng([self.seed, s, v]))
 
 
 @torch.no_grad()  # not inference_mode: the maps are filled in place and read by autograd later
 def build_stem_cache(
-    dataset: CO3DDataset, model: ADen, stem_blocks: int, num_variants: int, seed: int = 0, workers: int = 1
+    dataset: CO3DDataset,
+    model: ADen,
+    stem_blocks: int,
+    num_variants: int,
+    seed: int = 0,
+    workers: int = 1,
+    jitter_all: bool = False,
 ) -> StemCache:
-    """Runs the first `stem_blocks` backbone blocks of `model` on `num_variants` crops of every frame."""
+    """Runs the first `stem_blocks` backbone blocks of `model` on `num_variants` crops of every frame (with
+    `jitter_all`, variant 0 is jittered too: one jittered crop a frame costs what the evaluation crop does)."""
     if not hasattr(model.backbone, "stem"):
         raise ValueError(f"backbone {model.config.backbone!r} has no cacheable stem; train end to end instead")
     model.eval()
@@ -115,7 +123,7 @@ def build_stem_cache(
     ranges, names, categories, rotations, translations = [], [], [], [], []
     starts: dict[int, int] = {}
     loader = DataLoader(
-        _SequenceVariants(dataset, num_variants, seed), batch_size=None, num_workers=workers, shuffle=False
+        _SequenceVariants(dataset, num_variants, seed, jitter_all), batch_size=None, num_workers=workers, shuffle=False
     )
     for s, v, item in tqdm(loader, desc="stem cache", unit="crop-set", dynamic_ncols=True):
         crops_cl = item["images"].contiguous(memory_format=torch.channels_last)

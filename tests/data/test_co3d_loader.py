@@ -71,6 +71,29 @@ def test_training_jitter_stays_in_relposepp_ranges(root):
     assert max(abs(s) for s in shifts) > 0.03
 
 
+def test_sloppy_jitter_crops_the_evaluation_square_of_a_box_up_to_20_percent_off(root):
+    ds = CO3DDataset(
+        root, [CATEGORY], split="train", image_size=32, num_images=2, fixed_orders=False, crop_jitter="sloppy"
+    )
+    rng = np.random.default_rng(3)
+    side_ratios, centre_shifts = [], []
+    for _ in range(40):
+        item = ds.get_set(0, [0, 1], rng=rng)
+        used, mask, square = item["object_boxes"][0], item["mask_boxes"][0], item["crop_boxes"][0]
+        w, h = float(used[2] - used[0]), float(used[3] - used[1])
+        assert float(square[2] - square[0]) == pytest.approx(1.15 * max(w, h), rel=1e-5)  # the evaluation scale
+        mask_w = float(mask[2] - mask[0])
+        side_ratios.append(w / mask_w)
+        centre_shifts.append(abs(float(used[0] + used[2]) / 2 - float(mask[0] + mask[2]) / 2) / mask_w)
+    assert min(side_ratios) >= 1 / 1.2 - 1e-6
+    assert max(side_ratios) <= 1.2 + 1e-6
+    assert max(side_ratios) - min(side_ratios) > 0.15  # wider than RelPose++'s 1.1-1.2
+    assert max(centre_shifts) <= 0.1 + 1e-6
+    assert max(centre_shifts) > 0.05
+    with pytest.raises(ValueError, match="crop_jitter"):
+        CO3DDataset(root, [CATEGORY], split="train", crop_jitter="wild")
+
+
 def test_cameras_convert_to_opencv_and_normalise_to_first(root):
     entry = build_index(root, CATEGORY, "train")[0]
     cams = good_cameras()

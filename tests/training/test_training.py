@@ -60,6 +60,14 @@ def test_jittered_variants_differ_from_the_evaluation_crop(model_and_cache):
     assert not torch.allclose(cache.crop_params[0], cache.crop_params[1])
 
 
+def test_jitter_all_jitters_the_first_variant_too(root, model_and_cache):
+    model, _, cache = model_and_cache
+    dataset = CO3DDataset(root, split="train", image_size=64, num_images=(2, 4), crop_jitter="sloppy")
+    sloppy = build_stem_cache(dataset, model, STEM_BLOCKS, num_variants=1, seed=0, workers=0, jitter_all=True)
+    assert sloppy.num_variants == 1
+    assert not torch.allclose(sloppy.crop_params[0], cache.crop_params[0])  # cache's variant 0: the eval crop
+
+
 def test_cached_batches_have_one_n_and_cameras_normalised_like_the_loader(model_and_cache):
     _, dataset, cache = model_and_cache
     source = CachedStemSource(cache, batch_size=1, n_range=(2, 4), seed=0)
