@@ -32,6 +32,7 @@ from model.fast_path import (
 )
 from model.hardware import bf16_supported
 from model.onnx_runtime import OnnxRuntimeForward, OnnxSpin
+from model.photos_temperature import read_photos_temperature
 from model.postprocess import ImagePoses, Ranking, rank_hypotheses
 from model.preprocess import (
     BoxXYXY,
@@ -86,6 +87,8 @@ class PosePredictor:
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
     logits / temperature; from_checkpoint takes the checkpoint's (1, the raw softmax, when it has none).
+    photos_temperature: the one for sets whose boxes the client did not send all of (predict_prepared's
+    `photos_only`), fitted on the box finder's crops (model/photos_temperature.py); None: `temperature` for all.
     ranking, candidates: a density ranking ("kde", "mm") orders the hypotheses by the generated set's density (at
     the discriminator's top `candidates`, or all M), each carrying its share of it (model/postprocess.py) beside the
     discriminator's probability. from_checkpoint
@@ -109,12 +112,15 @@ class PosePredictor:
         onnx_cache: Path | None = None,
         onnx_spin: OnnxSpin = "off",
         candidates: int | None = None,
+        photos_temperature: float | None = None,
     ) -> None:
-        if not (math.isfinite(temperature) and temperature > 0):
-            raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
+        for value in (temperature, temperature if photos_temperature is None else photos_temperature):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"temperature must be a finite number > 0, got {value}")
         if candidates is not None and candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.temperature = float(temperature)
+        self.photos_temperature = None if photos_temperature is None else float(photos_temperature)
         self.candidates = candidates
         self.device = torch.device(device)
         self.geometry_settings = geometry_settings or GeometrySettings()
@@ -169,6 +175,7 @@ class PosePredictor:
         """The checkpoint's model, owned by the predictor: its frozen BatchNorms are folded into the convs."""
         model = load_checkpoint(path, device)
         temperature = read_temperature(path)
+        photos_temperature = read_photos_temperature(path)
         stored = read_ranking(path)
         return cls(
             model,
@@ -183,6 +190,7 @@ class PosePredictor:
             onnx_spin=onnx_spin,
             ranking="discriminator" if stored is None else stored.ranking,  # type: ignore[arg-type]
             candidates=None if stored is None else stored.candidates,
+            photos_temperature=photos_temperature,
         )
 
     @classmethod
@@ -243,20 +251,36 @@ class PosePredictor:
         with self.heads_compute():
             return self.model.heads(features.float())
 
+    def set_temperatures(self, photos_only: Sequence[bool] | None) -> float | torch.Tensor:
+        """The temperature of each set: the photos-only one where the client did not send every box (and there is
+        one), else the checkpoint's; one number when they are all the same."""
+        if photos_only is None or self.photos_temperature is None or not any(photos_only):
+            return self.temperature
+        if all(photos_only):
+            return self.photos_temperature
+        return torch.tensor([self.photos_temperature if only else self.temperature for only in photos_only])
+
     def rank(
-        self, outputs: dict, mask: torch.Tensor, top_k: int, ranking: Ranking | None = None
+        self,
+        outputs: dict,
+        mask: torch.Tensor,
+        top_k: int,
+        ranking: Ranking | None = None,
+        temperature: float | torch.Tensor | None = None,
     ) -> list[list[ImagePoses]]:
         """The heads' outputs -> per set, per image poses and modes, in this predictor's ranking (or `ranking`), with
-        that ranking's probabilities and the discriminator's at this predictor's temperature."""
+        that ranking's probabilities and the discriminator's at `temperature` (one, or one a set; default this
+        predictor's)."""
         ranking = ranking or self.ranking
+        temperature = self.temperature if temperature is None else temperature
         if ranking == "discriminator":
-            return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature)
+            return rank_hypotheses(outputs, mask, top_k, ranking, temperature=temperature)
         if self.config.predict_mixture_scale and outputs.get("pred_log_scales") is None:
             # The ONNX graph does not export the scales: MM would silently fall back to one bandwidth.
             raise ValueError(
                 f"{ranking} ranking needs this model's predicted scales, which this runtime does not return"
             )
-        return rank_hypotheses(outputs, mask, top_k, ranking, temperature=self.temperature, candidates=self.candidates)
+        return rank_hypotheses(outputs, mask, top_k, ranking, temperature=temperature, candidates=self.candidates)
 
     def prepare(self, image: Image.Image, box: BoxXYXY | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One photo -> (crop (3, S, S), crop parameters (3,)). No box: the largest centred square."""
@@ -270,6 +294,7 @@ class PosePredictor:
         sets: Sequence[tuple[torch.Tensor, torch.Tensor]],
         top_k: int = 5,
         geometry: Sequence[SetPairs] | None = None,
+        photos_only: Sequence[bool] | None = None,
     ) -> list[list[ImagePoses]]:
         """Sets of prepared crops (N_b, 3, S, S) and crop parameters (N_b, 3) -> per set, per image poses.
 
@@ -277,7 +302,11 @@ class PosePredictor:
         geometry: None, or per set None or its N_b items (index 0 None, then image i's FrameEvidence from every
         pair of the set, model/multiview/evidence.py, or the PairGeometry of (image 1, image i); None where the
         matches do not reach it): those sets' hypotheses are guided by their matches (model/two_view/guidance.py)
-        and each image i >= 1 reports `geometry_inliers`; the other sets are ranked exactly as without geometry."""
+        and each image i >= 1 reports `geometry_inliers`; the other sets are ranked exactly as without geometry.
+        photos_only: per set, whether some of its boxes were not the client's (found, or the centred square): those
+        sets' probabilities are at photos_temperature (set_temperatures)."""
+        if photos_only is not None and len(photos_only) != len(sets):
+            raise ValueError(f"photos_only has {len(photos_only)} entries for {len(sets)} sets: give one per set")
         for crops, _ in sets:
             if not MIN_IMAGES <= len(crops) <= MAX_IMAGES:
                 raise ValueError(f"a set needs {MIN_IMAGES}-{MAX_IMAGES} images, got {len(crops)}")
@@ -297,10 +326,11 @@ class PosePredictor:
             crop_params[b, : len(crops)], mask[b, : len(crops)] = params, True
         outputs = self.forward(images, crop_params, mask)
         outputs = {k: v.cpu() if torch.is_tensor(v) else v for k, v in outputs.items()}
+        temperature = self.set_temperatures(photos_only)
         guided_sets = [] if geometry is None else [b for b, pairs in enumerate(geometry) if pairs is not None]
         if not guided_sets:
-            return self.rank(outputs, mask, top_k)
-        return self._rank_guided(outputs, mask, top_k, geometry, sets)
+            return self.rank(outputs, mask, top_k, temperature=temperature)
+        return self._rank_guided(outputs, mask, top_k, geometry, sets, temperature)
 
     def _rank_guided(
         self,
@@ -309,6 +339,7 @@ class PosePredictor:
         top_k: int,
         geometry: Sequence[SetPairs],
         sets: Sequence[tuple[torch.Tensor, torch.Tensor]],
+        temperature: float | torch.Tensor,
     ) -> list[list[ImagePoses]]:
         """predict_prepared's ranking when some set has pairs: those sets guided, the others as they were."""
         from model.two_view.guidance import evidence_support, guide  # OpenCV: only when geometry is asked for
@@ -325,11 +356,13 @@ class PosePredictor:
                     "give one per image (None for the first)"
                 )
             padded.append(pairs + [None] * (n_max - len(pairs)))
-        guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=self.temperature)
-        ranked = self.rank(guided, mask, top_k, guided_ranking(self.geometry_settings))
+        per_set = temperature if isinstance(temperature, float) else temperature[:, None, None]
+        guided = guide(_HeadsOn(self), outputs, padded, self.geometry_settings, temperature=per_set)
+        ranked = self.rank(guided, mask, top_k, guided_ranking(self.geometry_settings), temperature)
         plain = None
         if any(pairs is None for pairs in geometry) or self.ranking != "discriminator":
-            plain = self.rank(outputs, mask, top_k)  # the sets and photos without geometry: exactly as without it
+            # the sets and photos without geometry: exactly as without it
+            plain = self.rank(outputs, mask, top_k, temperature=temperature)
         results = []
         for b, pairs in enumerate(geometry):
             if pairs is None:

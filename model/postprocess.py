@@ -122,16 +122,20 @@ def rank_hypotheses(
     top_k: int = 5,
     ranking: Ranking = "discriminator",
     bandwidth: float = 0.13,
-    temperature: float = 1.0,
+    temperature: float | torch.Tensor = 1.0,
     candidates: int | None = None,
 ) -> list[list[ImagePoses]]:
     """Per set, per real image: the ranking's top_k hypotheses with their probabilities (the ranking's own,
-    descending) and the discriminator's, and the modes of all M (module docstring)."""
+    descending) and the discriminator's, and the modes of all M (module docstring). `temperature`: one, or one a
+    set (B,)."""
     if top_k < 1:
         raise ValueError(f"top_k must be >= 1, got {top_k}")
-    if not (math.isfinite(temperature) and temperature > 0):
+    temperatures = torch.as_tensor(temperature, dtype=torch.float32).reshape(-1)
+    if not bool((torch.isfinite(temperatures) & (temperatures > 0)).all()):
         raise ValueError(f"temperature must be a finite number > 0, got {temperature}")
-    probabilities = torch.softmax(outputs["pred_logits"].float() / temperature, dim=-1)
+    if len(temperatures) not in (1, outputs["pred_logits"].shape[0]):
+        raise ValueError(f"{len(temperatures)} temperatures for {outputs['pred_logits'].shape[0]} sets")
+    probabilities = torch.softmax(outputs["pred_logits"].float() / temperatures[:, None, None], dim=-1)
     k = min(top_k, probabilities.shape[-1])
     order = None  # rank -> hypothesis; None: by probability
     if ranking == "discriminator":

@@ -30,7 +30,7 @@ from service.awaiting import within
 from service.batcher import BatchFailed, DeadlinePassed, DynamicBatcher
 from service.cpu_gate import CpuGate
 from service.decode_threads import init_decode_thread
-from service.decoding import MIN_IMAGE_SIDE, PhotoBox, prepare_image
+from service.decoding import MIN_IMAGE_SIDE, PhotoBox, PreparedPhoto, prepare_image
 from service.errors import ErrorKind, ServiceError, invalid, too_large
 from service.geometry import available as geometry_available
 from service.geometry import match_set_pair, photo_evidence, session_features
@@ -56,6 +56,9 @@ class ModelInfo:
     precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
     runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
     temperature: float = 1.0  # the checkpoint's softmax temperature (model/calibration.py; 1: the raw softmax)
+    # Requests with a photo sent without its box: the temperature fitted on such crops (model/photos_temperature.py);
+    # None: the checkpoint's serves them too.
+    photos_temperature: float | None = None
     # How photos without geometry are ranked (model/postprocess.py): the discriminator, or MM at its top candidates;
     # each hypothesis carries that ranking's own probability and the discriminator's. Photos guided by geometry are
     # ranked as the geometry settings say (model/two_view/settings.py).
@@ -108,6 +111,12 @@ class _Prepared:
     params: torch.Tensor  # (N, 3)
     top_k: int
     pairs: list | None = None  # with geometry: per photo its FrameEvidence (None: photo 1, or not reached)
+    photos_only: bool = False  # some box was not the client's: the photos-only temperature (model/photos_temperature)
+
+
+def _photos_only(photos: Sequence[PreparedPhoto]) -> bool:
+    """Whether some photo's crop is not at the client's box (found, or the centred square)."""
+    return any(photo.box.source != "client" for photo in photos)
 
 
 class PoseEngine:
@@ -209,22 +218,25 @@ class PoseEngine:
         top_k = max(item.top_k for item in items)
         sets = [(item.crops, item.params) for item in items]
         pairs = [item.pairs for item in items]
+        photos_only = [item.photos_only for item in items]
         if self.batcher.lanes > 1:  # this thread's intra-op threads (OpenMP keeps the count per thread)
             torch.set_num_threads(self._threads if wide else 1)
         with self.gate.model() if self.gate and wide else contextlib.nullcontext():
-            return self._call_model(items, sets, pairs, top_k)
+            return self._call_model(items, sets, pairs, top_k, photos_only)
 
-    def _call_model(self, items: Sequence[_Prepared], sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]]:
-        results = self._guided(sets, pairs, top_k) if any(p is not None for p in pairs) else None
+    def _call_model(
+        self, items: Sequence[_Prepared], sets: list, pairs: list, top_k: int, photos_only: list[bool]
+    ) -> list[list[ImagePoses]]:
+        results = self._guided(sets, pairs, top_k, photos_only) if any(p is not None for p in pairs) else None
         if results is None:  # the call as it was before the geometry switch
-            results = self.predictor.predict_prepared(sets, top_k)
+            results = self.predictor.predict_prepared(sets, top_k, photos_only=photos_only)
         return [[first_k(image, item.top_k) for image in result] for item, result in zip(items, results, strict=True)]
 
-    def _guided(self, sets: list, pairs: list, top_k: int) -> list[list[ImagePoses]] | None:
+    def _guided(self, sets: list, pairs: list, top_k: int, photos_only: list[bool]) -> list[list[ImagePoses]] | None:
         """The batch ranked with its sets' matches; None where the guidance fails, so that the batch is answered by
         the model alone (geometry_inliers null) instead of failing every request in it."""
         try:
-            return self.predictor.predict_prepared(sets, top_k, geometry=pairs)
+            return self.predictor.predict_prepared(sets, top_k, geometry=pairs, photos_only=photos_only)
         except Exception:
             log.warning("the geometry's guided ranking failed: the batch is answered by the model alone", exc_info=True)
             return None
@@ -314,14 +326,17 @@ class PoseEngine:
         """`job(*args)` in the decode pool, between model calls (the CPU gate), as the request's decodes run."""
         return asyncio.get_running_loop().run_in_executor(self._pool, self._gated, job, *args)
 
-    async def model_pair(
-        self, first: tuple[torch.Tensor, torch.Tensor], other: tuple[torch.Tensor, torch.Tensor], deadline: float
-    ) -> PoseAnswer:
-        """The model's answer for the set [first, other] (each a prepare_image result: crop and crop parameters),
+    async def model_pair(self, first: PreparedPhoto, other: PreparedPhoto, deadline: float) -> PoseAnswer:
+        """The model's answer for the set [first, other] (each a prepare_image result: crop, crop parameters, box),
         through the batcher, with all M hypotheses of `other` (its images[1]); images[0] is the reference pose.
         Admission is the caller's (`admitted`). A ServiceError when the deadline passes first or the batch fails;
         cancelling the caller drops the set if it is not computed yet."""
-        item = _Prepared(stack_crops([first[0], other[0]]), stack_crops([first[1], other[1]]), self.info.num_hypotheses)
+        item = _Prepared(
+            stack_crops([first.crop, other.crop]),
+            stack_crops([first.params, other.params]),
+            self.info.num_hypotheses,
+            photos_only=_photos_only([first, other]),
+        )
         queued = time.monotonic()
         try:
             images, stats = await self.batcher.submit(item, 2, deadline)
@@ -371,7 +386,11 @@ class PoseEngine:
         pairs = await self._geometry_or_none(query, features, started, deadline) if query.geometry else None
         # numpy's copy, not torch's: see model/preprocess.py stack_crops (this runs on the event loop).
         item = _Prepared(
-            stack_crops([p.crop for p in prepared]), stack_crops([p.params for p in prepared]), top_k, pairs
+            stack_crops([p.crop for p in prepared]),
+            stack_crops([p.params for p in prepared]),
+            top_k,
+            pairs,
+            _photos_only(prepared),
         )
         queued = time.monotonic()
         try:
@@ -492,6 +511,7 @@ class PoseEngine:
                 "ranking": self.info.ranking,
                 "candidates": self.info.candidates,
                 "temperature": self.info.temperature,
+                "photos_temperature": self.info.photos_temperature,
                 "calibrated": self.info.temperature != 1.0,
                 "mode_merge_deg": MERGE_DEG,
                 "max_modes": MAX_MODES,

@@ -61,7 +61,8 @@ class ImageResult(BaseModel):
         ge=0,
         le=1,
         description="the discriminator_probability of the hypotheses within 15 degrees of the top one: how much of "
-        "the model's belief backs its best answer (calibrated by the checkpoint's temperature; 1 for the first photo)",
+        "the model's belief backs its best answer (calibrated: the checkpoint's temperature where every box was sent, "
+        "else the one fitted on photos sent without boxes, GET /v1/model's probabilities; 1 for the first photo)",
     )
     symmetric: bool = Field(
         False,

@@ -87,6 +87,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         precision=predictor.precision,
         runtime=predictor.runtime,
         temperature=predictor.temperature,
+        photos_temperature=predictor.photos_temperature,
         ranking=predictor.ranking,
         candidates=predictor.candidates,
         camera_convention=CAMERA_CONVENTION,

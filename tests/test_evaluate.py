@@ -167,6 +167,33 @@ def test_calibrate_stores_an_mm_ranking_that_evaluate_then_ranks_by(root, tmp_pa
         main([*argv, "--candidates", "5"])
 
 
+def test_calibrate_photos_record_leaves_the_checkpoint_and_evaluate_serves_it(root, tmp_path, many_random_hypotheses):
+    from model.cli import main
+    from model.photos_temperature import read_photos_temperature
+
+    source, fit = many_random_hypotheses, tmp_path / "fit.json"
+    before = source.read_bytes()
+    common = ["--data", str(root), "--n", "2", "3", "--orders", "2", "--split", "test", "--checkpoint", str(source)]
+    assert main(["calibrate", *common, "--photos-record", "--json", str(fit)]) == 0
+    assert source.read_bytes() == before
+    record = json.loads(fit.read_text())
+    assert record["boxes"] == "none"
+    assert read_photos_temperature(source) == record["temperature"] > 0
+    for boxes, calibrated in (("none", True), ("mask", False)):  # the checkpoint's own temperature is 1
+        out = tmp_path / f"eval-{boxes}.json"
+        assert main(["evaluate", *common, "--boxes", boxes, "--out", str(out)]) == 0
+        evaluated = json.loads(out.read_text())["calibration"]
+        assert ("calibrated" in evaluated) is calibrated
+        if calibrated:
+            assert evaluated["calibrated"]["temperature"] == record["temperature"]
+    with pytest.raises(SystemExit, match="--boxes none"):
+        main(["calibrate", *common, "--photos-record", "--boxes", "mask"])
+    with pytest.raises(SystemExit, match="--out"):
+        main(["calibrate", *common])
+    with pytest.raises(SystemExit, match="ranked by"):
+        main(["calibrate", *common, "--photos-record", "--ranking", "mm"])
+
+
 def test_matches_alone_fall_back_to_the_identity_where_no_pair_is_trusted(root, predictor):
     pytest.importorskip("cv2")
     results = evaluate(predictor, root, [CATEGORY], (2, 3), progress=False, geometry="only")

@@ -7,7 +7,9 @@ predictor, and so the service, then ranks by; the record's reliability figures a
 The sets are the evaluation protocol's (fixed orders, N = 2..8) on --split of --data; the objective is
 model/calibration.py's (the negative log-likelihood of the probability the model puts within 15 degrees of the
 truth). The checkpoint written to --out is --checkpoint's weights with `temperature` and `calibration` (how it was
-fitted) added to its metadata; --out may be --checkpoint itself.
+fitted) added to its metadata; --out may be --checkpoint itself. With --photos-record (and --boxes none) the
+checkpoint is left as it is: the fit is the temperature of photos sent without boxes, written beside it
+(model/photos_temperature.py), and the ranking must be the checkpoint's own, the one it is served with.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from model.evaluation.calibration_eval import CalibrationRecorder
 from model.evaluation.evaluate import evaluate
 from model.hardware import describe_hardware
 from model.inference import PosePredictor
+from model.photos_temperature import write_photos_temperature
 from model.portable_paths import portable
 
 OBJECTIVE = (
@@ -39,7 +42,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--split", default="val", choices=("val", "test", "train", "test_seen"), help="the held-out split (val)"
     )
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
-    parser.add_argument("--out", type=Path, required=True, help="the calibrated checkpoint (may be --checkpoint)")
+    parser.add_argument("--out", type=Path, default=None, help="the calibrated checkpoint (may be --checkpoint)")
+    parser.add_argument(
+        "--photos-record",
+        action="store_true",
+        help="with --boxes none: write the fit beside --checkpoint as the temperature of photos sent without boxes "
+        "(<stem>.photos.json), instead of a calibrated copy (--out)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="the fit's record as JSON (default: beside --out)")
     parser.add_argument("--categories", nargs="*", default=None, help="default: every category in --data")
     parser.add_argument("--n", type=int, nargs="+", default=list(range(2, 9)), help="set sizes (paper: 2..8)")
@@ -64,8 +73,17 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
     if args.candidates is not None and (args.ranking == "discriminator" or args.candidates < 1):
         raise SystemExit("error: --candidates (>= 1) goes with a density ranking (--ranking mm or kde)")
+    if args.photos_record and (args.boxes != "none" or args.out is not None):
+        raise SystemExit("error: --photos-record fits photos sent without boxes: use --boxes none and no --out")
+    if not args.photos_record and args.out is None:
+        raise SystemExit("error: give --out (the calibrated checkpoint) or --photos-record")
     started = time.time()
     predictor = PosePredictor.from_checkpoint(args.checkpoint)
+    if args.photos_record and (predictor.ranking, predictor.candidates) != (args.ranking, args.candidates):
+        raise SystemExit(
+            f"error: the checkpoint is served ranked by {predictor.ranking} at {predictor.candidates} candidates: "
+            "fit its photos temperature with that --ranking and --candidates"
+        )
     predictor.ranking, predictor.candidates = args.ranking, args.candidates
     stored = predictor.temperature
     predictor.temperature = 1.0  # the fit starts from the raw logits, whatever the checkpoint held
@@ -111,22 +129,25 @@ def run(args: argparse.Namespace) -> int:
         "max_sequences": args.max_sequences,
         "orders": args.orders,
         "n": args.n,
-        "source_checkpoint": str(args.checkpoint),
+        "source_checkpoint": portable(str(args.checkpoint)),
         "command": args.command_line,
         "hardware": describe_hardware(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "seconds": round(time.time() - started, 1),
     }
-    write_calibrated(args.checkpoint, args.out, temperature, record)
-    if args.ranking != "discriminator":
-        write_ranking(args.out, args.out, RankingChoice(args.ranking, args.candidates))
+    if args.photos_record:
+        written = write_photos_temperature(args.checkpoint, temperature, record)
+    else:
+        written = write_calibrated(args.checkpoint, args.out, temperature, record)
+        if args.ranking != "discriminator":
+            write_ranking(args.out, args.out, RankingChoice(args.ranking, args.candidates))
     summary = {**record, "raw_calibration": results["calibration"].get("raw", {})}
-    target = args.json or args.out.with_suffix(".calibration.json")
+    target = args.json or written.with_suffix(".calibration.json")
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(summary, indent=2))
     print(
         f"temperature {temperature:.4g} ({args.ranking} ranking) "
         f"(NLL {record['nll_raw']:.4f} -> {record['nll_calibrated']:.4f} over "
-        f"{used} of {record['images']} images of {args.split}); wrote {args.out} and {target}"
+        f"{used} of {record['images']} images of {args.split}); wrote {written} and {target}"
     )
     return 0

@@ -162,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
         args.preprocess = "service" if args.boxes == "none" else "recipe"
     if args.boxes == "none" and args.preprocess != "service":
         raise SystemExit("error: --boxes none crops as the service does (it finds the box): use --preprocess service")
+    if args.boxes == "none" and predictor.photos_temperature is not None:
+        # As served: photos sent without boxes get the temperature fitted on them (model/photos_temperature.py).
+        predictor.temperature = predictor.photos_temperature
     finder = None
     if args.boxes == "none" and not args.no_box_finder:
         from model.box_finder.runtime import BoxFinder

@@ -40,7 +40,7 @@ def guide(
     outputs: dict,
     pairs: Sequence[Sequence[PairGeometry | FrameEvidence | None]],
     settings: GeometrySettings | None = None,
-    temperature: float = 1.0,
+    temperature: float | torch.Tensor = 1.0,
 ) -> dict:
     """`outputs` of ADen.heads for B sets (M hypotheses an image); pairs[b][i]: image i's FrameEvidence, or the
     pair (image 1, image i) of set b, None for image 1, padding and images without evidence; `temperature`: the one
@@ -117,7 +117,10 @@ def guide(
 
 
 def model_veto(
-    outputs: dict, pairs: list[list[FrameEvidence | None]], settings: GeometrySettings, temperature: float
+    outputs: dict,
+    pairs: list[list[FrameEvidence | None]],
+    settings: GeometrySettings,
+    temperature: float | torch.Tensor,
 ) -> list[list[FrameEvidence | None]]:
     """`pairs` without the evidence the model does not believe: the tempered softmax's mass within
     settings.model_radius_deg of the evidence's rotation below settings.min_model_mass, or below

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 
 import grpc
@@ -14,6 +15,7 @@ from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
 from model.checkpoint import RankingChoice, write_calibrated, write_ranking
 from model.geometry import CAMERA_CONVENTION
+from model.photos_temperature import write_photos_temperature
 from service.grpc_stubs import pose_service_pb2_grpc as pb_grpc
 from service.metrics import FAMILIES
 from tests.service.conftest import (
@@ -200,6 +202,30 @@ def test_the_server_applies_the_checkpoints_temperature(server, tiny_checkpoint,
         # The same ranking, each log-ratio to the top divided by T = 4.
         assert np.allclose(np.log(pt / pt[0]), np.log(pa / pa[0]) / 4.0, atol=1e-4)
         assert t["modes"][0]["probability"] != pytest.approx(a["modes"][0]["probability"], abs=1e-6)
+
+
+def test_photos_sent_without_boxes_get_the_photos_temperature(server, tiny_checkpoint, photos, tmp_path):
+    calibrated = write_calibrated(tiny_checkpoint, tmp_path / "tiny-t4.safetensors", 4.0, {"test": "end to end"})
+    write_photos_temperature(calibrated, 8.0, {"test": "photos sent alone"})
+    images = [(n, photos[n]) for n in ("astronaut.jpg", "coffee.jpg", "left.png")]
+    running = ServerThread(settings_for(calibrated, max_queue_delay_ms=0)).start()
+    try:
+        described = httpx.get(running.url + "/v1/model", timeout=10).json()["probabilities"]
+        alone = post_poses(running.url, images, top_k=5).json()
+        boxes = json.dumps([image["box"] for image in alone["images"]])
+        boxed = post_poses(running.url, images, top_k=5, boxes=boxes).json()
+    finally:
+        running.stop()
+    raw_alone = post_poses(server.url, images, top_k=5).json()
+    raw_boxed = post_poses(server.url, images, top_k=5, boxes=boxes).json()
+    assert (described["temperature"], described["photos_temperature"]) == (4.0, 8.0)
+    assert {image["box_source"] for image in alone["images"]} != {"client"}
+    assert {image["box_source"] for image in boxed["images"]} == {"client"}
+    for answer, raw, temperature in ((alone, raw_alone, 8.0), (boxed, raw_boxed, 4.0)):
+        for a, t in zip(raw["images"][1:], answer["images"][1:], strict=True):
+            pa = np.array([h["probability"] for h in a["hypotheses"]])
+            pt = np.array([h["probability"] for h in t["hypotheses"]])
+            assert np.allclose(np.log(pt / pt[0]), np.log(pa / pa[0]) / temperature, atol=1e-4)
 
 
 def test_the_server_ranks_by_the_checkpoints_stored_mm_ranking(server, tiny_checkpoint, photos, tmp_path):
