@@ -1,29 +1,27 @@
 """`aden box-finder-bench`: what finding the boxes costs beside the served forward, two ways.
 
 Nine JPEGs of 640 x 480 (real photos, perf/photos.py).
-- In one process: decoded once as the service decodes them; then, alternating round by round, the finder on the
-  nine (its thumbnails, its network, its box, one after another on one thread) and the served forward for the nine
-  crops (the checkpoint as `aden serve` loads it: its runtime and precision). The finder runs right after a forward,
-  as in the service, whose forward evicts its weights from the caches (it ran twice as fast alone, measured here).
-- Served: `aden serve` on loopback, the nine sent alternately without boxes (the finder runs in the decode threads)
-  and with the boxes it found (no finder, the same crops): what the finder adds to the server's own
-  preprocess_seconds, against its inference_seconds.
+- In one process, as the service prepares them: the nine through service/decoding.py's prepare_image in a pool of
+  the service's decode threads (its count, its nice value), sent without boxes (the finder runs: a small preview
+  decode, the finder, the crop's decode) and with the boxes it found (no finder, the same crops), and the served
+  forward for the nine crops (the checkpoint as `aden serve` loads it: its runtime and precision), alternating round
+  by round: the finder's cost is the difference of the two preparations, against the forward.
+- Served: `aden serve` on loopback, the nine sent alternately without boxes and with the boxes it found: what the
+  finder adds to the server's own preprocess_seconds, against its inference_seconds.
 Medians over the rounds.
 """
 
 from __future__ import annotations
 
-import io
 import statistics
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 from model.box_finder.runtime import BoxFinder
-from model.photo_crop import crop_upright, load_upright, to_rgb
 
 PHOTOS = 9
 SIZE = (640, 480)
@@ -36,6 +34,8 @@ def _photos() -> list[bytes]:
 
 
 def bench(finder_path: Path, checkpoint: Path, rounds: int = 30) -> dict:
+    from service.decode_threads import init_decode_thread
+    from service.decoding import prepare_image
     from service.server import load_model
     from service.settings import ServiceSettings
 
@@ -43,39 +43,47 @@ def bench(finder_path: Path, checkpoint: Path, rounds: int = 30) -> dict:
     torch.set_num_threads(settings.resolved_threads())
     predictor, info = load_model(settings)
     finder = BoxFinder(finder_path)
-    decoded = []
-    for data in _photos():
-        with Image.open(io.BytesIO(data)) as image:
-            upright = load_upright(image, None, info.image_size)
-            decoded.append((to_rgb(upright.image).copy(), upright))
-    crops = torch.stack([crop_upright(u, info.image_size)[0] for _, u in decoded])
-    params = torch.stack([crop_upright(u, info.image_size)[1] for _, u in decoded])
+    photos = _photos()
+    workers = settings.resolved_preprocess_workers()
+    pool = ThreadPoolExecutor(workers, initializer=init_decode_thread, initargs=(settings.preprocess_nice,))
 
-    def find_all() -> None:
-        for rgb, upright in decoded:
-            finder.find(rgb, upright.width, upright.height)
+    def prepare(boxes, with_finder):
+        jobs = [
+            pool.submit(prepare_image, data, box, info.image_size, settings.max_image_pixels, i, with_finder)
+            for i, (data, box) in enumerate(zip(photos, boxes, strict=True))
+        ]
+        return [job.result() for job in jobs]
 
-    def forward() -> None:
-        predictor.predict_prepared([(crops, params)], top_k=5)
-
-    for _ in range(3):
-        find_all()
-        forward()
-    times: dict[str, list[float]] = {"finder": [], "forward": []}
-    for _ in range(rounds):
-        for name, job in (("finder", find_all), ("forward", forward)):
-            started = time.perf_counter()
-            job()
-            times[name].append(time.perf_counter() - started)
-    finder_ms = 1000 * statistics.median(times["finder"])
-    forward_ms = 1000 * statistics.median(times["forward"])
+    prepared = prepare([None] * PHOTOS, finder)
+    found_boxes = [photo.box.box for photo in prepared]
+    crops = torch.stack([photo.crop for photo in prepared])
+    params = torch.stack([photo.params for photo in prepared])
+    jobs = {
+        "found": lambda: prepare([None] * PHOTOS, finder),
+        "sent": lambda: prepare(found_boxes, None),
+        "forward": lambda: predictor.predict_prepared([(crops, params)], top_k=5),
+    }
+    times: dict[str, list[float]] = {name: [] for name in jobs}
+    try:
+        for round_ in range(rounds + 3):
+            for name, job in jobs.items():
+                started = time.perf_counter()
+                job()
+                if round_ >= 3:  # the first rounds warm the caches
+                    times[name].append(time.perf_counter() - started)
+    finally:
+        pool.shutdown()
+    ms = {name: 1000 * statistics.median(values) for name, values in times.items()}
+    added = ms["found"] - ms["sent"]
     return {
         "photos": PHOTOS,
         "photo_size": list(SIZE),
         "rounds": rounds,
-        "finder_ms_median": finder_ms,
-        "forward_ms_median": forward_ms,
-        "finder_share_of_forward": finder_ms / forward_ms,
+        "decode_threads": workers,
+        "prepare_ms_median": {"found": ms["found"], "sent": ms["sent"]},
+        "finder_ms_median": added,
+        "forward_ms_median": ms["forward"],
+        "finder_share_of_forward": added / ms["forward"],
         "finder_runtime": finder.runtime,
         "model_runtime": info.runtime,
         "model_precision": info.precision,

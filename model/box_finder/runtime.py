@@ -37,20 +37,34 @@ def load_network(path: str | Path) -> tuple[BoxFinderNet, dict[str, str]]:
     return net.eval(), metadata
 
 
-_MEAN = np.array(IMAGENET_MEAN, dtype=np.float32)
-_STD = np.array(IMAGENET_STD, dtype=np.float32)
+def _normalising_blob() -> cv2.dnn.Image2BlobParams:
+    """OpenCV's one call from HWC uint8 to ImageNet-normalised NCHW float: 18 us a thumbnail against numpy's 136
+    (five array passes, measured here), equal to 1e-6."""
+    params = cv2.dnn.Image2BlobParams()
+    params.scalefactor = (*(1.0 / (255.0 * s) for s in IMAGENET_STD), 0.0)
+    params.mean = (*(255.0 * m for m in IMAGENET_MEAN), 0.0)
+    params.size = (INPUT_SIZE, INPUT_SIZE)
+    params.ddepth = cv2.CV_32F
+    params.swapRB = False
+    return params
+
+
+_BLOB = _normalising_blob()
 
 
 def thumbnail(image: Image.Image) -> np.ndarray:
     """An upright RGB photo (any size; a drafted JPEG is fine) squashed to the finder's input, (1, 3, S, S) float.
 
-    Bilinear to twice the input, then OpenCV's area filter by 2 (its fast integer path): an antialiased downscale
-    within 2.6 grey levels (mean) of PIL's antialiased bilinear, training's, at 0.13 ms a 320 x 240 photo against
-    PIL's 0.43 ms and the area filter's 0.37 ms at a fractional ratio (measured here)."""
-    double = cv2.resize(np.asarray(image), (2 * INPUT_SIZE, 2 * INPUT_SIZE), interpolation=cv2.INTER_LINEAR)
-    small = cv2.resize(double, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_AREA)
-    array = (small.astype(np.float32) * np.float32(1 / 255.0) - _MEAN) / _STD
-    return np.ascontiguousarray(array.transpose(2, 0, 1))[None]
+    Pillow's nearest pixels at twice the input, then OpenCV's area filter by 2: the photo is read at 4 x S^2 pixels
+    only, never converted whole (numpy's copy of a 640 x 480 photo alone took 0.14-0.8 ms, more than the network).
+    0.08 ms a photo of 640 x 480 or 1280 x 960, against 0.26 and 0.76 ms for the bilinear-then-area path before;
+    the val renders' mean IoU with the mask box 0.840 against 0.842 (150 frames, measured here). Both alias where
+    training's thumbnails (model/box_finder/augment.py plain: antialiased bilinear) do not; the antialiased one
+    costs 1.3 ms at 640 x 480."""
+    small = np.asarray(image.resize((2 * INPUT_SIZE, 2 * INPUT_SIZE), Image.Resampling.NEAREST))
+    return cv2.dnn.blobFromImageWithParams(
+        cv2.resize(small, (INPUT_SIZE, INPUT_SIZE), interpolation=cv2.INTER_AREA), _BLOB
+    )
 
 
 class BoxFinder:

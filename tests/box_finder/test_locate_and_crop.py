@@ -83,6 +83,29 @@ def test_the_found_box_places_the_crop_and_the_clients_box_wins():
     assert len(finder.calls) == 1  # the finder never ran for the client's box
 
 
+def test_one_piece_scores_its_mean_probability_as_several_pieces_do():
+    one = box_from_logits(_logits([(4, 4, 10, 12, 2.0)]), 96, 96)
+    two = box_from_logits(_logits([(4, 4, 10, 12, 2.0), (20, 20, 22, 22, 0.5)]), 96, 96)
+    assert one is not None
+    assert two is not None
+    assert one.box == two.box
+    assert one.score == pytest.approx(two.score, abs=1e-4)
+
+
+def test_the_thumbnail_is_imagenet_normalised_nchw():
+    from model.box_finder.runtime import thumbnail
+    from model.preprocess import IMAGENET_MEAN, IMAGENET_STD
+
+    rng = np.random.default_rng(0)
+    image = Image.fromarray(rng.integers(0, 256, (2 * INPUT_SIZE, 2 * INPUT_SIZE, 3), dtype=np.uint8))
+    got = thumbnail(image)
+    assert got.shape == (1, 3, INPUT_SIZE, INPUT_SIZE)
+    assert got.dtype == np.float32
+    small = np.asarray(image.resize((INPUT_SIZE, INPUT_SIZE), Image.Resampling.BOX), dtype=np.float32) / 255
+    expected = ((small - np.array(IMAGENET_MEAN)) / np.array(IMAGENET_STD)).transpose(2, 0, 1)
+    assert np.abs(got[0] - expected).max() < 0.02  # the area filter by 2 is the 2 x 2 box mean, to a rounding
+
+
 def test_no_object_found_crops_the_centred_square():
     photo = load_upright(_jpeg(300, 200), None, 160, _FixedFinder(None))
     assert photo.box_source == "centre"
