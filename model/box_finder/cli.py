@@ -48,6 +48,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     report.add_argument("--readme", type=Path, default=None, help="also rewrite this README's boxes block")
     report.add_argument("--int8", type=Path, default=None, help="aden box-finder quantize --json")
     report.add_argument("--sets", type=Path, default=None, help="aden box-finder sets --json")
+    report.add_argument(
+        "--finetune", type=Path, default=None, help="scripts/finetune_sloppy_report.py --json (sloppy-box fine-tune)"
+    )
 
 
 def _configure_train(parser: argparse.ArgumentParser) -> None:
@@ -102,7 +105,8 @@ def _report(args: argparse.Namespace) -> int:
     from model.box_finder.report import write_report
 
     evaluations = dict(item.split("=", 1) for item in args.evaluation)
-    extras = {name: path for name, path in (("int8", args.int8), ("sets", args.sets)) if path is not None}
+    named = (("int8", args.int8), ("sets", args.sets), ("finetune", args.finetune))
+    extras = {name: path for name, path in named if path is not None}
     runs = {k: Path(v) for k, v in evaluations.items()}
     write_report(args.training, args.bench, runs, args.out, args.readme, extras)
     print(f"wrote {args.out}")

@@ -123,7 +123,43 @@ def sets_lines(sets: dict) -> list[str]:
     ]
 
 
-EXTRA_SECTIONS = {"int8": int8_lines, "sets": sets_lines}
+def point_figures(results: dict) -> dict:
+    """An evaluation's headline figures: well-posed Acc@15 (mean over N), box IoU, the confidence's ECE and AUROC,
+    and the command that made it."""
+    top1 = _calibrated(results)
+    return {
+        "well_posed": class_figure(results, "well-posed"),
+        "iou": results.get("boxes", {}).get("iou_mean"),
+        "ece": top1.get("ece"),
+        "auroc": top1.get("auroc"),
+        "boxes": results.get("meta", {}).get("boxes"),
+        "command": results.get("meta", {}).get("command"),
+    }
+
+
+def finetune_lines(finetune: dict) -> list[str]:
+    points, chosen = finetune["points"], finetune["chosen_step"]
+    return [
+        "## Trained for sloppy boxes",
+        "",
+        "The shipped model fine-tuned on crops around sloppy boxes (`aden train --crop-jitter sloppy`: each side up "
+        "to 20 % off, the centre up to 10 %, as `--boxes jitter` draws them), in chunks by `scripts/finetune_sloppy.sh`"
+        "; each chunk's checkpoint scored photos only on the val sample of held-out objects (step 0: the shipped "
+        f"model), the step chosen there: **{chosen}**. Written by `scripts/finetune_sloppy_report.py`.",
+        "",
+        "| step | well-posed Acc@15, photos only (val) | IoU | ECE | AUROC |",
+        "|---|---|---|---|---|",
+        *(
+            f"| {p['step']} | {_pct(p['well_posed'])} | {_num(p['iou'])} | {_num(p['ece'])} | {_num(p['auroc'])} |"
+            for p in points
+        ),
+        "",
+        f"Scored by: `{points[-1]['command']}`.",
+        "",
+    ]
+
+
+EXTRA_SECTIONS = {"int8": int8_lines, "sets": sets_lines, "finetune": finetune_lines}
 
 
 def write_report(

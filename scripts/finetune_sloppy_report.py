@@ -1,0 +1,52 @@
+"""The sloppy-box fine-tune's curve (scripts/finetune_sloppy.sh, issue 43 item 3): each kept checkpoint scored on the
+val sample of held-out objects, photos only, and the step chosen there (the best well-posed Acc@15; never a test
+split). Writes the figures as JSON, which `aden box-finder report --finetune` renders in docs/boxes.md.
+
+    python scripts/finetune_sloppy_report.py --run runs/finetune-sloppy --json docs/boxes/finetune_sloppy.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from model.box_finder.report import point_figures  # noqa: E402
+from model.portable_paths import portable  # noqa: E402
+
+
+def curve(run: Path) -> list[dict]:
+    """Every val-<step>.json of the run, by step, as the report's figures."""
+    points = []
+    for path in run.glob("val-*.json"):
+        match = re.fullmatch(r"val-(\d+)\.json", path.name)
+        if match:
+            points.append({"step": int(match.group(1)), **point_figures(json.loads(path.read_text()))})
+    if not points:
+        raise SystemExit(f"error: no val-<step>.json in {run}: run scripts/finetune_sloppy.sh first")
+    return sorted(points, key=lambda point: point["step"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, default=Path("runs/finetune-sloppy"))
+    parser.add_argument("--json", type=Path, required=True)
+    args = parser.parse_args(argv)
+    points = curve(args.run)
+    chosen = max(points, key=lambda point: point["well_posed"])
+    figures = {"run": portable(str(args.run)), "points": points, "chosen_step": chosen["step"]}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    for point in points:
+        print(f"step {point['step']:5d}: well-posed {point['well_posed']:.1f} %, ECE {point['ece']:.3f}")
+    print(f"chosen: step {chosen['step']}; wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
