@@ -380,8 +380,9 @@ IMAGE_CA_BUNDLE ?= /etc/ssl/certs/ca-certificates.crt
 PODMAN := podman --storage-driver vfs
 IMAGE_ROOTFS := /tmp/aden-base-rootfs
 image: install
-	command -v podman >/dev/null && command -v debootstrap >/dev/null || { $(SUDO) apt-get update -qq && \
-		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq --no-install-recommends podman debootstrap uidmap; }
+	command -v podman >/dev/null && command -v buildah >/dev/null && command -v debootstrap >/dev/null || { \
+		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
+		--no-install-recommends podman buildah debootstrap uidmap; }
 	if [ "$(IMAGE_BASE)" = "$(LOCAL_BASE)" ] && ! $(PODMAN) image exists $(LOCAL_BASE); then \
 		rm -rf $(IMAGE_ROOTFS) && $(SUDO) debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates \
 			bookworm $(IMAGE_ROOTFS) && $(SUDO) tar -C $(IMAGE_ROOTFS) -c . | $(PODMAN) import - $(LOCAL_BASE) \

@@ -1,7 +1,9 @@
 """The built image serves (issue 31): `make image` builds the Dockerfile with podman, then runs this test.
 
 The container is started from the image as built, on loopback ports, and must report ready and answer one request
-of two real photos with the shipped model. Skipped, with the reason, where podman or the image is missing.
+of two real photos with the shipped model. Skipped, with the reason, where podman, buildah or the image is missing
+and nobody asked for the image; where ADEN_IMAGE names it (as `make image` does), the same reasons fail the test: a
+check that skips after the build checks nothing.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from PIL import Image
 from skimage import data as skdata
 
 IMAGE = os.environ.get("ADEN_IMAGE", "aden-pose:cpu")
+ASKED_FOR = "ADEN_IMAGE" in os.environ  # `make image` sets it: then nothing may be missing
 STORAGE = ["--storage-driver", "vfs"]
 READY_WITHIN_S = 300  # the model loads and warms up on 2 busy cores; only a safety net, not an ordering
 
@@ -39,6 +42,13 @@ def jpeg(array: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def missing(reason: str) -> None:
+    """Fail where ADEN_IMAGE asked for the image, else skip."""
+    if ASKED_FOR:
+        pytest.fail(f"ADEN_IMAGE={IMAGE} was asked for, but {reason}")
+    pytest.skip(reason)
+
+
 @pytest.fixture(scope="module")
 def container():
     """The image's entrypoint and command in a container of the image. Started by buildah with chroot isolation:
@@ -46,9 +56,9 @@ def container():
     permitted", docker/README.md)."""
     for tool in ("podman", "buildah"):
         if shutil.which(tool) is None:
-            pytest.skip(f"{tool} is not installed (make image installs it and builds the image)")
+            missing(f"{tool} is not installed (make image installs it and builds the image)")
     if subprocess.run(["podman", *STORAGE, "image", "exists", IMAGE]).returncode != 0:
-        pytest.skip(f"image {IMAGE} not built here: run `make image`")
+        missing(f"image {IMAGE} not built here: run `make image`")
     name = f"aden-test-{uuid.uuid4().hex[:8]}"
     made = subprocess.run(["buildah", *STORAGE, "from", "--name", name, IMAGE], capture_output=True, text=True)
     assert made.returncode == 0, made.stderr
