@@ -12,6 +12,7 @@ import statistics
 from collections.abc import Sequence
 from pathlib import Path
 
+from model.evaluation.comparison import BOX_LABELS, BOX_NOTES, shared_box_mode
 from perf import geometry_cost_report, ort_options_report, peer_report, profile_report, stream_report
 
 # The forward's bound: issue 6's 50 ms was set with bf16 on a CPU that has it natively; issue 32's 60 ms holds
@@ -579,10 +580,12 @@ def render(
         )
     acc_rows, worst = accuracy_rows(evals)
     elsewhere = other_host(evals, meta.get("cpu", ""), meta.get("bf16_native"))
+    # The rows are compared with fp32's at the same crops: one box mode (evaluations before --boxes: the mask box).
+    boxes = shared_box_mode(evals) if evals else None
     if "bf16" in worst:
         goals.append(
             [
-                "bf16 Acc@5 vs fp32 (mean over N, worst split)" + elsewhere,
+                f"bf16 Acc@5 vs fp32 (mean over N, worst split; {BOX_LABELS[boxes]})" + elsewhere,
                 f"{worst['bf16']:.2f} points (largest single-N gap {worst['bf16:max_over_n']:.2f})",
                 f"<= {GOAL_ACC_POINTS} points",
                 verdict(worst["bf16"] <= GOAL_ACC_POINTS),
@@ -592,7 +595,8 @@ def render(
     if served in worst:
         goals.append(
             [
-                "bf16 on the service's crops (its decoding and resize) Acc@5 vs fp32 on the recipe's" + elsewhere,
+                f"bf16 on the service's crops (its decoding and resize) Acc@5 vs fp32 on the recipe's "
+                f"({BOX_LABELS[boxes]})" + elsewhere,
                 f"{worst[served]:.2f} points (largest single-N gap {worst[served + ':max_over_n']:.2f})",
                 f"<= {GOAL_ACC_POINTS} points",
                 verdict(worst[served] <= GOAL_ACC_POINTS),
@@ -894,6 +898,8 @@ def render(
                 )
             )
             + ".",
+            "",
+            BOX_NOTES[boxes],
             "",
         ]
         out += table(

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from model.calibration import ECE_BINS
 from model.checkpoint import load_checkpoint, read_temperature
+from model.evaluation.comparison import box_note
 from model.evaluation.reliability_plot import reliability_diagram
 from model.evaluation.report import calibration_table
 from model.evaluation.sections import CALIBRATION, splice_section
@@ -115,6 +116,9 @@ def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | Non
             f"({meta['seconds']} s). Each non-reference image of every set is one sample (N = "
             f"{min(meta['n'])}..{max(meta['n'])}, {meta['orders']} orders a sequence, the first "
             f"{meta['max_sequences'] or 'all'} test sequences of each category).",
+            # The fit's record keeps its --boxes at the top (records before the flag: the mask box); one sentence
+            # holds for both runs, or box_note refuses.
+            f"- {box_note([results, {'meta': fit}])}",
             f"- Confidence of the top-1: `mass_within_15deg` (the probability within 15° of it), correct when the "
             f"top-1 is within 15° of the truth; of the top mode: its probability, correct when its representative is. "
             f"ECE over {ECE_BINS} equal bins.",

@@ -10,6 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
+from model.evaluation.comparison import box_note
+
 GOAL_ACC15 = 0.90  # all pairs of frames after the last frame, mean over the walk-arounds
 GOAL_AUROC = 0.80  # the confidence (mass_within_15deg) for "top-1 within 15 degrees"
 
@@ -58,6 +60,13 @@ def failures(run: dict) -> list[str]:
     ]
 
 
+def boxes_line(runs: list[dict]) -> str:
+    """What the model's crops were drawn around: scripts/capture_eval.py records no box mode, its sets are
+    CO3DDataset's default crops (the mask box); a --no-model run crops nothing."""
+    cropped = [r for r in runs if not r["meta"]["model"].startswith("none")]
+    return (f"{box_note(cropped)} " if cropped else "") + "The matches read the whole frames."
+
+
 def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -> str:
     meta, s = run["meta"], run["summary"]
     acc_ok, auroc_ok = s["acc15_all_pairs_mean"] >= GOAL_ACC15, s["confidence_auroc"] >= GOAL_AUROC
@@ -78,6 +87,8 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
         "",
         f"Main run: `{meta['command']}`, {meta['date']}, {meta['hardware']}; model {meta['model']}; features "
         f"{json.dumps(meta['features'])}; support probability {json.dumps(meta['support'])}.",
+        "",
+        boxes_line([run, *(document for _, document in ablations)]),
         "",
         "## The bars (issue 30)",
         "",

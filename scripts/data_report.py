@@ -90,6 +90,15 @@ def _split_rows(card: dict) -> list[str]:
     return lines
 
 
+# What the probes read, from their code (their JSON records no box mode): the observability probe's stem caches are
+# CO3DDataset's crops, at the mask box (scripts/reduced_cache.py, scripts/observability_probe.py); the two-view probe
+# runs SIFT on the full frames (scripts/two_view_probe.py).
+PROBE_BOXES = (
+    "The observability probes read crops at the objects' mask boxes (as `aden evaluate --boxes mask`, the paper's "
+    "protocol), not photos alone; the two-view probe reads the whole frames, no box."
+)
+
+
 def probe_section(probes: list[Path]) -> list[str]:
     """The probes' own tables (written by scripts/observability_probe.py and scripts/two_view_probe.py)."""
     if not probes:
@@ -99,7 +108,7 @@ def probe_section(probes: list[Path]) -> list[str]:
         "",
         "Probes that read the renders' pixels, each against priors that ignore them (the identity, and the best "
         "constant rotation: with cameras walking a loop, most pairs are a similar azimuth step apart). Each table "
-        "is its script's own output, with the command that made it.",
+        f"is its script's own output, with the command that made it. {PROBE_BOXES}",
         "",
     ]
     for path in probes:

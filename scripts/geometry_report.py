@@ -12,7 +12,11 @@ import argparse
 import json
 from pathlib import Path
 
+from model.evaluation.comparison import box_note
 from model.two_view.settings import GeometrySettings
+
+# The matches never depend on a box: SIFT reads each photo whole (model/evaluation/geometry_eval.py).
+MATCHES_WHOLE = "The matches read the whole photos, whatever the box."
 
 
 def table(results: dict[str, dict], key: str, group: str, cls: str, title: str) -> tuple[list[str], list[str]]:
@@ -89,7 +93,7 @@ def trust_lines(trust: dict) -> list[str]:
         f"`{trust['command']}`). A pair with at least 15 essential-matrix inliers is trusted when a homography "
         "explains fewer than the ceiling times as many matches (model/two_view/epipolar.py MAX_HOMOGRAPHY_RATIO; "
         "inf: no such check). Each cell: the share of the bucket's pairs trusted, and the share of those whose "
-        "rotation is within 15 degrees of the truth.",
+        "rotation is within 15 degrees of the truth. No box: the matches read the whole frames.",
         "",
     ]
     groups = [("all backdrops", trust["by_ceiling"])] + [(f"{b} backdrop", t) for b, t in trust["by_backdrop"].items()]
@@ -196,6 +200,7 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
     has the fewest, then the higher mean. Given the model alone and the matches alone on the same sets, also the
     by-class buckets below the better of the two (issue 18's bar)."""
     baselines = {m: json.loads(p.read_text()) for m, p in (("off", off), ("only", only)) if p is not None}
+    sweep = [json.loads(path.read_text()) for path in runs]
     judged = len(baselines) == 2
     lines = [
         "## The guidance on the validation split",
@@ -210,14 +215,15 @@ def val_lines(runs: list[Path], off: Path | None, only: Path | None) -> list[str
         "over the model alone on the same pairs, by backdrop. Missed: room buckets below the better of the model "
         "alone and the matches alone, and photo or flat buckets more than 1 point below the model alone.",
         "",
+        f"{box_note([*sweep, *baselines.values()])} {MATCHES_WHOLE}",
+        "",
         "| weight | translation scored | ranking | veto | top-1 Acc@15, seen categories (mean over N) "
         "| served - model, room | served - model, photo | missed buckets |"
         + (" by class, below the better alone |" if judged else "")
         + " command |",
         "|---|---|---|---|---|---|---|---|" + ("---|" if judged else "") + "---|",
     ]
-    for path in runs:
-        run = json.loads(path.read_text())
+    for run in sweep:
         meta = run["meta"]
         mean = sum(row["rot_acc@15"] for row in run["seen"].values()) / len(run["seen"])
         room, other, total = answer_misses(run)
@@ -321,6 +327,9 @@ def main() -> int:
         f"sequences of each category; {meta['hardware']}. Commands:",
         "",
         *[f"- `{results[m]['meta']['command']}` ({results[m]['meta']['seconds']} s)" for m in results],
+        "",
+        # The tables compare these runs bucket by bucket: box_note refuses runs of different box modes.
+        f"{box_note(list(results.values()))} {MATCHES_WHOLE}",
         "",
     ]
     answers, answer_misses = answers_lines(results["on"])

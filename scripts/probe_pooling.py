@@ -29,11 +29,15 @@ from model.backbones import MobileNetV2Backbone, spatial_pool
 from model.config import get_preset
 from model.data.co3d import CO3DDataset
 from model.encodings import HarmonicEmbedding
+from model.evaluation.comparison import BOX_NOTES
 from model.geometry import geodesic_distance, relative_rotation
 from model.hardware import provenance_line
 from model.training.feature_cache import StemCache
 
 TRUNK_BLOCKS = 18
+# The test frames are cropped at the object's mask box (the evaluation crop), the training pairs are the stem
+# cache's crops around the same boxes: the table says so (issue 43: every accuracy figure names its box mode).
+TEST_BOXES = "mask"
 
 
 class PairFrames:
@@ -86,7 +90,7 @@ def mean_pooled(maps: torch.Tensor, trunk: MobileNetV2Backbone, chunk: int = 102
 
 @torch.inference_mode()
 def test_frames(data: Path, trunk: MobileNetV2Backbone, image_size: int) -> PairFrames:
-    dataset = CO3DDataset(data, None, "test", image_size, (2, 10), jitter=False, fixed_orders=False)
+    dataset = CO3DDataset(data, None, "test", image_size, (2, 10), jitter=False, fixed_orders=False, boxes=TEST_BOXES)
     maps, crops, rotations, ranges, categories, start = [], [], [], [], [], 0
     for index, entry in enumerate(dataset.sequences):
         item = dataset.get_set(index, list(range(len(entry.frames))))
@@ -172,6 +176,8 @@ def markdown(rows: dict[str, dict[str, float]], args, command: str) -> str:
         "rotation of two frames of one sequence from the frozen trunk's maps, pooled two ways; "
         f"{args.steps} steps of {args.batch} training pairs, scored on {args.test_pairs} pairs of test frames "
         "(a pair may repeat a frame, so the identity rotation is right for about 1 in 24).",
+        "",
+        f"{BOX_NOTES[TEST_BOXES]} The training pairs are the stem cache's crops around the same boxes.",
         "",
         "| features | " + " | ".join(keys) + " |",
         "|---" * (len(keys) + 1) + "|",

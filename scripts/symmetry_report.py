@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from model.evaluation.comparison import box_note
 from model.evaluation.sections import SYMMETRY, splice_section
 
 # Each table row: (key in the by-class rows of `aden evaluate`, what it is).
@@ -49,7 +50,7 @@ def section(results: dict) -> str:
         "within 15 degrees of it; for a continuous symmetry the equivalents are 12 turns 30 degrees apart, so 8 "
         "modes can cover at most 8/12 of them, and for a well-posed object the one equivalent is the truth. "
         "Pairs: the ordered pairs of each set; photos: every photo after the first, against the first. Pooled over "
-        "N = 2..8.",
+        f"N = 2..8. {box_note([results])}",
         "",
     ]
     for group, classes in results.get("symmetry", {}).items():

@@ -125,10 +125,10 @@ def test_the_table_averages_over_n_and_the_bar_is_judged_from_the_numbers(runs):
     table = comparison_table(runs)
     assert "| ADen M=500 (noisy+clean negatives, discriminator ranking) | 2.0 | 31.0 | 60.0 | 30.0 | 60.0 |" in table[2]
     checks = "\n".join(bar_checks(runs))
-    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks
-    assert "ADen beats pose regression, seen rot_acc@15: 60.0 vs 70.0: NOT met." in checks
-    assert "ADen beats the 500-rotation grid, unseen rot_acc@5: 30.0 vs 5.0: met." in checks
-    assert "the 50k grid, seen Acc@5: 31.0 vs 36.0: NOT met." in checks
+    assert "ADen beats pose regression, seen rot_acc@5, mask boxes: 31.0 vs 21.0: met." in checks
+    assert "ADen beats pose regression, seen rot_acc@15, mask boxes: 60.0 vs 70.0: NOT met." in checks
+    assert "ADen beats the 500-rotation grid, unseen rot_acc@5, mask boxes: 30.0 vs 5.0: met." in checks
+    assert "the 50k grid, seen Acc@5, mask boxes: 31.0 vs 36.0: NOT met." in checks
 
 
 def test_the_report_holds_the_comparison_and_the_plot_is_drawn(runs, tmp_path):
@@ -141,6 +141,11 @@ def test_the_report_holds_the_comparison_and_the_plot_is_drawn(runs, tmp_path):
     assert "![accuracy and head time against hypotheses](sample_efficiency.png)" in text
     assert "## pose regression" in text  # the full tables of complete runs only
     assert "## grid 500" not in text
+    # Every figure names its box mode; these runs record none (as before --boxes): the mask box. The comparison's
+    # rows and the bar in their lines, each full table (ADen's and pose regression's) in its section.
+    assert "| all test sequences; mask boxes |" in text
+    assert "ADen beats pose regression, seen rot_acc@5, mask boxes: " in text
+    assert text.count("Crops drawn around: the mask box.") == 2
 
 
 def test_no_plot_without_two_points_on_a_curve(runs, tmp_path):
@@ -158,7 +163,8 @@ def test_photos_only_comes_first_and_the_bar_compares_each_box_mode_with_its_own
     photos = {**runs[0], "seen": {"2": {**runs[0]["seen"]["2"], "rot_acc@5": 1.0}}}
     photos["meta"] = {**runs[0]["meta"], "boxes": "none"}  # the same model, on photos alone: worse
     checks = "\n".join(bar_checks([photos, *runs]))
-    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks  # the mask-box run, not 1.0
+    # The mask-box run's, not the photos' 1.0:
+    assert "ADen beats pose regression, seen rot_acc@5, mask boxes: 31.0 vs 21.0: met." in checks
     assert "| ADen M=500 (noisy+clean negatives, discriminator ranking) | 2.0 | 1.0 |" in comparison_table([photos])[2]
     assert comparison_table([photos])[2].endswith("all test sequences; photos only |")
 
@@ -215,8 +221,11 @@ def test_the_served_ranking_is_compared_split_by_split_with_the_classes_of_data_
     checks = "\n".join(bar_checks([*served, paper, *baselines]))
     # The served model (the first run's ranking) against each baseline on the same split: the regression's
     # test_seen run is judged against the served test_seen run, not the held-out one.
-    assert "ADen beats pose regression, seen rot_acc@5: 31.0 vs 21.0: met." in checks
-    assert "ADen beats pose regression on new sequences of training objects, seen rot_acc@5: 31.0 vs 21.0" in checks
+    assert "ADen beats pose regression, seen rot_acc@5, mask boxes: 31.0 vs 21.0: met." in checks
+    assert (
+        "ADen beats pose regression on new sequences of training objects, seen rot_acc@5, mask boxes: 31.0 vs 21.0"
+        in checks
+    )
     assert checks.count("ADen beats pose regression") == 2 * 2 * 2  # 2 splits x seen/unseen x Acc@5/15
 
 

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from model.evaluation.comparison import BOX_NOTES
 from tests.script_module import load_script
 
 
@@ -81,6 +82,8 @@ def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_pa
     assert "| 0.2 | best | discriminator | 0 | 25.00 | - | - | 0 of 0 | 1 of 1 | `aden evaluate w0.2` |" in lines
     assert "| 1.0 | hypothesis | discriminator | 0 | 30.00 | - | - | 0 of 0 | 0 of 1 | `aden evaluate w1.0` |" in lines
     assert not any("below the better alone |" in line for line in report.val_lines([paths["w0.2"]], None, None))
+    # Runs from before `aden evaluate --boxes` cropped at the mask box: the sweep says so beside its table.
+    assert f"{BOX_NOTES['mask']} {report.MATCHES_WHOLE}" in lines
 
 
 def test_the_sweep_judges_each_setting_by_its_own_runs_answers(tmp_path):
@@ -105,3 +108,33 @@ def test_a_runs_veto_reads_as_its_mass_or_its_share_of_the_densest_region():
     assert report.veto_cell({"geometry_min_ratio": 0.25}) == "0.25 of the densest within 30 deg"
     both = {"geometry_min_mass": 0.2, "geometry_min_ratio": 0.5, "geometry_model_radius": 15.0}
     assert report.veto_cell(both) == "mass 0.2 and 0.5 of the densest within 15 deg"
+
+
+def test_the_geometry_page_names_the_box_mode_of_its_runs_and_refuses_a_mix(tmp_path, monkeypatch):
+    report = load_script("geometry_report")
+    paths = {}
+    for mode, accuracy in (("off", 20.0), ("only", 30.0), ("on", 30.0)):
+        result = _gap_results(accuracy, accuracy, accuracy)["on"]
+        result["by_gap_answers"] = {}
+        result["meta"] = {"command": f"aden evaluate --geometry {mode}", "seconds": 1, "checkpoint": "c", "data": "d",
+                          "split": "test", "max_sequences": 3, "hardware": "h", "geometry_weight": 0.01}  # fmt: skip
+        paths[mode] = tmp_path / f"{mode}.json"
+        paths[mode].write_text(json.dumps(result))
+    out = tmp_path / "geometry.md"
+    argv = ["geometry_report.py", "--out", str(out)] + [f"--{m}={p}" for m, p in paths.items()]
+    monkeypatch.setattr("sys.argv", argv)
+    assert report.main() == 0
+    assert f"\n\n{BOX_NOTES['mask']} {report.MATCHES_WHOLE}\n\n## The bar (issue 30)" in out.read_text()
+    photos = json.loads(paths["only"].read_text())
+    photos["meta"]["boxes"] = "none"  # the matches alone on other crops: not the same sets
+    paths["only"].write_text(json.dumps(photos))
+    with pytest.raises(ValueError, match="different box modes"):
+        report.main()
+
+
+def test_the_symmetry_section_names_its_runs_box_mode():
+    report = load_script("symmetry_report")
+    before = {"meta": {"command": "aden evaluate"}, "symmetry": {}}  # before --boxes: the mask box
+    assert BOX_NOTES["mask"] in report.section(before)
+    photos = {"meta": {"command": "aden evaluate --boxes none", "boxes": "none"}, "symmetry": {}}
+    assert BOX_NOTES["none"] in report.section(photos)

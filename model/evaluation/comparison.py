@@ -11,7 +11,6 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from model.checkpoint import read_metadata
 from model.evaluation.pooled import class_figure
 from model.portable_paths import resolved
 
@@ -55,6 +54,8 @@ def _loss_config(checkpoint: str) -> dict:
     """The checkpoint's LossConfig, plus the two ModelConfig fields a method's name needs."""
     if not resolved(checkpoint).is_file():
         return {}
+    from model.checkpoint import read_metadata  # here, not at the top: perf-report imports this module without torch
+
     meta = read_metadata(resolved(checkpoint))
     loss = json.loads(meta.get("loss_config", "{}"))
     config = json.loads(meta.get("config", "{}"))
@@ -70,6 +71,8 @@ def fine_tuned_from(results: dict) -> tuple[str, int] | None:
     checkpoint = meta.get("checkpoint", "")
     if meta.get("hypotheses", "generator").startswith("grid:") or not resolved(checkpoint).is_file():
         return None
+    from model.checkpoint import read_metadata
+
     stored = read_metadata(resolved(checkpoint))
     if "phase" in stored:  # a long run's checkpoint (scripts/learn_e2e.py): its --init is the run's own last point
         return None
@@ -180,8 +183,10 @@ def bar_checks(runs: list[dict]) -> list[str]:
                     if mine is None or theirs is None:
                         continue
                     verdict = "met" if mine > theirs else "NOT met"
+                    boxes = BOX_LABELS[box_mode(other)]  # both runs': same_sets
                     lines.append(
-                        f"- ADen beats {label}{where}, {split} {metric}: {mine:.1f} vs {theirs:.1f}: {verdict}."
+                        f"- ADen beats {label}{where}, {split} {metric}, {boxes}: {mine:.1f} vs {theirs:.1f}: "
+                        f"{verdict}."
                     )
     grid_50k = next((r for r in runs if method_name(r).startswith("grid 50,000 ")), None)
     aden = None if grid_50k is None else shipped_on(grid_50k)
@@ -193,8 +198,10 @@ def bar_checks(runs: list[dict]) -> list[str]:
             if mine is None or theirs is None:
                 continue
             verdict = "met" if mine >= theirs else "NOT met"
+            boxes = BOX_LABELS[box_mode(grid_50k)]
             lines.append(
-                f"- ADen (500) matches or beats the 50k grid, {split} Acc@5: {mine:.1f} vs {theirs:.1f}: {verdict}."
+                f"- ADen (500) matches or beats the 50k grid, {split} Acc@5, {boxes}: {mine:.1f} vs {theirs:.1f}: "
+                f"{verdict}."
             )
     return lines
 
@@ -229,6 +236,32 @@ BOX_LABELS = {"mask": "mask boxes", "jitter": "sloppy boxes", "none": "photos on
 def box_mode(results: dict) -> str:
     """What a run's crops were drawn around (`aden evaluate --boxes`): runs before the flag all used the mask box."""
     return results.get("meta", {}).get("boxes") or "mask"
+
+
+# The sentence a page in docs/ writes beside figures of one box mode (issue 43: every accuracy figure names the box
+# mode that produced it; benchmark.md's photos-only section is what a user who sends no box gets).
+BOX_NOTES = {
+    "mask": "Crops at the objects' mask boxes (`aden evaluate --boxes mask`, the paper's protocol); what a user who "
+    "sends photos alone gets is in [benchmark.md](benchmark.md#photos-as-users-send-them)'s photos-only section.",
+    "jitter": "Crops at sloppy boxes (each mask box jittered as a user's tap would be: `aden evaluate --boxes "
+    "jitter`); what a user who sends photos alone gets is in [benchmark.md](benchmark.md#photos-as-users-send-them)'s "
+    "photos-only section.",
+    "none": "Photos alone, as a user sends them (`aden evaluate --boxes none`): the service's box finder finds the "
+    "object and the crop is drawn around its box.",
+}
+
+
+def shared_box_mode(runs: list[dict]) -> str:
+    """The box mode of runs a page compares figure by figure; runs of different modes are not comparable so."""
+    modes = sorted({box_mode(results) for results in runs})
+    if len(modes) != 1:
+        raise ValueError(f"runs of different box modes ({', '.join(modes)}): their figures cannot share a table")
+    return modes[0]
+
+
+def box_note(runs: list[dict]) -> str:
+    """BOX_NOTES' sentence for runs of one box mode."""
+    return BOX_NOTES[shared_box_mode(runs)]
 
 
 def subset_label(results: dict) -> str:

@@ -90,14 +90,18 @@ def _symmetry_tables(by_split: dict) -> list[str]:
 
 
 def _run_section(results: dict) -> list[str]:
+    from model.evaluation.comparison import box_mode
+
     meta = results.get("meta", {})
+    tables = {k: v for k, v in results.items() if k != "meta"}
+    tables.setdefault("boxes", {"mode": box_mode(results)})  # runs before --boxes record none: the mask box
     lines = [
         f"## {meta.get('model', '?')} preset, ranking by {meta.get('ranking', '?')}",
         "",
         f"Evaluation: `{meta.get('command', '?')}` on {meta.get('hardware', '?')}, torch {meta.get('torch', '?')}, "
         f"{meta.get('date', '?')} ({meta.get('seconds', '?')} s).",
         "",
-        markdown_table({k: v for k, v in results.items() if k != "meta"}).rsplit("Command:", 1)[0],
+        markdown_table(tables).rsplit("Command:", 1)[0],
     ]
     per_category = results.get("per_category", {})
     if per_category:

@@ -38,6 +38,19 @@ def test_the_bars_are_judged_from_the_run():
     assert "| contrast 0.01 | 2 | 50.0 % |" in text
 
 
+def test_the_page_says_the_models_crops_are_at_the_mask_box():
+    from model.evaluation.comparison import BOX_NOTES
+
+    report = _report()
+    # scripts/capture_eval.py records no box mode: its crops are the dataset's, at the mask box.
+    assert f"\n\n{BOX_NOTES['mask']} The matches read the whole frames.\n\n## The bars" in report.render(
+        _run(0.95, 0.85), None, []
+    )
+    untrained = _run(0.9, 0.8)
+    untrained["meta"]["model"] = "none (the identity where the matches do not reach)"
+    assert report.boxes_line([untrained]) == "The matches read the whole frames."  # no model, no crop
+
+
 def test_the_support_fit_stays_finite_and_rises_with_inliers_on_a_separable_split():
     capture_eval = load_script("capture_eval")
     from model.multiview.support import FrameSupport

@@ -112,6 +112,28 @@ def test_accuracy_rows_set_each_precision_and_the_service_crops_against_fp32():
     assert accuracy_rows([{"meta": {"precision": "fp32"}, "seen": evals[0]["seen"]}])[0][0][0] == "fp32"  # older JSON
 
 
+def test_the_accuracy_figures_name_the_box_mode_their_runs_cropped_at():
+    import json
+    from pathlib import Path
+
+    from model.evaluation.comparison import BOX_NOTES
+    from perf.report import render
+
+    # The measured JSON behind docs/performance.md: evaluations from before `aden evaluate --boxes` (the mask box).
+    kept = Path(__file__).resolve().parents[2] / "docs" / "performance"
+    bench = json.loads((kept / "bench.json").read_text())
+    evals = [json.loads((kept / f"eval-{name}.json").read_text()) for name in ("fp32", "bf16", "bf16-service")]
+    assert not any("boxes" in e["meta"] for e in evals)
+    text = render(bench, [], evals)
+    assert "| bf16 Acc@5 vs fp32 (mean over N, worst split; mask boxes) " in text
+    assert "Acc@5 vs fp32 on the recipe's (mask boxes) " in text
+    assert BOX_NOTES["mask"] in text.split("## Accuracy by precision")[1].split("\n## ")[0]
+    # Rows judged against fp32's at the same crops: another box mode among them is refused, not tabled.
+    photos = {**evals[1], "meta": {**evals[1]["meta"], "boxes": "none"}}
+    with pytest.raises(ValueError, match="different box modes"):
+        render(bench, [], [evals[0], photos])
+
+
 def test_the_batch_window_and_resize_notes_quote_their_runs():
     from perf.report import batch_window_notes, preprocess_notes
 
