@@ -17,16 +17,26 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from model.box_finder.report import point_figures  # noqa: E402
+from model.checkpoint import read_metadata  # noqa: E402
 from model.portable_paths import portable  # noqa: E402
 
 
+def chunk_seconds(run: Path, step: int) -> float:
+    """The training seconds of the chunk that ended at `step` (each chunk's checkpoint counts its own)."""
+    if step == 0:
+        return 0.0
+    return float(read_metadata(run / f"step-{step}.safetensors")["train_seconds"])
+
+
 def curve(run: Path) -> list[dict]:
-    """Every val-<step>.json of the run, by step, as the report's figures."""
+    """Every val-<step>.json of the run, by step, as the report's figures, with the chunk's training seconds."""
     points = []
     for path in run.glob("val-*.json"):
         match = re.fullmatch(r"val-(\d+)\.json", path.name)
         if match:
-            points.append({"step": int(match.group(1)), **point_figures(json.loads(path.read_text()))})
+            step = int(match.group(1))
+            figures = point_figures(json.loads(path.read_text()))
+            points.append({"step": step, "chunk_seconds": chunk_seconds(run, step), **figures})
     if not points:
         raise SystemExit(f"error: no val-<step>.json in {run}: run scripts/finetune_sloppy.sh first")
     return sorted(points, key=lambda point: point["step"])
