@@ -1,10 +1,10 @@
-"""docs/benchmark.md's calibration section (issue 21), from `aden calibrate`'s record and `aden evaluate` on the test
-split of the calibrated checkpoint; draws the reliability diagram and, when the temperature lowers the test split's
-ECE, writes it into the shipped checkpoint.
+"""docs/benchmark-v1.md's calibration section (issue 21), from `aden calibrate`'s record and `aden evaluate` on the
+test split of the calibrated checkpoint; draws the reliability diagram and judges whether the temperature lowers the
+test split's ECE. It writes no checkpoint: the shipped model's temperature is fitted by `make ship-e2e`.
 
     python scripts/calibration_report.py --fit runs/calibration/fit.json --eval runs/calibration/test.json \
-        --calibrated runs/calibration/calibrated.safetensors --ship model/weights/aden_cpu.safetensors \
-        --benchmark docs/benchmark.md --plot docs/calibration/reliability.png --store docs/calibration
+        --calibrated runs/calibration/calibrated.safetensors \
+        --benchmark docs/benchmark-v1.md --plot docs/calibration/reliability.png --store docs/calibration
 """
 
 from __future__ import annotations
@@ -17,31 +17,20 @@ import sys
 from pathlib import Path
 
 from model.calibration import ECE_BINS
-from model.checkpoint import load_checkpoint, read_temperature
+from model.checkpoint import read_temperature
 from model.evaluation.comparison import box_note
 from model.evaluation.reliability_plot import reliability_diagram
 from model.evaluation.report import calibration_table
 from model.evaluation.sections import CALIBRATION, splice_section
 
 GOAL_ECE = 0.05  # issue 21's bar on the test split
-MAX_SHIPPED_BYTES = 30 * 1024 * 1024
 
 
 def improves(calibration: dict) -> bool:
-    """The temperature ships only if it lowers the top-1's ECE and does not raise the top mode's, on the test split."""
+    """The temperature is worth keeping only if it lowers the top-1's ECE and does not raise the top mode's, on the
+    test split."""
     raw, calibrated = calibration["raw"], calibration["calibrated"]
     return calibrated["top1"]["ece"] < raw["top1"]["ece"] and calibrated["mode"]["ece"] <= raw["mode"]["ece"]
-
-
-def ship(calibrated: Path, target: Path) -> None:
-    """Copies the calibrated checkpoint over the shipped one, after checking it loads and fits the size limit."""
-    size = calibrated.stat().st_size
-    if size > MAX_SHIPPED_BYTES:
-        raise SystemExit(f"{calibrated} is {size} bytes, over the shipped limit of {MAX_SHIPPED_BYTES}")
-    load_checkpoint(calibrated)  # every weight loads strictly
-    partial = target.with_name(target.name + ".partial")
-    shutil.copyfile(calibrated, partial)
-    partial.replace(target)
 
 
 def cost_lines(cost: dict) -> list[str]:
@@ -79,7 +68,7 @@ def resolution(entry: dict) -> str:
     return f"The calibrated top-1 confidences occupy {len(bins)} of {ECE_BINS} bins ({shares}).{verdict}"
 
 
-def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | None) -> str:
+def section(fit: dict, results: dict, kept: bool, plot: str, cost: dict | None) -> str:
     meta = results["meta"]
     calibration = results["calibration"]
     raw, calibrated = calibration["raw"], calibration["calibrated"]
@@ -89,11 +78,11 @@ def section(fit: dict, results: dict, shipped: bool, plot: str, cost: dict | Non
         for key, name in (("top1", "top-1"), ("mode", "top mode"))
     ]
     decision = (
-        "it lowers the test split's ECE, so it is stored in the shipped checkpoint's metadata "
+        "it lowers the test split's ECE, so the model keeps it in its checkpoint's metadata "
         f"(`temperature` = {fit['temperature']:.6g}; the weights are unchanged)"
-        if shipped
-        else "it does not lower the test split's ECE (top-1 lower and top mode not higher), so the shipped "
-        "checkpoint keeps the raw softmax"
+        if kept
+        else "it does not lower the test split's ECE (top-1 lower and top mode not higher), so the model "
+        "keeps the raw softmax"
     )
     return "\n".join(
         [
@@ -146,8 +135,7 @@ def main() -> int:
     parser.add_argument("--fit", type=Path, required=True, help="the JSON `aden calibrate` wrote")
     parser.add_argument("--eval", type=Path, required=True, help="`aden evaluate` on the test split, calibrated")
     parser.add_argument("--calibrated", type=Path, required=True, help="the checkpoint `aden calibrate` wrote")
-    parser.add_argument("--ship", type=Path, default=None, help="the shipped checkpoint, updated if it improves")
-    parser.add_argument("--benchmark", type=Path, default=Path("docs/benchmark.md"))
+    parser.add_argument("--benchmark", type=Path, default=Path("docs/benchmark-v1.md"))
     parser.add_argument("--plot", type=Path, default=Path("docs/calibration/reliability.png"))
     parser.add_argument("--store", type=Path, default=Path("docs/calibration"), help="copies of the JSONs")
     parser.add_argument("--cost", type=Path, default=None, help="the JSON scripts/modes_cost.py wrote")
@@ -158,14 +146,7 @@ def main() -> int:
         raise SystemExit(f"{args.eval} has no calibrated record: evaluate the checkpoint `aden calibrate` wrote")
     if abs(read_temperature(args.calibrated) - fit["temperature"]) > 1e-9:
         raise SystemExit(f"{args.calibrated} does not hold the temperature of {args.fit}")
-    shipped = False
-    if args.ship is not None and args.calibrated.resolve() == args.ship.resolve():
-        shipped = True  # re-rendering the section of a temperature already shipped (make modes-cost)
-    elif args.ship is not None and improves(calibration):
-        if Path(fit["source_checkpoint"]).resolve() != args.ship.resolve():
-            raise SystemExit(f"the temperature was fitted on {fit['source_checkpoint']}, not on {args.ship}")
-        ship(args.calibrated, args.ship)
-        shipped = True
+    kept = improves(calibration)
     title = f"{Path(results['meta']['checkpoint']).name}, test split of {Path(results['meta']['data']).name}"
     reliability_diagram(calibration, args.plot, title)
     args.store.mkdir(parents=True, exist_ok=True)
@@ -175,8 +156,8 @@ def main() -> int:
             shutil.copyfile(source, args.store / name)
     plot = os.path.relpath(args.plot, args.benchmark.parent)
     page = args.benchmark.read_text() if args.benchmark.is_file() else "# Benchmark\n"
-    args.benchmark.write_text(splice_section(page, CALIBRATION, section(fit, results, shipped, plot, cost)))
-    print(f"wrote the calibration section of {args.benchmark} and {args.plot}; shipped: {shipped}", file=sys.stderr)
+    args.benchmark.write_text(splice_section(page, CALIBRATION, section(fit, results, kept, plot, cost)))
+    print(f"wrote the calibration section of {args.benchmark} and {args.plot}; kept: {kept}", file=sys.stderr)
     return 0
 
 
