@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from model.checkpoint import FROZEN_STEM_KEY, load_checkpoint, read_metadata, save_trained_checkpoint  # noqa: E402
-from model.portable_paths import portable  # noqa: E402
+from model.portable_paths import portable, resolved  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     step = curve["chosen_step"]
     if step == 0:
         raise SystemExit("error: val chose step 0, the shipped model itself: nothing to ship")
-    trained = Path(curve["run"]) / f"step-{step}.safetensors"
+    trained = Path(resolved(curve["run"])) / f"step-{step}.safetensors"
     trained_meta, init_meta = read_metadata(trained), read_metadata(args.init)
     seconds = sum(point["chunk_seconds"] for point in curve["points"] if point["step"] <= step)
     hours = float(init_meta.get("train_hours", 0)) + seconds / 3600
