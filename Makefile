@@ -103,7 +103,7 @@ reliability: install
 	ADEN_RELIABILITY_JSON=$(RELIABILITY_JSON) $(BIN)/pytest -m 'slow or not slow' -k 'not _long' \
 		tests/service/test_bad_inputs.py tests/service/test_fuzz.py tests/service/test_load.py \
 		tests/service/test_lingering_close.py tests/service/test_grpc_limits.py
-	$(BIN)/python scripts/reliability_report.py $(RELIABILITY_JSON) --out docs/reliability.md
+	$(BIN)/python -m model.reports.reliability $(RELIABILITY_JSON) --out docs/reliability.md
 	cp $(RELIABILITY_JSON) docs/reliability.json
 
 # The shipped model (issue 29): the learn-e2e run's committed checkpoint (`make learn-e2e` trains it, for days on 2
@@ -127,11 +127,11 @@ robosuite-assets: install
 # DATA_CONDITIONS: what else ran on the machine during the render (quoted beside its speed in docs/data.md).
 data-v2: robosuite-assets
 	$(BIN)/aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)
-	$(BIN)/python scripts/data_report.py $(DATA_V2) --out docs/data.md --sheet docs/data_contact_sheet.png \
+	$(BIN)/python -m model.reports.data $(DATA_V2) --out docs/data.md --sheet docs/data_contact_sheet.png \
 		--full-command "make data-v2" --conditions "$(DATA_CONDITIONS)"
 data-v2-sample: robosuite-assets
 	$(BIN)/aden render data/render-v2-sample --procedural 1450 --sequences-per-object 2 $(DATA_V2_ARGS)
-	$(BIN)/python scripts/data_report.py data/render-v2-sample --out data/render-v2-sample/data.md \
+	$(BIN)/python -m model.reports.data data/render-v2-sample --out data/render-v2-sample/data.md \
 		--sheet data/render-v2-sample/data_contact_sheet.png \
 		--full-command "make data-v2  # = aden render $(DATA_V2) --procedural 19184 --sequences-per-object 8 $(DATA_V2_ARGS)"
 
@@ -152,7 +152,7 @@ ADEN_RECIPE := $(LEARN_COMMON) --model '{$(LEARN_MODEL)}' --batch-size 16 --warm
 	--loss '{$(LEARN_SMOOTH), "num_negatives": 256, "negatives": "noisy+clean", "negative_exclusion_deg": 10.0}'
 OVERFIT_WARMUP_STEPS ?= 800
 OVERFIT_STEPS ?= 1200
-# The check's bar: top-1 Acc@15 on the training sequences (scripts/overfit_report.py fails the target below it).
+# The check's bar: top-1 Acc@15 on the training sequences (model/reports/overfit.py fails the target below it).
 OVERFIT_BAR ?= 90
 overfit: install
 	test -d $(OVERFIT_DATA) || $(BIN)/aden render $(OVERFIT_DATA) --look v1 --objects duck --sequences-per-object 24 \
@@ -163,7 +163,7 @@ overfit: install
 		--cache $(OVERFIT_RUN)-stem_cache.safetensors --init $(OVERFIT_RUN)-warmup/checkpoint.safetensors
 	for split in train test; do $(BIN)/aden evaluate --boxes mask --data $(OVERFIT_DATA) --split $$split \
 		--checkpoint $(OVERFIT_RUN)/checkpoint.safetensors --out $(OVERFIT_RUN)/eval-$$split.json || exit 1; done
-	$(BIN)/python scripts/overfit_report.py --run $(OVERFIT_RUN) --min-train-top1 $(OVERFIT_BAR) --markdown docs/learning.md
+	$(BIN)/python -m model.reports.overfit --run $(OVERFIT_RUN) --min-train-top1 $(OVERFIT_BAR) --markdown docs/learning.md
 
 # Issue 31 (docker/README.md): the Dockerfile built here, where no Docker engine runs, by podman with the vfs storage
 # driver and chroot isolation, then started and asked for one answer (tests/test_image.py). No container registry is
@@ -252,14 +252,14 @@ GEOMETRY_VAL = $(BIN)/aden evaluate --boxes mask --data $(DATA_V2) --split val -
 GEOMETRY_SETTING = w=$${s%%:*}; rest=$${s\#*:}; r=$${rest%%:*}; rest=$${rest\#*:}; m=$${rest%%:*}; \
 	rest=$${rest\#*:}; a=$${rest%%:*}; q=$${rest\#*:}
 geometry-benchmark: install
-	$(BIN)/python scripts/geometry_trust.py --data $(DATA_V2) --split val --max-sequences 3 \
+	$(BIN)/python experiments/geometry_trust.py --data $(DATA_V2) --split val --max-sequences 3 \
 		--out $(GEOMETRY_RUN)/trust-val.json
 	for g in off only on; do $(GEOMETRY_EVAL) --geometry $$g --out $(GEOMETRY_RUN)/geometry-$$g.json || exit 1; done
 	for s in $(GEOMETRY_VAL_SETTINGS); do $(GEOMETRY_SETTING); $(GEOMETRY_VAL) --geometry on --geometry-weight $$w \
 		--geometry-ranking $$r --geometry-min-mass $$m --geometry-model-radius $$a --geometry-min-ratio $$q \
 		--out $(GEOMETRY_RUN)/geometry-val-$$w-$$r-$$m-$$a-$$q.json || exit 1; done
 	for g in off only; do $(GEOMETRY_VAL) --geometry $$g --out $(GEOMETRY_RUN)/geometry-val-$$g.json || exit 1; done
-	$(BIN)/python scripts/geometry_report.py --off $(GEOMETRY_RUN)/geometry-off.json \
+	$(BIN)/python -m model.reports.geometry --off $(GEOMETRY_RUN)/geometry-off.json \
 		--only $(GEOMETRY_RUN)/geometry-only.json --on $(GEOMETRY_RUN)/geometry-on.json \
 		--trust $(GEOMETRY_RUN)/trust-val.json \
 		--val $$(for s in $(GEOMETRY_VAL_SETTINGS); do $(GEOMETRY_SETTING); \
@@ -271,7 +271,7 @@ geometry-benchmark: install
 # objects, from the geometry benchmark's geometry=off run (the same evaluation).
 symmetry-benchmark: install
 	test -f $(GEOMETRY_RUN)/geometry-off.json || $(GEOMETRY_EVAL) --geometry off --out $(GEOMETRY_RUN)/geometry-off.json
-	$(BIN)/python scripts/symmetry_report.py --eval $(GEOMETRY_RUN)/geometry-off.json --benchmark docs/benchmark.md
+	$(BIN)/python -m model.reports.symmetry --eval $(GEOMETRY_RUN)/geometry-off.json --benchmark docs/benchmark.md
 
 # Issue 29's goals on data v2's test splits: held-out objects (test) and new sequences of training objects
 # (test_seen), for the run's warm start (pose regression, its last checkpoint in $(LEARN_HOME)/e2e/warmup, which a
@@ -296,11 +296,11 @@ learn-e2e-test: robosuite-assets
 			--out $(E2E_TEST_OUT)/aden-$$split.json || exit 1; \
 		$(E2E_TEST_EVAL) --split $$split --checkpoint $(E2E_CHECKPOINT) --ranking mm \
 			--out $(E2E_TEST_OUT)/aden-mm-$$split.json || exit 1; done
-	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
+	$(BIN)/python -m model.reports.e2e_test --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
-# Issue 29: the shipped model from the learn-e2e run's checkpoint ($(E2E_CHECKPOINT); its
-# metadata records the step), ranked by MM at the discriminator's top SHIP_CANDIDATES (scripts/mm_candidates_study.py
-# chose 50), the discriminator's temperature fitted on the run's val sample of held-out objects (learn-e2e's render);
+# Issue 29: the shipped model from the learn-e2e run's checkpoint ($(E2E_CHECKPOINT); its metadata records the
+# step), ranked by MM at the discriminator's top SHIP_CANDIDATES (experiments/mm_candidates_study.py chose 50), the
+# discriminator's temperature fitted on the run's val sample of held-out objects (learn-e2e's render);
 # then its test splits, as learn-e2e-test scores the others (~25 min on 2 cores, once the splits are rendered).
 SHIP_CANDIDATES ?= 50
 SHIP_FITS := docs/learning/ship
@@ -325,7 +325,7 @@ e2e-symmetric: install
 		--out $(E2E_TEST_OUT)/shipped-symmetric-$$split.json || exit 1; \
 		out=$(E2E_TEST_OUT)/warmup-symmetric-$$split.json; test -f $$out -o ! -f $(E2E_WARMUP) || \
 		$(E2E_SYMMETRIC_EVAL) --split $$split --checkpoint $(E2E_WARMUP) --out $$out || exit 1; done
-	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
+	$(BIN)/python -m model.reports.e2e_test --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 # docs/benchmark.md on data v2 (issue 29, item 5), after `make ship-e2e` (whose shipped-*.json are its first rows):
 # the shipped model ranked by its discriminator (the paper's ranking) on the same test sets, the warm start (pose
@@ -355,7 +355,7 @@ BENCH_PHOTOS = $(BIN)/aden evaluate --boxes none --data $(E2E_TEST_DATA) --max-s
 benchmark-photos: install
 	for split in test test_seen; do $(BENCH_PHOTOS) --split $$split --checkpoint model/weights/aden_cpu.safetensors \
 		--out $(E2E_TEST_OUT)/photos-$$split.json || exit 1; done
-	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
+	$(BIN)/python -m model.reports.e2e_test --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 	$(BIN)/aden box-finder benchmark-section --page docs/benchmark.md \
 		--pair "held-out objects=$(E2E_TEST_OUT)/photos-test.json,$(E2E_TEST_OUT)/shipped-test.json" \
@@ -370,9 +370,10 @@ benchmark-report: install
 		--out docs/benchmark.md --plot docs/learning/benchmark/sample_efficiency.png
 
 # Issue 29, item 4: XFeat's frozen map in the tokens against the same continuation without it, two arms from one
-# copy of the run's committed checkpoint, side by side on one thread each (scripts/xfeat_ab.py; ~1 h for 1500 steps
-# here). Stop `make learn-e2e` first: the arms take both cores. XFeat's maps of the training split's crops are
-# cached once (~25 min of a core); resumable: raise XFEAT_STEPS and run it again.
+# copy of the run's committed checkpoint, side by side on one thread each (experiments/xfeat_ab.py; ~1 h for 1500
+# steps here). An A/B run, kept here and not in experiments.mk: its control arm's cooldown is in the shipped recipe.
+# Stop `make learn-e2e` first: the arms take both cores. XFeat's maps of the training split's crops are cached once
+# (~25 min of a core); resumable: raise XFEAT_STEPS and run it again.
 XFEAT_CACHE ?= $(LEARN_HOME)/cache/v2_train_xfeat.safetensors
 # XFEAT_COOLDOWN: then that many steps more, the rate decayed; XFEAT_EVAL_SEQUENCES: the val sample, a category;
 # XFEAT_ADOPT (e.g. control-cooldown): that checkpoint then becomes the run's (scripts/learn_e2e.py `adopt`). The
@@ -383,9 +384,9 @@ XFEAT_COOLDOWN ?= 0
 XFEAT_EVAL_SEQUENCES ?= 4
 XFEAT_ADOPT ?=
 learn-xfeat-ab: install
-	test -f $(XFEAT_CACHE) || $(BIN)/python scripts/matcher_feature_cache.py --data $(LEARN_HOME)/render-v2 \
+	test -f $(XFEAT_CACHE) || $(BIN)/python experiments/matcher_feature_cache.py --data $(LEARN_HOME)/render-v2 \
 		--split train --features xfeat --out $(XFEAT_CACHE)
-	ADEN_LEARN_HOME=$(LEARN_HOME) $(BIN)/python scripts/xfeat_ab.py --matcher-cache $(XFEAT_CACHE) --steps $(XFEAT_STEPS) \
+	ADEN_LEARN_HOME=$(LEARN_HOME) $(BIN)/python experiments/xfeat_ab.py --matcher-cache $(XFEAT_CACHE) --steps $(XFEAT_STEPS) \
 		--cooldown-steps $(XFEAT_COOLDOWN) --eval-sequences $(XFEAT_EVAL_SEQUENCES) $(if $(XFEAT_ADOPT),--adopt $(XFEAT_ADOPT))
 
 # docs/performance.md from one run of the benchmark, the load test (a loopback `aden serve` of the shipped model,
@@ -451,7 +452,7 @@ performance: install
 	$(MAKE) performance-report
 # docs/performance.md from the measured JSON kept in docs/performance/ (what `make performance` copies there).
 PERF_KEPT := docs/performance
-# Issue 30: a capture session's per-frame update (gRPC StreamPoses) on the dense walk-arounds of scripts/capture_eval.py.
+# Issue 30: a capture session's per-frame update (gRPC StreamPoses) on the dense walk-arounds of capture-eval (below).
 WALK_DENSE ?= $(HOME)/.cache/aden-learn/walk-dense
 performance-stream: robosuite-assets
 	test -f $(WALK_DENSE)/dataset_card.json || $(BIN)/aden render $(WALK_DENSE) --procedural 0 --splits test \
@@ -467,9 +468,9 @@ capture-eval: robosuite-assets
 	test -f $(WALK_DENSE_VAL)/dataset_card.json || $(BIN)/aden render $(WALK_DENSE_VAL) --procedural 0 --splits val \
 		--sequences-per-object 1 --frames 36 --size 320 --scene-shares 1 0 0 --workers 1
 	mkdir -p $(CAPTURE_RUN)
-	$(BIN)/python scripts/capture_eval.py $(WALK_DENSE_VAL) --split val --fit --out $(CAPTURE_RUN)/val.json
-	$(BIN)/python scripts/capture_eval.py $(WALK_DENSE) --split test --out $(CAPTURE_RUN)/test.json
-	$(BIN)/python scripts/capture_report.py --run $(CAPTURE_RUN)/test.json --fit-run $(CAPTURE_RUN)/val.json \
+	$(BIN)/aden evaluate-capture $(WALK_DENSE_VAL) --split val --fit --out $(CAPTURE_RUN)/val.json
+	$(BIN)/aden evaluate-capture $(WALK_DENSE) --split test --out $(CAPTURE_RUN)/test.json
+	$(BIN)/python -m model.reports.capture --run $(CAPTURE_RUN)/test.json --fit-run $(CAPTURE_RUN)/val.json \
 		--out docs/capture.md
 # Other runs of the bench on the same code (`make performance-bench-again`): the served forward's goal row takes the
 # median of every run's median, since this host's speed moves by tens of percent within an hour. `make performance`
@@ -526,7 +527,7 @@ ship-sloppy: install
 			--checkpoint model/weights/aden_cpu.safetensors --out $(E2E_TEST_OUT)/shipped-$$split.json || exit 1; \
 		$(BIN)/aden evaluate --boxes none --data $(DATA_V2) --max-sequences 8 --orders 2 --split $$split \
 			--checkpoint model/weights/aden_cpu.safetensors --out $(E2E_TEST_OUT)/photos-$$split.json || exit 1; done
-	$(BIN)/python scripts/e2e_test_report.py --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
+	$(BIN)/python -m model.reports.e2e_test --evals $(E2E_TEST_OUT) --ranking-evals $(E2E_RANKING_OUT) \
 		--markdown docs/learning.md
 	$(BIN)/aden box-finder benchmark-section --page docs/benchmark.md \
 		--pair "held-out objects=$(E2E_TEST_OUT)/photos-test.json,$(E2E_TEST_OUT)/shipped-test.json" \

@@ -18,6 +18,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("model.info", "print a preset's or checkpoint's configuration and parameter counts"),
     "train": ("model.training.cli", "train a preset on a CO3D v2 root (real or rendered)"),
     "evaluate": ("model.evaluation.cli", "the paper's metrics for a checkpoint on a CO3D v2 root"),
+    "evaluate-capture": (
+        "model.multiview.capture_eval",
+        "a capture session's accuracy: dense walk-arounds streamed frame by frame (issue 30), as JSON",
+    ),
     "box-finder": ("model.box_finder.cli", "train the box finder (the object's box in a photo) on a render's masks"),
     "calibrate": (
         "model.evaluation.calibrate_cli",

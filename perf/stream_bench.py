@@ -1,5 +1,5 @@
 """The per-frame update of a capture session (issue 30): gRPC StreamPoses on one `aden serve` on loopback, over the
-dense walk-arounds of scripts/capture_eval.py's split, each frame sent once the last one is answered (as a live
+dense walk-arounds of `aden evaluate-capture`'s split, each frame sent once the last one is answered (as a live
 capture sends them), geometry on, the render's intrinsics given.
 
 Per frame the server's own timing (the answer's timing: from the frame's arrival to its answer; its decode and SIFT;
@@ -93,7 +93,7 @@ def summary(rows: list[dict]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("data", type=Path, help="a dense render (scripts/capture_eval.py's docstring)")
+    parser.add_argument("data", type=Path, help="a dense render (model/multiview/capture_eval.py's docstring)")
     parser.add_argument("--sequences", type=int, default=4)
     parser.add_argument("--checkpoint", default=None, help="aden serve --checkpoint (default: the shipped model)")
     parser.add_argument("--out", type=Path, required=True)

@@ -20,7 +20,7 @@ def section(documents, table, fmt) -> list[str]:
         "## A capture session's frame: gRPC StreamPoses (issue 30)",
         "",
         "One `aden serve` on loopback; dense walk-arounds (36 frames of 320x240 about 10 degrees apart, held-out "
-        "objects in a papered room: scripts/capture_eval.py's split), each frame sent once the last is answered, "
+        "objects in a papered room: `aden evaluate-capture`'s split), each frame sent once the last is answered, "
         "geometry on, the render's intrinsics given. The matching of a frame with its neighbours and keyframes, "
         "the rotation averaging and the answers of the frames that moved run in the decode threads beside the "
         "model's call: their share is what the total has beyond decode and model. Frames after the first; "

@@ -25,7 +25,6 @@ other), else --threads.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
 import os
@@ -77,10 +76,9 @@ def common_args(data: Path, cache: Path) -> list[str]:
 
 
 def split_figures():
-    spec = importlib.util.spec_from_file_location("learning_report", ROOT / "scripts" / "learning_report.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.split_figures
+    from model.reports.learning import split_figures
+
+    return split_figures
 
 
 def figures(results_path: Path) -> dict[str, float]:
@@ -212,7 +210,7 @@ def commit_checkpoint(args: argparse.Namespace, trained: Path, phase: str, steps
 def adopt(
     args: argparse.Namespace, ledger: Ledger, trained: Path, label: str, steps: int, seconds: float, note: str
 ) -> CurvePoint:
-    """A follow-up's checkpoint, trained from the run's last one (e.g. scripts/xfeat_ab.py's arm), recorded as the
+    """A follow-up's checkpoint, trained from the run's last one (e.g. experiments/xfeat_ab.py's arm), recorded as the
     run's next point: scored on the same val and training samples, its `steps` counted after the ADen phase's and
     its `seconds` into the hours, the checkpoint committed as the run's, `note` in the events; then docs and commit."""
     step = ledger.steps.get("aden", 0) + steps

@@ -1,4 +1,5 @@
-"""Every relative link in README.md and docs/ resolves, and the README stays short (issue 31).
+"""Every relative link in README.md, docs/ and the READMEs of experiments/ and scripts/ resolves, and the README
+stays short (issue 31).
 
 No server, no model: the markdown is read as text. A link is `[text](target)` or `![alt](target)`, outside code
 (fenced blocks and inline spans). Links with a scheme (http, https, mailto, ...) are not checked; a relative target
@@ -88,7 +89,8 @@ def broken_links(path: Path) -> list[str]:
 
 
 def markdown_files(root: Path = ROOT) -> list[Path]:
-    return [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+    folder_guides = [root / folder / "README.md" for folder in ("experiments", "scripts")]
+    return [root / "README.md", *sorted((root / "docs").rglob("*.md")), *(p for p in folder_guides if p.is_file())]
 
 
 def first_code_block(text: str) -> str:

@@ -1,10 +1,10 @@
-"""scripts/e2e_test_report.py: issue 29's goals judged on pooled, N-averaged test figures."""
+"""model/reports/e2e_test.py: issue 29's goals judged on pooled, N-averaged test figures."""
 
 from __future__ import annotations
 
 import json
 
-from tests.script_module import load_script
+from model.reports import e2e_test
 
 
 def _rows(acc: float, sets: int, prior: float = 0.0) -> dict:
@@ -24,7 +24,7 @@ def _results(split: str, seen: float, unseen: float, steps: str, symmetric: tupl
 
 
 def test_pooling_weighs_each_category_group_by_its_sets():
-    report = load_script("e2e_test_report")
+    report = e2e_test
     seen, unseen = _rows(40.0, 30), _rows(20.0, 10)
     assert report.pooled_over_n([seen, unseen]) == 35.0  # (40 * 30 + 20 * 10) / 40, the same at every N
     unseen["2"]["sets"] = 0  # a set-less N counts only the group that has sets there
@@ -32,7 +32,7 @@ def test_pooling_weighs_each_category_group_by_its_sets():
 
 
 def test_goals_are_judged_for_aden_against_the_warm_start(tmp_path):
-    report = load_script("e2e_test_report")
+    report = e2e_test
     files = {
         "warmup-test.json": _results("test", 37.0, 29.0, "7955"),
         "warmup-test_seen.json": _results("test_seen", 42.0, 42.0, "7955"),
@@ -58,7 +58,7 @@ def test_goals_are_judged_for_aden_against_the_warm_start(tmp_path):
 
 
 def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tmp_path):
-    report = load_script("e2e_test_report")
+    report = e2e_test
     evaluation = _results("val", 40.0, 40.0, "4260")
     for group in evaluation["symmetry"].values():
         for rows in group.values():
@@ -71,21 +71,26 @@ def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tm
             "mm": {"acc15": 50.4, "agrees_with_mm": 100.0, "images": 3136, "median_ms_per_batch": 802.6},
             "mm candidates 50": {"acc15": 50.4, "agrees_with_mm": 96.7, "images": 3136, "median_ms_per_batch": 19.4},
         },
-        "meta": {"command": "python scripts/mm_candidates_study.py", "threads": 1, "hardware": "2 cores"},
+        "meta": {"command": "python experiments/mm_candidates_study.py", "threads": 1, "hardware": "2 cores"},
     }
     (tmp_path / "mm-candidates.json").write_text(json.dumps(study))
     text = report.ranking_section(tmp_path)
     assert "| mm | generator | step 4260 | 40.0 |" in text
     assert "| mm candidates 50 | 50.4 | 96.7 | 19.4 |" in text
     assert "3136 images; 1 thread(s)" in text
-    assert "Command: `python scripts/mm_candidates_study.py` (2 cores)" in text
+    assert "Command: `python experiments/mm_candidates_study.py` (2 cores)" in text
     assert "MM's weights and widths" not in text  # no such study yet
     weights = {
         "rankings": {
             "tau 1 scale 1": {"acc15": 60.6, "agrees_with_mm": 100.0, "images": 3136},
             "tau 2 scale 0.5": {"acc15": 61.0, "agrees_with_mm": 80.5, "images": 3136},
         },
-        "meta": {"command": "python scripts/mm_weights_study.py", "checkpoint": "c", "candidates": 50, "hardware": "h"},
+        "meta": {
+            "command": "python experiments/mm_weights_study.py",
+            "checkpoint": "c",
+            "candidates": 50,
+            "hardware": "h",
+        },
     }
     (tmp_path / "mm-weights.json").write_text(json.dumps(weights))
     text = report.ranking_section(tmp_path)
@@ -94,7 +99,7 @@ def test_the_ranking_section_adds_the_candidates_study_beside_the_evaluations(tm
 
 
 def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records(tmp_path):
-    report = load_script("e2e_test_report")
+    report = e2e_test
     shipped = _results("test", 40.0, 30.0, "5051")
     bins = [
         {"lower": k / 15, "upper": (k + 1) / 15, "count": 0, "confidence": None, "accuracy": None} for k in range(15)
@@ -115,7 +120,7 @@ def test_the_shipped_models_confidence_is_tabulated_from_its_calibration_records
 
 
 def test_the_larger_symmetric_sample_is_judged_against_the_prior_on_its_own(tmp_path):
-    report = load_script("e2e_test_report")
+    report = e2e_test
     assert report.symmetric_sample_lines(tmp_path) == []  # not evaluated: nothing said
     files = {
         "shipped-symmetric-test.json": _results("test", 0.0, 0.0, "5051", symmetric=(88.0, 86.0)),

@@ -1,4 +1,4 @@
-"""scripts/geometry_report.py and scripts/symmetry_report.py: their verdicts and pooling come from the figures given."""
+"""model/reports/geometry.py and symmetry.py: their verdicts and pooling come from the figures given."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import pytest
 
 from model.evaluation.comparison import BOX_NOTES
-from tests.script_module import load_script
+from model.reports import geometry, symmetry
 
 
 def _gap_results(model: float, matches: float, both: float) -> dict:
@@ -20,7 +20,7 @@ def _gap_results(model: float, matches: float, both: float) -> dict:
 
 
 def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matches():
-    report = load_script("geometry_report")
+    report = geometry
     _, misses = report.table(_gap_results(20.0, 30.0, 25.0), "by_gap", "seen", "well-posed", "seen, well-posed")
     assert misses == ["seen, well-posed, 0-30 deg: 25.0 < 30.0"]
     _, misses = report.table(_gap_results(20.0, 30.0, 30.0), "by_gap", "seen", "well-posed", "seen, well-posed")
@@ -33,7 +33,7 @@ def test_the_geometry_bar_names_the_buckets_below_the_better_of_model_and_matche
 
 
 def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
-    report = load_script("geometry_report")
+    report = geometry
     assert report.anchoring_lines({"by_gap_anchoring": {"seen": {}}}) == []  # geometry off: no such split
     row = {"pairs": 4, "model": 1.0, "matches": 50.0, "both": 75.0}
     parts = {"anchored": {"0-30": row}, "unanchored": {}}
@@ -44,7 +44,7 @@ def test_the_anchoring_tables_show_each_answer_on_its_part_of_the_pairs():
 
 
 def test_the_every_pair_bar_counts_only_the_scene_backdrops_buckets():
-    report = load_script("geometry_report")
+    report = geometry
     low = {"pairs": 6, "model": 10.0, "matches": 40.0, "averaged": 45.0, "both": 35.0}
     high = {**low, "both": 40.0}
     run = {"by_gap_answers": {"unseen": {"room": {"0-30": low, "30-60": high}, "photo": {"0-30": low}}}}
@@ -55,7 +55,7 @@ def test_the_every_pair_bar_counts_only_the_scene_backdrops_buckets():
 
 
 def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
-    report = load_script("symmetry_report")
+    report = symmetry
     row = {key: 0.0 for key, _ in report.ROWS}
     table = {"2": {**row, "sets": 3, "rot_acc@15": 10.0, "mode_coverage": 40.0}}
     table["4"] = {**row, "sets": 1, "rot_acc@15": 50.0, "mode_coverage": 100.0}
@@ -67,7 +67,7 @@ def test_symmetry_rows_pool_over_n_by_pairs_or_photos():
 
 
 def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_path):
-    report = load_script("geometry_report")
+    report = geometry
     paths = {}
     for name, accuracy in (("off", 20.0), ("only", 30.0), ("w0.2", 25.0), ("w1.0", 30.0)):
         result = _gap_results(accuracy, accuracy, accuracy)["on"]
@@ -87,7 +87,7 @@ def test_the_val_sweep_counts_each_weights_buckets_below_the_better_alone(tmp_pa
 
 
 def test_the_sweep_judges_each_setting_by_its_own_runs_answers(tmp_path):
-    report = load_script("geometry_report")
+    report = geometry
     room = {"0-30": {"pairs": 10, "model": 50.0, "matches": 60.0, "averaged": 60.0, "both": 55.0},
             "90-180": {"pairs": 30, "model": 40.0, "matches": 5.0, "averaged": 5.0, "both": 44.0}}  # fmt: skip
     photo = {"0-30": {"pairs": 20, "model": 30.0, "matches": 0.0, "averaged": 0.0, "both": 28.5}}
@@ -103,7 +103,7 @@ def test_the_sweep_judges_each_setting_by_its_own_runs_answers(tmp_path):
 
 
 def test_a_runs_veto_reads_as_its_mass_or_its_share_of_the_densest_region():
-    report = load_script("geometry_report")
+    report = geometry
     assert report.veto_cell({}) == "0"
     assert report.veto_cell({"geometry_min_ratio": 0.25}) == "0.25 of the densest within 30 deg"
     both = {"geometry_min_mass": 0.2, "geometry_min_ratio": 0.5, "geometry_model_radius": 15.0}
@@ -111,7 +111,7 @@ def test_a_runs_veto_reads_as_its_mass_or_its_share_of_the_densest_region():
 
 
 def test_the_geometry_page_names_the_box_mode_of_its_runs_and_refuses_a_mix(tmp_path, monkeypatch):
-    report = load_script("geometry_report")
+    report = geometry
     paths = {}
     for mode, accuracy in (("off", 20.0), ("only", 30.0), ("on", 30.0)):
         result = _gap_results(accuracy, accuracy, accuracy)["on"]
@@ -133,7 +133,7 @@ def test_the_geometry_page_names_the_box_mode_of_its_runs_and_refuses_a_mix(tmp_
 
 
 def test_the_symmetry_section_names_its_runs_box_mode():
-    report = load_script("symmetry_report")
+    report = symmetry
     before = {"meta": {"command": "aden evaluate"}, "symmetry": {}}  # before --boxes: the mask box
     assert BOX_NOTES["mask"] in report.section(before)
     photos = {"meta": {"command": "aden evaluate --boxes none", "boxes": "none"}, "symmetry": {}}

@@ -1,14 +1,14 @@
-"""scripts/matcher_probe_report.py: a matcher's features are kept only above ImageNet's on the same crops."""
+"""model/reports/matcher_probe.py: a matcher's features are kept only above ImageNet's on the same crops."""
 
 from __future__ import annotations
 
 import json
 
-from tests.script_module import load_script
+from model.reports import matcher_probe
 
 
 def _report():
-    return load_script("matcher_probe_report")
+    return matcher_probe
 
 
 def _probe_record(spatial15: float) -> dict:

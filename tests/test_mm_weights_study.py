@@ -1,4 +1,4 @@
-"""scripts/mm_weights_study.py: the served MM is the study's reference, and its knobs change what they say."""
+"""experiments/mm_weights_study.py: the served MM is the study's reference, and its knobs change what they say."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import torch
 
 from model.postprocess import hypothesis_log_scores
-from tests.script_module import load_script
+from tests.script_module import load_experiment
 
 
 def _outputs(seed: int = 0) -> dict:
@@ -21,7 +21,7 @@ def _outputs(seed: int = 0) -> dict:
 
 
 def test_tau_and_scale_one_is_the_served_ranking_and_a_large_tau_forgets_the_discriminator():
-    study = load_script("mm_weights_study")
+    study = load_experiment("mm_weights_study")
     outputs = _outputs()
     served = hypothesis_log_scores(outputs, "mm", candidates=10)
     assert torch.equal(study.reweighted_mm(outputs, 1.0, 1.0, 10), served)

@@ -1,4 +1,4 @@
-"""scripts/model_swap_report.py: the shipped model's served forward against the previous one's, by round."""
+"""model/reports/model_swap.py: the shipped model's served forward against the previous one's, by round."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.script_module import load_script
+from model.reports import model_swap
 
 
 def _run(path, median_ms: float, ranking: str | None = None) -> None:
@@ -17,7 +17,7 @@ def _run(path, median_ms: float, ranking: str | None = None) -> None:
 
 
 def test_the_ratio_is_the_median_of_each_rounds_ratio(tmp_path):
-    report = load_script("model_swap_report")
+    report = model_swap
     for k, (previous, shipped) in enumerate([(50.0, 60.0), (80.0, 80.0), (50.0, 75.0)], 1):
         _run(tmp_path / f"previous-{k}.json", previous)
         _run(tmp_path / f"shipped-{k}.json", shipped, "mm")
@@ -34,7 +34,7 @@ def test_the_ratio_is_the_median_of_each_rounds_ratio(tmp_path):
 
 
 def test_no_complete_round_is_refused(tmp_path):
-    report = load_script("model_swap_report")
+    report = model_swap
     _run(tmp_path / "previous-1.json", 50.0)
     with pytest.raises(SystemExit, match="no complete round"):
         report.main(["--runs", str(tmp_path), "--markdown", str(tmp_path / "x.md")])

@@ -1,4 +1,4 @@
-"""scripts/overfit_report.py: `make overfit`'s verdict, and the Stage 1 section it writes into a page it keeps."""
+"""model/reports/overfit.py: `make overfit`'s verdict, and the Stage 1 section it writes into a page it keeps."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import save_file
 
 from model.checkpoint import FORMAT
-from tests.script_module import SCRIPTS
+from tests.script_module import ROOT
 
 PAGE = "# Learning\n\nIntro.\n\n## Stage 1: old\n\nold table\n\n## Stage 2: kept\n\nstage 2 table\n"
 
@@ -41,8 +41,8 @@ def _run_dir(tmp_path, train_top1: float):
 
 
 def _report(run, page):
-    command = [sys.executable, str(SCRIPTS / "overfit_report.py"), "--run", str(run), "--markdown", str(page)]
-    return subprocess.run([*command, "--min-train-top1", "90"], capture_output=True, text=True, check=False)
+    command = [sys.executable, "-m", "model.reports.overfit", "--run", str(run), "--markdown", str(page)]
+    return subprocess.run([*command, "--min-train-top1", "90"], cwd=ROOT, capture_output=True, text=True, check=False)
 
 
 def test_a_memorised_training_split_passes_and_replaces_only_the_stage_1_section(tmp_path):

@@ -1,17 +1,17 @@
-"""scripts/reliability_report.py renders recorded figures, old and new, without typing any number itself."""
+"""model/reports/reliability.py renders recorded figures, old and new, without typing any number itself."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from tests.script_module import load_script
+from model.reports import reliability
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _report():
-    return load_script("reliability_report")
+    return reliability
 
 
 def test_the_committed_figures_render_the_committed_document():

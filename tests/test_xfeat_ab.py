@@ -1,4 +1,4 @@
-"""scripts/xfeat_ab.py: its two arms are learn-e2e's ADen recipe, and they differ by the matcher's map alone."""
+"""experiments/xfeat_ab.py: its two arms are learn-e2e's ADen recipe, and they differ by the matcher's map alone."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.script_module import load_script
+from tests.script_module import load_experiment
 
 
 def test_the_arms_share_the_runs_recipe_and_differ_by_the_matcher_alone(tmp_path):
-    study = load_script("xfeat_ab")
+    study = load_experiment("xfeat_ab")
     args = argparse.Namespace(
         data=Path("d"), cache=Path("stem"), matcher_cache=Path("xfeat"), work=tmp_path, steps=1500
     )
@@ -41,7 +41,7 @@ def _args(tmp_path, **overrides):
 
 
 def test_the_cooldown_continues_each_arm_from_its_checkpoint_with_the_rate_decayed(tmp_path):
-    study = load_script("xfeat_ab")
+    study = load_experiment("xfeat_ab")
     args = _args(tmp_path)
     for arm in study.ARMS:
         arm_run, cooldown = study.arm_command(args, arm), study.cooldown_command(args, arm)
@@ -61,7 +61,7 @@ def test_a_checkpoint_at_another_step_than_asked_is_refused(tmp_path):
 
     from model.checkpoint import FORMAT
 
-    study = load_script("xfeat_ab")
+    study = load_experiment("xfeat_ab")
     args = _args(tmp_path, cooldown_steps=0)
     for arm, steps in (("control", "1500"), ("xfeat", "1250")):
         (tmp_path / arm).mkdir()
@@ -75,7 +75,7 @@ def test_a_checkpoint_at_another_step_than_asked_is_refused(tmp_path):
 
 
 def test_earlier_readings_are_kept_and_a_repeated_one_is_replaced(tmp_path):
-    study = load_script("xfeat_ab")
+    study = load_experiment("xfeat_ab")
     first = {"arms": {"control": {"steps": 1000, "mm": 1}, "xfeat": {"steps": 1000, "mm": 2}}}
     later = [
         {"arm": "xfeat", "stage": "constant", "steps": 1500, "eval_sequences": 16, "mm": 3},
@@ -96,7 +96,7 @@ def test_a_reference_checkpoint_of_the_run_counts_its_steps_from_the_arms_start(
 
     from model.checkpoint import FORMAT
 
-    study = load_script("xfeat_ab")
+    study = load_experiment("xfeat_ab")
     paths = {"init": tmp_path / "init.safetensors", "control": tmp_path / "control" / "checkpoint.safetensors"}
     paths["xfeat"], paths["shipped"] = tmp_path / "xfeat" / "checkpoint.safetensors", tmp_path / "shipped.safetensors"
     for name, steps in (("init", "8184"), ("control", "1500"), ("xfeat", "1500"), ("shipped", "7585")):

@@ -1,7 +1,7 @@
 """Generated sections inside a generated page: a block between two HTML comments that another script writes.
 
 docs/benchmark.md is written whole by `aden report`; its calibration section comes from a different run
-(scripts/calibration_report.py). Each writer replaces only its own block, and `aden report` carries the blocks of
+(model/reports/calibration.py). Each writer replaces only its own block, and `aden report` carries the blocks of
 the page it overwrites into the new page, so neither has to rerun the other's measurements.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 
 CALIBRATION = "calibration"
-SYMMETRY = "symmetry"  # scripts/symmetry_report.py
+SYMMETRY = "symmetry"  # model/reports/symmetry.py
 PHOTOS = "photos"  # aden box-finder benchmark-section: the shipped model on photos alone, first on the page
 
 

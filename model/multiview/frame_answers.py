@@ -26,7 +26,7 @@ from model.multiview.support import FrameSupport
 from model.postprocess import ImagePoses, reference_poses
 
 # The averaged rotation's probability, logistic in its support: log(1 + inliers of its backing pairs) and the
-# pair count. Fit on the val split's dense walk-arounds (`make capture-eval`: scripts/capture_eval.py --fit, slopes
+# pair count. Fit on the val split's dense walk-arounds (`make capture-eval`: `aden evaluate-capture --fit`, slopes
 # L2-penalised; docs/capture.md). The pair count's slope is negative because the inliers are summed over the pairs:
 # the same inliers spread over more pairs back each pair less.
 SUPPORT_BIAS = -12.05

@@ -52,7 +52,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="with --stem-blocks and ModelConfig.matcher_features: the matcher's maps of the stem cache's crops "
-        "(scripts/matcher_feature_cache.py)",
+        "(experiments/matcher_feature_cache.py)",
     )
     parser.add_argument("--workers", type=int, default=1, help="data-loading processes")
     parser.add_argument("--checkpoint-every", type=int, default=500)
@@ -60,8 +60,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--pca-basis",
         type=Path,
         default=None,
-        help="ModelConfig.pca_channels: the projection's PCA (safetensors: mean, basis), as scripts/reduced_cache.py "
-        "writes beside its cache; needed unless --init gives the weights",
+        help="ModelConfig.pca_channels: the projection's PCA (safetensors: mean, basis), as "
+        "experiments/reduced_cache.py writes beside its cache; needed unless --init gives the weights",
     )
     parser.add_argument("--device", default="cpu", help="where the model trains: cpu, cuda, cuda:1 ...")
     parser.add_argument(
@@ -100,7 +100,7 @@ def matcher_cache(args: argparse.Namespace, config) -> StemCache | None:
     if args.matcher_cache is None or not args.matcher_cache.is_file():
         raise SystemExit(
             "error: matcher_features with --stem-blocks needs --matcher-cache, an existing cache of the matcher's "
-            "maps of the same crops (scripts/matcher_feature_cache.py)"
+            "maps of the same crops (experiments/matcher_feature_cache.py)"
         )
     return StemCache.load(args.matcher_cache)
 

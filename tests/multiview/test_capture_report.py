@@ -1,12 +1,13 @@
-"""scripts/capture_report.py: docs/capture.md's verdicts come from the run's figures."""
+"""model/reports/capture.py: docs/capture.md's verdicts come from the run's figures."""
 
 from __future__ import annotations
 
-from tests.script_module import load_script
+from model.multiview import capture_eval
+from model.reports import capture
 
 
 def _report():
-    return load_script("capture_report")
+    return capture
 
 
 def _run(acc: float, auroc: float) -> dict:
@@ -42,7 +43,7 @@ def test_the_page_says_the_models_crops_are_at_the_mask_box():
     from model.evaluation.comparison import BOX_NOTES
 
     report = _report()
-    # scripts/capture_eval.py records no box mode: its crops are the dataset's, at the mask box.
+    # aden evaluate-capture records no box mode: its crops are the dataset's, at the mask box.
     assert f"\n\n{BOX_NOTES['mask']} The matches read the whole frames.\n\n## The bars" in report.render(
         _run(0.95, 0.85), None, []
     )
@@ -52,7 +53,6 @@ def test_the_page_says_the_models_crops_are_at_the_mask_box():
 
 
 def test_the_support_fit_stays_finite_and_rises_with_inliers_on_a_separable_split():
-    capture_eval = load_script("capture_eval")
     from model.multiview.support import FrameSupport
 
     # Frames backed by many inliers are right, those backed by few wrong: unpenalised, the slopes would diverge.
@@ -68,3 +68,13 @@ def test_the_support_fit_stays_finite_and_rises_with_inliers_on_a_separable_spli
     assert 0 < fitted.per_log_inliers < 5, fitted  # unpenalised: 10.2, and the pair slope -20
     few, many = (fitted.probability(FrameSupport(inliers=n, pairs=2)) for n in (30, 800))
     assert few < 0.5 < many
+
+
+def test_aden_evaluate_capture_takes_the_make_targets_arguments():
+    from model.cli import COMMANDS, build_parser
+
+    argv = ["evaluate-capture", "walk-dense-val", "--split", "val", "--fit", "--out", "runs/capture/val.json"]
+    args = build_parser(argv).parse_args(argv)
+    assert COMMANDS[args.command][0] == capture_eval.__name__
+    chosen = (str(args.data), args.split, args.fit, str(args.out))
+    assert chosen == ("walk-dense-val", "val", True, "runs/capture/val.json")

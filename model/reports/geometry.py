@@ -2,7 +2,7 @@
 two together (issues 18 and 30), from an `aden evaluate --geometry on` run (its four answers on the same sets, by
 backdrop) and, where given, the `--geometry off` and `only` runs on the same sequences.
 
-    python scripts/geometry_report.py --off runs/v2/geometry-off.json --only runs/v2/geometry-only.json \
+    python -m model.reports.geometry --off runs/v2/geometry-off.json --only runs/v2/geometry-only.json \
         --on runs/v2/geometry-on.json --out docs/geometry.md
 """
 
@@ -84,8 +84,8 @@ def answers_lines(on: dict) -> tuple[list[str], list[str]]:
 
 
 def trust_lines(trust: dict) -> list[str]:
-    """scripts/geometry_trust.py's tables: how often a pair's essential matrix is right, by the ceiling on how well a
-    homography explains the same matches, over all pairs and by backdrop."""
+    """experiments/geometry_trust.py's tables: how often a pair's essential matrix is right, by the ceiling on how
+    well a homography explains the same matches, over all pairs and by backdrop."""
     lines = [
         "## Which pairs to trust, on the validation split",
         "",
@@ -288,7 +288,7 @@ def main() -> int:
     parser.add_argument(
         "--val", type=Path, nargs="*", default=[], metavar="FILE", help="--geometry on runs on val, one a weight"
     )
-    parser.add_argument("--trust", type=Path, default=None, help="scripts/geometry_trust.py's JSON")
+    parser.add_argument("--trust", type=Path, default=None, help="experiments/geometry_trust.py's JSON")
     parser.add_argument("--val-off", type=Path, default=None, help="the model alone on the --val runs' sets")
     parser.add_argument("--val-only", type=Path, default=None, help="the matches alone on the --val runs' sets")
     parser.add_argument("--out", type=Path, required=True)
@@ -298,7 +298,7 @@ def main() -> int:
     lines = [
         "# Geometry-guided ranking: the model, the photos' matches, and both",
         "",
-        "Written by `scripts/geometry_report.py` from `aden evaluate` runs; do not edit by hand. Top-1 "
+        "Written by `model/reports/geometry.py` from `aden evaluate` runs; do not edit by hand. Top-1 "
         "rotation Acc@15 (%) of ordered image pairs, pooled over N = 2..8, by the true angle between the two views. "
         "The matches are served geometry=on's (service/geometry.py): SIFT at model/two_view/settings.py's "
         "SESSION_FEATURE_MAX_SIDE, SESSION_MAX_FEATURES and SESSION_CONTRAST_THRESHOLD on each photo, every pair of "

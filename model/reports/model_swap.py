@@ -1,6 +1,6 @@
 """Issue 29's speed goal: the shipped model's served forward against the previous model's (docs/learning.md).
 
-    python scripts/model_swap_report.py --runs runs/model-swap --markdown docs/learning.md
+    python -m model.reports.model_swap --runs runs/model-swap --markdown docs/learning.md
 
 Reads `make performance-model-swap`'s bench runs, `<model>-<round>.json` for the models `previous` and `shipped`
 (`aden bench`'s service reference: 9 JPEGs decoded, then one model call with the ranking, in process). Rounds
@@ -13,13 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from model.evaluation.sections import splice_section
 
-from model.evaluation.sections import splice_section  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 SECTION = "e2e-speed"
 MODELS = ("previous", "shipped")
@@ -42,7 +40,7 @@ def section(found: list[dict[str, dict]]) -> str:
     lines = [
         "### Issue 29's speed goal: the shipped model's served forward",
         "",
-        "Written by `scripts/model_swap_report.py` (`make performance-model-swap`): `aden bench`'s service reference"
+        "Written by `model/reports/model_swap.py` (`make performance-model-swap`): `aden bench`'s service reference"
         " (9 JPEGs of 640 x 480, one model call with the model's own ranking, in process, fp32), the previous shipped"
         " model and the shipped one alternated round by round on this host, the training run paused. Median ms of"
         " each run's samples.",

@@ -1,6 +1,6 @@
-"""docs/capture.md: streamed dense walk-arounds (issue 30), from scripts/capture_eval.py's JSON.
+"""docs/capture.md: streamed dense walk-arounds (issue 30), from `aden evaluate-capture`'s JSON.
 
-    python scripts/capture_report.py --run runs/capture/test.json --fit-run runs/capture/val.json \
+    python -m model.reports.capture --run runs/capture/test.json --fit-run runs/capture/val.json \
         --ablation "contrast 0.01=runs/capture/test-c0.01.json" --out docs/capture.md
 """
 
@@ -61,7 +61,7 @@ def failures(run: dict) -> list[str]:
 
 
 def boxes_line(runs: list[dict]) -> str:
-    """What the model's crops were drawn around: scripts/capture_eval.py records no box mode, its sets are
+    """What the model's crops were drawn around: model/multiview/capture_eval.py records no box mode, its sets are
     CO3DDataset's default crops (the mask box); a --no-model run crops nothing."""
     cropped = [r for r in runs if not r["meta"]["model"].startswith("none")]
     return (f"{box_note(cropped)} " if cropped else "") + "The matches read the whole frames."
@@ -73,7 +73,7 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
     lines = [
         "# Capture sessions: dense walk-arounds streamed frame by frame",
         "",
-        "Written by `scripts/capture_report.py` from `scripts/capture_eval.py` runs; do not edit by hand. Each "
+        "Written by `model/reports/capture.py` from `aden evaluate-capture` runs; do not edit by hand. Each "
         "sequence of a dense render (held-out objects on a floor inside a papered room, 36 frames of 320x240 "
         "about 10 degrees apart; `aden render DIR --procedural 0 --splits test --sequences-per-object 1 --frames 36 "
         "--size 320 --scene-shares 1 0 0`) is fed to model/multiview's CaptureSession one frame at a time with the "
@@ -113,7 +113,7 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
             "",
             "The averaged rotation's probability is logistic in log(1 + the inliers of its agreeing pairs) and "
             "their count, fit on the validation split's walk-arounds with the two slopes L2-penalised "
-            "(scripts/capture_eval.py's SUPPORT_RIDGE: a split with few wrong frames is nearly separable) "
+            "(model/multiview/capture_eval.py's SUPPORT_RIDGE: a split with few wrong frames is nearly separable) "
             f"(`{fit_run['meta']['command']}`, {fit_run['summary']['sequences']} walk-arounds): bias "
             f"{fit['bias']:.3f}, {fit['per_log_inliers']:.3f} per log inlier, {fit['per_pair']:.3f} per pair. "
             "The main run above scores the test split with those constants.",
@@ -137,7 +137,7 @@ def render(run: dict, fit_run: dict | None, ablations: list[tuple[str, dict]]) -
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", type=Path, required=True, help="the main scripts/capture_eval.py JSON")
+    parser.add_argument("--run", type=Path, required=True, help="the main `aden evaluate-capture` JSON")
     parser.add_argument("--fit-run", type=Path, default=None, help="the --fit run the support constants came from")
     parser.add_argument("--ablation", nargs="*", default=[], metavar="LABEL=FILE")
     parser.add_argument("--out", type=Path, required=True)

@@ -3,11 +3,11 @@
 the stem of 20 blocks of a model with ModelConfig.pca_channels = 64 (block 19: the projection), so `aden train
 --stem-blocks 20 --cache FILE --pca-basis FILE.basis.safetensors` trains on it.
 
-    python scripts/reduced_cache.py --data data/render-v2 --split train \
+    python experiments/reduced_cache.py --data data/render-v2 --split train \
         --basis-from data/cache/v2sample_stem19x3.safetensors --out data/cache/v2_train_pca64.safetensors
 
 The full pool's training split (173k crops) would take 11 GB as fp16 maps of 1280 channels; projected, 0.55 GB.
-Used by scripts/observability_probe.py (whose spatial arm projects the same way) to ask whether more data helps.
+Used by experiments/observability_probe.py (whose spatial arm projects the same way) to ask whether more data helps.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Can the relative pose of two views be read from frozen ImageNet features of the crops? A probe (issue 17's
 "evidence that the pose is observable", issue 16's question of what the frozen trunk can see).
 
-    python scripts/observability_probe.py --data data/render-v2-sample \
+    python experiments/observability_probe.py --data data/render-v2-sample \
         --train-cache data/cache/v2sample_stem19x3.safetensors \
         --test-cache data/cache/v2sample_test_stem19x1.safetensors --out docs/learning/observability_probe.json
 
@@ -14,7 +14,7 @@ predicts the anchor; the predicted rotation is the anchor's. Two inputs, one cha
 - spatial: each crop's 5x5 map, its channels reduced by PCA (fitted on training patches) to 64, flattened, so
   the layout (left from right) survives.
 
-Caches of scripts/reduced_cache.py (whole data-v2 splits, maps already projected onto the same basis) are read
+Caches of experiments/reduced_cache.py (whole data-v2 splits, maps already projected onto the same basis) are read
 as they are; their pooled input is then the mean of the 64 projected channels.
 
 Scored on held-out objects (the test split, evaluation crops), well-posed and symmetric apart, against the
@@ -74,7 +74,7 @@ def nearest_anchor(rotations: torch.Tensor, anchors: torch.Tensor) -> tuple[torc
 
 
 def is_reduced(cache: StemCache) -> bool:
-    """A cache of scripts/reduced_cache.py: maps already projected onto the PCA basis."""
+    """A cache of experiments/reduced_cache.py: maps already projected onto the PCA basis."""
     return cache.maps.shape[2] == PCA_CHANNELS
 
 
@@ -212,7 +212,7 @@ def main() -> int:
                 for method, e in errors.items()
             }
     command = (
-        f"python scripts/observability_probe.py --data {args.data} --train-cache {args.train_cache} "
+        f"python experiments/observability_probe.py --data {args.data} --train-cache {args.train_cache} "
         f"--test-cache {args.test_cache} --anchors {args.anchors} --steps {args.steps} --out {args.out}"
     )
     meta = {

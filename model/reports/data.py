@@ -1,6 +1,6 @@
 """docs/data.md and docs/data_contact_sheet.png from a real `aden render` output (never by hand).
 
-    python scripts/data_report.py data/render-v2-sample --out docs/data.md --sheet docs/data_contact_sheet.png
+    python -m model.reports.data data/render-v2-sample --out docs/data.md --sheet docs/data_contact_sheet.png
 
 Reads the render's dataset_card.json (counts, splits, timings, the command) and its frames; the contact sheet
 shows sequences of every scene style, four frames along each capture's loop and the first frame's mask.
@@ -91,8 +91,8 @@ def _split_rows(card: dict) -> list[str]:
 
 
 # What the probes read, from their code (their JSON records no box mode): the observability probe's stem caches are
-# CO3DDataset's crops, at the mask box (scripts/reduced_cache.py, scripts/observability_probe.py); the two-view probe
-# runs SIFT on the full frames (scripts/two_view_probe.py).
+# CO3DDataset's crops, at the mask box (experiments/reduced_cache.py, experiments/observability_probe.py); the
+# two-view probe runs SIFT on the full frames (experiments/two_view_probe.py).
 PROBE_BOXES = (
     "The observability probes read crops at the objects' mask boxes (as `aden evaluate --boxes mask`, the paper's "
     "protocol), not photos alone; the two-view probe reads the whole frames, no box."
@@ -100,7 +100,7 @@ PROBE_BOXES = (
 
 
 def probe_section(probes: list[Path]) -> list[str]:
-    """The probes' own tables (written by scripts/observability_probe.py and scripts/two_view_probe.py)."""
+    """The probes' own tables (written by experiments/observability_probe.py and experiments/two_view_probe.py)."""
     if not probes:
         return []
     lines = [
@@ -155,7 +155,7 @@ def report(
     lines = [
         "# Data v2: scenes where the pose can be seen, from thousands of distinct objects",
         "",
-        f"Written by `scripts/data_report.py` from the render in `{root}`; do not edit by hand.",
+        f"Written by `model/reports/data.py` from the render in `{root}`; do not edit by hand.",
         "",
         f"- Made by: `{card.get('command') or 'aden render ' + str(card['arguments'])}` (look {card['look']}, "
         f"seed {card['seed']}; robosuite's asset files on `PYTHONPATH` where its objects are counted).",

@@ -5,7 +5,7 @@ Runs a checkpoint on training sets drawn from a stem cache (see `aden train --st
 - the best of the M hypotheses and how many lie within 20 deg of the truth (uniform samples: about 1.1),
 - the top-1 error when the discriminator ranks them, and when a KDE of the samples does.
 
-    python scripts/diagnose_ranking.py CHECKPOINT... --cache data/cache/stem_cpu_18x3_seed0.safetensors
+    python experiments/diagnose_ranking.py CHECKPOINT... --cache data/cache/stem_cpu_18x3_seed0.safetensors
 
 A checkpoint trained from a cache of k blocks needs that cache (its later blocks were trained): give one
 `--cache` for all checkpoints, or one per checkpoint in the same order.
@@ -91,7 +91,7 @@ def markdown(rows: list[dict], command: str) -> str:
     lines = [
         "# Ranking diagnosis",
         "",
-        "Written by `scripts/diagnose_ranking.py`; do not edit by hand. Training sets from the stem cache, "
+        "Written by `experiments/diagnose_ranking.py`; do not edit by hand. Training sets from the stem cache, "
         "non-reference images only.",
         "",
         "| figure | " + " | ".join(f"`{r['checkpoint']}`" for r in rows) + " |",

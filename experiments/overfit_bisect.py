@@ -6,7 +6,7 @@ scores the training split (evaluation crops) with the project's geodesic error. 
 issue 16 (frozen pooled features, standardised, evaluation crops, N = 2, batch 64); each other arm changes one
 setting towards the full recipe, so the table shows which change breaks learning.
 
-    python scripts/overfit_bisect.py --data data/duck24 --cache data/cache/duck24_stem14x3.safetensors \
+    python experiments/overfit_bisect.py --data data/duck24 --cache data/cache/duck24_stem14x3.safetensors \
         --arms base reference reference-smooth raw nmax8 nmax8-refcat --steps 600 --json runs/bisect/stage1.json
 """
 

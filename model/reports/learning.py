@@ -1,6 +1,6 @@
 """Writes docs/learning.md: the staged proof of issue 16, from measured runs only.
 
-    python scripts/learning_report.py --bisect runs/bisect/duck24.json \
+    python -m model.reports.learning --bisect runs/bisect/duck24.json \
         --stage "1. Overfit (duck, 19 train sequences)" runs/overfit/checkpoint.safetensors \
             runs/overfit/eval-train.json runs/overfit/eval-test.json \
         --out docs/learning.md
@@ -195,7 +195,7 @@ def main() -> None:
     lines = [
         "# Learning: the staged proof that the model estimates pose",
         "",
-        "Written by `scripts/learning_report.py` from measured runs; do not edit by hand. Acc@15: the share of "
+        "Written by `model/reports/learning.py` from measured runs; do not edit by hand. Acc@15: the share of "
         "ordered image pairs whose relative rotation is within 15 degrees (the paper's metric), averaged over "
         "N = 2..8 and categories. Prior: the identity rotation for every pair. Best-of-M: each image's best of "
         "the generator's M hypotheses. Top-1: the discriminator's pick, what the service returns first.",
@@ -211,7 +211,7 @@ def main() -> None:
         lines += bisect_section(path)
     if args.notes:
         lines += [args.notes.read_text().rstrip(), ""]
-    command = "python scripts/learning_report.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = "python -m model.reports.learning " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     lines.append(f"Written by `{command}`")
     lines += ["", f"at {datetime.now(timezone.utc).isoformat(timespec='seconds')} on {describe_hardware()}."]
     args.out.write_text("\n".join(lines) + "\n")

@@ -1,6 +1,6 @@
 """Issue 29's goals on data v2's test splits, from `make learn-e2e-test`'s evaluations: a section of docs/learning.md.
 
-    python scripts/e2e_test_report.py --evals docs/learning/e2e-test --markdown docs/learning.md
+    python -m model.reports.e2e_test --evals docs/learning/e2e-test --markdown docs/learning.md
 
 Reads `<model>-test.json` (held-out objects, seen and unseen categories) and `<model>-test_seen.json` (new sequences
 of training objects) for the models `photos` (the shipped model on photos alone), `warmup` (the run's pose-regression
@@ -13,14 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from model.evaluation.pooled import class_figure, class_table, pooled_over_n
+from model.evaluation.sections import splice_section
 
-from model.evaluation.pooled import class_figure, class_table, pooled_over_n  # noqa: E402
-from model.evaluation.sections import splice_section  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 SECTION = "e2e-test"
 RANKING_SECTION = "e2e-ranking"
@@ -128,7 +126,7 @@ def section(evals: Path) -> str:
     lines = [
         "### Issue 29's goals on data v2's test splits",
         "",
-        "Written by `scripts/e2e_test_report.py` (`make learn-e2e-test`): top-1 Acc@15 (%), the mean over N = 2..8 of"
+        "Written by `model/reports/e2e_test.py` (`make learn-e2e-test`): top-1 Acc@15 (%), the mean over N = 2..8 of"
         " each N pooled over a class's sets; held-out objects (split test: held-out instances of the training"
         " categories, and the unseen categories) and new sequences of training objects (split test_seen). Well-posed"
         " objects unless the column says symmetric; the symmetry-aware columns count a rotation within 15° of any"
@@ -241,7 +239,7 @@ def ranking_section(evals: Path) -> str:
     lines = [
         "### Ranking the same hypotheses: ADen's discriminator against the density of its own samples",
         "",
-        "Written by `scripts/e2e_test_report.py` (`make learn-e2e-ranking`): one ADen checkpoint, one val sample (the"
+        "Written by `model/reports/e2e_test.py` (`make learn-e2e-ranking`): one ADen checkpoint, one val sample (the"
         " run's: 4 sequences a category, 2 orders), the same generated hypotheses ranked in each way; Acc@15 (%),"
         " the mean over N = 2..8 of each N pooled over a class's sets. discriminator: its logits (the paper's);"
         " kde: the density of the generated set at each of its samples, equal weights; mm: the same density with the"
@@ -272,11 +270,11 @@ def ranking_section(evals: Path) -> str:
 
 
 def weights_lines(study: dict) -> list[str]:
-    """scripts/mm_weights_study.py's table: MM's weights and widths varied, against the served MM."""
+    """experiments/mm_weights_study.py's table: MM's weights and widths varied, against the served MM."""
     meta = study["meta"]
     lines = [
-        "MM's weights and widths (`scripts/mm_weights_study.py`, one forward of the same val sample with the shipped"
-        f" checkpoint, `{meta['checkpoint']}`; every class of object,"
+        "MM's weights and widths (`experiments/mm_weights_study.py`, one forward of the same val sample with the"
+        f" shipped checkpoint, `{meta['checkpoint']}`; every class of object,"
         f" {next(iter(study['rankings'].values()))['images']} images): MM at the discriminator's top"
         f" {meta['candidates']}, its weights softmax(logits / tau), its widths (the generator's, or the one"
         " bandwidth where it predicts none) times scale; the served ranking is tau 1 scale 1. Acc@15 of each"
@@ -291,10 +289,10 @@ def weights_lines(study: dict) -> list[str]:
 
 
 def candidates_lines(study: dict) -> list[str]:
-    """scripts/mm_candidates_study.py's table: MM scored at the discriminator's top K only, against the full MM."""
+    """experiments/mm_candidates_study.py's table: MM scored at the discriminator's top K only, against the full MM."""
     meta = study["meta"]
     lines = [
-        "MM at fewer points (`scripts/mm_candidates_study.py`, one forward of the same val sample; every class of"
+        "MM at fewer points (`experiments/mm_candidates_study.py`, one forward of the same val sample; every class of"
         f" object, {next(iter(study['rankings'].values()))['images']} images; {meta['threads']} thread(s), beside the"
         " training run). *candidates K*: the density at the discriminator's top K hypotheses only, against all M"
         " components (the others are ranked after them, by the discriminator); *components K*: the mixture of the"

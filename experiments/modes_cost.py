@@ -1,8 +1,8 @@
 """What the modes cost a request: model/modes.py's grouping and masses on a checkpoint's real outputs for sets of
 N photos, against the model's forward on the same set, at the raw softmax and at the checkpoint's temperature (a
-flatter softmax leaves more hypotheses ungrouped for longer). Writes JSON for scripts/calibration_report.py.
+flatter softmax leaves more hypotheses ungrouped for longer). Writes JSON for model/reports/calibration.py.
 
-    python scripts/modes_cost.py --checkpoint model/weights/aden_cpu.safetensors --out runs/calibration/cost.json
+    python experiments/modes_cost.py --checkpoint model/weights/aden_cpu.safetensors --out runs/calibration/cost.json
 """
 
 from __future__ import annotations

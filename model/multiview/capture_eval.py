@@ -1,4 +1,4 @@
-"""Issue 30's evaluation: dense walk-arounds streamed frame by frame through a capture session.
+"""`aden evaluate-capture` (issue 30): dense walk-arounds streamed frame by frame through a capture session.
 
 Each sequence of a dense render (`aden render DIR --procedural 0 --splits test --sequences-per-object 1 --frames 36
 --size 320 --scene-shares 1 0 0`: held-out objects on a floor inside a papered room, frames ~10 degrees apart) is
@@ -8,14 +8,14 @@ answer for the set [frame 0, frame i] (all M hypotheses) as a served session has
 - the confidence's AUROC (each frame's mass_within_15deg, for "its top-1 within 15 degrees of the truth");
 - the per-frame update (features + matching + averaging, without the model's forward), median and p90.
 --fit refits the averaged rotation's support probability (model/multiview/frame_answers.py) on the frames and
-prints its coefficients. Writes a JSON with every sequence's figures (--out).
+prints its coefficients. Writes a JSON with every sequence's figures (--out), which `python -m model.reports.capture`
+turns into docs/capture.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,21 +23,17 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from model.calibration import auroc  # noqa: E402
-from model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
-from model.data.co3d import CO3DDataset  # noqa: E402
-from model.data.co3d_format import list_categories  # noqa: E402
-from model.hardware import describe_hardware  # noqa: E402
-from model.multiview.capture_session import CaptureSession  # noqa: E402
-from model.multiview.frame_answers import SupportModel, session_answers  # noqa: E402
-from model.multiview.so3 import angle_deg  # noqa: E402
-from model.portable_paths import portable  # noqa: E402
-from model.postprocess import reference_poses  # noqa: E402
-from model.two_view.features import sift_features  # noqa: E402
-from model.two_view.settings import (  # noqa: E402
+from model.calibration import auroc
+from model.checkpoint import SHIPPED_CHECKPOINT
+from model.data.co3d import CO3DDataset
+from model.data.co3d_format import list_categories
+from model.hardware import describe_hardware
+from model.multiview.capture_session import CaptureSession
+from model.multiview.frame_answers import SupportModel, session_answers
+from model.multiview.so3 import angle_deg
+from model.postprocess import reference_poses
+from model.two_view.features import sift_features
+from model.two_view.settings import (
     SESSION_CONTRAST_THRESHOLD,
     SESSION_FEATURE_MAX_SIDE,
     SESSION_MAX_FEATURES,
@@ -130,9 +126,8 @@ def fit_support(results: list[dict], ridge: float = SUPPORT_RIDGE) -> SupportMod
     return SupportModel(*map(float, w))
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("data", type=Path)
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="a dense render (see the module's docstring)")
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
     parser.add_argument("--no-model", action="store_true", help="unreached frames answer the identity")
     parser.add_argument("--max-side", type=int, default=SESSION_FEATURE_MAX_SIDE)
@@ -142,8 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sequences", nargs="*", help="only these sequences")
     parser.add_argument("--fit", action="store_true", help="refit the support probability and print it")
     parser.add_argument("--out", type=Path)
-    args = parser.parse_args(argv)
 
+
+def run(args: argparse.Namespace) -> int:
     predictor = None
     if not args.no_model:
         from model.inference import PosePredictor
@@ -168,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(results)
     print(json.dumps(summary, indent=2))
     meta = {
-        "command": portable("python scripts/capture_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)),
+        "command": args.command_line,
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "hardware": describe_hardware(),
         "model": "none (the identity where the matches do not reach)" if args.no_model else str(args.checkpoint),
@@ -200,7 +196,3 @@ def summarise(results: list[dict]) -> dict:
         "update_ms_median": float(1000 * np.median(updates)),
         "update_ms_p90": float(1000 * np.percentile(updates, 90)),
     }
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

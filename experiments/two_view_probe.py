@@ -2,7 +2,7 @@
 "matches alone" baseline of issue 18: SIFT matches and a MAGSAC++ essential matrix for every pair of frames of
 every sequence, against two priors that ignore the pixels.
 
-    python scripts/two_view_probe.py data/render-v2-sample --split test --out docs/learning/two_view_probe.json
+    python experiments/two_view_probe.py data/render-v2-sample --split test --out docs/learning/two_view_probe.json
 
 Per pair (i < j, frames in capture order): the essential matrix's rotation when its pair is trusted (enough
 inliers), else the identity; Acc@15 and Acc@30 by the true angle between the views, for well-posed objects and
@@ -150,7 +150,7 @@ def main() -> int:
     categories = list_categories(args.root)
     constant = best_constant_rotation(args.root, categories, 2000, args.seed)
     rows, timing = probe(args.root, args.split, constant, args.max_sequences)
-    command = "python scripts/two_view_probe.py " + " ".join(
+    command = "python experiments/two_view_probe.py " + " ".join(
         [str(args.root), "--split", args.split, "--out", str(args.out)]
         + (["--max-sequences", str(args.max_sequences)] if args.max_sequences else [])
     )

@@ -4,7 +4,7 @@ Both arms continue the learn-e2e run's ADen phase (scripts/learn_e2e.py's recipe
 its checkpoint, for the same steps, side by side on one thread each:
 - control: the run's model as it is;
 - xfeat: the same model with `matcher_features` "xfeat", grown from the checkpoint with its new input columns at zero
-  (model/training/grow.py), reading XFeat's cached maps of the same crops (scripts/matcher_feature_cache.py).
+  (model/training/grow.py), reading XFeat's cached maps of the same crops (experiments/matcher_feature_cache.py).
 With --cooldown-steps K, each arm then goes on from its checkpoint for K more steps with the learning rate decayed
 (cosine, to a tenth): the constant rate's checkpoints swing by several points from one to the next, so the decayed
 endpoints compare the arms with less of that noise, and the cooldown's own effect is read off the same table.
@@ -13,7 +13,7 @@ as served (MM at the discriminator's top 50) and by the discriminator. Every rea
 table (a later one never replaces an earlier one). Resumable: each arm continues from its state.pt up to --steps, so
 a later stretch of work raises --steps and runs this again.
 
-    python scripts/xfeat_ab.py --matcher-cache data/cache/v2_train_xfeat.safetensors --steps 1500 \
+    python experiments/xfeat_ab.py --matcher-cache data/cache/v2_train_xfeat.safetensors --steps 1500 \
         --cooldown-steps 750 --eval-sequences 16
 
 --init (the learn-e2e run's checkpoint, in its cache folder) is copied once into --work: the run goes on after.
@@ -184,7 +184,7 @@ def adopt(args: argparse.Namespace, arm: str, stage: str, readings: list[dict]) 
         for r in others
     )
     note = (
-        f"the run adopts scripts/xfeat_ab.py's {arm} arm, {stage} stage ({steps} ADen steps after step"
+        f"the run adopts experiments/xfeat_ab.py's {arm} arm, {stage} stage ({steps} ADen steps after step"
         f" {read_metadata(args.work / 'init.safetensors').get('train_steps')}, {seconds / 3600:.2f} h on one thread"
         f" beside the other arm): val well-posed top-1 {figures}, against {against or 'no other arm'}"
     )
@@ -215,10 +215,10 @@ def markdown(result: dict) -> str:
     lines = [
         "### XFeat's map in the tokens, against the same continuation without it (issue 29, item 4)",
         "",
-        "Written by `scripts/xfeat_ab.py` (`make learn-xfeat-ab`): both arms continue the learn-e2e run's ADen phase"
-        f" from its checkpoint at step {result['init_step']} ({result['init_hours']} h of training), with the same"
-        " recipe, seed and steps on one thread each; the xfeat arm adds XFeat's frozen 64-d map pooled to 5x5 to each"
-        " image's vector, its input columns starting at zero. Stage `constant`: the run's learning rate (1e-4);"
+        "Written by `experiments/xfeat_ab.py` (`make learn-xfeat-ab`): both arms continue the learn-e2e run's ADen"
+        f" phase from its checkpoint at step {result['init_step']} ({result['init_hours']} h of training), with the"
+        " same recipe, seed and steps on one thread each; the xfeat arm adds XFeat's frozen 64-d map pooled to 5x5 to"
+        " each image's vector, its input columns starting at zero. Stage `constant`: the run's learning rate (1e-4);"
         " `cooldown`: from the constant stage's last checkpoint, the rate decayed over the extra steps (cosine, to a"
         " tenth); `reference`: a checkpoint of the run itself, its steps counted from the arms' start. Val sample"
         " (held-out objects, the given sequences a category, 2 orders), top-1 Acc@15 (%), mean over N = 2..8.",

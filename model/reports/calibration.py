@@ -2,7 +2,7 @@
 test split of the calibrated checkpoint; draws the reliability diagram and judges whether the temperature lowers the
 test split's ECE. It writes no checkpoint: the shipped model's temperature is fitted by `make ship-e2e`.
 
-    python scripts/calibration_report.py --fit runs/calibration/fit.json --eval runs/calibration/test.json \
+    python -m model.reports.calibration --fit runs/calibration/fit.json --eval runs/calibration/test.json \
         --calibrated runs/calibration/calibrated.safetensors \
         --benchmark docs/benchmark-v1.md --plot docs/calibration/reliability.png --store docs/calibration
 """
@@ -34,7 +34,7 @@ def improves(calibration: dict) -> bool:
 
 
 def cost_lines(cost: dict) -> list[str]:
-    """The modes' cost per request (scripts/modes_cost.py): grouping and masses against the model's forward."""
+    """The modes' cost per request (experiments/modes_cost.py): grouping and masses against the model's forward."""
     lines = [
         f"Cost of the modes per request (`{cost['command']}`, {cost['hardware']}, torch {cost['torch']}, "
         f"{cost['date']}; medians): the grouping of all M hypotheses and the masses of every photo after the first, "
@@ -88,7 +88,7 @@ def section(fit: dict, results: dict, kept: bool, plot: str, cost: dict | None) 
         [
             "## Calibration (issue 21)",
             "",
-            "Written by `scripts/calibration_report.py` (`make calibration`) from the runs below; `aden report` keeps "
+            "Written by `model/reports/calibration.py` (`make calibration`) from the runs below; `aden report` keeps "
             "this section when it rewrites the page.",
             "",
             f"- Temperature: T = {fit['temperature']:.4g}, fitted by `{fit['command']}` on {fit['hardware']}, "
@@ -138,7 +138,7 @@ def main() -> int:
     parser.add_argument("--benchmark", type=Path, default=Path("docs/benchmark-v1.md"))
     parser.add_argument("--plot", type=Path, default=Path("docs/calibration/reliability.png"))
     parser.add_argument("--store", type=Path, default=Path("docs/calibration"), help="copies of the JSONs")
-    parser.add_argument("--cost", type=Path, default=None, help="the JSON scripts/modes_cost.py wrote")
+    parser.add_argument("--cost", type=Path, default=None, help="the JSON experiments/modes_cost.py wrote")
     args = parser.parse_args()
     fit, results = json.loads(args.fit.read_text()), json.loads(args.eval.read_text())
     calibration = results.get("calibration", {})

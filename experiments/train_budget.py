@@ -7,7 +7,7 @@ fresh crops. Options:
 - `e2e-<px>`: the whole MobileNetV2 trainable at <px> (its BatchNorm statistics frozen, as always);
 - `stem<k>-<px>`: the first k blocks frozen and cached (their maps read from memory), the rest trainable.
 
-    python scripts/train_budget.py --out runs/budget/budget.json [--loader data/render-v2]
+    python experiments/train_budget.py --out runs/budget/budget.json [--loader data/render-v2]
 """
 
 from __future__ import annotations

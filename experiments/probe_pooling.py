@@ -9,7 +9,7 @@ frames of one training sequence from
 then scored on pairs of frames of held-out test sequences (seen and unseen categories), against the
 identity rotation as a floor. Writes a markdown table.
 
-    python scripts/probe_pooling.py --cache data/cache/stem_cpu_18x3_seed0.safetensors --data data/render-v1 \\
+    python experiments/probe_pooling.py --cache data/cache/stem_cpu_18x3_seed0.safetensors --data data/render-v1 \\
         --markdown docs/pooling_probe.md
 """
 
@@ -172,7 +172,7 @@ def markdown(rows: dict[str, dict[str, float]], args, command: str) -> str:
     lines = [
         "# Pooling probe: can frozen ImageNet MobileNetV2 features tell relative pose?",
         "",
-        "Written by `scripts/probe_pooling.py`; do not edit by hand. A 3-layer regressor predicts the relative "
+        "Written by `experiments/probe_pooling.py`; do not edit by hand. A 3-layer regressor predicts the relative "
         "rotation of two frames of one sequence from the frozen trunk's maps, pooled two ways; "
         f"{args.steps} steps of {args.batch} training pairs, scored on {args.test_pairs} pairs of test frames "
         "(a pair may repeat a frame, so the identity rotation is right for about 1 in 24).",

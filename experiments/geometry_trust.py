@@ -4,7 +4,7 @@ test + MAGSAC++ as `aden evaluate --geometry` computes them (model/two_view). Fo
 inliers over the essential matrix's, the share of pairs trusted and the share of those whose rotation is within 15
 degrees, overall and by backdrop. Chooses model/two_view/epipolar.py's MAX_HOMOGRAPHY_RATIO on val.
 
-    python scripts/geometry_trust.py --data data/render-v2 --split val --max-sequences 3 \
+    python experiments/geometry_trust.py --data data/render-v2 --split val --max-sequences 3 \
         --out runs/geometry/trust-val.json
 """
 

@@ -1,6 +1,6 @@
 """`make overfit`'s verdict, and its section of docs/learning.md.
 
-    python scripts/overfit_report.py --run runs/overfit --min-train-top1 90 --markdown docs/learning.md
+    python -m model.reports.overfit --run runs/overfit --min-train-top1 90 --markdown docs/learning.md
 
 The pipeline check passes when the recipe memorises the duck's training sequences: top-1 Acc@15 on the training
 split (N-averaged over its categories, as the stage table reads) at least --min-train-top1, and above the identity
@@ -18,13 +18,10 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))  # the stage table is learning_report's, so both pages read alike
+from model.hardware import describe_hardware
 
-from learning_report import init_checkpoint, recipe_command, split_figures, stage_section  # noqa: E402
-
-from model.hardware import describe_hardware  # noqa: E402
+# The stage table is the learning report's, so both pages read alike.
+from model.reports.learning import init_checkpoint, recipe_command, split_figures, stage_section
 
 TITLE = "Stage 1: overfit one object (the duck, 19 training sequences)"
 STAGE_HEADING = "## Stage 1"
@@ -79,7 +76,7 @@ def main() -> None:
     passed, line = verdict(json.loads(train_eval.read_text()), args.min_train_top1)
     print(line)
     if args.markdown is not None:
-        command = "python scripts/overfit_report.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        command = "python -m model.reports.overfit " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         section = stage_section(TITLE, args.run / "checkpoint.safetensors", [train_eval, test_eval])
         section += [
             f"Trained in: {training_precision(args.run)} (`--bf16 auto`: bf16 only where the CPU has it natively).",

@@ -1,10 +1,10 @@
 """docs/learning.md's section on geometry-aware frozen features (issue 29, item 4): the observability probe
-(scripts/observability_probe.py) on the ImageNet maps, XFeat's and DISK's, each row read from the probe's JSON.
+(experiments/observability_probe.py) on the ImageNet maps, XFeat's and DISK's, each row read from the probe's JSON.
 
 A matcher's features join the model's tokens only if its spatial probe beats the ImageNet maps' on the same
 training crops and test pairs (the whole training split: 17.2 % Acc@15 on held-out objects, well-posed).
 
-    python scripts/matcher_probe_report.py --markdown docs/learning.md
+    python -m model.reports.matcher_probe --markdown docs/learning.md
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 from model.evaluation.sections import splice_section
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PROBES = ROOT / "docs" / "learning"
 SECTION = "matchers"
 # (comparison, features, probe JSON): rows of one comparison share their training crops and test pairs.
@@ -64,7 +64,7 @@ def section(found: list[dict]) -> str:
         "The probe of docs/data.md (a small MLP classifying the relative rotation of an ordered pair of frames "
         "among 96 anchors from the two crops' frozen maps), on the same crops and test pairs (held-out objects, the "
         "first 20 sequences a category of the test split) for every features row of a comparison. Caches: "
-        "`scripts/matcher_feature_cache.py`; commands: `make probe-xfeat`, `make probe-disk`. Acc@15 / Acc@30 in % "
+        "`experiments/matcher_feature_cache.py`; commands: `make probe-xfeat`, `make probe-disk`. Acc@15 / Acc@30 in % "
         "of ordered test pairs.",
         "",
         "| comparison | features | training sequences | test pairs (well-posed) | pooled Acc@15 | spatial Acc@15 "

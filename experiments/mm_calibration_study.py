@@ -7,7 +7,7 @@ truth". Three families of probabilities:
 - `mixture`: (1 - a) x that + a x the discriminator's softmax at its fitted temperature `--discriminator-t`;
 - `discriminator`: the discriminator's softmax / T, MM only ordering (what is served).
 
-    python scripts/mm_calibration_study.py --checkpoint model/weights/aden_cpu.safetensors \\
+    python experiments/mm_calibration_study.py --checkpoint model/weights/aden_cpu.safetensors \\
         --data ~/.cache/aden-learn/render-v2 --discriminator-t 3.2386 --out docs/learning/ship/mm-calibration.json
 
 Every class of object, every non-reference image of the evaluation protocol's sets (N = 2..8).

@@ -2,7 +2,7 @@
 modes of each photo cover the rotations equivalent to the truth, and the symmetry-aware accuracy beside the plain one
 and the prior's, for symmetric and well-posed objects, from one `aden evaluate` run.
 
-    python scripts/symmetry_report.py --eval runs/symmetry/test.json --benchmark docs/benchmark.md
+    python -m model.reports.symmetry --eval runs/symmetry/test.json --benchmark docs/benchmark.md
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def section(results: dict) -> str:
     lines = [
         "## Symmetry-aware evaluation (issue 21)",
         "",
-        "Written by `scripts/symmetry_report.py` from "
+        "Written by `model/reports/symmetry.py` from "
         f"`{meta.get('command', '?')}` ({meta.get('hardware', '?')}, {meta.get('date', '?')}). Symmetric objects "
         "carry the symmetry label data v2 renders with them (k-fold or continuous about the object's vertical "
         "axis, or spherical). A photo's modes (model/modes.py) cover an equivalent rotation when one of them lies "

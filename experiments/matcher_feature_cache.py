@@ -1,10 +1,10 @@
 """A stem cache of a data-v2 split whose maps are a matcher's frozen dense descriptors instead of ImageNet
 MobileNetV2's (issue 29, item 4): XFeat's 64-d map (1/8 resolution) or DISK's 128-d map (full resolution) of each
 evaluation crop, each descriptor L2-normalised as its matcher uses it, then average-pooled to the same 5x5 grid.
-Same crops (160 px evaluation crops, one variant) and format as scripts/reduced_cache.py, so
-scripts/observability_probe.py reads it as it is:
+Same crops (160 px evaluation crops, one variant) and format as experiments/reduced_cache.py, so
+experiments/observability_probe.py reads it as it is:
 
-    python scripts/matcher_feature_cache.py --data data/render-v2 --split train --features xfeat \
+    python experiments/matcher_feature_cache.py --data data/render-v2 --split train --features xfeat \
         --out data/cache/v2_train_xfeat.safetensors
 
 `--features imagenet` writes the reference on the same crops: the frozen ImageNet MobileNetV2's 1280-channel 5x5

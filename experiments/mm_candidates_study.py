@@ -6,7 +6,7 @@ spellings, each scored here against the full MM on the same hypotheses:
   components; the others get probability 0.
 - `components K`: the mixture of the discriminator's top K components alone (weights renormalised), at all M.
 
-    python scripts/mm_candidates_study.py --data ~/.cache/aden-learn/render-v2 --split val --max-sequences 4 \\
+    python experiments/mm_candidates_study.py --data ~/.cache/aden-learn/render-v2 --split val --max-sequences 4 \\
         --checkpoint $ADEN_LEARN_HOME/e2e/run.safetensors --out docs/learning/e2e-ranking/mm-candidates.json
 
 Per ranking: Acc@15 of each non-reference image's top-1 to the truth (every class of object: the study has no

@@ -1,7 +1,7 @@
 """docs/reliability.md from the figures the reliability tests measured (never typed by hand).
 
     ADEN_RELIABILITY_JSON=runs/reliability/figures.json pytest -m 'slow or not slow' tests/service/...
-    python scripts/reliability_report.py runs/reliability/figures.json --out docs/reliability.md
+    python -m model.reports.reliability runs/reliability/figures.json --out docs/reliability.md
 
 `make reliability` runs both. A figure that no test recorded is reported as missing, not invented.
 """
@@ -46,7 +46,7 @@ def _header(document: dict[str, Any]) -> list[str]:
     return [
         "# Reliability and security",
         "",
-        "Written by `scripts/reliability_report.py` from the figures the tests measured and recorded "
+        "Written by `model/reports/reliability.py` from the figures the tests measured and recorded "
         "(`make reliability`); no number here is typed by hand.",
         "",
         f"- Command: {'; '.join(f'`{c}`' for c in commands) or 'unknown'}",

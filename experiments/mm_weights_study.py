@@ -8,7 +8,7 @@ predicted width. Two knobs, each a ranking choice that val can settle without tr
 - `scale`: every width multiplied by it (the generator's predicted widths, or, for a model that predicts none,
   the one fixed bandwidth of model/postprocess.py).
 
-    python scripts/mm_weights_study.py --data ~/.cache/aden-learn/render-v2 --split val --max-sequences 4 \\
+    python experiments/mm_weights_study.py --data ~/.cache/aden-learn/render-v2 --split val --max-sequences 4 \\
         --checkpoint model/weights/aden_cpu.safetensors --out docs/learning/e2e-ranking/mm-weights.json
 
 Per variant: Acc@15 of each non-reference image's top-1 (every class of object) and how often it agrees within 1
@@ -28,9 +28,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from experiments.mm_candidates_study import run_study, study_parser  # noqa: E402
 from model.inference import PosePredictor  # noqa: E402
 from model.postprocess import hypothesis_log_scores  # noqa: E402
-from scripts.mm_candidates_study import run_study, study_parser  # noqa: E402
 
 SERVED = "tau 1 scale 1"
 BANDWIDTH = inspect.signature(hypothesis_log_scores).parameters["bandwidth"].default  # the served width
