@@ -505,9 +505,15 @@ box-finder: install
 # Issue 43, item 3 (docs/boxes.md, "Trained for sloppy boxes"): the shipped model fine-tuned on crops around sloppy
 # boxes, in chunks that resume (scripts/finetune_sloppy.sh: the stem cache ~40 min, then CHUNKS x CHUNK_MINUTES),
 # each chunk's checkpoint scored photos only on val; the curve and the step chosen there into docs/boxes.
+# Two learning rates: 5e-5 over 1,500 steps (the default), 1e-5 over 1,000 (the second run shares the first's cache).
 finetune-sloppy: install
-	DATA=$(DATA_V2) BIN=$(BIN) bash scripts/finetune_sloppy.sh
-	$(BIN)/python scripts/finetune_sloppy_report.py --run runs/finetune-sloppy --json $(BOXES_OUT)/finetune_sloppy.json
+	DATA=$(DATA_V2) BIN=$(BIN) CHUNKS=10 CHUNK_MINUTES=4.5 bash scripts/finetune_sloppy.sh
+	mkdir -p runs/finetune-sloppy-lr1e-5
+	ln -sf ../finetune-sloppy/stem_cache_14x1_sloppy.safetensors runs/finetune-sloppy-lr1e-5/
+	DATA=$(DATA_V2) BIN=$(BIN) RUN=runs/finetune-sloppy-lr1e-5 LR=1e-5 STEPS=1000 CHUNKS=10 CHUNK_MINUTES=4.5 \
+		bash scripts/finetune_sloppy.sh
+	$(BIN)/python scripts/finetune_sloppy_report.py --run runs/finetune-sloppy --run runs/finetune-sloppy-lr1e-5 \
+		--json $(BOXES_OUT)/finetune_sloppy.json
 # ... and ships the step chosen on val as model/weights/aden_cpu.safetensors: its temperature for boxes sent (the
 # checkpoint's, on mask-box crops) and for photos sent alone (model/weights/aden_cpu.photos.json) fitted on val, MM at
 # 50 candidates as before; then the test splits photos only and with mask boxes, and the pages that show them.

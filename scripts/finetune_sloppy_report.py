@@ -1,8 +1,10 @@
-"""The sloppy-box fine-tune's curve (scripts/finetune_sloppy.sh, issue 43 item 3): each kept checkpoint scored on the
-val sample of held-out objects, photos only, and the step chosen there (the best well-posed Acc@15; never a test
-split). Writes the figures as JSON, which `aden box-finder report --finetune` renders in docs/boxes.md.
+"""The sloppy-box fine-tune's curves (scripts/finetune_sloppy.sh, issue 43 item 3): each run's kept checkpoints
+scored on the val sample of held-out objects, photos only, and the run and step chosen there (the best well-posed
+Acc@15; never a test split; step 0 is the shipped model itself). Writes the figures as JSON, which
+`aden box-finder report --finetune` renders in docs/boxes.md.
 
-    python scripts/finetune_sloppy_report.py --run runs/finetune-sloppy --json docs/boxes/finetune_sloppy.json
+    python scripts/finetune_sloppy_report.py --run runs/finetune-sloppy --run runs/finetune-sloppy-lr1e-5 \
+        --json docs/boxes/finetune_sloppy.json
 """
 
 from __future__ import annotations
@@ -42,19 +44,29 @@ def curve(run: Path) -> list[dict]:
     return sorted(points, key=lambda point: point["step"])
 
 
+def learning_rate(run: Path) -> str | None:
+    """The --lr of the run's recipe (any kept checkpoint's), or None before its first chunk."""
+    for path in sorted(run.glob("step-*.safetensors")):
+        words = json.loads(read_metadata(path)["recipe"])["command"].split()
+        return words[words.index("--lr") + 1] if "--lr" in words else None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", type=Path, default=Path("runs/finetune-sloppy"))
+    parser.add_argument("--run", type=Path, action="append", required=True, help="a run folder (repeatable)")
     parser.add_argument("--json", type=Path, required=True)
     args = parser.parse_args(argv)
-    points = curve(args.run)
-    chosen = max(points, key=lambda point: point["well_posed"])
-    figures = {"run": portable(str(args.run)), "points": points, "chosen_step": chosen["step"]}
+    runs = [{"run": portable(str(run)), "lr": learning_rate(run), "points": curve(run)} for run in args.run]
+    candidates = [(run, point) for run in runs for point in run["points"]]
+    best_run, best = max(candidates, key=lambda pair: pair[1]["well_posed"])
+    figures = {"runs": runs, "chosen": {"run": best_run["run"], "step": best["step"]}}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(figures, indent=2) + "\n")
-    for point in points:
-        print(f"step {point['step']:5d}: well-posed {point['well_posed']:.1f} %, ECE {point['ece']:.3f}")
-    print(f"chosen: step {chosen['step']}; wrote {args.json}")
+    for run in runs:
+        for point in run["points"]:
+            print(f"{run['run']} (lr {run['lr']}) step {point['step']:5d}: well-posed {point['well_posed']:.1f} %")
+    print(f"chosen: {best_run['run']} step {best['step']}; wrote {args.json}")
     return 0
 
 

@@ -29,12 +29,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     curve = json.loads(args.curve.read_text())
-    step = curve["chosen_step"]
+    step = curve["chosen"]["step"]
     if step == 0:
         raise SystemExit("error: val chose step 0, the shipped model itself: nothing to ship")
-    trained = Path(resolved(curve["run"])) / f"step-{step}.safetensors"
+    (run,) = (run for run in curve["runs"] if run["run"] == curve["chosen"]["run"])
+    trained = Path(resolved(run["run"])) / f"step-{step}.safetensors"
     trained_meta, init_meta = read_metadata(trained), read_metadata(args.init)
-    seconds = sum(point["chunk_seconds"] for point in curve["points"] if point["step"] <= step)
+    seconds = sum(point["chunk_seconds"] for point in run["points"] if point["step"] <= step)
     hours = float(init_meta.get("train_hours", 0)) + seconds / 3600
     metadata = {
         "recipe": trained_meta["recipe"],

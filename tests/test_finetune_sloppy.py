@@ -34,7 +34,9 @@ def run(tmp_path_factory):
     with torch.no_grad():
         model.discriminator.score_mlp[-1].bias.add_(1.0)  # a trained head: not the init's
     save_checkpoint(
-        folder / "step-500.safetensors", model, {"train_seconds": "1800", "recipe": "{}", "loss_config": "{}"}
+        folder / "step-500.safetensors",
+        model,
+        {"train_seconds": "1800", "recipe": json.dumps({"command": "aden train --lr 5e-5"}), "loss_config": "{}"},
     )
     (folder / "val-0.json").write_text(json.dumps(_evaluation(40.0)))
     (folder / "val-500.json").write_text(json.dumps(_evaluation(45.0)))
@@ -46,8 +48,10 @@ def test_the_step_best_on_val_is_chosen_and_shipped_with_its_provenance(run, tmp
     curve = tmp_path / "curve.json"
     assert load_script("finetune_sloppy_report").main(["--run", str(folder), "--json", str(curve)]) == 0
     figures = json.loads(curve.read_text())
-    assert figures["chosen_step"] == 500
-    assert [p["chunk_seconds"] for p in figures["points"]] == [0.0, 1800.0]
+    assert figures["chosen"]["step"] == 500
+    (only,) = figures["runs"]
+    assert only["lr"] == "5e-5"
+    assert [p["chunk_seconds"] for p in only["points"]] == [0.0, 1800.0]
     out = tmp_path / "ship.safetensors"
     assert load_script("ship_sloppy").main(["--curve", str(curve), "--init", str(init), "--out", str(out)]) == 0
     meta = read_metadata(out)
@@ -63,6 +67,8 @@ def test_the_step_best_on_val_is_chosen_and_shipped_with_its_provenance(run, tmp
 def test_step_0_chosen_ships_nothing(run, tmp_path):
     folder, init = run
     curve = tmp_path / "curve.json"
-    curve.write_text(json.dumps({"run": str(folder), "points": [], "chosen_step": 0}))
+    curve.write_text(
+        json.dumps({"runs": [{"run": str(folder), "points": []}], "chosen": {"run": str(folder), "step": 0}})
+    )
     with pytest.raises(SystemExit, match="step 0"):
         load_script("ship_sloppy").main(["--curve", str(curve), "--init", str(init), "--out", str(tmp_path / "x")])

@@ -138,25 +138,28 @@ def point_figures(results: dict) -> dict:
 
 
 def finetune_lines(finetune: dict) -> list[str]:
-    points, chosen = finetune["points"], finetune["chosen_step"]
-    return [
+    chosen = finetune["chosen"]
+    lines = [
         "## Trained for sloppy boxes",
         "",
         "The shipped model fine-tuned on crops around sloppy boxes (`aden train --crop-jitter sloppy`: each side up "
         "to 20 % off, the centre up to 10 %, as `--boxes jitter` draws them), in chunks by `scripts/finetune_sloppy.sh`"
         "; each chunk's checkpoint scored photos only on the val sample of held-out objects (step 0: the shipped "
-        f"model), the step chosen there: **{chosen}**. Written by `scripts/finetune_sloppy_report.py`.",
+        f"model), the run and step chosen there: **`{chosen['run']}`, step {chosen['step']}**"
+        + (" (the shipped model: the fine-tune did not help)" if chosen["step"] == 0 else "")
+        + ". Written by `scripts/finetune_sloppy_report.py`.",
         "",
-        "| step | well-posed Acc@15, photos only (val) | IoU | ECE | AUROC |",
-        "|---|---|---|---|---|",
-        *(
-            f"| {p['step']} | {_pct(p['well_posed'])} | {_num(p['iou'])} | {_num(p['ece'])} | {_num(p['auroc'])} |"
-            for p in points
-        ),
-        "",
-        f"Scored by: `{points[-1]['command']}`.",
-        "",
+        "| run | learning rate | step | well-posed Acc@15, photos only (val) | IoU | ECE | AUROC |",
+        "|---|---|---|---|---|---|---|",
     ]
+    for run in finetune["runs"]:
+        lines += [
+            f"| `{run['run']}` | {run['lr'] or '-'} | {p['step']} | {_pct(p['well_posed'])} | {_num(p['iou'])} | "
+            f"{_num(p['ece'])} | {_num(p['auroc'])} |"
+            for p in run["points"]
+        ]
+    command = finetune["runs"][-1]["points"][-1]["command"]
+    return [*lines, "", f"Scored by: `{command}` (the checkpoint's path for each step).", ""]
 
 
 EXTRA_SECTIONS = {"int8": int8_lines, "sets": sets_lines, "finetune": finetune_lines}
