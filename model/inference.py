@@ -64,12 +64,19 @@ def resolve_runtime(runtime: str, device: torch.device, precision: str, compile:
     exported and tested) where the CPU has no native bf16 (the shipped model's 9-image call, alternated with
     torch's on the AVX2-only AMD EPYC: 61.6 against 68.0 ms idle, 0.39x torch's time with the machine loaded);
     torch elsewhere (bf16 autocast where native, a GPU, torch.compile, another backbone, or onnxruntime not
-    installed). The predictor then keeps ONNX Runtime only if it is measured faster (model/runtime_choice.py)."""
+    installed). The predictor then keeps ONNX Runtime only if it is measured faster (model/runtime_choice.py).
+    The service with runtime and precision both auto chooses among every candidate by measurement instead
+    (model/measured_choice.py) and builds the predictor with the one chosen."""
     if runtime != "auto":
         return runtime
     fp32_cpu = device.type == "cpu" and not compile and precision in ("auto", "fp32")
-    exportable = backbone == "mobilenet_v2" and importlib.util.find_spec("onnxruntime") is not None
-    return "onnxruntime" if fp32_cpu and exportable and not bf16_supported() else "torch"
+    return "onnxruntime" if fp32_cpu and onnx_exportable(backbone) and not bf16_supported() else "torch"
+
+
+def onnx_exportable(backbone: str) -> bool:
+    """Whether ONNX Runtime can run this backbone's model here: onnxruntime installed, and MobileNetV2 (the one
+    exported and tested; the tiny CNN's adaptive pooling does not export)."""
+    return backbone == "mobilenet_v2" and importlib.util.find_spec("onnxruntime") is not None
 
 
 class PosePredictor:

@@ -1,10 +1,10 @@
 """ONNX Runtime as the model's runtime: the fp32 forward exported once, then run by its CPU provider.
 
-The service's runtime where the CPU has no native bf16 (`aden serve --runtime auto`, the default:
-model/inference.py resolve_runtime); opt-in elsewhere. On the earlier Intel host (AMX) one set ran 1.1-1.6x faster
-than the torch path with ORT's spin-waiting on, and about as fast without it (spinning starved the decode threads
-under load); batches of several sets ran slower (docs/performance.md). The export is made from the loaded
-checkpoint, so it can never drift from the weights it serves; tests compare it with the torch forward.
+One of the candidates the service measures at start with runtime and precision auto, its defaults
+(model/measured_choice.py); `--runtime onnxruntime` serves it without measuring. On the earlier Intel host (AMX) one
+set ran 1.1-1.6x faster than the torch path with ORT's spin-waiting on, and about as fast without it (spinning
+starved the decode threads under load); batches of several sets ran slower (docs/performance.md). The export is made
+from the loaded checkpoint, so it can never drift from the weights it serves; tests compare it with the torch forward.
 
 A graph takes (B, N, 3, S, S) crops, (B, N, 3) crop parameters and the (B, N) mask of real images. B is dynamic; N
 is not: the TorchScript tracer bakes the sequence length into nn.MultiheadAttention's reshapes (an export with N

@@ -55,6 +55,8 @@ class ModelInfo:
     quaternion_order: str
     precision: str = "fp32"  # what the model computes in: fp32, or bf16 autocast (model/fast_path.py)
     runtime: str = "torch"  # what runs the forward: torch, or onnxruntime (model/onnx_runtime.py)
+    # How runtime and precision were chosen, and the measured alternatives (model/measured_choice.py Verdict.to_dict).
+    runtime_choice: dict[str, Any] | None = None
     temperature: float = 1.0  # the checkpoint's softmax temperature (model/calibration.py; 1: the raw softmax)
     # Requests with a photo sent without its box: the temperature fitted on such crops (model/photos_temperature.py);
     # None: the checkpoint's serves them too.
@@ -476,6 +478,7 @@ class PoseEngine:
             "device": self.info.device,
             "precision": self.info.precision,
             "runtime": self.info.runtime,
+            "runtime_choice": self.info.runtime_choice,
             "box_finder": self._describe_finder(),
             "camera_convention": self.info.camera_convention,
             "quaternion_order": self.info.quaternion_order,

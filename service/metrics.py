@@ -39,6 +39,7 @@ FAMILIES = (
     "aden_stream_frames_total",
     "aden_stream_frame_duration_seconds",
     "aden_stream_session_frames",
+    "aden_runtime_choice_ms",
 )
 # Frames a capture session held when it ended (the default limit is 200, service/settings.py).
 SESSION_FRAME_BUCKETS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
@@ -149,6 +150,14 @@ class Metrics:
             buckets=SESSION_FRAME_BUCKETS,
             registry=r,
         )
+        # Set once at start: runtime auto's measured (or cached) candidates; no samples where the flags chose.
+        self.runtime_choice = Gauge(
+            "aden_runtime_choice_ms",
+            "At start, each candidate runtime and precision's median forward of one set of `images` (runtime and "
+            "precision auto: model/measured_choice.py); accurate: it passed the check against fp32; chosen: it serves",
+            ["runtime", "precision", "images", "accurate", "chosen"],
+            registry=r,
+        )
 
     @guarded
     def observe_request(self, transport: str, code: str, seconds: float) -> None:
@@ -206,6 +215,19 @@ class Metrics:
     def observe_frame(self, status: str, seconds: float) -> None:
         self.stream_frames.labels(status=status).inc()
         self.stream_frame_duration.observe(seconds)
+
+    @guarded
+    def set_runtime_choice(self, choice: dict[str, Any] | None) -> None:
+        """`choice`: ModelInfo.runtime_choice (model/measured_choice.py Verdict.to_dict)."""
+        for row in (choice or {}).get("measured", []):
+            for images, ms in row["median_ms"].items():
+                self.runtime_choice.labels(
+                    runtime=row["runtime"],
+                    precision=row["precision"],
+                    images=images,
+                    accurate=str(row["accurate"]).lower(),
+                    chosen=str(row["chosen"]).lower(),
+                ).set(ms)
 
     def exposition(self) -> tuple[bytes, str]:
         return generate_latest(self.registry), CONTENT_TYPE_LATEST

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import json
 import logging
 import signal
 import socket
@@ -25,8 +26,11 @@ import uvicorn
 from PIL import Image
 
 from model.checkpoint import read_metadata
+from model.choice_cache import VerdictCache, cache_key
+from model.config import ModelConfig
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
 from model.inference import PosePredictor
+from model.measured_choice import Candidate, Verdict, choose_served, chooses_by_measurement, serving_candidates
 from model.onnx_runtime import default_cache_dir
 from model.photo_crop import BoxFinding
 from service.engine import ModelInfo, PoseEngine
@@ -55,27 +59,44 @@ def _file_digest(path: Path) -> str:
 
 
 def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
-    """The predictor and what it reports about itself; StartupError for a missing or corrupt checkpoint."""
+    """The predictor and what it reports about itself; StartupError for a missing or corrupt checkpoint.
+
+    With runtime and precision both auto (the defaults) the runtime and precision are chosen by measurement here,
+    before the server is ready, or read from the verdict cached beside the graph cache (model/measured_choice.py)."""
     path = Path(settings.checkpoint)
     device = settings.resolved_device()
-    try:
-        metadata = read_metadata(path)
-        predictor = PosePredictor.from_checkpoint(
+    cache_dir = Path(settings.onnx_cache) if settings.onnx_cache else default_cache_dir(path)
+
+    def build(runtime: str, precision: str) -> PosePredictor:
+        return PosePredictor.from_checkpoint(
             path,
             device,
-            settings.precision,
+            precision,
             settings.channels_last,
             compile=settings.compile,
-            runtime=settings.runtime,
-            onnx_cache=Path(settings.onnx_cache) if settings.onnx_cache else default_cache_dir(path),
+            runtime=runtime,  # type: ignore[arg-type]
+            onnx_cache=cache_dir,
             onnx_spin=settings.onnx_spin,
         )
+
+    try:
+        metadata = read_metadata(path)
+        if chooses_by_measurement(settings.runtime, settings.precision, settings.compile):
+            backbone = ModelConfig.from_dict(json.loads(metadata["config"])).backbone
+            cache = VerdictCache(cache_dir, cache_key(path, device, settings.resolved_threads()))
+            candidates = serving_candidates(device, backbone)
+            predictor, verdict = choose_served(lambda c: build(c.runtime, c.precision), candidates, cache)
+        else:
+            predictor = build(settings.runtime, settings.precision)
+            verdict = Verdict(Candidate(predictor.runtime, predictor.precision), "flags")
     except FileNotFoundError as error:
         raise StartupError(
             f"{error}: pass --checkpoint PATH (or ADEN_CHECKPOINT) naming a checkpoint written by save_checkpoint"
         ) from error
     except Exception as error:  # corrupt header, wrong format, weights that do not fit the stored config
         raise StartupError(f"checkpoint {path} cannot be loaded: {error}") from error
+    choice = verdict.to_dict()
+    log.info("runtime choice: %s", verdict.summary(), extra={"fields": {"runtime_choice": choice}})
     config = predictor.config
     info = ModelInfo(
         name=metadata.get("name", "aden"),
@@ -86,6 +107,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         device=str(predictor.device),
         precision=predictor.precision,
         runtime=predictor.runtime,
+        runtime_choice=choice,
         temperature=predictor.temperature,
         photos_temperature=predictor.photos_temperature,
         ranking=predictor.ranking,
@@ -159,6 +181,7 @@ class PoseServer:
             executor.shutdown(wait=False)
             raise
         self.metrics = Metrics(s.max_batch_images)
+        self.metrics.set_runtime_choice(info.runtime_choice)
         finder = await asyncio.get_running_loop().run_in_executor(executor, load_finder, s) if s.find_boxes else None
         self.engine = PoseEngine(predictor, s, self.metrics, info, model_executor=executor, finder=finder)
         self.health = Health()

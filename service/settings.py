@@ -66,7 +66,9 @@ class ServiceSettings(BaseSettings):
     )
     warmup: bool = Field(True, description="run the warm-up batches (one set, then two) before reporting ready")
     precision: Literal["auto", "fp32", "bf16"] = Field(
-        "auto", description="auto: bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32"
+        "auto",
+        description="auto: with runtime auto, chosen by measurement at start (see runtime); with an explicit runtime, "
+        "bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32",
     )
     channels_last: bool = Field(True, description="channels-last backbone layout (faster with oneDNN on CPUs)")
     compile: bool = Field(
@@ -78,12 +80,16 @@ class ServiceSettings(BaseSettings):
         "auto",
         description="what runs the forward: torch (bf16 where native), onnxruntime (the fp32 forward exported "
         "at start, or read from the graph cache, CPU only; measured against torch in docs/performance.md), or auto: "
-        "onnxruntime on a CPU without native bf16 where it is measured faster at start, torch elsewhere",
+        "with precision auto, every runtime and precision that can serve here (torch fp32, torch bf16 where native, "
+        "onnxruntime fp32) is timed at start and the fastest that agrees with fp32 serves, the verdict cached beside "
+        "the graph cache (model/measured_choice.py); with an explicit precision, onnxruntime on a CPU without native "
+        "bf16 where it is measured faster than torch, torch elsewhere",
     )
     onnx_cache: str | None = Field(
         None,
-        description="where the onnxruntime runtime keeps its exported graphs between starts (default: "
-        "'.onnx-cache' next to the checkpoint; a folder that cannot be written: exported at every start)",
+        description="where the onnxruntime runtime keeps its exported graphs, and runtime auto its verdict, between "
+        "starts (default: '.onnx-cache' next to the checkpoint; a folder that cannot be written: exported and "
+        "measured at every start)",
     )
     onnx_spin: Literal["off", "within-runs"] = Field(
         "off",

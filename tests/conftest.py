@@ -4,9 +4,9 @@ import pytest
 import torch
 from hypothesis import settings
 
-# The service's default runtime on a CPU without native bf16 is onnxruntime (model/inference.py resolve_runtime),
-# whose first start on a checkpoint exports nine graphs. The suite's many servers on fresh checkpoints run torch;
-# tests/test_onnx_runtime.py serves the default and the export cache.
+# The service's default (runtime and precision auto) measures every candidate at start (model/measured_choice.py),
+# ONNX Runtime's nine exported graphs included. The suite's many servers on fresh checkpoints run torch;
+# tests/test_onnx_runtime.py serves ONNX Runtime and the export cache, tests/test_measured_choice.py the default.
 os.environ.setdefault("ADEN_RUNTIME", "torch")
 
 # Property tests run a fixed number of examples with no deadline: this machine is shared and noisy.
