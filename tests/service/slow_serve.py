@@ -16,9 +16,9 @@ from model.inference import PosePredictor
 def _slowed(delay_s: float):
     real = PosePredictor.predict_prepared
 
-    def predict_prepared(self, sets, top_k=5, geometry=None):
+    def predict_prepared(self, sets, top_k=5, geometry=None, photos_only=None):
         time.sleep(delay_s)
-        return real(self, sets, top_k, geometry)
+        return real(self, sets, top_k, geometry, photos_only)
 
     return predict_prepared
 

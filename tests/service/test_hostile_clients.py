@@ -229,10 +229,10 @@ def _failing_guidance(server, fails):
     """predict_prepared that fails where it is asked to rank with the matches, as the guidance would."""
     real = server.engine.predictor.predict_prepared
 
-    def predict_prepared(sets, top_k=5, geometry=None):
+    def predict_prepared(sets, top_k=5, geometry=None, photos_only=None):
         if geometry is not None and any(pairs is not None for pairs in geometry):
             fails()
-        return real(sets, top_k)
+        return real(sets, top_k, photos_only=photos_only)
 
     return predict_prepared
 

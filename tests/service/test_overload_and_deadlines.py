@@ -181,11 +181,11 @@ def test_a_model_error_fails_only_its_batch(slow, photos):
     real = predictor.predict_prepared
     calls = []
 
-    def fail_once(sets, top_k=5, geometry=None):
+    def fail_once(sets, top_k=5, geometry=None, photos_only=None):
         calls.append(len(sets))
         if len(calls) == 1:
             raise RuntimeError("simulated CUDA out of memory")
-        return real(sets, top_k, geometry)
+        return real(sets, top_k, geometry, photos_only)
 
     async def together():
         async with (
