@@ -314,8 +314,10 @@ class PoseServicer(pb_grpc.PoseServiceServicer):
             if not stream.configured:
                 stream.configure(message.top_k or None, message.geometry)
             result = await stream.add(decode_frame(message, received))
-            await context.write(encoder.response(result))
+            # Before the write: a client that has read the answer must find the idle timer already restarted (a
+            # test that then moves a held clock would otherwise see the restart after its move, and wait forever).
             timer.answered()
+            await context.write(encoder.response(result))
             engine.metrics.observe_frame(result.status.value, time.monotonic() - received)
 
 
