@@ -26,9 +26,10 @@ def test_make_alone_prints_the_menu_of_existing_targets():
     assert len(listed) >= 10
 
 
-# The targets that ship: the model (ship-e2e, shipped-model, ship-sloppy: the fine-tune's chosen step) and the box
-# finder's weights (box-finder). No other target may write model/weights/ (issue 46).
-SHIPPING = {"ship-e2e", "shipped-model", "ship-sloppy", "box-finder"}
+# The targets that ship: the model (ship-e2e, shipped-model, ship-sloppy: the fine-tune's chosen step), its
+# temperature for photos sent alone (ship-photos-temperature) and the box finder's weights (box-finder). No other
+# target may write model/weights/ (issue 46).
+SHIPPING = {"ship-e2e", "shipped-model", "ship-sloppy", "ship-photos-temperature", "box-finder"}
 # Options whose value a command only reads; every other mention of model/weights/ counts as a write.
 READ_OPTIONS = {"--checkpoint", "--init"}
 # `git show REV:model/weights/...` reads a committed blob.
