@@ -215,8 +215,8 @@ def confidence_lines(shipped: list[tuple[str, dict | None]]) -> list[str]:
             continue
         for label, entry in results["calibration"].items():
             top1 = entry["top1"]
-            low = binned_accuracy(top1["bins"], lambda b: b["upper"] <= 0.2 + 1e-9)
-            high = binned_accuracy(top1["bins"], lambda b: b["lower"] >= 0.8 - 1e-9)
+            low = binned_accuracy(top1["bins"], low_confidence)
+            high = binned_accuracy(top1["bins"], high_confidence)
             lines.append(
                 f"| {split} ({label}) | {entry['temperature']:.3g} | {top1['ece']:.3f} | "
                 f"{top1['mean_confidence']:.3f} | {top1['accuracy']:.3f} | {low} | {high} | {entry['images']} |"
@@ -224,13 +224,26 @@ def confidence_lines(shipped: list[tuple[str, dict | None]]) -> list[str]:
     return lines
 
 
-def binned_accuracy(bins: list[dict], keep) -> str:
-    """The top-1 accuracy pooled over the reliability bins `keep` selects, with their image count."""
+def low_confidence(bin_: dict) -> bool:
+    """A reliability bin wholly under 0.2 (the README's "where confidence is under 0.2")."""
+    return bin_["upper"] <= 0.2 + 1e-9
+
+
+def high_confidence(bin_: dict) -> bool:
+    return bin_["lower"] >= 0.8 - 1e-9
+
+
+def bin_accuracy(bins: list[dict], keep) -> tuple[float | None, int]:
+    """The top-1 accuracy pooled over the reliability bins `keep` selects (None where they hold no image), and
+    their image count."""
     chosen = [b for b in bins if keep(b) and b["count"]]
     count = sum(b["count"] for b in chosen)
-    if not count:
-        return "-"
-    return f"{sum(b['count'] * b['accuracy'] for b in chosen) / count:.3f} ({count})"
+    return (sum(b["count"] * b["accuracy"] for b in chosen) / count if count else None), count
+
+
+def binned_accuracy(bins: list[dict], keep) -> str:
+    accuracy, count = bin_accuracy(bins, keep)
+    return "-" if accuracy is None else f"{accuracy:.3f} ({count})"
 
 
 def ranking_section(evals: Path) -> str:
