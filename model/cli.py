@@ -22,6 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "model.multiview.capture_eval",
         "a capture session's accuracy: dense walk-arounds streamed frame by frame (issue 30), as JSON",
     ),
+    "quantize": (
+        "model.quantize_cli",
+        "the checkpoint's int8 backbone (ONNX Runtime QDQ, calibrated on train crops) and its accuracy record",
+    ),
     "box-finder": ("model.box_finder.cli", "train the box finder (the object's box in a photo) on a render's masks"),
     "calibrate": (
         "model.evaluation.calibrate_cli",

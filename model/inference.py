@@ -89,7 +89,10 @@ class PosePredictor:
     of each new kind of shape compiles (about a minute on 2 cores), later ones are faster.
     runtime: "torch", or "onnxruntime": the fp32 forward exported at construction (or read from `onnx_cache`)
     and run by ONNX Runtime on the CPU (model/onnx_runtime.py); precision then resolves to fp32 and the norms are
-    folded; "auto": resolve_runtime, then the faster of the two where it chose ONNX Runtime (measured here).
+    folded; precision "int8" (onnxruntime only): the int8 backbone `aden quantize` wrote into `onnx_cache`, made
+    from the checkpoint of `checkpoint_sha256` (from_checkpoint computes it), with fp32 fusion and heads
+    (model/onnx_int8.py); "auto": resolve_runtime, then the faster of the two where it chose ONNX Runtime
+    (measured here).
     geometry_settings: how strongly the photos' matches guide the ranking when a set comes with its pairs
     (predict_prepared's `geometry`; model/two_view/guidance.py).
     temperature: the discriminator's softmax temperature (model/calibration.py): probabilities and modes come from
@@ -120,6 +123,7 @@ class PosePredictor:
         onnx_spin: OnnxSpin = "off",
         candidates: int | None = None,
         photos_temperature: float | None = None,
+        checkpoint_sha256: str | None = None,
     ) -> None:
         for value in (temperature, temperature if photos_temperature is None else photos_temperature):
             if not (math.isfinite(value) and value > 0):
@@ -134,23 +138,27 @@ class PosePredictor:
         if runtime not in RUNTIMES:
             raise ValueError(f"unknown runtime {runtime!r}; choose one of {RUNTIMES}")
         requested = runtime
+        int8 = precision == "int8"  # the int8 backbone of `aden quantize` (model/onnx_int8.py): ONNX Runtime only
+        if int8 and runtime != "onnxruntime":
+            raise ValueError("precision int8 runs on ONNX Runtime: use runtime onnxruntime")
         runtime = resolve_runtime(runtime, self.device, precision, compile, model.config.backbone)
         if runtime == "onnxruntime":
-            if self.device.type != "cpu" or compile or precision not in ("auto", "fp32"):
+            if self.device.type != "cpu" or compile or precision not in ("auto", "fp32", "int8"):
                 raise ValueError(
-                    "the onnxruntime runtime runs the fp32 forward on the CPU: use device cpu, precision auto or "
-                    "fp32, and no compile"
+                    "the onnxruntime runtime runs the fp32 (or int8) forward on the CPU: use device cpu, precision "
+                    "auto, fp32 or int8, and no compile"
                 )
-            precision, fold_norms = "fp32", True
+            precision, fold_norms = ("int8" if int8 else "fp32"), True
         self.model = model.to(self.device).eval()
         self.config = model.config
         self.ranking = ranking
-        self.precision: Precision = resolve_precision(precision, self.device)
+        # int8: the torch paths (evaluation, guidance's discriminator) compute in fp32 (compute_context)
+        self.precision: Precision = "int8" if int8 else resolve_precision(precision, self.device)  # type: ignore[assignment]
         self.channels_last = channels_last
         self.fold_norms = fold_norms
         if fold_norms:  # inference only: the model is the predictor's from here on
             fold_batchnorm(self.model.backbone)
-            if self.precision != "fp32":
+            if self.precision not in ("fp32", "int8"):
                 store_bf16(self.model.backbone)
         if channels_last:
             use_channels_last(self.model)
@@ -162,7 +170,17 @@ class PosePredictor:
         self.runtime_timings_ms: dict[str, float] = {}
         if runtime == "onnxruntime":
             sizes = range(MIN_IMAGES, MAX_IMAGES + 1)
-            self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache, onnx_spin)
+            if int8:
+                if checkpoint_sha256 is None:
+                    raise ValueError("precision int8 needs the checkpoint's SHA-256 (PosePredictor.from_checkpoint)")
+                from model.onnx_int8 import Int8Forward
+                from model.onnx_runtime import SPIN_CONFIG
+
+                self._onnx = Int8Forward(
+                    self.model, torch.get_num_threads(), sizes, onnx_cache, checkpoint_sha256, SPIN_CONFIG[onnx_spin]
+                )
+            else:
+                self._onnx = OnnxRuntimeForward(self.model, torch.get_num_threads(), sizes, onnx_cache, onnx_spin)
             if requested == "auto":
                 self._keep_the_faster_runtime()
 
@@ -198,6 +216,7 @@ class PosePredictor:
             ranking="discriminator" if stored is None else stored.ranking,  # type: ignore[arg-type]
             candidates=None if stored is None else stored.candidates,
             photos_temperature=photos_temperature,
+            checkpoint_sha256=_file_sha256(path) if precision == "int8" else None,
         )
 
     @classmethod
@@ -395,6 +414,12 @@ class PosePredictor:
         crops = torch.stack([c for c, _ in prepared])
         params = torch.stack([p for _, p in prepared])
         return self.predict_prepared([(crops, params)], top_k)[0]
+
+
+def _file_sha256(path: str | Path) -> str:
+    from model.onnx_int8 import file_sha256
+
+    return file_sha256(path)
 
 
 def guided_ranking(settings: GeometrySettings) -> Ranking | None:

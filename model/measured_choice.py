@@ -53,7 +53,7 @@ ChoiceBy = Literal["measurement", "cache", "flags", "only_candidate"]
 @dataclass(frozen=True)
 class Candidate:
     runtime: str  # "torch" or "onnxruntime" (model/inference.py)
-    precision: str  # "fp32" or "bf16" (model/fast_path.py)
+    precision: str  # "fp32" or "bf16" (model/fast_path.py), or "int8" (onnxruntime: model/onnx_int8.py)
 
     @property
     def name(self) -> str:
@@ -143,15 +143,19 @@ def chooses_by_measurement(runtime: str, precision: str, compile: bool) -> bool:
     return runtime == "auto" and precision == "auto" and not compile
 
 
-def serving_candidates(device: str | torch.device, backbone: str) -> list[Candidate]:
+def serving_candidates(device: str | torch.device, backbone: str, int8_accepted: bool = False) -> list[Candidate]:
     """What can serve here, torch fp32 first: torch bf16 where native (emulated bf16 is slower than fp32), ONNX
-    Runtime's fp32 on the CPU where it is installed and the backbone exports."""
+    Runtime's fp32 on the CPU where it is installed and the backbone exports, and ONNX Runtime's int8 backbone
+    there too where `int8_accepted`: its graph is cached and its accuracy record, measured offline on data v2 val
+    (model/onnx_int8.py int8_accepted), passed; the synthetic probe cannot judge accuracy on real crops."""
     device = torch.device(device)
     found = [REFERENCE]
     if resolve_precision("auto", device) == "bf16":
         found.append(Candidate("torch", "bf16"))
     if device.type == "cpu" and onnx_exportable(backbone):
         found.append(Candidate("onnxruntime", "fp32"))
+        if int8_accepted:
+            found.append(Candidate("onnxruntime", "int8"))
     return found
 
 

@@ -15,7 +15,7 @@ _FLAGS: list[tuple[str, type, str]] = [
     ("checkpoint", Path, "safetensors checkpoint (ADEN_CHECKPOINT; default: the shipped model)"),
     ("box_finder", Path, "box finder weights (ADEN_BOX_FINDER; default: the shipped finder)"),
     ("device", str, "auto, cpu, cuda, cuda:N (ADEN_DEVICE; default auto)"),
-    ("precision", str, "auto (with runtime auto: measured; else bf16 where native), fp32, bf16 (ADEN_PRECISION)"),
+    ("precision", str, "auto (with runtime auto: measured; else bf16 where native), fp32, bf16, int8 (ADEN_PRECISION)"),
     ("runtime", str, "auto (with precision auto: the fastest measured at start), torch, onnxruntime (ADEN_RUNTIME)"),
     ("onnx_cache", str, "onnxruntime's graph cache (ADEN_ONNX_CACHE; default: .onnx-cache beside the checkpoint)"),
     ("onnx_spin", str, "onnxruntime's threads spin-wait: off, or within-runs (ADEN_ONNX_SPIN; default off)"),

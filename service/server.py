@@ -31,6 +31,7 @@ from model.config import ModelConfig
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
 from model.inference import PosePredictor
 from model.measured_choice import Candidate, Verdict, choose_served, chooses_by_measurement, serving_candidates
+from model.onnx_int8 import file_sha256, int8_accepted
 from model.onnx_runtime import default_cache_dir
 from model.photo_crop import BoxFinding
 from service.engine import ModelInfo, PoseEngine
@@ -83,8 +84,14 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
         metadata = read_metadata(path)
         if chooses_by_measurement(settings.runtime, settings.precision, settings.compile):
             backbone = ModelConfig.from_dict(json.loads(metadata["config"])).backbone
-            cache = VerdictCache(cache_dir, cache_key(path, device, settings.resolved_threads()))
-            candidates = serving_candidates(device, backbone)
+            # int8 only where its offline accuracy record passed (model/onnx_int8.py); then it is part of the
+            # verdict's key, so a record written later is measured, not hidden by a verdict made without it.
+            int8 = int8_accepted(cache_dir, file_sha256(path))
+            candidates = serving_candidates(device, backbone, int8)
+            key = cache_key(path, device, settings.resolved_threads())
+            if int8:
+                key["int8"] = "accepted"
+            cache = VerdictCache(cache_dir, key)
             predictor, verdict = choose_served(lambda c: build(c.runtime, c.precision), candidates, cache)
         else:
             predictor = build(settings.runtime, settings.precision)

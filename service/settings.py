@@ -65,10 +65,12 @@ class ServiceSettings(BaseSettings):
         "threads keep their cores and decoding fills the gaps (faster under load, docs/performance.md)",
     )
     warmup: bool = Field(True, description="run the warm-up batches (one set, then two) before reporting ready")
-    precision: Literal["auto", "fp32", "bf16"] = Field(
+    precision: Literal["auto", "fp32", "bf16", "int8"] = Field(
         "auto",
         description="auto: with runtime auto, chosen by measurement at start (see runtime); with an explicit runtime, "
-        "bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32",
+        "bf16 autocast where the CPU (AMX / AVX512-BF16) or GPU has it natively, else fp32; int8 (runtime "
+        "onnxruntime): the backbone's int8 graph that `aden quantize` wrote into the graph cache, fusion and heads "
+        "fp32 (model/onnx_int8.py)",
     )
     channels_last: bool = Field(True, description="channels-last backbone layout (faster with oneDNN on CPUs)")
     compile: bool = Field(

@@ -19,6 +19,7 @@ from model.fast_path import PRECISION_CHOICES
 from model.grid_scoring import RotationGrid
 from model.hardware import bf16_supported, describe_hardware
 from model.inference import PosePredictor
+from model.onnx_int8 import file_sha256
 from model.portable_paths import portable
 from model.two_view.settings import DEFAULT_WEIGHT, GEOMETRY_MODES, GUIDED_RANKINGS, GeometrySettings
 
@@ -47,9 +48,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     hypotheses.add_argument("--grid", type=int, default=None, help="score a super-Fibonacci grid of K rotations")
     parser.add_argument(
         "--precision",
-        choices=PRECISION_CHOICES,
+        choices=(*PRECISION_CHOICES, "int8"),
         default="fp32",
-        help="fp32, bf16 (autocast) or auto (bf16 where the CPU/GPU has it natively): the same harness for both",
+        help="fp32, bf16 (autocast) or auto (bf16 where the CPU/GPU has it natively): the same harness for both; "
+        "int8 (with --runtime onnxruntime): the backbone's int8 graph from the graph cache (`aden quantize`)",
+    )
+    parser.add_argument(
+        "--runtime",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="what runs the backbone: torch, or ONNX Runtime (fp32, or int8 with --precision int8; the fusion and "
+        "heads stay torch fp32), as `aden serve --runtime`",
+    )
+    parser.add_argument(
+        "--onnx-cache",
+        type=Path,
+        default=None,
+        help="where --precision int8 finds the int8 graph (default: .onnx-cache beside the checkpoint, as the server)",
     )
     parser.add_argument(
         "--boxes",
@@ -141,7 +156,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise SystemExit(f"error: checkpoint {args.checkpoint} not found")
-    predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
+    predictor = onnx_backbone_predictor(args) if args.runtime == "onnxruntime" else None
+    if predictor is None:
+        if args.precision == "int8":
+            raise SystemExit("error: --precision int8 runs on ONNX Runtime: add --runtime onnxruntime")
+        predictor = PosePredictor.from_checkpoint(args.checkpoint, precision=args.precision)
     if args.ranking is not None and args.ranking != predictor.ranking:  # another ranking: at all M
         predictor.ranking, predictor.candidates = args.ranking, None
     if args.grid is not None and args.ranking is None:  # a uniform grid has no density of samples to rank by
@@ -203,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
         "model": predictor.config.name,
         "ranking": predictor.ranking,
         "candidates": predictor.candidates,
-        "precision": predictor.precision,
+        "precision": args.precision if args.runtime == "onnxruntime" else predictor.precision,
+        "runtime": args.runtime,
+        "checkpoint_sha256": file_sha256(args.checkpoint),
         "preprocess": args.preprocess,
         "boxes": args.boxes,
         "box_finder": finder.describe() if finder is not None else None,
@@ -238,6 +259,28 @@ def run(args: argparse.Namespace) -> int:
         title = f"{args.checkpoint.name} on {args.data.name} ({args.split})"
         print(f"reliability diagram: {reliability_diagram(results['calibration'], args.reliability, title)}")
     return 0
+
+
+def onnx_backbone_predictor(args: argparse.Namespace) -> PosePredictor:
+    """The checkpoint's predictor (fp32) with its backbone run by ONNX Runtime: the fp32 export, or the int8 graph
+    of `aden quantize` from the graph cache (refused where it was made from other weights)."""
+    from model.onnx_int8 import Int8Unavailable, OnnxBackbone, file_sha256, fp32_backbone_session, load_int8_session
+    from model.onnx_runtime import default_cache_dir
+
+    if args.precision not in ("fp32", "int8"):
+        raise SystemExit("error: --runtime onnxruntime runs fp32 or int8")
+    predictor = PosePredictor.from_checkpoint(args.checkpoint, precision="fp32")
+    threads = torch.get_num_threads()
+    if args.precision == "int8":
+        cache = args.onnx_cache or default_cache_dir(args.checkpoint)
+        try:
+            session = load_int8_session(cache, file_sha256(args.checkpoint), threads)
+        except Int8Unavailable as error:
+            raise SystemExit(f"error: {error}") from error
+    else:
+        session = fp32_backbone_session(predictor.model, threads)
+    predictor.model.backbone = OnnxBackbone(session)
+    return predictor
 
 
 def trained_provenance(checkpoint: Path) -> dict[str, str]:
