@@ -214,8 +214,9 @@ def write_report(
         "relative rotation, averaged over N = 2..8 (each "
         "N pooled over its sets); well-posed objects are those whose relative azimuth can be seen. IoU: the box the "
         "crop was drawn around against the mask box, per frame. Confidence: each answer's `mass_within_15deg` at "
-        'the checkpoint\'s temperature, for "the top-1 is within 15 degrees": ECE, its mean, the accuracy it '
-        "should match, and AUROC (right told from wrong).",
+        "the temperature the service gives its boxes (photos alone: the one fitted on the finder's crops, "
+        "model/weights/aden_cpu.photos.json; boxes sent: the checkpoint's), for \"the top-1 is within 15 "
+        'degrees": ECE, its mean, the accuracy it should match, and AUROC (right told from wrong).',
         "",
         "| boxes | Acc@15, all pairs | well-posed | well-posed, seen categories | well-posed, unseen categories | "
         "IoU | ECE | mean confidence | accuracy | AUROC |",
@@ -265,7 +266,8 @@ def benchmark_section(pairs: dict[str, tuple[dict, dict]]) -> str:
         "crops at the object's mask box (the paper's protocol). Photos only: no box sent, the service's own path "
         "(its box finder, then the crop). Top-1 Acc@15 (%), the mean over N = 2..8 of each N pooled over a class's "
         "sets; IoU of the crop's box with the mask box, per frame; confidence (`mass_within_15deg` of the top-1 at "
-        'the checkpoint\'s temperature) for "top-1 within 15 degrees": ECE and AUROC.',
+        "the temperature the service gives its boxes: photos alone the one fitted on the finder's crops, mask boxes "
+        'the checkpoint\'s) for "top-1 within 15 degrees": ECE and AUROC.',
         "",
         "| test split | boxes | well-posed | well-posed, seen categories | well-posed, unseen categories | "
         "symmetric, symmetry-aware | IoU | ECE | AUROC |",

@@ -12,6 +12,7 @@ import re
 CALIBRATION = "calibration"
 SYMMETRY = "symmetry"  # model/reports/symmetry.py
 PHOTOS = "photos"  # aden box-finder benchmark-section: the shipped model on photos alone, first on the page
+ABLATIONS = "ablations"  # model/reports/ablations.py: the shipped model's inference ablations
 
 
 def markers(name: str) -> tuple[str, str]:
@@ -39,14 +40,18 @@ def splice_section(text: str, name: str, body: str, before: str | None = None) -
 
 
 FIRST_HEADING = "## Methods compared"  # where a block that belongs at the top of the page goes
+# The heading a carried block goes before (the others go at the end of the page).
+PLACES = {PHOTOS: FIRST_HEADING, ABLATIONS: "## Sample efficiency"}
 
 
-def carry_sections(old_text: str, new_text: str, names: tuple[str, ...] = (PHOTOS, CALIBRATION, SYMMETRY)) -> str:
+def carry_sections(
+    old_text: str, new_text: str, names: tuple[str, ...] = (PHOTOS, CALIBRATION, SYMMETRY, ABLATIONS)
+) -> str:
     """`new_text` with the blocks `names` of `old_text` that it lacks (PHOTOS before the first heading)."""
     for name in names:
         block = extract_section(old_text, name)
         if block is not None and extract_section(new_text, name) is None:
             begin, end = markers(name)
-            before = FIRST_HEADING if name == PHOTOS else None
+            before = PLACES.get(name)
             new_text = splice_section(new_text, name, block[len(begin) : -len(end)], before)
     return new_text
