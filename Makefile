@@ -436,6 +436,21 @@ performance-accuracy: performance-accuracy-runs
 	cp $(PERF_DIR)/eval-fp32.json $(PERF_DIR)/eval-bf16.json $(PERF_DIR)/eval-bf16-all.json \
 		$(PERF_DIR)/eval-bf16-service.json $(PERF_DIR)/eval-fp32-service.json $(PERF_KEPT)/
 	$(MAKE) performance-report
+# Issue 47, item 2: the int8 backbone (ONNX Runtime static QDQ, per-channel, calibrated on data v2's train crops)
+# into INT8_CACHE, its accuracy gate (Acc@15 within 0.5 points of ORT fp32 on val; data v2's unseen categories are
+# in test only, so they are measured there too) and fp32-vs-int8 timing. Serve it with --onnx-cache $(INT8_CACHE).
+INT8_CACHE ?= runs/int8/cache
+INT8_EVAL = $(BIN)/aden evaluate --boxes mask --data $(DATA_V2) --max-sequences 4 --orders 2 --runtime onnxruntime \
+	--onnx-cache $(INT8_CACHE)
+INT8_UNSEEN = ball book carton moka_pot proc_prism proc_torus ramekin shelf
+int8: install
+	$(BIN)/aden quantize --data $(DATA_V2) --onnx-cache $(INT8_CACHE)
+	for p in fp32 int8; do $(INT8_EVAL) --split val --precision $$p --out runs/int8/val-$$p.json || exit 1; done
+	for p in fp32 int8; do $(INT8_EVAL) --split test --categories $(INT8_UNSEEN) --precision $$p \
+		--out runs/int8/test-unseen-$$p.json || exit 1; done
+	$(BIN)/aden quantize --onnx-cache $(INT8_CACHE) --accept runs/int8/val-fp32.json runs/int8/val-int8.json \
+		runs/int8/test-unseen-fp32.json runs/int8/test-unseen-int8.json
+	$(BIN)/python -m perf.int8_timing --onnx-cache $(INT8_CACHE) --out docs/performance/int8.json
 performance: install
 	$(BIN)/pip install -e ".[bench]"
 	$(BIN)/aden bench $(PERF_BENCH_ARGS) --out $(PERF_DIR)/bench.json
