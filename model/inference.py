@@ -145,8 +145,8 @@ class PosePredictor:
         if runtime == "onnxruntime":
             if self.device.type != "cpu" or compile or precision not in ("auto", "fp32", "int8"):
                 raise ValueError(
-                    "the onnxruntime runtime runs the fp32 (or int8) forward on the CPU: use device cpu, precision "
-                    "auto, fp32 or int8, and no compile"
+                    "the onnxruntime runtime runs the fp32 forward on the CPU (or its int8 backbone): use device "
+                    "cpu, precision auto, fp32 or int8, and no compile"
                 )
             precision, fold_norms = ("int8" if int8 else "fp32"), True
         self.model = model.to(self.device).eval()
