@@ -366,6 +366,19 @@ benchmark-photos: install
 # runs above and the checkpoint's metadata; it runs nothing. Rerun it after any run it reads is rewritten.
 model-card: install
 	$(BIN)/python -m model.reports.model_card --evals $(E2E_TEST_OUT)
+# Issue 46, item 6: the shipped model's inference ablations (ranking and M) on data v2's test split, 3 sequences a
+# category, 2 orders, mask boxes; docs/benchmark.md's section from them (model/reports/ablations.py; ~35 min on 2 cores).
+ABLATION_EVAL = $(BIN)/aden evaluate --boxes mask --data $(DATA_V2) --split test --max-sequences 3 --orders 2 \
+	--checkpoint model/weights/aden_cpu.safetensors
+ABLATION_OUT := docs/learning/ablations
+benchmark-ablations: install
+	mkdir -p $(ABLATION_OUT)
+	$(ABLATION_EVAL) --out $(ABLATION_OUT)/shipped.json
+	$(ABLATION_EVAL) --candidates 500 --out $(ABLATION_OUT)/mm-all.json
+	$(ABLATION_EVAL) --ranking kde --out $(ABLATION_OUT)/kde.json
+	$(ABLATION_EVAL) --ranking discriminator --out $(ABLATION_OUT)/discriminator.json
+	for m in 250 100 50; do $(ABLATION_EVAL) --hypotheses $$m --out $(ABLATION_OUT)/m$$m.json || exit 1; done
+	$(BIN)/python -m model.reports.ablations --runs $(ABLATION_OUT) --page docs/benchmark.md
 # The page itself from every run (it needs the runs' checkpoints, the warm start's among them, in LEARN_HOME); it
 # keeps the photos section above.
 benchmark-report: install
