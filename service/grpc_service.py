@@ -193,6 +193,8 @@ async def next_frame(
     if read in done:
         message = read.result()
         if message is grpc.aio.EOF:
+            if context.cancelled():  # a cancel can end the read as an end of stream: it is still a cancel
+                raise asyncio.CancelledError
             return None
         if isinstance(message, MalformedRequest):
             raise invalid(
