@@ -21,20 +21,13 @@ from pathlib import Path
 
 import torch
 
+from model.file_digest import file_sha256
 from model.hardware import cpu_name
 from model.measured_choice import Candidate, Verdict
 from model.onnx_runtime import MODEL_SOURCE
 
 log = logging.getLogger(__name__)
 FORMAT = "aden-runtime-choice/1"
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def model_code_digest() -> str:

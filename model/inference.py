@@ -30,6 +30,7 @@ from model.fast_path import (
     store_bf16,
     use_channels_last,
 )
+from model.file_digest import file_sha256
 from model.hardware import bf16_supported
 from model.onnx_runtime import OnnxRuntimeForward, OnnxSpin
 from model.photos_temperature import read_photos_temperature
@@ -216,7 +217,7 @@ class PosePredictor:
             ranking="discriminator" if stored is None else stored.ranking,  # type: ignore[arg-type]
             candidates=None if stored is None else stored.candidates,
             photos_temperature=photos_temperature,
-            checkpoint_sha256=_file_sha256(path) if precision == "int8" else None,
+            checkpoint_sha256=file_sha256(path) if precision == "int8" else None,
         )
 
     @classmethod
@@ -414,12 +415,6 @@ class PosePredictor:
         crops = torch.stack([c for c, _ in prepared])
         params = torch.stack([p for _, p in prepared])
         return self.predict_prepared([(crops, params)], top_k)[0]
-
-
-def _file_sha256(path: str | Path) -> str:
-    from model.onnx_int8 import file_sha256
-
-    return file_sha256(path)
 
 
 def guided_ranking(settings: GeometrySettings) -> Ranking | None:

@@ -16,7 +16,6 @@ Acc@15 is within ACCEPT_POINTS of fp32's on both). runtime auto considers int8 o
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -32,6 +31,7 @@ import torch
 from torch import nn
 
 from model.aden import ADen
+from model.file_digest import file_sha256
 
 log = logging.getLogger(__name__)
 FORMAT = "aden-int8-backbone/1"
@@ -46,14 +46,6 @@ REST_INPUT = "image_features"  # the fusion's input ("features" is taken by an o
 
 class Int8Unavailable(RuntimeError):
     """No usable int8 graph for this checkpoint in the cache (absent, or made from other weights)."""
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def graph_path(cache_dir: Path, checkpoint_sha256: str) -> Path:
@@ -240,27 +232,21 @@ class _ExportedRest(nn.Module):
 
 def export_rest(model: ADen, path: Path, views: int, feature_dim: int) -> Path:
     """The fp32 fusion and heads of `model` on sets of `views` features (B dynamic)."""
-    from model.onnx_runtime import OUTPUTS
+    from model.onnx_runtime import OUTPUTS, exporting
 
     features = torch.zeros(1, views, feature_dim)
     params = torch.tensor([0.0, 0.0, 2.0]).expand(1, views, 3).contiguous()
     mask = torch.ones(1, views, dtype=torch.bool)
-    fastpath = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(
-                _ExportedRest(model).eval(),
-                (features, params, mask),
-                str(path),
-                dynamo=False,
-                input_names=[REST_INPUT, "crop_params", "mask"],
-                output_names=list(OUTPUTS),
-                dynamic_axes={name: {0: "sets"} for name in (REST_INPUT, "crop_params", "mask")},
-            )
-    finally:
-        torch.backends.mha.set_fastpath_enabled(fastpath)
+    with exporting():
+        torch.onnx.export(
+            _ExportedRest(model).eval(),
+            (features, params, mask),
+            str(path),
+            dynamo=False,
+            input_names=[REST_INPUT, "crop_params", "mask"],
+            output_names=list(OUTPUTS),
+            dynamic_axes={name: {0: "sets"} for name in (REST_INPUT, "crop_params", "mask")},
+        )
     return path
 
 

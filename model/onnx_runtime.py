@@ -19,6 +19,7 @@ attends to padded keys, so the real images' outputs are unchanged.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -63,31 +64,38 @@ class _ExportedForward(nn.Module):
         return tuple(out[name] for name in OUTPUTS)
 
 
+@contextlib.contextmanager
+def exporting():
+    """How the model's graphs are exported (here and model/onnx_int8.py). The TorchScript exporter: torch 2.13's
+    torch.export-based one failed to decompose this graph. Its warnings (it is deprecated; tracing turns shape
+    checks into constants) are expected: the tests compare the outputs. Grad off for the factored / folded heads;
+    the transformer's fused fast path off, as ONNX has no such op."""
+    fastpath = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fastpath)
+
+
 def export_onnx(model: ADen, path: Path, views: int) -> Path:
     """Writes the fp32 forward of `model` on sets of `views` images (eval mode, norms folded or not) to `path`."""
     size = model.config.image_size
     images = torch.zeros(1, views, 3, size, size)
     params = torch.tensor([0.0, 0.0, 2.0]).expand(1, views, 3).contiguous()
     mask = torch.ones(1, views, dtype=torch.bool)
-    # The TorchScript exporter: torch 2.13's torch.export-based one failed to decompose this graph. Its warnings
-    # (it is deprecated; tracing turns shape checks into constants) are expected: the tests compare the outputs.
-    # Grad off for the factored / folded heads; the transformer's fused fast path off, as ONNX has no such op.
-    fastpath = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(
-                _ExportedForward(model).eval(),
-                (images, params, mask),
-                str(path),
-                dynamo=False,
-                input_names=["images", "crop_params", "mask"],
-                output_names=list(OUTPUTS),
-                dynamic_axes={name: {0: "sets"} for name in ("images", "crop_params", "mask")},
-            )
-    finally:
-        torch.backends.mha.set_fastpath_enabled(fastpath)
+    with exporting():
+        torch.onnx.export(
+            _ExportedForward(model).eval(),
+            (images, params, mask),
+            str(path),
+            dynamo=False,
+            input_names=["images", "crop_params", "mask"],
+            output_names=list(OUTPUTS),
+            dynamic_axes={name: {0: "sets"} for name in ("images", "crop_params", "mask")},
+        )
     return path
 
 

@@ -11,11 +11,12 @@ checkpoint's temperature serves every request.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
 from pathlib import Path
+
+from model.file_digest import file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -28,10 +29,6 @@ def record_path(checkpoint: str | Path) -> Path:
     return checkpoint.with_name(f"{checkpoint.stem}.photos.json")
 
 
-def checkpoint_digest(checkpoint: str | Path) -> str:
-    return hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
-
-
 def write_photos_temperature(checkpoint: str | Path, temperature: float, calibration: dict) -> Path:
     """Writes the record of `checkpoint`: the photos-only `temperature` and how it was fitted."""
     if not (math.isfinite(temperature) and temperature > 0):
@@ -39,7 +36,7 @@ def write_photos_temperature(checkpoint: str | Path, temperature: float, calibra
     record = {
         "format": FORMAT,
         "checkpoint": Path(checkpoint).name,
-        "checkpoint_sha256": checkpoint_digest(checkpoint),
+        "checkpoint_sha256": file_sha256(checkpoint),
         "temperature": float(temperature),
         "calibration": calibration,
     }
@@ -62,7 +59,7 @@ def read_photos_temperature(checkpoint: str | Path) -> float | None:
         raise ValueError(f"{path} is not a photos-temperature record: {error}") from error
     if not valid:
         raise ValueError(f"{path} is not a {FORMAT} record with a finite temperature > 0")
-    if made_for != checkpoint_digest(checkpoint):
+    if made_for != file_sha256(checkpoint):
         log.warning("%s was fitted on another checkpoint than %s: ignored", path.name, Path(checkpoint).name)
         return None
     return temperature

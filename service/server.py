@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import json
 import logging
 import signal
@@ -28,10 +27,11 @@ from PIL import Image
 from model.checkpoint import read_metadata
 from model.choice_cache import VerdictCache, cache_key
 from model.config import ModelConfig
+from model.file_digest import file_sha256
 from model.geometry import CAMERA_CONVENTION, QUATERNION_ORDER
 from model.inference import PosePredictor
 from model.measured_choice import Candidate, Verdict, choose_served, chooses_by_measurement, serving_candidates
-from model.onnx_int8 import file_sha256, int8_accepted
+from model.onnx_int8 import int8_accepted
 from model.onnx_runtime import default_cache_dir
 from model.photo_crop import BoxFinding
 from service.engine import ModelInfo, PoseEngine
@@ -49,14 +49,6 @@ log = logging.getLogger("aden.server")
 
 class StartupError(Exception):
     """The server cannot start; the message says why and what to change."""
-
-
-def _file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:12]
 
 
 def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
@@ -107,7 +99,7 @@ def load_model(settings: ServiceSettings) -> tuple[PosePredictor, ModelInfo]:
     config = predictor.config
     info = ModelInfo(
         name=metadata.get("name", "aden"),
-        version=metadata.get("version") or f"sha256:{_file_digest(path)}",
+        version=metadata.get("version") or f"sha256:{file_sha256(path)[:12]}",
         preset=config.name,
         num_hypotheses=config.num_hypotheses,
         image_size=config.image_size,

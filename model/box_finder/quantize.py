@@ -7,7 +7,6 @@ SHA-256). Its val IoU and time a photo beside fp32's, as the service runs both: 
 
 from __future__ import annotations
 
-import hashlib
 import io
 import tempfile
 import warnings
@@ -21,10 +20,6 @@ from model.box_finder.data import MaskedPhotos
 from model.box_finder.network import INPUT_SIZE, BoxFinderNet
 
 CALIBRATION_PHOTOS = 96
-
-
-def weights_digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def int8_path(weights: Path) -> Path:

@@ -14,9 +14,10 @@ import onnxruntime as ort
 from model.box_finder.augment import plain
 from model.box_finder.data import cached_split
 from model.box_finder.network import INPUT_SIZE
-from model.box_finder.quantize import calibration_photos, export_onnx, int8_path, quantize, weights_digest
+from model.box_finder.quantize import calibration_photos, export_onnx, int8_path, quantize
 from model.box_finder.runtime import load_network, one_thread_session
 from model.box_finder.training import box_ious
+from model.file_digest import file_sha256
 from model.hardware import describe_hardware
 
 TIMED_RUNS = 300
@@ -45,7 +46,7 @@ def run_quantize(args: argparse.Namespace) -> int:
     val = cached_split(args.data, "val", 1, cache and cache / "finder_val.safetensors")
     val_photos = plain(val.photos, INPUT_SIZE).numpy()
     calibration = calibration_photos(train)
-    quantized = quantize(net, calibration, {"source_sha256": weights_digest(args.weights)})
+    quantized = quantize(net, calibration, {"source_sha256": file_sha256(args.weights)})
     sessions = {"fp32": one_thread_session(export_onnx(net)), "int8": one_thread_session(quantized)}
     ious = {name: box_ious(_logits(s, val_photos)[:, 0], val, threshold) for name, s in sessions.items()}
     figures = {

@@ -122,13 +122,14 @@ def one_thread_session(graph: bytes | str):
 
 def _onnx_session(net: BoxFinderNet, weights: Path, precision: str):
     """The finder's session and its precision ("int8" or "fp32")."""
-    from model.box_finder.quantize import export_onnx, int8_path, weights_digest
+    from model.box_finder.quantize import export_onnx, int8_path
+    from model.file_digest import file_sha256
 
     quantized = int8_path(weights)
     if precision != "fp32" and quantized.is_file():
         session = one_thread_session(str(quantized))
         made_from = session.get_modelmeta().custom_metadata_map.get("source_sha256")
-        if made_from == weights_digest(weights):
+        if made_from == file_sha256(weights):
             return session, "int8"
         log.warning("%s was made from other weights than %s: serving fp32", quantized.name, weights.name)
     if precision == "int8":
